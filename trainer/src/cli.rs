@@ -35,6 +35,8 @@ pub enum Command {
     Eval(crate::train_cli::EvalArgs),
     /// Write a run's latest checkpoint as the core's model blob.
     Export(crate::train_cli::ExportArgs),
+    /// Reproduce an experiment of the paper: runs over seeds, curves, CSV and figures.
+    Experiment(crate::train_cli::ExperimentArgs),
 }
 
 /// `sfcomp bench ...`
@@ -147,6 +149,7 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Train(args) => crate::train_cli::run_train(&args),
         Command::Eval(args) => crate::train_cli::run_eval(&args),
         Command::Export(args) => crate::train_cli::run_export(&args),
+        Command::Experiment(args) => crate::train_cli::run_experiment(&args),
         Command::Bench(BenchCommand::Train(args)) => crate::train_cli::run_bench_train(&args),
         Command::Bench(BenchCommand::Env(args)) => {
             let cfg = EnvBenchConfig {

@@ -117,6 +117,20 @@ pub enum TaskName {
 }
 
 impl TaskName {
+    /// Every task preset.
+    pub const ALL: [TaskName; 5] = [
+        TaskName::Train,
+        TaskName::Single,
+        TaskName::EvalNav,
+        TaskName::EvalHov,
+        TaskName::Mixture,
+    ];
+
+    /// The task called `name` (as written in a config).
+    pub fn from_name(name: &str) -> Option<TaskName> {
+        TaskName::ALL.into_iter().find(|t| t.name() == name)
+    }
+
     /// The name as written in a config.
     pub const fn name(self) -> &'static str {
         match self {
@@ -225,6 +239,9 @@ pub struct Config {
     pub train_task: TaskName,
     /// Task evaluated on: `mixture` (transfer experiments), `train`, `single`, `eval-nav`, `eval-hov`.
     pub eval_task: TaskName,
+    /// Further tasks evaluated at every evaluation, comma-separated (e.g. `eval-nav`; empty: none);
+    /// their returns go to `eval_also` in metrics.jsonl.
+    pub also_eval: String,
     /// Seed of the networks, the robots and all training noise.
     pub seed: u64,
     /// Robots stepped together.
@@ -293,6 +310,7 @@ impl Default for Config {
             features: FeatureName(FeatureSet::Regular),
             train_task: TaskName::Train,
             eval_task: TaskName::Mixture,
+            also_eval: String::new(),
             seed: 1,
             robots: 128,
             episodes: 20,
@@ -724,6 +742,29 @@ impl Config {
         self.episodes as u64 * u64::from(sfcomp_core::env::EPISODE_STEPS)
     }
 
+    /// The tasks of `also_eval`, in order.
+    ///
+    /// # Errors
+    /// [`ConfigError::Field`] naming an unknown task.
+    pub fn also_eval_tasks(&self) -> Result<Vec<TaskName>, ConfigError> {
+        self.also_eval
+            .split(',')
+            .map(str::trim)
+            .filter(|s| !s.is_empty())
+            .map(|s| {
+                TaskName::from_name(s).ok_or_else(|| {
+                    field_err(
+                        "also_eval",
+                        format!(
+                            "unknown task `{s}` (expected a comma-separated list of: {})",
+                            TaskName::ALL.map(TaskName::name).join(", ")
+                        ),
+                    )
+                })
+            })
+            .collect()
+    }
+
     /// Checks ranges and combinations; each error names its field.
     ///
     /// # Errors
@@ -813,12 +854,20 @@ impl Config {
                 "the entropy bonus needs a sampled bootstrap action: set target_action = \"sample\"",
             ));
         }
+        let also = self.also_eval_tasks()?;
+        for t in &also {
+            t.task(env, features)
+                .map_err(|e| field_err("also_eval", format!("task {}: {e}", t.name())))?;
+        }
         // MSF's paper gating w / ||w||_1 needs w >= 0, w != 0 for every task it acts under.
         if self.agent == Agent::Msf && !self.reference_compat {
-            for (field, task) in [
+            let tasks = [
                 ("train_task", self.train_task),
                 ("eval_task", self.eval_task),
-            ] {
+            ]
+            .into_iter()
+            .chain(also.iter().map(|t| ("also_eval", *t)));
+            for (field, task) in tasks {
                 let sets = task
                     .weight_sets(env, features)
                     .map_err(|e| field_err(field, e.to_string()))?;

@@ -11,6 +11,7 @@ pub mod buffer;
 pub mod checkpoint;
 pub mod cli;
 pub mod config;
+pub mod experiments;
 pub mod export;
 pub mod import;
 pub mod kernels;

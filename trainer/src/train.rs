@@ -15,7 +15,8 @@
 //!
 //! Run folder (`--out`): `config.toml` (the resolved config), `metrics.jsonl`
 //! (one JSON object per evaluation, see [`Metrics`]), `checkpoint/` (see
-//! [`crate::checkpoint`]), `model.sfc` at the end. A stop request (Ctrl-C)
+//! [`crate::checkpoint`]), `best.sfc` (the networks of the best evaluation so
+//! far), `model.sfc` (the final networks) at the end. A stop request (Ctrl-C)
 //! writes a checkpoint before returning; [`train`] with `resume` continues from it.
 
 use crate::adam::AdamParams;
@@ -34,10 +35,11 @@ use sfcomp_core::compose::{ComposeConfig, Mode};
 use sfcomp_core::env::EPISODE_STEPS;
 use sfcomp_core::rng::{seeded, uniform};
 use sfcomp_core::task::{Task, Weights};
+use std::collections::BTreeMap;
 use std::fmt;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -61,6 +63,8 @@ pub struct TrainOptions {
     pub stop: Arc<AtomicBool>,
     /// Stop like a Ctrl-C after this many vector steps of this session (tests, benchmarks).
     pub stop_after: Option<u64>,
+    /// Incremented once per vector step (an experiment's overall progress over many runs).
+    pub steps_done: Option<Arc<AtomicU64>>,
 }
 
 impl Default for TrainOptions {
@@ -69,6 +73,7 @@ impl Default for TrainOptions {
             progress: Progress::Auto,
             stop: Arc::new(AtomicBool::new(false)),
             stop_after: None,
+            steps_done: None,
         }
     }
 }
@@ -118,6 +123,9 @@ pub struct Metrics {
     pub eval_return_std: f32,
     /// Fraction of evaluation robots that failed (strayed too far) at least once.
     pub eval_failure_rate: f32,
+    /// Mean return on each task of the config's `also_eval` (same robots, deterministic).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub eval_also: BTreeMap<String, f32>,
     /// Mean SF (Q) loss since the last line.
     pub loss_sf: Option<f32>,
     /// Mean policy loss since the last line.
@@ -547,6 +555,16 @@ fn train_loop(
     let mut rng = seeded(session ^ 0xBA7C);
     let meta = blob_meta(cfg)?;
     let setup = eval_setup(cfg)?;
+    let also: Vec<(String, EvalSetup)> = cfg
+        .also_eval_tasks()?
+        .into_iter()
+        .map(|t| {
+            let task = t
+                .task(env_id, features)
+                .map_err(|e| TrainError::RunFolder(e.to_string()))?;
+            Ok((t.name().to_string(), EvalSetup { task, ..setup }))
+        })
+        .collect::<Result<_, TrainError>>()?;
 
     let n = cfg.robots;
     let mut obs = vec![0.0f32; n * s_dim];
@@ -587,7 +605,15 @@ fn train_loop(
      -> Result<EvalResult, TrainError> {
         let t = Instant::now();
         let blob = export_blob(&meta, &learner.policy, &learner.sf)?;
-        let ev = evaluate_blob(cfg, &setup, blob, policy)?;
+        let mut eval_also = BTreeMap::new();
+        for (name, s) in &also {
+            let r = evaluate_blob(cfg, s, blob.clone(), policy)?;
+            eval_also.insert(name.clone(), r.mean_return);
+        }
+        let ev = evaluate_blob(cfg, &setup, blob.clone(), policy)?;
+        if state.best_eval.is_none_or(|b| ev.mean_return > b) {
+            checkpoint::write_atomic(&run.join("best.sfc"), &blob)?;
+        }
         let eval_s = t.elapsed().as_secs_f64();
         state.evals += 1;
         state.wall_secs = wall_before + session_start.elapsed().as_secs_f64();
@@ -613,6 +639,7 @@ fn train_loop(
             eval_return: ev.mean_return,
             eval_return_std: ev.std_return,
             eval_failure_rate: ev.failure_rate,
+            eval_also,
             loss_sf: window.mean(window.loss_sf),
             loss_policy: window.mean(window.loss_policy),
             loss_alpha: window.mean(window.loss_alpha),
@@ -700,6 +727,9 @@ fn train_loop(
         state.steps += 1;
         state.robot_steps += n as u64;
         session_steps += 1;
+        if let Some(c) = &opts.steps_done {
+            c.fetch_add(1, Ordering::Relaxed);
+        }
         window.steps += 1;
         window.robot_steps += n as u64;
         window.env += t.elapsed();

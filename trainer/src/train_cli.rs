@@ -222,6 +222,7 @@ pub fn run_train(args: &TrainArgs) -> Res {
         },
         stop: stop_flag(),
         stop_after: None,
+        steps_done: None,
     };
     let summary = train::train(&cfg, &out, args.resume, &opts)?;
     let ev = summary
@@ -279,8 +280,11 @@ pub struct EvalArgs {
     #[arg(long)]
     pub run: PathBuf,
     /// Evaluate the latest checkpoint instead of model.sfc.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "best")]
     pub checkpoint: bool,
+    /// Evaluate best.sfc (the networks of the run's best evaluation) instead of model.sfc.
+    #[arg(long)]
+    pub best: bool,
     /// Freshly reset robots [default: the run's eval_robots].
     #[arg(long)]
     pub robots: Option<usize>,
@@ -317,7 +321,13 @@ pub fn run_eval(args: &EvalArgs) -> Res {
     }
     let cfg = config::with_overrides(&cfg, &o)?;
     let model = args.run.join("model.sfc");
-    let (blob, source) = if args.checkpoint || !model.is_file() {
+    let best = args.run.join("best.sfc");
+    let (blob, source) = if args.best {
+        (
+            std::fs::read(&best).map_err(|e| format!("{}: {e}", best.display()))?,
+            "best.sfc",
+        )
+    } else if args.checkpoint || !model.is_file() {
         (train::export_run(&cfg, &args.run)?, "checkpoint")
     } else {
         (
@@ -381,6 +391,9 @@ pub struct ExportArgs {
     /// Blob to write.
     #[arg(short, long, default_value = "model.sfc")]
     pub output: PathBuf,
+    /// Write the networks of the run's best evaluation (its best.sfc) instead of the latest checkpoint.
+    #[arg(long)]
+    pub best: bool,
 }
 
 /// `sfcomp export`: the latest checkpoint's networks as the core's blob.
@@ -389,7 +402,15 @@ pub struct ExportArgs {
 /// An unreadable run folder or an unwritable output.
 pub fn run_export(args: &ExportArgs) -> Res {
     let cfg = config::load(&args.run.join("config.toml"))?;
-    let blob = train::export_run(&cfg, &args.run)?;
+    let blob = if args.best {
+        let best = args.run.join("best.sfc");
+        let b = std::fs::read(&best).map_err(|e| format!("{}: {e}", best.display()))?;
+        // Refuse a damaged file here rather than on the robot.
+        sfcomp_core::blob::Blob::parse(&b).map_err(|e| format!("{}: {e}", best.display()))?;
+        b
+    } else {
+        train::export_run(&cfg, &args.run)?
+    };
     checkpoint::write_atomic(&args.output, &blob)?;
     println!(
         "wrote {} ({} bytes, {} {} on {}/{})",
@@ -638,6 +659,120 @@ pub fn run_bench_train(args: &BenchTrainArgs) -> Res {
     println!(
         "whole loop (sync, act, step, store, 1 update at mini-batch {}): {:.0} robot-steps/s",
         args.loop_batch, r.loop_robot_steps_per_s
+    );
+    Ok(())
+}
+
+/// Arguments of `sfcomp experiment`.
+#[derive(Debug, Args)]
+pub struct ExperimentArgs {
+    /// Which experiment: transfer, features, single, primitives, kappa, or suite (all five).
+    #[arg(value_enum)]
+    pub name: crate::experiments::Name,
+    /// Robots (comma-separated) [default: the experiment's, e.g. pointmass2d,pointer2d].
+    #[arg(long, value_delimiter = ',')]
+    pub env: Vec<EnvArg>,
+    /// Agents (comma-separated) [default: the experiment's, e.g. sfgpi,msf,dac,dacgpi,sac].
+    #[arg(long, value_delimiter = ',')]
+    pub agents: Vec<AgentArg>,
+    /// Seeds per curve (seeds 1..=N).
+    #[arg(long, default_value_t = 5)]
+    pub seeds: usize,
+    /// Preset of every run: quick, paper, tiny, or a TOML file.
+    #[arg(long, default_value = "quick")]
+    pub preset: String,
+    /// Output folder [default: results/<name>-<preset>].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Run pool shared by experiments [default: <out>/runs].
+    #[arg(long)]
+    pub runs: Option<PathBuf>,
+    /// Runs trained at the same time [default: one per core].
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Override a config field of every run, e.g. `--set episodes=4` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Train nothing: aggregate and draw from the runs that exist.
+    #[arg(long)]
+    pub no_train: bool,
+    /// primitives / kappa: probe this run folder instead of the experiment's own run.
+    #[arg(long)]
+    pub from: Option<PathBuf>,
+    /// Progress display.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub progress: ProgressArg,
+    /// Print the reports as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `sfcomp experiment`.
+///
+/// # Errors
+/// A bad plan, a failed or stopped run, an unwritable output.
+pub fn run_experiment(args: &ExperimentArgs) -> Res {
+    use crate::experiments::{self, Plan};
+    train::prefer_sequential_matmul();
+    let stem = Path::new(&args.preset)
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("run");
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("results/{}-{stem}", args.name.name())));
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let jobs = args.jobs.unwrap_or(cores);
+    if jobs == 0 || jobs > 256 {
+        return Err(format!("--jobs must be between 1 and 256, got {jobs}").into());
+    }
+    let sets = args
+        .set
+        .iter()
+        .map(|s| config::parse_override(s))
+        .collect::<Result<Vec<_>, _>>()?;
+    let plan = Plan {
+        name: args.name,
+        envs: (!args.env.is_empty()).then(|| args.env.iter().map(|e| e.0).collect()),
+        agents: (!args.agents.is_empty()).then(|| args.agents.iter().map(|a| a.0).collect()),
+        seeds: args.seeds,
+        preset: args.preset.clone(),
+        sets,
+        runs: args.runs.clone().unwrap_or_else(|| out.join("runs")),
+        out,
+        jobs,
+        no_train: args.no_train,
+        from: args.from.clone(),
+        progress: match args.progress {
+            ProgressArg::Auto => Progress::Auto,
+            ProgressArg::Lines => Progress::Lines,
+            ProgressArg::Quiet => Progress::Quiet,
+        },
+        stop: stop_flag(),
+    };
+    let t = Instant::now();
+    let reports = experiments::run(&plan)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&reports)?);
+        return Ok(());
+    }
+    for r in &reports {
+        println!("== {} -> {}", r.experiment.name(), r.out.display());
+        for f in &r.finals {
+            println!(
+                "  {:<24} {:<8} final {:>8.1} +- {:<7.1} best {:>8.1} +- {:<7.1} ({} seeds, {:.0} s/run)",
+                f.panel, f.curve, f.final_mean, f.final_two_sd, f.best_mean, f.best_two_sd, f.seeds, f.wall_s
+            );
+        }
+        for p in &r.probes {
+            println!("  {p}");
+        }
+        println!("  files: {}", r.files.len());
+    }
+    println!(
+        "experiment took {:.1} min",
+        t.elapsed().as_secs_f64() / 60.0
     );
     Ok(())
 }

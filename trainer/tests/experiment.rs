@@ -1,0 +1,228 @@
+//! `sfcomp experiment` on tiny runs: aggregation against the runs' own metrics,
+//! figures written, finished runs reused, a changed config refused, a stop
+//! resumable, the probes' outputs, and bad plans explained.
+
+use sfcomp_core::task::EnvId;
+use sfcomp_trainer::config::Agent;
+use sfcomp_trainer::experiments::{self, mean_sd, Name, Plan};
+use sfcomp_trainer::train::{read_metrics, Progress};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("sfcomp-exp-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn plan(name: Name, out: &Path, envs: &[EnvId], agents: &[Agent], seeds: usize) -> Plan {
+    let set = |k: &str, v: &str| (k.to_string(), v.to_string());
+    Plan {
+        name,
+        envs: Some(envs.to_vec()),
+        agents: Some(agents.to_vec()),
+        seeds,
+        preset: "tiny".into(),
+        sets: vec![
+            set("robots", "8"),
+            set("eval_robots", "4"),
+            set("batch_size", "32"),
+            set("warmup", "64"),
+            set("save_buffer", "false"),
+        ],
+        out: out.to_path_buf(),
+        runs: out.join("runs"),
+        jobs: 2,
+        no_train: false,
+        from: None,
+        progress: Progress::Quiet,
+        stop: Arc::new(AtomicBool::new(false)),
+    }
+}
+
+fn csv(path: &Path) -> Vec<Vec<String>> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect()
+}
+
+#[test]
+fn transfer_aggregates_the_runs_and_reuses_them() {
+    let out = tmp("transfer");
+    let p = plan(
+        Name::Transfer,
+        &out,
+        &[EnvId::Pointmass2d],
+        &[Agent::Dacgpi, Agent::Sac],
+        2,
+    );
+    let reports = experiments::run(&p).unwrap();
+    assert_eq!(reports.len(), 1);
+    let r = &reports[0];
+    assert_eq!(r.runs.len(), 4);
+    assert!(r.runs.iter().all(|x| x.status == "trained"), "{:?}", r.runs);
+    for f in [
+        "transfer.png",
+        "transfer.svg",
+        "curves.csv",
+        "final.csv",
+        "experiment.json",
+    ] {
+        let len = std::fs::metadata(out.join(f)).unwrap().len();
+        assert!(len > 100, "{f}: {len} bytes");
+    }
+    // Every row is the mean and sd over the two seeds of that evaluation.
+    let rows = csv(&out.join("curves.csv"));
+    let head = &rows[0];
+    let col = |n: &str| head.iter().position(|h| h == n).unwrap();
+    let mut checked = 0;
+    for agent in ["dacgpi", "sac"] {
+        let runs: Vec<_> = (1..=2)
+            .map(|s| {
+                read_metrics(&out.join(format!(
+                    "runs/{agent}-pointmass2d-regular-train-mixture-s{s}"
+                )))
+                .unwrap()
+            })
+            .collect();
+        let mine: Vec<&Vec<String>> = rows[1..]
+            .iter()
+            .filter(|r| r[col("curve")] == agent)
+            .collect();
+        assert_eq!(mine.len(), runs[0].len(), "{agent}: one row per evaluation");
+        for (k, row) in mine.iter().enumerate() {
+            let vals: Vec<f64> = runs.iter().map(|m| f64::from(m[k].eval_return)).collect();
+            let (m, sd) = mean_sd(&vals);
+            let got = |n: &str| row[col(n)].parse::<f64>().unwrap();
+            assert_eq!(row[col("seeds")], "2");
+            assert!((got("mean") - m).abs() < 1e-2, "{row:?} vs {m}");
+            assert!((got("two_sd") - 2.0 * sd).abs() < 1e-2, "{row:?} vs {sd}");
+            assert!((got("lower") - (m - 2.0 * sd)).abs() < 2e-2);
+            assert!((got("upper") - (m + 2.0 * sd)).abs() < 2e-2);
+            checked += 1;
+        }
+    }
+    assert!(checked >= 4);
+    assert_eq!(r.finals.len(), 2);
+
+    // Run again: nothing is retrained.
+    let again = experiments::run(&p).unwrap();
+    assert!(
+        again[0].runs.iter().all(|x| x.status == "done"),
+        "{:?}",
+        again[0].runs
+    );
+
+    // A changed config of the same run is refused, naming the field.
+    let mut changed = p.clone();
+    changed.sets.push(("lr_sf".into(), "0.001".into()));
+    let e = experiments::run(&changed).unwrap_err().to_string();
+    assert!(e.contains("another config") && e.contains("lr_sf"), "{e}");
+
+    // The primitives probe reads one of these runs.
+    let mut prim = plan(
+        Name::Primitives,
+        &out.join("prim"),
+        &[EnvId::Pointmass2d],
+        &[Agent::Dacgpi],
+        1,
+    );
+    prim.from = Some(out.join("runs/dacgpi-pointmass2d-regular-train-mixture-s1"));
+    let pr = experiments::run(&prim).unwrap();
+    assert!(
+        pr[0].probes[0].contains("x-primitive"),
+        "{:?}",
+        pr[0].probes
+    );
+    let traj = csv(&out.join("prim/primitives-pointmass2d.csv"));
+    assert_eq!(traj[0].join(","), "policy,trajectory,step,x,y,yaw");
+    for label in ["x-primitive", "y-primitive", "composite"] {
+        let ends = traj.iter().filter(|r| r[0] == label && r[2] == "0").count();
+        assert_eq!(ends, 20, "{label}: 20 trajectories");
+    }
+    assert!(traj[1..]
+        .iter()
+        .all(|r| r[3].parse::<f32>().unwrap().is_finite()));
+    assert!(out.join("prim/primitives-pointmass2d.png").is_file());
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn a_stopped_experiment_continues_and_kappa_is_drawn() {
+    let out = tmp("kappa");
+    let p = plan(Name::Kappa, &out, &[EnvId::Pointmass2d], &[Agent::Dac], 1);
+    p.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+    let e = experiments::run(&p).unwrap_err().to_string();
+    assert!(e.contains("run the same command again"), "{e}");
+    p.stop.store(false, std::sync::atomic::Ordering::SeqCst);
+    let r = experiments::run(&p).unwrap();
+    assert_eq!(r[0].runs[0].status, "trained");
+    assert!(r[0].probes[0].contains("kappa"), "{:?}", r[0].probes);
+    let rows = csv(&out.join("kappa.csv"));
+    assert_eq!(rows[0].join(","), "dx,dy,head,component,action,kappa");
+    assert_eq!(rows.len() - 1, 41 * 41 * 4);
+    for row in &rows[1..] {
+        let k: f32 = row[5].parse().unwrap();
+        let a: f32 = row[4].parse().unwrap();
+        assert!(k.is_finite() && k >= 0.0, "{row:?}");
+        assert!(a.abs() <= 1.0, "{row:?}");
+    }
+    assert!(out.join("kappa.png").is_file() && out.join("kappa.svg").is_file());
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn bad_plans_are_explained_before_training() {
+    let out = tmp("bad");
+    let e = experiments::run(&plan(
+        Name::Features,
+        &out,
+        &[EnvId::Pointer2d],
+        &[Agent::Dac],
+        1,
+    ))
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("augment") && e.contains("pointer2d"), "{e}");
+    let e = experiments::run(&plan(
+        Name::Kappa,
+        &out,
+        &[EnvId::Pointmass2d],
+        &[Agent::Sac],
+        1,
+    ))
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("dac"), "{e}");
+    let e = experiments::run(&plan(
+        Name::Single,
+        &out,
+        &[EnvId::Pointmass2d],
+        &[Agent::Sac],
+        0,
+    ))
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("--seeds"), "{e}");
+    let mut p = plan(Name::Single, &out, &[EnvId::Pointmass2d], &[Agent::Sac], 1);
+    p.sets.push(("robots".into(), "-3".into()));
+    let e = experiments::run(&p).unwrap_err().to_string();
+    assert!(e.contains("robots"), "{e}");
+    assert!(
+        !out.join("runs").exists(),
+        "nothing may be trained for a bad plan"
+    );
+
+    let o = Command::new(env!("CARGO_BIN_EXE_sfcomp"))
+        .args(["experiment", "nonsense"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("transfer") && err.contains("suite"), "{err}");
+    let _ = std::fs::remove_dir_all(&out);
+}
