@@ -60,6 +60,13 @@ const OUT_TILE: usize = 4;
 #[cfg(not(target_feature = "avx"))]
 const ROW_TILE: usize = 5;
 
+/// Outputs of the register tile when the batch is a single row (AVX: 8 vector
+/// accumulators, enough independent chains to hide the FMA latency).
+#[cfg(target_feature = "avx")]
+const WIDE_ONE_ROW: usize = 64;
+#[cfg(not(target_feature = "avx"))]
+const WIDE_ONE_ROW: usize = OUT_TILE;
+
 /// Lanes of the vectorised reductions below.
 const LANES: usize = 16;
 
@@ -78,6 +85,50 @@ pub fn sum(x: &[f32]) -> f32 {
         *a += v;
     }
     acc.iter().sum()
+}
+
+/// The `LANES` partial sums of [`sum`] for one row (same order, so the same
+/// total). Not inlined: inlined into a loop over rows, LLVM vectorises across
+/// the rows with gathers instead of along the row.
+#[inline(never)]
+fn lane_partials<const N: usize>(x: &[f32; N]) -> [f32; LANES] {
+    let mut acc = [0.0f32; LANES];
+    let (chunks, rest) = x.as_chunks::<LANES>();
+    for c in chunks {
+        for (a, v) in acc.iter_mut().zip(c.iter()) {
+            *a += v;
+        }
+    }
+    for (a, v) in acc.iter_mut().zip(rest) {
+        *a += v;
+    }
+    acc
+}
+
+/// `x -= m` in place, then the `LANES` partial sums of [`dot`]`(x, x)`.
+#[inline(never)]
+fn centre_square_partials<const N: usize>(x: &mut [f32; N], m: f32) -> [f32; LANES] {
+    let mut acc = [0.0f32; LANES];
+    let (chunks, rest) = x.as_chunks_mut::<LANES>();
+    for c in chunks {
+        for (a, v) in acc.iter_mut().zip(c.iter_mut()) {
+            *v -= m;
+            *a += *v * *v;
+        }
+    }
+    for (a, v) in acc.iter_mut().zip(rest) {
+        *v -= m;
+        *a += *v * *v;
+    }
+    acc
+}
+
+/// `x = relu(g (x inv) + b)`, the end of LayerNorm + ReLU for one centred row.
+#[inline(never)]
+fn affine_relu_row<const N: usize>(x: &mut [f32; N], inv: f32, g: &[f32; N], b: &[f32; N]) {
+    for i in 0..N {
+        x[i] = (g[i] * (x[i] * inv) + b[i]).max(0.0);
+    }
 }
 
 /// `sum(x * y)`, vectorisable like [`sum`].
@@ -240,6 +291,16 @@ impl<'a, const IN: usize> Matrix<'a, IN> {
         let rows = x.len().min(y.len() / out);
         let (x, y) = (&x[..rows], &mut y[..rows * out]);
         let mut o0 = 0;
+        // One row (the policy, the SF observation block): a tile of `OUT_TILE`
+        // outputs would be a chain of only `OUT_TILE / lanes` dependent
+        // multiply-adds per input, bound by their latency; a wider one keeps
+        // both FMA ports busy. Same sums in the same order, so same results.
+        if rows == 1 && WIDE_ONE_ROW > OUT_TILE {
+            while o0 + WIDE_ONE_ROW <= out {
+                self.tile::<WIDE_ONE_ROW, 1>(o0, x, y);
+                o0 += WIDE_ONE_ROW;
+            }
+        }
         while o0 + OUT_TILE <= out {
             self.tile_cols::<OUT_TILE>(o0, x, y);
             o0 += OUT_TILE;
@@ -477,11 +538,46 @@ impl<'a, const N: usize> LayerNorm<'a, N> {
     #[inline]
     pub fn forward_relu_rows(&self, x: &mut [[f32; N]]) {
         let (g, b) = (self.weight.to_array(), self.bias.to_array());
+        let n = N as f32;
         for row in x.iter_mut() {
-            let (xhat, _) = Self::normalise(row);
-            for i in 0..N {
-                row[i] = (g[i] * xhat[i] + b[i]).max(0.0);
+            // The arithmetic of `normalise` then the affine map, without the
+            // intermediate `xhat` pass: centre, variance, then one fused output pass.
+            let mean = sum(row) / n;
+            for v in row.iter_mut() {
+                *v -= mean;
             }
+            let inv = math::rsqrt(dot(row, row) / n + LAYER_NORM_EPS);
+            for i in 0..N {
+                row[i] = (g[i] * (row[i] * inv) + b[i]).max(0.0);
+            }
+        }
+    }
+
+    /// [`forward_relu_rows`](Self::forward_relu_rows) for a fixed batch of `R` rows,
+    /// bit for bit the same results, with the rows' reductions interleaved: each
+    /// row's mean and variance end in a chain of `LANES` dependent additions, and
+    /// doing the rows side by side overlaps those chains instead of waiting on each.
+    #[inline]
+    pub fn forward_relu_batch<const R: usize>(&self, x: &mut [[f32; N]; R]) {
+        let n = N as f32;
+        let mut partial = [[0.0f32; LANES]; R];
+        for (p, row) in partial.iter_mut().zip(x.iter()) {
+            *p = lane_partials(row);
+        }
+        let mut mean = [0.0f32; R];
+        for (m, p) in mean.iter_mut().zip(partial.iter()) {
+            *m = p.iter().sum::<f32>() / n;
+        }
+        for ((p, row), m) in partial.iter_mut().zip(x.iter_mut()).zip(mean.iter()) {
+            *p = centre_square_partials(row, *m);
+        }
+        let mut inv = [0.0f32; R];
+        for (v, p) in inv.iter_mut().zip(partial.iter()) {
+            *v = math::rsqrt(p.iter().sum::<f32>() / n + LAYER_NORM_EPS);
+        }
+        let (g, b) = (self.weight.to_array(), self.bias.to_array());
+        for (row, inv) in x.iter_mut().zip(inv.iter()) {
+            affine_relu_row(row, *inv, &g, &b);
         }
     }
 

@@ -42,8 +42,10 @@ pub struct Gaussians<const H: usize, const A: usize> {
 pub struct GaussianPolicy<'a, const S: usize, const A: usize, const H: usize> {
     fc1: Linear<'a, S, POLICY_HIDDEN>,
     fc2: Linear<'a, POLICY_HIDDEN, POLICY_HIDDEN>,
-    mean: HeadLinear<'a, POLICY_HIDDEN, H, A>,
-    log_std: HeadLinear<'a, POLICY_HIDDEN, H, A>,
+    /// Output layer, `2 H A` outputs: the means `[H][A]`, then the log-stds `[H][A]`
+    /// (one product for both, so one pass over the hidden activations).
+    fc3: Matrix<'a, POLICY_HIDDEN>,
+    fc3_bias: &'a [u8],
 }
 
 /// Tensor bytes of one network, in table order, before they are viewed as layers.
@@ -68,22 +70,16 @@ impl<'a, const S: usize, const A: usize, const H: usize> GaussianPolicy<'a, S, A
             .zip(Vector::new(p[3]))
             .and_then(|(w, b)| Linear::new(w, b))
             .ok_or(bad("policy.fc2"))?;
-        let mean_w = Matrix::window(p[4], 2 * ha, 0, 0, ha);
-        let std_w = Matrix::window(p[4], 2 * ha, 0, ha, ha);
-        let (mean_b, std_b) = (p[5].get(..4 * ha), p[5].get(4 * ha..));
-        let mean = mean_w
-            .zip(mean_b)
-            .and_then(|(w, b)| HeadLinear::new(w, b))
-            .ok_or(bad("policy.fc3"))?;
-        let log_std = std_w
-            .zip(std_b)
-            .and_then(|(w, b)| HeadLinear::new(w, b))
-            .ok_or(bad("policy.fc3"))?;
+        let fc3 = Matrix::new(p[4], 2 * ha).ok_or(bad("policy.fc3"))?;
+        let fc3_bias = p[5];
+        if fc3_bias.len() != 4 * 2 * ha {
+            return Err(bad("policy.fc3"));
+        }
         Ok(Self {
             fc1,
             fc2,
-            mean,
-            log_std,
+            fc3,
+            fc3_bias,
         })
     }
 
@@ -93,15 +89,22 @@ impl<'a, const S: usize, const A: usize, const H: usize> GaussianPolicy<'a, S, A
         Activation::Silu.forward(&mut h1);
         let mut h2 = self.fc2.forward(&h1);
         Activation::Silu.forward(&mut h2);
-        let mut out = Gaussians {
-            mean: [[0.0; A]; H],
-            log_std: [[0.0; A]; H],
-        };
-        let x = core::slice::from_ref(&h2);
-        self.mean
-            .forward_batch(x, core::slice::from_mut(&mut out.mean));
-        self.log_std
-            .forward_batch(x, core::slice::from_mut(&mut out.log_std));
+        // [means, log-stds], each [H][A], filled with the bias, then += W h2.
+        let mut y = [[[0.0f32; A]; H]; 2];
+        for (o, c) in y
+            .as_flattened_mut()
+            .as_flattened_mut()
+            .iter_mut()
+            .zip(self.fc3_bias.chunks_exact(4))
+        {
+            *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+        }
+        self.fc3.matmul_acc(
+            core::slice::from_ref(&h2),
+            y.as_flattened_mut().as_flattened_mut(),
+        );
+        let [mean, log_std] = y;
+        let mut out = Gaussians { mean, log_std };
         for v in out.mean.as_flattened_mut() {
             *v = Activation::Tanh.apply(*v);
         }
@@ -164,12 +167,26 @@ impl<'a, const S: usize, const A: usize, const H: usize, const F: usize> SfNet<'
     /// First layer for all candidates: the observation part is shared.
     #[inline]
     fn input_layer<const R: usize>(&self, obs: &[f32; S], actions: &[[f32; A]; R]) -> Hidden<R> {
+        let mut h = [[0.0; SF_HIDDEN]; R];
+        self.input_layer_into(obs, actions, &mut h);
+        h
+    }
+
+    /// [`input_layer`](Self::input_layer) into a buffer the caller owns (no copy out).
+    #[inline(always)]
+    fn input_layer_into<const R: usize>(
+        &self,
+        obs: &[f32; S],
+        actions: &[[f32; A]; R],
+        h: &mut Hidden<R>,
+    ) {
         let mut base = self.in_bias.to_array();
         self.in_obs
             .matmul_acc(core::slice::from_ref(obs), &mut base);
-        let mut h = [base; R];
+        for row in h.iter_mut() {
+            *row = base;
+        }
         self.in_act.matmul_acc(actions, h.as_flattened_mut());
-        h
     }
 
     /// `psi[r][j][f]` for each candidate action `actions[r]` at `obs`.
@@ -179,11 +196,12 @@ impl<'a, const S: usize, const A: usize, const H: usize, const F: usize> SfNet<'
         actions: &[[f32; A]; R],
         psi: &mut [[[f32; F]; H]; R],
     ) {
-        let mut h = self.input_layer(obs, actions);
-        self.ln1.forward_relu_rows(&mut h);
-        let mut h2 = [[0.0; SF_HIDDEN]; R];
-        self.fc2.forward_batch(&h, &mut h2);
-        self.ln2.forward_relu_rows(&mut h2);
+        let mut h = [[0.0; SF_HIDDEN]; R];
+        self.input_layer_into(obs, actions, &mut h);
+        self.ln1.forward_relu_batch(&mut h);
+        let mut h2 = [self.fc2.bias.to_array(); R];
+        self.fc2.weight.matmul_acc(&h, h2.as_flattened_mut());
+        self.ln2.forward_relu_batch(&mut h2);
         self.out.forward_batch(&h2, psi);
     }
 
