@@ -95,6 +95,47 @@ impl Adam {
     /// # Errors
     /// candle's (a variable of another size than at construction).
     pub fn step_vars(&mut self, vars: &[&Var], grads: &[Vec<f32>]) -> Result<()> {
+        self.step_vars_then(vars, grads, |_, _| Ok(()))
+    }
+
+    /// [`Adam::step_vars`], then Polyak averaging of `targets[i]` toward the
+    /// updated `vars[i]`, `target <- (1 - tau) target + tau online`, in the same
+    /// pass over the parameters (the values are those of a separate Polyak pass).
+    ///
+    /// # Errors
+    /// As [`Adam::step_vars`]; a target of another size than its variable.
+    pub fn step_vars_polyak(
+        &mut self,
+        vars: &[&Var],
+        grads: &[Vec<f32>],
+        targets: &[&Var],
+        tau: f32,
+    ) -> Result<()> {
+        self.step_vars_then(vars, grads, |i, p| {
+            let Some(t) = targets.get(i) else {
+                return Ok(());
+            };
+            let mut tv = crate::nets::values(t)?;
+            if tv.len() != p.len() {
+                return Err(candle_core::Error::Msg(format!(
+                    "polyak: target {i} has {} values, online {}",
+                    tv.len(),
+                    p.len()
+                )));
+            }
+            for (x, y) in tv.iter_mut().zip(p) {
+                *x = (1.0 - tau) * *x + tau * y;
+            }
+            t.set(&tensor(tv, t.dims())?)
+        })
+    }
+
+    fn step_vars_then(
+        &mut self,
+        vars: &[&Var],
+        grads: &[Vec<f32>],
+        mut then: impl FnMut(usize, &[f32]) -> Result<()>,
+    ) -> Result<()> {
         self.t += 1;
         let (c1, c2) = self.corrections();
         for (i, (var, g)) in vars.iter().zip(grads).enumerate() {
@@ -110,6 +151,7 @@ impl Adam {
                 }
                 update(&mut p, g, m, v, &self.params, c1, c2);
             }
+            then(i, &p)?;
             var.set(&tensor(p, var.dims())?)?;
         }
         Ok(())
@@ -181,6 +223,39 @@ mod tests {
             );
         }
         assert_eq!(opt.t, 2);
+    }
+
+    #[test]
+    fn fused_polyak_matches_a_separate_pass() {
+        let h = AdamParams::default();
+        let mk = |v: Vec<f32>| Var::from_tensor(&tensor(v, &[3]).unwrap()).unwrap();
+        let (p1, t1) = (mk(vec![0.5, 1.5, -1.0]), mk(vec![0.1, -0.2, 0.3]));
+        let (p2, t2) = (mk(vec![0.5, 1.5, -1.0]), mk(vec![0.1, -0.2, 0.3]));
+        let (mut a, mut b) = (Adam::new(h, &[3]), Adam::new(h, &[3]));
+        let tau = 0.05f32;
+        for g in [[0.1f32, 0.2, -0.3], [1.0, -1.0, 0.5]] {
+            a.step_vars_polyak(&[&p1], &[g.to_vec()], &[&t1], tau)
+                .unwrap();
+            b.step_vars(&[&p2], &[g.to_vec()]).unwrap();
+            let (o, t) = (
+                crate::nets::values(&p2).unwrap(),
+                crate::nets::values(&t2).unwrap(),
+            );
+            let nt: Vec<f32> = t
+                .iter()
+                .zip(&o)
+                .map(|(x, y)| (1.0 - tau) * x + tau * y)
+                .collect();
+            t2.set(&tensor(nt, &[3]).unwrap()).unwrap();
+        }
+        assert_eq!(
+            crate::nets::values(&p1).unwrap(),
+            crate::nets::values(&p2).unwrap()
+        );
+        assert_eq!(
+            crate::nets::values(&t1).unwrap(),
+            crate::nets::values(&t2).unwrap()
+        );
     }
 
     #[test]

@@ -527,6 +527,44 @@ pub fn row_dot(y: &[f32], w: &Row, b: f32) -> Vec<f32> {
     y.chunks_exact(H).map(|yr| dot(yr, w) + b).collect()
 }
 
+/// `out[r, k] += x[r] . w[k]` for `x` `[R, H]`, `w` `[K, H]`, `out` `[R, K]`.
+pub fn add_row_dots(x: &[f32], w: &[f32], out: &mut [f32]) {
+    let k = w.len() / H;
+    if k == 0 {
+        return;
+    }
+    for (xr, o) in rows_of(x).zip(out.chunks_exact_mut(k)) {
+        for (ov, wk) in o.iter_mut().zip(rows_of(w)) {
+            *ov += dot(xr, wk);
+        }
+    }
+}
+
+/// The squared error of one output per row, `psi[r] = y[r] . w + b` against
+/// `target[r]`, in one pass over `y` `[R, H]`: returns `dpsi = scale (psi - target)`
+/// and `dw = sum_r dpsi[r] y[r]`, and adds `sum_r (psi - target)^2` to `loss`.
+pub fn mse_row_dot(
+    y: &[f32],
+    w: &Row,
+    b: f32,
+    target: &[f32],
+    scale: f32,
+    loss: &mut f64,
+) -> (Vec<f32>, Vec<f32>) {
+    let mut dw = [0.0f32; H];
+    let mut dpsi = Vec::with_capacity(target.len());
+    for (yr, t) in rows_of(y).zip(target) {
+        let e = dot(yr, w) + b - t;
+        *loss += f64::from(e * e);
+        let d = scale * e;
+        for c in 0..H {
+            dw[c] += d * yr[c];
+        }
+        dpsi.push(d);
+    }
+    (dpsi, dw.to_vec())
+}
+
 /// Bias and SiLU of `rows` rows of width `h`: returns `(silu(z + b), z + b)`.
 pub fn bias_silu_fwd(z: &[f32], bias: &[f32], h: usize) -> (Vec<f32>, Vec<f32>) {
     let mut pre = z.to_vec();
@@ -586,6 +624,30 @@ pub fn col_sums(x: &[f32], h: usize) -> Vec<f32> {
     }
     s
 }
+
+/// Makes the system allocator keep the learner's working memory between passes.
+///
+/// The passes allocate and free arrays of a few hundred KiB per chunk. glibc's
+/// malloc serves blocks above its mmap threshold (128 KiB at start) with fresh
+/// pages, and returns the top of a heap to the system once more than its trim
+/// threshold (also 128 KiB) is free there; either way the next chunk's arrays
+/// are fresh pages, zeroed by the kernel one page fault at a time (a sixth of an
+/// SAC update at mini-batch 4096 went to that). Freeing one block that was
+/// served by mmap raises both thresholds (mmap to that block's size, trim to
+/// twice it; glibc's documented dynamic thresholds, see mallopt(3)), so this
+/// allocates and frees one block of [`PRIME_BYTES`] once per process. Elsewhere
+/// (other allocators) it is one allocation and nothing else.
+pub fn prime_allocator() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let v: Vec<u8> = Vec::with_capacity(PRIME_BYTES);
+        drop(std::hint::black_box(v));
+    });
+}
+
+/// Size of [`prime_allocator`]'s block: 16 MiB, under glibc's cap of 32 MiB for
+/// the dynamic mmap threshold, above a chunk's working set.
+pub const PRIME_BYTES: usize = 16 << 20;
 
 /// Standard normal samples, `n` of them, from `seed`: fixed blocks of 4096 values,
 /// each from its own generator, so the values do not depend on the thread count.

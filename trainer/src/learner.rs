@@ -179,8 +179,6 @@ fn drops(p: f32, seed: u64) -> [Option<Dropout>; 2] {
 /// One SF net's parameters, read once per pass: the matrices as candle tensors
 /// (shared, no copy), the vectors as plain values.
 struct NetView {
-    /// `[H, A]` action columns of the input layer.
-    w0_act: Tensor,
     /// `[S + A, H]`: the input layer's weight transposed, for the kernel.
     w0_t: Vec<f32>,
     /// `[H, S]` observation columns of the input layer.
@@ -212,7 +210,6 @@ impl NetView {
             w_act_t: kernels::to_vec(&w0_act.t()?)?,
             obs_dim: s,
             act_dim: a,
-            w0_act,
             w3: net.fc3.weight.as_tensor().clone(),
             w6: net.fc6.weight.as_tensor().clone(),
             b0: row(&values(&net.fc0.bias)?)?,
@@ -563,6 +560,7 @@ impl Learner {
     /// # Errors
     /// candle's.
     pub fn new(cfg: LearnerConfig) -> Result<Self> {
+        kernels::prime_allocator();
         let policy = GaussianPolicy::new(cfg.obs_dim, cfg.act_dim, cfg.heads, cfg.seed)?;
         let sf = TwinSf::new(
             cfg.obs_dim,
@@ -636,13 +634,18 @@ impl Learner {
                         None => Obs::Rows(&s2v[b0 * sd..(b0 + len) * sd]),
                     };
                     let hid = hidden(v, obs, &act, len, drop, false)?;
-                    let w6 = v.w6.narrow(0, i * d, d)?;
-                    let out = kernels::to_vec(&hid.h2.matmul(&w6.t()?)?)?;
-                    let bias = &v.b6[i * d..(i + 1) * d];
-                    let out = out
-                        .chunks_exact(d)
-                        .flat_map(|r| r.iter().zip(bias).map(|(x, y)| x + y))
-                        .collect::<Vec<f32>>();
+                    let out = if d == 1 {
+                        // One output (SAC's Q): a dot product per row, no matrix product.
+                        let (w, bias) = v.out_row(i, 0)?;
+                        with_f32(&hid.h2, |h2| row_dot(h2, &w, bias))?
+                    } else {
+                        let w6 = v.w6.narrow(0, i * d, d)?;
+                        let out = kernels::to_vec(&hid.h2.matmul(&w6.t()?)?)?;
+                        let bias = &v.b6[i * d..(i + 1) * d];
+                        out.chunks_exact(d)
+                            .flat_map(|r| r.iter().zip(bias).map(|(x, y)| x + y))
+                            .collect::<Vec<f32>>()
+                    };
                     best = Some(match best {
                         None => out,
                         Some(prev) => prev.iter().zip(&out).map(|(x, y)| x.min(*y)).collect(),
@@ -705,25 +708,46 @@ impl Learner {
                     drop,
                     true,
                 )?;
-                let psi = kernels::to_vec(&hid.h2.matmul(&v.w6.t()?)?)?;
+                let yc = &y[b0 * nd..(b0 + len) * nd];
                 let mut loss = 0.0f64;
-                let dpsi: Vec<f32> = psi
-                    .iter()
-                    .zip(&y[b0 * nd..(b0 + len) * nd])
-                    .enumerate()
-                    .map(|(j, (p, t))| {
-                        let e = p + v.b6[j % nd] - t;
-                        loss += f64::from(e * e);
-                        scale * e
-                    })
-                    .collect();
-                let db6 = col_sums(&dpsi, nd);
-                let dpsi = tensor(dpsi, &[len, nd])?;
-                let dw6 = kernels::to_vec(&dpsi.t()?.matmul(&hid.h2)?)?;
-                let dh2 = dpsi.matmul(&v.w6)?;
-                let (dz0, g) = with_f32(&dh2, |dh2| {
-                    hidden_backward(&v, &hid, GradIn::Rows(dh2), len, drop, true)
-                })??;
+                let (dz0, g, dw6, db6) = if nd == 1 {
+                    // One output (SAC's Q): dot products and a rank-1 gradient per
+                    // row, fused, instead of three matrix products with a dimension of 1.
+                    let (w, bias) = v.out_row(0, 0)?;
+                    let (dpsi, dw6) = with_f32(&hid.h2, |h2| {
+                        kernels::mse_row_dot(h2, &w, bias, yc, scale, &mut loss)
+                    })?;
+                    let db6 = vec![kernels::sum(&dpsi)];
+                    let (dz0, g) = hidden_backward(
+                        &v,
+                        &hid,
+                        GradIn::Scalar { dq: &dpsi, w: &w },
+                        len,
+                        drop,
+                        true,
+                    )?;
+                    (dz0, g, dw6, db6)
+                } else {
+                    let psi = kernels::to_vec(&hid.h2.matmul(&v.w6.t()?)?)?;
+                    let dpsi: Vec<f32> = psi
+                        .iter()
+                        .zip(yc)
+                        .enumerate()
+                        .map(|(j, (p, t))| {
+                            let e = p + v.b6[j % nd] - t;
+                            loss += f64::from(e * e);
+                            scale * e
+                        })
+                        .collect();
+                    let db6 = col_sums(&dpsi, nd);
+                    let dpsi = tensor(dpsi, &[len, nd])?;
+                    let dw6 = kernels::to_vec(&dpsi.t()?.matmul(&hid.h2)?)?;
+                    let dh2 = dpsi.matmul(&v.w6)?;
+                    let (dz0, g) = with_f32(&dh2, |dh2| {
+                        hidden_backward(&v, &hid, GradIn::Rows(dh2), len, drop, true)
+                    })??;
+                    (dz0, g, dw6, db6)
+                };
                 let (dw3, g4, g1) = g.ok_or_else(|| candle_core::Error::Msg("no grads".into()))?;
                 let obs_c = obs.narrow(0, b0, len)?;
                 let x = Tensor::cat(&[&obs_c, &tensor(act.to_vec(), &[len, a])?], 1)?;
@@ -825,7 +849,8 @@ impl Learner {
                             *drop,
                             false,
                         )?;
-                        add_into(&mut da, &kernels::to_vec(&dz0.matmul(&v.w0_act)?)?);
+                        // dL/da = dz0 W_a (A columns: dot products, no matrix product).
+                        with_f32(&dz0, |dz0| kernels::add_row_dots(dz0, &v.w_act_t, &mut da))?;
                     }
                     Ok((i, b0, q, da))
                 },
@@ -862,13 +887,19 @@ impl Learner {
     /// candle's.
     pub fn apply(&mut self, g: &Gradients) -> Result<()> {
         self.updates += 1;
-        self.opt_sf.step_vars(&self.sf.vars(), &g.sf)?;
+        // Adam on the SFs and Polyak averaging of their targets in one pass.
+        self.opt_sf.step_vars_polyak(
+            &self.sf.vars(),
+            &g.sf,
+            &self.sf_target.vars(),
+            self.cfg.tau,
+        )?;
         self.opt_policy.step_vars(&self.policy.vars(), &g.policy)?;
         let mut la = vec![std::mem::take(&mut self.log_alpha)];
         self.opt_alpha
             .step_slices(&mut la, std::slice::from_ref(&g.log_alpha));
         self.log_alpha = la.pop().unwrap_or_default();
-        self.polyak()
+        Ok(())
     }
 
     /// The gradients of the three losses at the current parameters, with the
@@ -1083,7 +1114,11 @@ mod tests {
     }
 
     fn learner(action: TargetAction, bonus: bool) -> Learner {
-        let l = Learner::new(cfg(action, bonus)).unwrap();
+        learner_of(cfg(action, bonus))
+    }
+
+    fn learner_of(c: LearnerConfig) -> Learner {
+        let l = Learner::new(c).unwrap();
         randomise(&l.policy.vars(), 1);
         randomise(&l.sf.vars(), 2);
         randomise(&l.sf_target.vars(), 3);
@@ -1200,7 +1235,18 @@ mod tests {
     }
 
     fn check_against_autograd(action: TargetAction, bonus: bool, b: usize) {
-        let l = learner(action, bonus);
+        check_learner(learner(action, bonus), b);
+    }
+
+    /// SAC's shape: one head, one "feature" (the reward).
+    fn check_sac_shape(action: TargetAction, bonus: bool, b: usize) {
+        let mut c = cfg(action, bonus);
+        c.heads = 1;
+        c.features = 1;
+        check_learner(learner_of(c), b);
+    }
+
+    fn check_learner(l: Learner, b: usize) {
         let c = l.cfg.clone();
         let (n, a, f) = (c.heads, c.act_dim, c.features);
         let d = data(b, &c);
@@ -1301,6 +1347,13 @@ mod tests {
     #[test]
     fn gradients_match_candle_autograd_over_several_chunks() {
         check_against_autograd(TargetAction::Mean, false, CHUNK_ROWS + 123);
+    }
+
+    #[test]
+    fn sac_shape_gradients_match_candle_autograd() {
+        check_sac_shape(TargetAction::Sample, true, 6);
+        check_sac_shape(TargetAction::Sample, false, CHUNK_ROWS + 123);
+        check_sac_shape(TargetAction::Mean, false, 7);
     }
 
     #[test]
