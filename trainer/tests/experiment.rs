@@ -107,7 +107,13 @@ fn transfer_aggregates_the_runs_and_reuses_them() {
         }
     }
     assert!(checked >= 4);
-    assert_eq!(r.finals.len(), 2);
+    // Two agents and the uniform-random baseline on the same evaluation robots.
+    assert_eq!(r.finals.len(), 3);
+    let random = r.finals.iter().find(|f| f.curve == "random").unwrap();
+    assert!(
+        random.final_mean.is_finite() && random.final_mean < 0.0,
+        "{random:?}"
+    );
 
     // Run again: nothing is retrained.
     let again = experiments::run(&p).unwrap();

@@ -948,6 +948,31 @@ fn x_label(cfg_robots: Option<usize>) -> String {
     }
 }
 
+/// The return of uniform random actions on a panel's evaluation (the same
+/// robots as its runs' evaluations), from the config of its first trained run.
+fn random_return(p: &PanelSpec, runs: &Path) -> Result<Option<f32>, ExperimentError> {
+    let Some(c) = p.curves.first() else {
+        return Ok(None);
+    };
+    let Some(dir) = c
+        .runs
+        .iter()
+        .map(|r| runs.join(r.dir_name()))
+        .find(|d| d.join("config.toml").is_file())
+    else {
+        return Ok(None);
+    };
+    let path = dir.join("config.toml");
+    let mut cfg = config::load(&path).map_err(|e| err(format!("{}: {e}", path.display())))?;
+    if let Measure::Also(t) = c.measure {
+        cfg.eval_task = t;
+    }
+    let setup = train::eval_setup(&cfg).map_err(|e| err(e.to_string()))?;
+    let r = train::evaluate_blob(&cfg, &setup, Vec::new(), crate::rollout::Policy::Random)
+        .map_err(|e| err(format!("random baseline of {}: {e}", p.id)))?;
+    Ok(Some(r.mean_return))
+}
+
 /// Aggregates and draws the curve figures of `exp` into `dir`.
 fn write_curves(
     exp: &ExperimentSpec,
@@ -1028,12 +1053,38 @@ fn write_curves(
                     });
                 }
             }
+            let random = random_return(p, &plan.runs)?;
+            if let Some(r) = random {
+                let _ = writeln!(
+                    csv,
+                    "{},{},{},random,{},0,0,1,{r:.3},0,0,{r:.3},{r:.3},0",
+                    exp.name.name(),
+                    fig.stem,
+                    p.id,
+                    match p.curves.first().map(|c| &c.measure) {
+                        Some(Measure::Also(t)) => format!("eval_also.{}", t.name()),
+                        _ => "eval_return".to_string(),
+                    }
+                );
+                finals.push(FinalRow {
+                    figure: fig.stem.clone(),
+                    panel: p.id.clone(),
+                    curve: "random".into(),
+                    seeds: 1,
+                    first_mean: f64::from(r),
+                    final_mean: f64::from(r),
+                    final_two_sd: 0.0,
+                    best_mean: f64::from(r),
+                    best_two_sd: 0.0,
+                    wall_s: 0.0,
+                });
+            }
             panels.push(CurvePanel {
                 title: p.title.clone(),
                 x_label: x_label(robots),
                 y_label: "eval return (mean over robots, one episode)".into(),
                 curves,
-                reference: None,
+                reference: random.map(|r| ("uniform random actions".to_string(), f64::from(r))),
             });
         }
         let figure = CurveFigure {

@@ -41,6 +41,14 @@ pub fn colour(label: &str, index: usize) -> RGBColor {
         ("dac", RGBColor(255, 127, 14)),
         ("regular", RGBColor(31, 119, 180)),
         ("augment", RGBColor(214, 39, 40)),
+        ("x-primitive", RGBColor(31, 119, 180)),
+        ("position-primitive", RGBColor(31, 119, 180)),
+        ("y-primitive", RGBColor(44, 160, 44)),
+        ("angle-primitive", RGBColor(44, 160, 44)),
+        ("composite", RGBColor(214, 39, 40)),
+        ("end", RGBColor(255, 127, 14)),
+        ("start", RGBColor(90, 90, 90)),
+        ("goal", RGBColor(0, 0, 0)),
     ];
     let first = label.split_whitespace().next().unwrap_or("");
     known.iter().find(|(k, _)| *k == first).map_or_else(
@@ -312,15 +320,20 @@ impl Figure for PlaneFigure {
                 .axis_desc_style((FONT, 14))
                 .light_line_style(WHITE.mix(0.0))
                 .draw()?;
+            // One colour per label: a policy's paths (and heading ticks) share it.
             let mut seen: Vec<&str> = Vec::new();
-            for (k, (label, path)) in p.paths.iter().enumerate() {
+            for (label, path) in &p.paths {
+                let first = !seen.contains(&label.as_str());
+                if first {
+                    seen.push(label);
+                }
+                let k = seen.iter().position(|l| *l == label.as_str()).unwrap_or(0);
                 let col = colour(label, k);
                 let s = chart.draw_series(LineSeries::new(
                     path.iter().copied(),
-                    col.mix(0.55).stroke_width(1),
+                    col.mix(0.7).stroke_width(1),
                 ))?;
-                if !seen.contains(&label.as_str()) {
-                    seen.push(label);
+                if first {
                     s.label(label.clone()).legend(move |(x, y)| {
                         PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(2))
                     });
@@ -403,7 +416,7 @@ impl Figure for HeatFigure {
             } else {
                 (0.0, 1.0)
             };
-            let (map_area, bar_area) = cell.split_horizontally(cell.dim_in_pixel().0 - 80);
+            let (map_area, bar_area) = cell.split_horizontally(cell.dim_in_pixel().0 - 105);
             let e = m.extent;
             let mut chart = ChartBuilder::on(&map_area)
                 .caption(&m.title, (FONT, 16))
@@ -435,8 +448,8 @@ impl Figure for HeatFigure {
             let mut bar = ChartBuilder::on(&bar_area)
                 .margin_top(40)
                 .margin_bottom(46)
-                .margin_right(8)
-                .y_label_area_size(50)
+                .margin_right(30)
+                .y_label_area_size(62)
                 .build_cartesian_2d(0.0..1.0, lo..hi)?;
             bar.configure_mesh()
                 .disable_mesh()
