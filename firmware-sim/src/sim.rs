@@ -53,7 +53,8 @@ pub fn fault_rng(seed: u64) -> DefaultRng {
 
 /// Plant steps per control tick for a control rate, if the rate divides 60 Hz.
 pub fn hold_for_rate(rate_hz: u32) -> Option<u32> {
-    ((1..=PLANT_HZ).contains(&rate_hz) && PLANT_HZ % rate_hz == 0).then(|| PLANT_HZ / rate_hz)
+    ((1..=PLANT_HZ).contains(&rate_hz) && PLANT_HZ.is_multiple_of(rate_hz))
+        .then(|| PLANT_HZ / rate_hz)
 }
 
 /// Settings of a flight.
