@@ -951,14 +951,12 @@ fn x_label(cfg_robots: Option<usize>) -> String {
 /// The return of uniform random actions on a panel's evaluation (the same
 /// robots as its runs' evaluations), from the config of its first trained run.
 fn random_return(p: &PanelSpec, runs: &Path) -> Result<Option<f32>, ExperimentError> {
-    let Some(c) = p.curves.first() else {
-        return Ok(None);
-    };
-    let Some(dir) = c
-        .runs
+    // Any trained run of the panel: they share the evaluation robots and task.
+    let Some((c, dir)) = p
+        .curves
         .iter()
-        .map(|r| runs.join(r.dir_name()))
-        .find(|d| d.join("config.toml").is_file())
+        .flat_map(|c| c.runs.iter().map(move |r| (c, runs.join(r.dir_name()))))
+        .find(|(_, d)| d.join("config.toml").is_file())
     else {
         return Ok(None);
     };
