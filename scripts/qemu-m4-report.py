@@ -139,6 +139,10 @@ def report(elf, fw_out, counts_path, host_out):
     print(f"agreement with the host build of sfcomp-core (same blobs, same seeds, closed loop):")
     print(f"  {len(fw)} control steps: {exact_act} actions and {exact_obs} observations bit-for-bit equal;"
           f" max |action diff| {worst:g} (tolerance {TOL:g})")
+    # The host reference (firmware-sim's build of the core: no std, unfused
+    # multiply-adds like the M4) must agree to the bit, not just within TOL.
+    if exact_act != len(fw) or exact_obs != len(fw):
+        fail(f"only {exact_act} of {len(fw)} actions and {exact_obs} observations are bit-for-bit equal")
 
 
 def corrupt(elf, blob_path, kind, out_elf, out_blob):

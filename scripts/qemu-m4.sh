@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # sfcomp on an emulated Cortex-M4F (QEMU mps2-an386), end to end:
 #   1. installs what it needs from Debian (idempotent; silent when all present),
-#   2. writes the golden blobs and runs the host reference (tests/examples/m4_reference.rs),
+#   2. writes the golden blobs and runs the host reference (firmware-sim/examples/m4_reference.rs),
 #   3. cross-builds firmware-sim/cortex-m4 (sfcomp-core, default features) and
 #      the instruction-count TCG plugin (firmware-sim/cortex-m4/plugin/insn_count.c),
 #   4. flies every rule in QEMU and prints instructions per control step for each
@@ -56,7 +56,7 @@ step "blobs (golden weights of the published reference) and host reference"
 mkdir -p "$OUT/blobs" "$OUT/plugin" "$RUN"
 cargo run -q -p sfcomp-tests --example golden_blob -- pm2d_regular "$OUT/blobs/pm2d.sfc"
 cargo run -q -p sfcomp-tests --example golden_blob -- ptr2d_regular "$OUT/blobs/ptr2d.sfc"
-cargo run -q -p sfcomp-tests --example m4_reference -- "$OUT/blobs/pm2d.sfc" "$OUT/blobs/ptr2d.sfc" \
+cargo run -q -p sfcomp-firmware-sim --example m4_reference -- "$OUT/blobs/pm2d.sfc" "$OUT/blobs/ptr2d.sfc" \
   >"$RUN/host.txt"
 echo "host: $(grep -c '^R ' "$RUN/host.txt") control steps computed"
 
@@ -109,7 +109,7 @@ for kind in payload magic; do
   bad_elf=$RUN/bad-$kind.elf
   bad_blob=$RUN/bad-$kind.sfc
   python3 "$REPORT" corrupt "$ELF" "$OUT/blobs/pm2d.sfc" "$kind" "$bad_elf" "$bad_blob"
-  expected=$(cargo run -q -p sfcomp-tests --example m4_reference -- --blob-error "$bad_blob")
+  expected=$(cargo run -q -p sfcomp-firmware-sim --example m4_reference -- --blob-error "$bad_blob")
   rc=0
   qemu "$bad_elf" >"$RUN/bad-$kind.txt" 2>"$RUN/bad-$kind.err" || rc=$?
   got=$(cat "$RUN/bad-$kind.err")

@@ -2,7 +2,7 @@
 //!
 //! This file is compiled twice: into the firmware (`src/main.rs`, target
 //! thumbv7em-none-eabihf) and into the host program
-//! `tests/examples/m4_reference.rs` (`#[path]` include), so both sides run the
+//! `firmware-sim/examples/m4_reference.rs` (`#[path]` include), so both sides run the
 //! very same sequence of core calls and print the very same `R` lines; only the
 //! target the core was compiled for differs. `scripts/qemu-m4.sh` compares them.
 //!

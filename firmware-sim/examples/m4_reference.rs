@@ -4,16 +4,21 @@
 //! (observation and action bits per control step), for the script to compare
 //! with what QEMU printed.
 //!
+//! It lives in sfcomp-firmware-sim, whose build of sfcomp-core has no `std`
+//! feature, so its products are unfused multiply-adds like the M4's (a crate
+//! that pulls in the trainer gets `std` and, on an FMA host, fused ones: the
+//! results then differ in the last bits).
+//!
 //! ```text
-//! cargo run -p sfcomp-tests --example m4_reference -- PM2D.sfc PTR2D.sfc [STEPS]
-//! cargo run -p sfcomp-tests --example m4_reference -- --blob-error BAD_PM2D.sfc
+//! cargo run -p sfcomp-firmware-sim --example m4_reference -- PM2D.sfc PTR2D.sfc [STEPS]
+//! cargo run -p sfcomp-firmware-sim --example m4_reference -- --blob-error BAD_PM2D.sfc
 //! ```
 //! The second form prints the line the firmware prints for a Pointmass2D blob
 //! the loader refuses (exit 0 only if the loader did refuse it).
 use std::fmt::Write as _;
 use std::process::ExitCode;
 
-#[path = "../../firmware-sim/cortex-m4/src/scenario.rs"]
+#[path = "../cortex-m4/src/scenario.rs"]
 mod scenario;
 
 use sfcomp_core::nets::Pointmass2dRegular;
