@@ -130,11 +130,16 @@ impl TrainArgs {
 }
 
 /// The default run folder of a config, numbered (`-2`, `-3`, ...) past existing runs.
-fn default_out(cfg: &Config, preset: &str) -> PathBuf {
-    let stem = Path::new(preset)
+/// A preset's short name for folder names: `quick`, or a TOML file's stem.
+fn preset_stem(preset: &str) -> &str {
+    Path::new(preset)
         .file_stem()
         .and_then(|s| s.to_str())
-        .unwrap_or("run");
+        .unwrap_or("run")
+}
+
+fn default_out(cfg: &Config, preset: &str) -> PathBuf {
+    let stem = preset_stem(preset);
     let base = format!("runs/{}-{}-{}-s{}", cfg.agent, cfg.env.0, stem, cfg.seed);
     let mut p = PathBuf::from(&base);
     let mut k = 2;
@@ -714,10 +719,7 @@ pub struct ExperimentArgs {
 pub fn run_experiment(args: &ExperimentArgs) -> Res {
     use crate::experiments::{self, Plan};
     train::prefer_sequential_matmul();
-    let stem = Path::new(&args.preset)
-        .file_stem()
-        .and_then(|s| s.to_str())
-        .unwrap_or("run");
+    let stem = preset_stem(&args.preset);
     let out = args
         .out
         .clone()

@@ -286,13 +286,18 @@ fn pretty(env: EnvId) -> &'static str {
     }
 }
 
-fn seeds(base: &RunSpec, n: usize) -> Vec<RunSpec> {
-    (1..=n as u64)
-        .map(|seed| RunSpec {
-            seed,
-            ..base.clone()
-        })
-        .collect()
+/// A curve over seeds `1..=n` of the run `base` (whose own seed is ignored).
+fn curve(label: &str, base: &RunSpec, n: usize, measure: Measure) -> CurveSpec {
+    CurveSpec {
+        label: label.into(),
+        runs: (1..=n as u64)
+            .map(|seed| RunSpec {
+                seed,
+                ..base.clone()
+            })
+            .collect(),
+        measure,
+    }
 }
 
 /// The figures, curves and runs of one experiment (not the suite).
@@ -327,20 +332,16 @@ pub fn plan_experiment(name: Name, plan: &Plan) -> Result<ExperimentSpec, Experi
                 let curves = |measure: Measure| -> Vec<CurveSpec> {
                     agents(&WITH_SAC)
                         .into_iter()
-                        .map(|a| CurveSpec {
-                            label: a.name().into(),
-                            runs: seeds(
-                                &run(
-                                    a,
-                                    env,
-                                    FeatureSet::Regular,
-                                    TaskName::Train,
-                                    TaskName::Mixture,
-                                    also.clone(),
-                                ),
-                                n,
-                            ),
-                            measure: measure.clone(),
+                        .map(|a| {
+                            let base = run(
+                                a,
+                                env,
+                                FeatureSet::Regular,
+                                TaskName::Train,
+                                TaskName::Mixture,
+                                also.clone(),
+                            );
+                            curve(a.name(), &base, n, measure.clone())
                         })
                         .collect()
                 };
@@ -383,20 +384,10 @@ pub fn plan_experiment(name: Name, plan: &Plan) -> Result<ExperimentSpec, Experi
                         title: format!("{}: {a}, velocity -> mixture", pretty(env)),
                         curves: sets
                             .iter()
-                            .map(|f| CurveSpec {
-                                label: f.name().into(),
-                                runs: seeds(
-                                    &run(
-                                        a,
-                                        env,
-                                        *f,
-                                        TaskName::Train,
-                                        TaskName::Mixture,
-                                        Vec::new(),
-                                    ),
-                                    n,
-                                ),
-                                measure: Measure::Eval,
+                            .map(|f| {
+                                let base =
+                                    run(a, env, *f, TaskName::Train, TaskName::Mixture, Vec::new());
+                                curve(f.name(), &base, n, Measure::Eval)
                             })
                             .collect(),
                     })
@@ -427,20 +418,16 @@ pub fn plan_experiment(name: Name, plan: &Plan) -> Result<ExperimentSpec, Experi
                     ),
                     curves: agents(&WITH_SAC)
                         .into_iter()
-                        .map(|a| CurveSpec {
-                            label: a.name().into(),
-                            runs: seeds(
-                                &run(
-                                    a,
-                                    env,
-                                    FeatureSet::Regular,
-                                    TaskName::Single,
-                                    TaskName::Single,
-                                    Vec::new(),
-                                ),
-                                n,
-                            ),
-                            measure: Measure::Eval,
+                        .map(|a| {
+                            let base = run(
+                                a,
+                                env,
+                                FeatureSet::Regular,
+                                TaskName::Single,
+                                TaskName::Single,
+                                Vec::new(),
+                            );
+                            curve(a.name(), &base, n, Measure::Eval)
                         })
                         .collect(),
                 })
@@ -621,6 +608,18 @@ pub struct RunRecord {
     pub wall_s: f64,
     /// Last evaluation return.
     pub last_eval: Option<f32>,
+}
+
+impl RunRecord {
+    /// Stopped on request, or never started because of the stop.
+    fn stopped(&self) -> bool {
+        self.status.starts_with("stopped") || self.status.starts_with("not started")
+    }
+
+    /// Ended with an error.
+    fn failed(&self) -> bool {
+        self.status.starts_with("failed")
+    }
 }
 
 struct Display {
@@ -1189,20 +1188,15 @@ pub fn run(plan: &Plan) -> Result<Vec<ExperimentReport>, ExperimentError> {
     } else {
         train_all(&jobs, plan)
     };
-    let stopped = records
-        .iter()
-        .any(|r| r.status.starts_with("stopped") || r.status.starts_with("not started"));
+    let stopped = records.iter().any(RunRecord::stopped);
     if stopped && !plan.no_train {
         return Err(err(format!(
             "stopped: the runs in flight wrote checkpoints; run the same command again to continue ({} of {} runs finished)",
-            records.iter().filter(|r| !r.status.starts_with("stopped") && !r.status.starts_with("not started") && !r.status.starts_with("failed")).count(),
+            records.iter().filter(|r| !r.stopped() && !r.failed()).count(),
             records.len()
         )));
     }
-    let failed: Vec<&RunRecord> = records
-        .iter()
-        .filter(|r| r.status.starts_with("failed"))
-        .collect();
+    let failed: Vec<&RunRecord> = records.iter().filter(|r| r.failed()).collect();
     let robots = jobs.first().map(|j| j.cfg.robots);
     let mut reports = Vec::new();
     for part in &parts {
