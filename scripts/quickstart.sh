@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The main job, end to end: train a DAC-GPI agent on Pointmass2D (velocity task,
-# `quick` preset, about 10 minutes on 2 cores), export the core's weight blob,
+# `quick` preset, about 3 minutes here with the build: measured 3 min 18 s on 2026-12-14), export the core's weight blob,
 # and fly it in the firmware simulator on the mixture task it was never trained on.
 # Override with e.g. ENV=pointer2d AGENT=dac PRESET=tiny RUN=runs/mine ./scripts/quickstart.sh
 set -euo pipefail
