@@ -31,7 +31,7 @@ use core::fmt;
 use rand_core::Rng;
 
 use crate::math;
-use crate::nets::CompositionModel;
+use crate::nets::{CompositionModel, Gaussians};
 
 /// Epsilon of the reference's composed std, `1 / (sum r + 1e-6)`.
 pub const REFERENCE_CPI_EPS: f32 = 1e-6;
@@ -250,7 +250,16 @@ impl<const S: usize, const A: usize, const D: usize> Composer<S, A, D> {
             None
         };
         let mut diag = Diagnostics::ZERO;
-        let pi = model.policy.forward(obs);
+        // Deterministic SF-GPI and DAC-GPI act with a candidate mean: no log-stds.
+        let means_only = mode == Mode::Exploit && matches!(rule, Rule::SfGpi | Rule::DacGpi);
+        let pi = if means_only {
+            Gaussians {
+                mean: model.policy.means(obs),
+                log_std: [[0.0; A]; D],
+            }
+        } else {
+            model.policy.forward(obs)
+        };
         let sampled = mode == Mode::Explore && !matches!(rule, Rule::Dac | Rule::Msf);
         let cand = if sampled {
             sample_candidates(&pi.mean, &pi.log_std, rng)

@@ -38,7 +38,21 @@ pub const LAYER_NORM_EPS: f32 = 1e-5;
 /// kernel fuses multiply-adds; 16 x 4 when it does not (see below). Without
 /// SIMD (Cortex-M4F: 32 single-precision registers) 4 x 5 = 20 scalar
 /// accumulators stay in registers instead of being reloaded for every multiply.
-#[cfg(all(target_feature = "avx", feature = "std", target_feature = "fma"))]
+// 512-bit vectors (AVX-512 and a build that lifts LLVM's 256-bit preference,
+// see build.rs): 64 outputs = 4 zmm x 6 rows, the same 24 accumulators.
+#[cfg(all(
+    sfcomp_zmm,
+    target_feature = "avx512f",
+    feature = "std",
+    target_feature = "fma"
+))]
+const OUT_TILE: usize = 64;
+#[cfg(all(
+    target_feature = "avx",
+    not(all(sfcomp_zmm, target_feature = "avx512f")),
+    feature = "std",
+    target_feature = "fma"
+))]
 const OUT_TILE: usize = 32;
 #[cfg(all(target_feature = "avx", feature = "std", target_feature = "fma"))]
 const ROW_TILE: usize = 6;
@@ -62,7 +76,22 @@ const ROW_TILE: usize = 5;
 
 /// Outputs of the register tile when the batch is a single row (AVX: 8 vector
 /// accumulators, enough independent chains to hide the FMA latency).
-#[cfg(target_feature = "avx")]
+#[cfg(all(
+    sfcomp_zmm,
+    target_feature = "avx512f",
+    feature = "std",
+    target_feature = "fma"
+))]
+const WIDE_ONE_ROW: usize = 128;
+#[cfg(all(
+    target_feature = "avx",
+    not(all(
+        sfcomp_zmm,
+        target_feature = "avx512f",
+        feature = "std",
+        target_feature = "fma"
+    ))
+))]
 const WIDE_ONE_ROW: usize = 64;
 #[cfg(not(target_feature = "avx"))]
 const WIDE_ONE_ROW: usize = OUT_TILE;
@@ -84,50 +113,76 @@ pub fn sum(x: &[f32]) -> f32 {
     for (a, v) in acc.iter_mut().zip(chunks.remainder()) {
         *a += v;
     }
-    acc.iter().sum()
+    hsum(acc)
 }
 
-/// The `LANES` partial sums of [`sum`] for one row (same order, so the same
-/// total). Not inlined: inlined into a loop over rows, LLVM vectorises across
-/// the rows with gathers instead of along the row.
-#[inline(never)]
-fn lane_partials<const N: usize>(x: &[f32; N]) -> [f32; LANES] {
-    let mut acc = [0.0f32; LANES];
-    let (chunks, rest) = x.as_chunks::<LANES>();
-    for c in chunks {
-        for (a, v) in acc.iter_mut().zip(c.iter()) {
-            *a += v;
+/// The total of the `LANES` partial sums, pairwise (`p[i] += p[i + half]` for
+/// half = 8, 4, 2, 1): 4 dependent vector additions instead of a chain of 15
+/// scalar ones, which ended every LayerNorm row's mean and variance.
+#[inline(always)]
+fn hsum(mut p: [f32; LANES]) -> f32 {
+    let mut half = LANES / 2;
+    while half > 0 {
+        for i in 0..half {
+            p[i] += p[i + half];
         }
+        half /= 2;
     }
-    for (a, v) in acc.iter_mut().zip(rest) {
-        *a += v;
-    }
-    acc
+    p[0]
 }
 
-/// `x -= m` in place, then the `LANES` partial sums of [`dot`]`(x, x)`.
+/// Pairwise sum of a fixed-size array: at each level the upper part is added
+/// onto the lower (`t[i] += t[rest + i]`), halving the length, so a row of 128
+/// is 7 dependent vector additions rather than a serial chain. Every LayerNorm
+/// path (forward, batched, JVP) takes its mean and variance from here, so they
+/// agree bit for bit.
+#[inline(always)]
+fn tree_sum<const N: usize>(x: &[f32; N]) -> f32 {
+    let mut t = *x;
+    let mut len = N;
+    while len > 1 {
+        let half = len / 2;
+        let rest = len - half;
+        for i in 0..half {
+            t[i] += t[rest + i];
+        }
+        len = rest;
+    }
+    t.first().copied().unwrap_or(0.0)
+}
+
+/// `x = relu(gamma (x - mean) / sigma + beta)` for `K` rows side by side: mean,
+/// centring, variance and the affine map, each stage for every row before the
+/// next, so that the rows' dependent chains (two reductions and a square root
+/// each) overlap. Every row gets exactly the operations it would get alone.
+/// Not inlined: inlined into a loop over rows, LLVM vectorises across the rows
+/// with gathers instead of along the row.
 #[inline(never)]
-fn centre_square_partials<const N: usize>(x: &mut [f32; N], m: f32) -> [f32; LANES] {
-    let mut acc = [0.0f32; LANES];
-    let (chunks, rest) = x.as_chunks_mut::<LANES>();
-    for c in chunks {
-        for (a, v) in acc.iter_mut().zip(c.iter_mut()) {
+fn layer_norm_relu_rows<const K: usize, const N: usize>(
+    x: &mut [[f32; N]; K],
+    g: &[f32; N],
+    b: &[f32; N],
+) {
+    let n = N as f32;
+    let mut mean = [0.0f32; K];
+    for (m, row) in mean.iter_mut().zip(x.iter()) {
+        *m = tree_sum(row) / n;
+    }
+    let mut sq = [[0.0f32; N]; K];
+    for ((row, q), m) in x.iter_mut().zip(sq.iter_mut()).zip(mean.iter()) {
+        for (v, q) in row.iter_mut().zip(q.iter_mut()) {
             *v -= m;
-            *a += *v * *v;
+            *q = *v * *v;
         }
     }
-    for (a, v) in acc.iter_mut().zip(rest) {
-        *v -= m;
-        *a += *v * *v;
+    let mut inv = [0.0f32; K];
+    for (v, q) in inv.iter_mut().zip(sq.iter()) {
+        *v = 1.0 / math::sqrt(tree_sum(q) / n + LAYER_NORM_EPS);
     }
-    acc
-}
-
-/// `x = relu(g (x inv) + b)`, the end of LayerNorm + ReLU for one centred row.
-#[inline(never)]
-fn affine_relu_row<const N: usize>(x: &mut [f32; N], inv: f32, g: &[f32; N], b: &[f32; N]) {
-    for i in 0..N {
-        x[i] = (g[i] * (x[i] * inv) + b[i]).max(0.0);
+    for (row, inv) in x.iter_mut().zip(inv.iter()) {
+        for i in 0..N {
+            row[i] = (g[i] * (row[i] * inv) + b[i]).max(0.0);
+        }
     }
 }
 
@@ -145,7 +200,7 @@ pub fn dot(x: &[f32], y: &[f32]) -> f32 {
     for ((s, u), v) in acc.iter_mut().zip(xc.remainder()).zip(yc.remainder()) {
         *s += u * v;
     }
-    acc.iter().sum()
+    hsum(acc)
 }
 
 /// `a b + c`: one fused instruction where the target has FMA and the `std`
@@ -297,28 +352,50 @@ impl<'a, const IN: usize> Matrix<'a, IN> {
         // both FMA ports busy. Same sums in the same order, so same results.
         if rows == 1 && WIDE_ONE_ROW > OUT_TILE {
             while o0 + WIDE_ONE_ROW <= out {
-                self.tile::<WIDE_ONE_ROW, 1>(o0, x, y);
+                self.tile::<WIDE_ONE_ROW, 1>(o0, WIDE_ONE_ROW, x, y, out, o0);
                 o0 += WIDE_ONE_ROW;
             }
         }
         while o0 + OUT_TILE <= out {
-            self.tile_cols::<OUT_TILE>(o0, x, y);
+            self.tile_cols::<OUT_TILE>(o0, OUT_TILE, x, y);
             o0 += OUT_TILE;
         }
+        // The last `out - o0 < OUT_TILE` outputs (the SF heads' 25 or 36): one
+        // padded tile rather than a run of narrow ones. Every tile costs at least
+        // `IN` dependent multiply-adds of latency, however narrow, so 16 + 8 + 1
+        // columns took three times the latency of one 32-wide tile. The padding
+        // lanes read the next weight row (or zeros past the end) and are never
+        // stored; the live lanes see exactly the narrow tiles' operations.
+        // Measured faster with 512-bit vectors only; with 256-bit ones the
+        // narrow tiles below were as fast or faster (docs/benchmarks.md).
+        #[cfg(all(sfcomp_zmm, target_feature = "avx512f"))]
+        {
+            let live = out - o0;
+            match live {
+                0 => {}
+                1..=8 => self.tile_cols::<8>(o0, live, x, y),
+                9..=16 => self.tile_cols::<16>(o0, live, x, y),
+                17..=32 => self.tile_cols::<32>(o0, live, x, y),
+                33..=48 => self.tile_cols::<48>(o0, live, x, y),
+                _ => self.tile_cols::<64>(o0, live, x, y),
+            }
+            return;
+        }
+        #[allow(unreachable_code)]
         if o0 + 16 <= out {
-            self.tile_cols::<16>(o0, x, y);
+            self.tile_cols::<16>(o0, 16, x, y);
             o0 += 16;
         }
         if o0 + 8 <= out {
-            self.tile_cols::<8>(o0, x, y);
+            self.tile_cols::<8>(o0, 8, x, y);
             o0 += 8;
         }
         while o0 + 4 <= out {
-            self.tile_cols::<4>(o0, x, y);
+            self.tile_cols::<4>(o0, 4, x, y);
             o0 += 4;
         }
         while o0 < out {
-            self.tile_cols::<1>(o0, x, y);
+            self.tile_cols::<1>(o0, 1, x, y);
             o0 += 1;
         }
     }
@@ -326,51 +403,139 @@ impl<'a, const IN: usize> Matrix<'a, IN> {
     /// Columns `o0 .. o0 + OW` of `y += W x`, all rows, up to `ROW_TILE` rows at a
     /// time (a remainder gets a tile of its own size, so no row runs alone).
     #[inline(always)]
-    fn tile_cols<const OW: usize>(&self, o0: usize, x: &[[f32; IN]], y: &mut [f32]) {
+    fn tile_cols<const OW: usize>(&self, o0: usize, live: usize, x: &[[f32; IN]], y: &mut [f32]) {
         let out = self.out;
         let mut xs = x.chunks_exact(ROW_TILE);
         let mut ys = y.chunks_exact_mut(ROW_TILE * out);
         for (xt, yt) in (&mut xs).zip(&mut ys) {
-            self.tile::<OW, ROW_TILE>(o0, xt, yt);
+            self.tile_rows::<OW, ROW_TILE>(o0, live, xt, yt);
         }
         let (xr, yr) = (xs.remainder(), ys.into_remainder());
         match xr.len() {
-            1 => self.tile::<OW, 1>(o0, xr, yr),
-            2 => self.tile::<OW, 2>(o0, xr, yr),
-            3 => self.tile::<OW, 3>(o0, xr, yr),
-            4 => self.tile::<OW, 4>(o0, xr, yr),
-            5 => self.tile::<OW, 5>(o0, xr, yr),
+            1 => self.tile_rows::<OW, 1>(o0, live, xr, yr),
+            2 => self.tile_rows::<OW, 2>(o0, live, xr, yr),
+            3 => self.tile_rows::<OW, 3>(o0, live, xr, yr),
+            4 => self.tile_rows::<OW, 4>(o0, live, xr, yr),
+            5 => self.tile_rows::<OW, 5>(o0, live, xr, yr),
             _ => {}
         }
     }
 
-    /// The register tile: `RW` rows by `OW` outputs accumulated over all `IN` inputs.
+    /// One tile of `RW` rows; a padded one (`live < OW`) works on a copy of the
+    /// live outputs, so that the tile itself has only compile-time shapes and its
+    /// accumulators stay in registers.
     #[inline(always)]
-    fn tile<const OW: usize, const RW: usize>(&self, o0: usize, x: &[[f32; IN]], y: &mut [f32]) {
+    fn tile_rows<const OW: usize, const RW: usize>(
+        &self,
+        o0: usize,
+        live: usize,
+        x: &[[f32; IN]],
+        y: &mut [f32],
+    ) {
         let out = self.out;
-        let mut acc = [[0.0f32; OW]; RW];
-        for (a, yr) in acc.iter_mut().zip(y.chunks_exact(out)) {
-            a.copy_from_slice(&yr[o0..o0 + OW]);
+        if live >= OW {
+            return self.tile::<OW, RW>(o0, OW, x, y, out, o0);
         }
-        let first = 4 * (self.col_offset + o0);
-        let row_bytes = 4 * self.stride;
-        for (m, wrow) in self.bytes.chunks_exact(row_bytes).take(IN).enumerate() {
-            let Some(seg) = wrow.get(first..first + 4 * OW) else {
-                return;
-            };
-            let mut wv = [0.0f32; OW];
-            for (v, c) in wv.iter_mut().zip(seg.chunks_exact(4)) {
-                *v = le_f32(c);
-            }
-            for (a, xr) in acc.iter_mut().zip(x.iter()) {
-                let xm = xr[m];
-                for (av, wv) in a.iter_mut().zip(wv.iter()) {
-                    *av = mul_add(xm, *wv, *av);
+        // Fixed-length loops with a lane condition (masked moves), not
+        // `copy_from_slice` of `live` values, which becomes a `memcpy` call.
+        let mut tmp = [[0.0f32; OW]; RW];
+        for (t, yr) in tmp.iter_mut().zip(y.chunks_exact(out)) {
+            let src = &yr[o0..o0 + live];
+            for (c, v) in t.iter_mut().enumerate() {
+                if let Some(s) = src.get(c) {
+                    *v = *s;
                 }
             }
         }
-        for (a, yr) in acc.iter().zip(y.chunks_exact_mut(out)) {
-            yr[o0..o0 + OW].copy_from_slice(a);
+        self.tile::<OW, RW>(o0, live, x, tmp.as_flattened_mut(), OW, 0);
+        for (t, yr) in tmp.iter().zip(y.chunks_exact_mut(out)) {
+            let dst = &mut yr[o0..o0 + live];
+            for (c, v) in t.iter().enumerate() {
+                if let Some(d) = dst.get_mut(c) {
+                    *d = *v;
+                }
+            }
+        }
+    }
+
+    /// The register tile: `RW` rows by the `OW` outputs from `o0`, accumulated over
+    /// all `IN` inputs into `y[r][yo..yo + OW]` (rows `ystride` apart). A padded
+    /// tile (`live < OW`) reads only `live` weights per input where the others
+    /// would lie past the matrix (see [`matmul_acc`](Self::matmul_acc)).
+    #[inline(always)]
+    fn tile<const OW: usize, const RW: usize>(
+        &self,
+        o0: usize,
+        live: usize,
+        x: &[[f32; IN]],
+        y: &mut [f32],
+        ystride: usize,
+        yo: usize,
+    ) {
+        let live = live.min(OW);
+        let mut acc = [[0.0f32; OW]; RW];
+        for (a, yr) in acc.iter_mut().zip(y.chunks_exact(ystride)) {
+            a.copy_from_slice(&yr[yo..yo + OW]);
+        }
+        let first = 4 * (self.col_offset + o0);
+        let row_bytes = 4 * self.stride;
+        if live == OW {
+            for (m, wrow) in self.bytes.chunks_exact(row_bytes).take(IN).enumerate() {
+                let Some(seg) = wrow.get(first..first + 4 * OW) else {
+                    return;
+                };
+                Self::fma_row(&mut acc, x, m, &Self::decode::<OW>(seg));
+            }
+        } else {
+            // Padded: the input rows whose `OW` weights all lie inside the
+            // matrix, then the rest with only the live weights (zeros beyond).
+            let full = match self.bytes.len().checked_sub(first + 4 * OW) {
+                Some(spare) => (spare / row_bytes + 1).min(IN),
+                None => 0,
+            };
+            for m in 0..full {
+                let start = m * row_bytes + first;
+                let Some(seg) = self.bytes.get(start..start + 4 * OW) else {
+                    return;
+                };
+                Self::fma_row(&mut acc, x, m, &Self::decode::<OW>(seg));
+            }
+            for m in full..IN {
+                let start = m * row_bytes + first;
+                let Some(seg) = self.bytes.get(start..start + 4 * live) else {
+                    return;
+                };
+                Self::fma_row(&mut acc, x, m, &Self::decode::<OW>(seg));
+            }
+        }
+        for (a, yr) in acc.iter().zip(y.chunks_exact_mut(ystride)) {
+            yr[yo..yo + OW].copy_from_slice(a);
+        }
+    }
+
+    /// Up to `OW` little-endian weights, zeros after the last.
+    #[inline(always)]
+    fn decode<const OW: usize>(seg: &[u8]) -> [f32; OW] {
+        let mut wv = [0.0f32; OW];
+        for (v, c) in wv.iter_mut().zip(seg.chunks_exact(4)) {
+            *v = le_f32(c);
+        }
+        wv
+    }
+
+    /// `acc[r] += x[r][m] w` for the rows of a tile.
+    #[inline(always)]
+    fn fma_row<const OW: usize, const RW: usize>(
+        acc: &mut [[f32; OW]; RW],
+        x: &[[f32; IN]],
+        m: usize,
+        wv: &[f32; OW],
+    ) {
+        for (a, xr) in acc.iter_mut().zip(x.iter()) {
+            let xm = xr[m];
+            for (av, wv) in a.iter_mut().zip(wv.iter()) {
+                *av = mul_add(xm, *wv, *av);
+            }
         }
     }
 }
@@ -490,13 +655,14 @@ impl<'a, const N: usize> LayerNorm<'a, N> {
     #[inline]
     fn normalise(x: &[f32; N]) -> ([f32; N], f32) {
         let n = N as f32;
-        let mean = sum(x) / n;
+        let mean = tree_sum(x) / n;
         let mut xhat = [0.0; N];
-        for (h, v) in xhat.iter_mut().zip(x.iter()) {
+        let mut sq = [0.0; N];
+        for ((h, q), v) in xhat.iter_mut().zip(sq.iter_mut()).zip(x.iter()) {
             *h = v - mean;
+            *q = *h * *h;
         }
-        let var = dot(&xhat, &xhat) / n;
-        let inv = math::rsqrt(var + LAYER_NORM_EPS);
+        let inv = 1.0 / math::sqrt(tree_sum(&sq) / n + LAYER_NORM_EPS);
         for h in xhat.iter_mut() {
             *h *= inv;
         }
@@ -538,18 +704,12 @@ impl<'a, const N: usize> LayerNorm<'a, N> {
     #[inline]
     pub fn forward_relu_rows(&self, x: &mut [[f32; N]]) {
         let (g, b) = (self.weight.to_array(), self.bias.to_array());
-        let n = N as f32;
-        for row in x.iter_mut() {
-            // The arithmetic of `normalise` then the affine map, without the
-            // intermediate `xhat` pass: centre, variance, then one fused output pass.
-            let mean = sum(row) / n;
-            for v in row.iter_mut() {
-                *v -= mean;
-            }
-            let inv = math::rsqrt(dot(row, row) / n + LAYER_NORM_EPS);
-            for i in 0..N {
-                row[i] = (g[i] * (row[i] * inv) + b[i]).max(0.0);
-            }
+        let (pairs, rest) = x.as_chunks_mut::<2>();
+        for pair in pairs {
+            layer_norm_relu_rows(pair, &g, &b);
+        }
+        for row in rest {
+            layer_norm_relu_rows(core::array::from_mut(row), &g, &b);
         }
     }
 
@@ -559,26 +719,7 @@ impl<'a, const N: usize> LayerNorm<'a, N> {
     /// doing the rows side by side overlaps those chains instead of waiting on each.
     #[inline]
     pub fn forward_relu_batch<const R: usize>(&self, x: &mut [[f32; N]; R]) {
-        let n = N as f32;
-        let mut partial = [[0.0f32; LANES]; R];
-        for (p, row) in partial.iter_mut().zip(x.iter()) {
-            *p = lane_partials(row);
-        }
-        let mut mean = [0.0f32; R];
-        for (m, p) in mean.iter_mut().zip(partial.iter()) {
-            *m = p.iter().sum::<f32>() / n;
-        }
-        for ((p, row), m) in partial.iter_mut().zip(x.iter_mut()).zip(mean.iter()) {
-            *p = centre_square_partials(row, *m);
-        }
-        let mut inv = [0.0f32; R];
-        for (v, p) in inv.iter_mut().zip(partial.iter()) {
-            *v = math::rsqrt(p.iter().sum::<f32>() / n + LAYER_NORM_EPS);
-        }
-        let (g, b) = (self.weight.to_array(), self.bias.to_array());
-        for (row, inv) in x.iter_mut().zip(inv.iter()) {
-            affine_relu_row(row, *inv, &g, &b);
-        }
+        self.forward_relu_rows(x);
     }
 
     /// [`forward_relu_rows`](Self::forward_relu_rows) plus the JVP of each row's
@@ -737,6 +878,43 @@ mod tests {
             assert_eq!(layer.forward(&xs[r]), ys[r]);
         }
         assert_eq!(layer.weight.get(4, 2), w[4 * IN + 2]);
+    }
+
+    #[test]
+    fn padded_tiles_match_the_plain_sum_for_every_width_and_row_count() {
+        // Widths around every tile size (a padded remainder reads past the last
+        // live column, and past the end of the matrix on its last input rows).
+        const IN: usize = 7;
+        for out in [1, 3, 5, 8, 9, 20, 25, 31, 33, 36, 47, 63, 65, 100, 128, 130] {
+            let w: Vec<f32> = (0..out * IN).map(|k| (k as f32 * 0.37).sin()).collect();
+            let wb = transposed(&w, out, IN);
+            let m = Matrix::<IN>::new(&wb, out).unwrap();
+            let xs: [[f32; IN]; 7] =
+                core::array::from_fn(|r| core::array::from_fn(|i| (r * 7 + i) as f32 * 0.1 - 2.0));
+            for rows in 1..=7 {
+                let init: Vec<f32> = (0..rows * out).map(|k| k as f32 * 0.01).collect();
+                let mut y = init.clone();
+                m.matmul_acc(&xs[..rows], &mut y);
+                for r in 0..rows {
+                    let mut one = init[r * out..(r + 1) * out].to_vec();
+                    m.matmul_acc(core::slice::from_ref(&xs[r]), &mut one);
+                    assert_eq!(
+                        one,
+                        y[r * out..(r + 1) * out],
+                        "out {out}: row {r} of {rows}"
+                    );
+                    for o in 0..out {
+                        let want = init[r * out + o]
+                            + (0..IN).map(|i| w[o * IN + i] * xs[r][i]).sum::<f32>();
+                        let got = y[r * out + o];
+                        assert!(
+                            (got - want).abs() < 1e-5,
+                            "out {out} row {r} col {o}: {got} vs {want}"
+                        );
+                    }
+                }
+            }
+        }
     }
 
     #[test]

@@ -45,6 +45,8 @@ pub struct GaussianPolicy<'a, const S: usize, const A: usize, const H: usize> {
     /// Output layer, `2 H A` outputs: the means `[H][A]`, then the log-stds `[H][A]`
     /// (one product for both, so one pass over the hidden activations).
     fc3: Matrix<'a, POLICY_HIDDEN>,
+    /// The means' columns of `fc3` alone, for callers that need no log-std.
+    fc3_mean: Matrix<'a, POLICY_HIDDEN>,
     fc3_bias: &'a [u8],
 }
 
@@ -71,6 +73,7 @@ impl<'a, const S: usize, const A: usize, const H: usize> GaussianPolicy<'a, S, A
             .and_then(|(w, b)| Linear::new(w, b))
             .ok_or(bad("policy.fc2"))?;
         let fc3 = Matrix::new(p[4], 2 * ha).ok_or(bad("policy.fc3"))?;
+        let fc3_mean = Matrix::window(p[4], 2 * ha, 0, 0, ha).ok_or(bad("policy.fc3"))?;
         let fc3_bias = p[5];
         if fc3_bias.len() != 4 * 2 * ha {
             return Err(bad("policy.fc3"));
@@ -79,16 +82,45 @@ impl<'a, const S: usize, const A: usize, const H: usize> GaussianPolicy<'a, S, A
             fc1,
             fc2,
             fc3,
+            fc3_mean,
             fc3_bias,
         })
     }
 
-    /// Means and log-stds of every head at `obs`.
-    pub fn forward(&self, obs: &[f32; S]) -> Gaussians<H, A> {
+    /// The last hidden layer at `obs`.
+    #[inline(always)]
+    fn hidden(&self, obs: &[f32; S]) -> [f32; POLICY_HIDDEN] {
         let mut h1 = self.fc1.forward(obs);
         Activation::Silu.forward(&mut h1);
         let mut h2 = self.fc2.forward(&h1);
         Activation::Silu.forward(&mut h2);
+        h2
+    }
+
+    /// The means of every head at `obs`, bit for bit those of
+    /// [`forward`](Self::forward), without the log-std half of the output layer
+    /// (deterministic candidates need only the means).
+    pub fn means(&self, obs: &[f32; S]) -> [[f32; A]; H] {
+        let h2 = self.hidden(obs);
+        let mut mean = [[0.0f32; A]; H];
+        for (o, c) in mean
+            .as_flattened_mut()
+            .iter_mut()
+            .zip(self.fc3_bias.chunks_exact(4))
+        {
+            *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+        }
+        self.fc3_mean
+            .matmul_acc(core::slice::from_ref(&h2), mean.as_flattened_mut());
+        for v in mean.as_flattened_mut() {
+            *v = Activation::Tanh.apply(*v);
+        }
+        mean
+    }
+
+    /// Means and log-stds of every head at `obs`.
+    pub fn forward(&self, obs: &[f32; S]) -> Gaussians<H, A> {
+        let h2 = self.hidden(obs);
         // [means, log-stds], each [H][A], filled with the bias, then += W h2.
         let mut y = [[[0.0f32; A]; H]; 2];
         for (o, c) in y

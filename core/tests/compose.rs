@@ -371,3 +371,31 @@ fn paper_and_reference_gating_differ_as_documented() {
     assert_eq!(Rule::from_name("dacgpi"), Some(Rule::DacGpi));
     assert_eq!(Rule::from_name("nope"), None);
 }
+
+/// Deterministic SF-GPI and DAC-GPI read only the policy's means: they must be
+/// bit for bit the means of the full forward pass, on both deployment shapes.
+#[test]
+fn policy_means_are_the_forward_means_bit_for_bit() {
+    fn check<const S: usize, const D: usize>(env: EnvId) {
+        let blob = random_model(
+            &BlobMeta::new(ModelKind::Composition, env, FeatureSet::Regular).unwrap(),
+            7,
+        )
+        .unwrap();
+        let model = CompositionModel::<S, 2, D>::from_bytes(&blob).unwrap();
+        for t in 0..20 {
+            let obs: [f32; S] = core::array::from_fn(|i| ((i + 3 * t) as f32 * 0.61).sin() * 3.0);
+            let full = model.policy.forward(&obs).mean;
+            let means = model.policy.means(&obs);
+            let bits = |m: &[[f32; 2]; D]| {
+                m.as_flattened()
+                    .iter()
+                    .map(|v| v.to_bits())
+                    .collect::<Vec<_>>()
+            };
+            assert_eq!(bits(&means), bits(&full), "{env:?} obs {t}");
+        }
+    }
+    check::<7, 6>(EnvId::Pointmass2d);
+    check::<10, 5>(EnvId::Pointer2d);
+}

@@ -1,0 +1,46 @@
+//! One control step of every rule and mode, timed as the best of 40 blocks of
+//! 2000 calls: on a shared machine the minimum is far steadier than criterion's
+//! median, so two builds can be compared by running them alternately.
+//! `cargo run --release -p sfcomp-core --features std --example compose_times`
+//! (prints `shape rule mode microseconds`; see docs/benchmarks.md).
+use sfcomp_core::blob::writer::{random_model, BlobMeta};
+use sfcomp_core::blob::ModelKind;
+use sfcomp_core::compose::{ComposeConfig, Composer, Mode, Rule};
+use sfcomp_core::nets::CompositionModel;
+use sfcomp_core::task::{EnvId, FeatureSet};
+use std::hint::black_box;
+use std::time::Instant;
+
+fn shape<const S: usize, const D: usize>(env: EnvId, label: &str) {
+    let blob = random_model(
+        &BlobMeta::new(ModelKind::Composition, env, FeatureSet::Regular).unwrap(),
+        1,
+    )
+    .unwrap();
+    let model = CompositionModel::<S, 2, D>::from_bytes(&blob).unwrap();
+    let obs: [f32; S] = core::array::from_fn(|i| ((i as f32) * 0.7).sin() * 2.0);
+    let w = model.info.eval_nav;
+    for rule in Rule::ALL {
+        for mode in [Mode::Exploit, Mode::Explore] {
+            let mut c = Composer::<S, 2, D>::new(ComposeConfig::default());
+            let mut rng = sfcomp_core::rng::seeded(3);
+            let mut best = f64::MAX;
+            for _ in 0..40 {
+                let n = 2000;
+                let s = Instant::now();
+                for _ in 0..n {
+                    black_box(
+                        c.compose(&model, black_box(&obs), black_box(&w), rule, mode, &mut rng)
+                            .unwrap(),
+                    );
+                }
+                best = best.min(s.elapsed().as_secs_f64() / n as f64 * 1e6);
+            }
+            println!("{label} {} {:?} {best:.3}", rule.name(), mode);
+        }
+    }
+}
+fn main() {
+    shape::<7, 6>(EnvId::Pointmass2d, "pointmass2d");
+    shape::<10, 5>(EnvId::Pointer2d, "pointer2d");
+}
