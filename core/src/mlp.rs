@@ -113,29 +113,15 @@ pub fn sum(x: &[f32]) -> f32 {
     for (a, v) in acc.iter_mut().zip(chunks.remainder()) {
         *a += v;
     }
-    hsum(acc)
-}
-
-/// The total of the `LANES` partial sums, pairwise (`p[i] += p[i + half]` for
-/// half = 8, 4, 2, 1): 4 dependent vector additions instead of a chain of 15
-/// scalar ones, which ended every LayerNorm row's mean and variance.
-#[inline(always)]
-fn hsum(mut p: [f32; LANES]) -> f32 {
-    let mut half = LANES / 2;
-    while half > 0 {
-        for i in 0..half {
-            p[i] += p[i + half];
-        }
-        half /= 2;
-    }
-    p[0]
+    tree_sum(&acc)
 }
 
 /// Pairwise sum of a fixed-size array: at each level the upper part is added
 /// onto the lower (`t[i] += t[rest + i]`), halving the length, so a row of 128
 /// is 7 dependent vector additions rather than a serial chain. Every LayerNorm
 /// path (forward, batched, JVP) takes its mean and variance from here, so they
-/// agree bit for bit.
+/// agree bit for bit; [`sum`] and [`dot`] end their `LANES` partial sums with
+/// it too.
 #[inline(always)]
 fn tree_sum<const N: usize>(x: &[f32; N]) -> f32 {
     let mut t = *x;
@@ -200,7 +186,7 @@ pub fn dot(x: &[f32], y: &[f32]) -> f32 {
     for ((s, u), v) in acc.iter_mut().zip(xc.remainder()).zip(yc.remainder()) {
         *s += u * v;
     }
-    hsum(acc)
+    tree_sum(&acc)
 }
 
 /// `a b + c`: one fused instruction where the target has FMA and the `std`
@@ -711,15 +697,6 @@ impl<'a, const N: usize> LayerNorm<'a, N> {
         for row in rest {
             layer_norm_relu_rows(core::array::from_mut(row), &g, &b);
         }
-    }
-
-    /// [`forward_relu_rows`](Self::forward_relu_rows) for a fixed batch of `R` rows,
-    /// bit for bit the same results, with the rows' reductions interleaved: each
-    /// row's mean and variance end in a chain of `LANES` dependent additions, and
-    /// doing the rows side by side overlaps those chains instead of waiting on each.
-    #[inline]
-    pub fn forward_relu_batch<const R: usize>(&self, x: &mut [[f32; N]; R]) {
-        self.forward_relu_rows(x);
     }
 
     /// [`forward_relu_rows`](Self::forward_relu_rows) plus the JVP of each row's

@@ -230,10 +230,10 @@ impl<'a, const S: usize, const A: usize, const H: usize, const F: usize> SfNet<'
     ) {
         let mut h = [[0.0; SF_HIDDEN]; R];
         self.input_layer_into(obs, actions, &mut h);
-        self.ln1.forward_relu_batch(&mut h);
+        self.ln1.forward_relu_rows(&mut h);
         let mut h2 = [self.fc2.bias.to_array(); R];
         self.fc2.weight.matmul_acc(&h, h2.as_flattened_mut());
-        self.ln2.forward_relu_batch(&mut h2);
+        self.ln2.forward_relu_rows(&mut h2);
         self.out.forward_batch(&h2, psi);
     }
 
