@@ -31,6 +31,23 @@ use crate::math;
 /// PyTorch's default LayerNorm epsilon.
 pub const LAYER_NORM_EPS: f32 = 1e-5;
 
+/// 512-bit vectors with fused multiply-adds: AVX-512 and a build that lifts
+/// LLVM's 256-bit preference (see build.rs); the core's `std` feature is what
+/// lets [`mul_add`] fuse.
+const ZMM: bool = cfg!(all(
+    sfcomp_zmm,
+    target_feature = "avx512f",
+    feature = "std",
+    target_feature = "fma"
+));
+/// AVX with fused multiply-adds (any vector width).
+const AVX_FMA: bool = cfg!(all(
+    target_feature = "avx",
+    feature = "std",
+    target_feature = "fma"
+));
+const AVX: bool = cfg!(target_feature = "avx");
+
 /// Outputs x rows of the matrix kernel's register tile. With AVX: 32 outputs
 /// (4 vector registers) x 6 rows = 24 vector accumulators, which fit AVX-512VL's
 /// 32 registers with room for the weights (measured best against 16 x 6, 8 x 6,
@@ -38,63 +55,36 @@ pub const LAYER_NORM_EPS: f32 = 1e-5;
 /// kernel fuses multiply-adds; 16 x 4 when it does not (see below). Without
 /// SIMD (Cortex-M4F: 32 single-precision registers) 4 x 5 = 20 scalar
 /// accumulators stay in registers instead of being reloaded for every multiply.
-// 512-bit vectors (AVX-512 and a build that lifts LLVM's 256-bit preference,
-// see build.rs): 64 outputs = 4 zmm x 6 rows, the same 24 accumulators.
-#[cfg(all(
-    sfcomp_zmm,
-    target_feature = "avx512f",
-    feature = "std",
-    target_feature = "fma"
-))]
-const OUT_TILE: usize = 64;
-#[cfg(all(
-    target_feature = "avx",
-    not(all(sfcomp_zmm, target_feature = "avx512f")),
-    feature = "std",
-    target_feature = "fma"
-))]
-const OUT_TILE: usize = 32;
-#[cfg(all(target_feature = "avx", feature = "std", target_feature = "fma"))]
-const ROW_TILE: usize = 6;
-// AVX without fused multiply-add (the core without `std`): LLVM leaves the
-// 32 x 6 tile of separate multiplies and adds scalar (17x slower, measured);
-// 16 x 4 vectorises.
-#[cfg(all(
-    target_feature = "avx",
-    not(all(feature = "std", target_feature = "fma"))
-))]
-const OUT_TILE: usize = 16;
-#[cfg(all(
-    target_feature = "avx",
-    not(all(feature = "std", target_feature = "fma"))
-))]
-const ROW_TILE: usize = 4;
-#[cfg(not(target_feature = "avx"))]
-const OUT_TILE: usize = 4;
-#[cfg(not(target_feature = "avx"))]
-const ROW_TILE: usize = 5;
+/// With zmm: 64 outputs = 4 zmm x 6 rows, the same 24 accumulators.
+/// AVX without fused multiply-add (the core without `std`): LLVM leaves the
+/// 32 x 6 tile of separate multiplies and adds scalar (17x slower, measured);
+/// 16 x 4 vectorises.
+const OUT_TILE: usize = if ZMM {
+    64
+} else if AVX_FMA {
+    32
+} else if AVX {
+    16
+} else {
+    4
+};
+const ROW_TILE: usize = if AVX_FMA {
+    6
+} else if AVX {
+    4
+} else {
+    5
+};
 
 /// Outputs of the register tile when the batch is a single row (AVX: 8 vector
 /// accumulators, enough independent chains to hide the FMA latency).
-#[cfg(all(
-    sfcomp_zmm,
-    target_feature = "avx512f",
-    feature = "std",
-    target_feature = "fma"
-))]
-const WIDE_ONE_ROW: usize = 128;
-#[cfg(all(
-    target_feature = "avx",
-    not(all(
-        sfcomp_zmm,
-        target_feature = "avx512f",
-        feature = "std",
-        target_feature = "fma"
-    ))
-))]
-const WIDE_ONE_ROW: usize = 64;
-#[cfg(not(target_feature = "avx"))]
-const WIDE_ONE_ROW: usize = OUT_TILE;
+const WIDE_ONE_ROW: usize = if ZMM {
+    128
+} else if AVX {
+    64
+} else {
+    OUT_TILE
+};
 
 /// Lanes of the vectorised reductions below.
 const LANES: usize = 16;
@@ -213,6 +203,14 @@ fn le_f32(c: &[u8]) -> f32 {
     }
 }
 
+/// Decodes little-endian `f32` bytes into `out`, as many as both hold.
+#[inline]
+pub fn decode_le(bytes: &[u8], out: &mut [f32]) {
+    for (o, c) in out.iter_mut().zip(bytes.chunks_exact(4)) {
+        *o = le_f32(c);
+    }
+}
+
 /// A length-`N` vector of little-endian `f32` in borrowed bytes.
 #[derive(Clone, Copy, Debug)]
 pub struct Vector<'a, const N: usize> {
@@ -235,9 +233,7 @@ impl<'a, const N: usize> Vector<'a, N> {
     #[inline]
     pub fn to_array(&self) -> [f32; N] {
         let mut out = [0.0; N];
-        for (o, c) in out.iter_mut().zip(self.bytes.chunks_exact(4)) {
-            *o = le_f32(c);
-        }
+        decode_le(self.bytes, &mut out);
         out
     }
 }
@@ -354,8 +350,7 @@ impl<'a, const IN: usize> Matrix<'a, IN> {
         // stored; the live lanes see exactly the narrow tiles' operations.
         // Measured faster with 512-bit vectors only; with 256-bit ones the
         // narrow tiles below were as fast or faster (docs/benchmarks.md).
-        #[cfg(all(sfcomp_zmm, target_feature = "avx512f"))]
-        {
+        if ZMM {
             let live = out - o0;
             match live {
                 0 => {}
@@ -367,7 +362,6 @@ impl<'a, const IN: usize> Matrix<'a, IN> {
             }
             return;
         }
-        #[allow(unreachable_code)]
         if o0 + 16 <= out {
             self.tile_cols::<16>(o0, 16, x, y);
             o0 += 16;
@@ -590,13 +584,7 @@ impl<'a, const IN: usize, const H: usize, const F: usize> HeadLinear<'a, IN, H, 
     #[inline]
     pub fn bias_heads(&self) -> [[f32; F]; H] {
         let mut b = [[0.0; F]; H];
-        for (o, c) in b
-            .as_flattened_mut()
-            .iter_mut()
-            .zip(self.bias.chunks_exact(4))
-        {
-            *o = le_f32(c);
-        }
+        decode_le(self.bias, b.as_flattened_mut());
         b
     }
 

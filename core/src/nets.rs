@@ -16,7 +16,7 @@
 //! (forward-mode JVP), giving `d psi / d a` analytically.
 
 use crate::blob::{Blob, BlobError, ModelKind};
-use crate::mlp::{Activation, HeadLinear, LayerNorm, Linear, Matrix, Vector};
+use crate::mlp::{decode_le, Activation, HeadLinear, LayerNorm, Linear, Matrix, Vector};
 use crate::task::{feature_dim, EnvId, FeatureSet};
 
 /// Hidden width of the policy.
@@ -103,13 +103,7 @@ impl<'a, const S: usize, const A: usize, const H: usize> GaussianPolicy<'a, S, A
     pub fn means(&self, obs: &[f32; S]) -> [[f32; A]; H] {
         let h2 = self.hidden(obs);
         let mut mean = [[0.0f32; A]; H];
-        for (o, c) in mean
-            .as_flattened_mut()
-            .iter_mut()
-            .zip(self.fc3_bias.chunks_exact(4))
-        {
-            *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
-        }
+        decode_le(self.fc3_bias, mean.as_flattened_mut());
         self.fc3_mean
             .matmul_acc(core::slice::from_ref(&h2), mean.as_flattened_mut());
         for v in mean.as_flattened_mut() {
@@ -123,14 +117,7 @@ impl<'a, const S: usize, const A: usize, const H: usize> GaussianPolicy<'a, S, A
         let h2 = self.hidden(obs);
         // [means, log-stds], each [H][A], filled with the bias, then += W h2.
         let mut y = [[[0.0f32; A]; H]; 2];
-        for (o, c) in y
-            .as_flattened_mut()
-            .as_flattened_mut()
-            .iter_mut()
-            .zip(self.fc3_bias.chunks_exact(4))
-        {
-            *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
-        }
+        decode_le(self.fc3_bias, y.as_flattened_mut().as_flattened_mut());
         self.fc3.matmul_acc(
             core::slice::from_ref(&h2),
             y.as_flattened_mut().as_flattened_mut(),
