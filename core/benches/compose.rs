@@ -4,7 +4,7 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use sfcomp_core::blob::writer::{random_model, BlobMeta};
-use sfcomp_core::blob::ModelKind;
+use sfcomp_core::blob::{AlignedBytes, ModelKind};
 use sfcomp_core::compose::{ComposeConfig, Composer, Mode, Rule};
 use sfcomp_core::nets::{CompositionModel, SacModel};
 use sfcomp_core::rng::seeded;
@@ -17,12 +17,15 @@ fn bench_shape<const S: usize, const D: usize>(c: &mut Criterion, env: EnvId, la
         1,
     )
     .unwrap();
+    // Held cache-line aligned, as the trainer and the firmware-sim hold blobs.
+    let blob = AlignedBytes::from(blob);
     let model = CompositionModel::<S, 2, D>::from_bytes(&blob).unwrap();
     let sac_blob = random_model(
         &BlobMeta::new(ModelKind::Sac, env, FeatureSet::Regular).unwrap(),
         1,
     )
     .unwrap();
+    let sac_blob = AlignedBytes::from(sac_blob);
     let sac = SacModel::<S, 2, D>::from_bytes(&sac_blob).unwrap();
     let obs: [f32; S] = core::array::from_fn(|i| ((i as f32) * 0.7).sin() * 2.0);
     let w = model.info.eval_nav;

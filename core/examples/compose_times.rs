@@ -4,7 +4,7 @@
 //! `cargo run --release -p sfcomp-core --features std --example compose_times`
 //! (prints `shape rule mode microseconds`; see docs/benchmarks.md).
 use sfcomp_core::blob::writer::{random_model, BlobMeta};
-use sfcomp_core::blob::ModelKind;
+use sfcomp_core::blob::{AlignedBytes, ModelKind};
 use sfcomp_core::compose::{ComposeConfig, Composer, Mode, Rule};
 use sfcomp_core::nets::CompositionModel;
 use sfcomp_core::task::{EnvId, FeatureSet};
@@ -17,6 +17,8 @@ fn shape<const S: usize, const D: usize>(env: EnvId, label: &str) {
         1,
     )
     .unwrap();
+    // Held cache-line aligned, as the trainer and the firmware-sim hold blobs.
+    let blob = AlignedBytes::from(blob);
     let model = CompositionModel::<S, 2, D>::from_bytes(&blob).unwrap();
     let obs: [f32; S] = core::array::from_fn(|i| ((i as f32) * 0.7).sin() * 2.0);
     let w = model.info.eval_nav;

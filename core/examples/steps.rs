@@ -2,7 +2,7 @@
 //! `valgrind --tool=callgrind target/release/examples/steps dac pointer2d 101`
 //! (instructions per step = (count at N = 101 - count at N = 1) / 100, see docs/benchmarks.md).
 use sfcomp_core::blob::writer::{random_model, BlobMeta};
-use sfcomp_core::blob::ModelKind;
+use sfcomp_core::blob::{AlignedBytes, ModelKind};
 use sfcomp_core::compose::{ComposeConfig, Composer, Mode, Rule};
 use sfcomp_core::nets::CompositionModel;
 use sfcomp_core::task::{EnvId, FeatureSet};
@@ -14,6 +14,8 @@ fn run<const S: usize, const D: usize>(env: EnvId, rule: Rule, n: usize) -> f32 
         1,
     )
     .unwrap();
+    // Held cache-line aligned, as the trainer and the firmware-sim hold blobs.
+    let blob = AlignedBytes::from(blob);
     let model = CompositionModel::<S, 2, D>::from_bytes(&blob).unwrap();
     let mut composer = Composer::<S, 2, D>::new(ComposeConfig::default());
     let mut rng = sfcomp_core::rng::seeded(1);

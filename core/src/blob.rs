@@ -9,7 +9,8 @@
 //! | 6..10 | header length `H` (`u32`) |
 //! | 10..14 | CRC-32 (ISO-HDLC, as zlib) of bytes `14 .. end` (header and tensors) |
 //! | 14..14+H | [`Header`], postcard-encoded |
-//! | 14+H..end | tensor payload: the tensors of the header's table, in order, as little-endian `f32`; 2-D tensors transposed (`[in][out]`) |
+//! | 14+H.. | zero padding to a multiple of [`TENSOR_ALIGN`] (64) bytes from the start (version 2) |
+//! | ..end | tensor payload: the tensors of the header's table, in order, as little-endian `f32`; 2-D tensors transposed (`[in][out]`); each padded with zeros to a multiple of 64 bytes (version 2; version 1 packs them) |
 //!
 //! [`Blob::parse`] validates everything once (lengths, checksum, header, every
 //! weight finite) and returns a typed [`BlobError`]; after that the nets read
@@ -24,8 +25,19 @@ use crate::task::{EnvId, FeatureSet, MAX_FEATURES};
 
 /// First four bytes of every blob.
 pub const MAGIC: [u8; 4] = *b"SFCB";
-/// The format version this loader reads and the writer writes.
-pub const FORMAT_VERSION: u16 = 1;
+/// The format version the writer writes. The loader reads it and version 1.
+pub const FORMAT_VERSION: u16 = 2;
+/// Oldest version the loader still reads: version 1, the same header with the
+/// tensors packed without padding.
+pub const OLDEST_VERSION: u16 = 1;
+/// Version 2 alignment: the payload and every tensor in it start a multiple of
+/// this many bytes from the blob's first byte (zero padding in between). Held
+/// at an address aligned to it ([`AlignedBytes`], or `#[repr(align(64))]` for
+/// an embedded blob), every weight row the kernel loads as a 64-byte vector
+/// lies in one cache line instead of straddling two (measured: the 128 x 128
+/// product over 5 rows takes 1.06 us aligned, 1.38 us at any other offset,
+/// docs/benchmarks.md).
+pub const TENSOR_ALIGN: usize = 64;
 /// Bytes before the header: magic, version, header length, CRC.
 pub const PREAMBLE_LEN: usize = 14;
 /// Most tensors a blob may list.
@@ -115,11 +127,26 @@ pub struct Header {
 }
 
 impl Header {
-    /// Bytes of tensor payload the table describes (`None` on overflow).
-    pub fn payload_len(&self) -> Option<usize> {
-        self.tensors
-            .iter()
-            .try_fold(0usize, |acc, t| acc.checked_add(t.numel().checked_mul(4)?))
+    /// Bytes of tensor payload the table describes when each tensor occupies a
+    /// multiple of `align` bytes (`None` on overflow).
+    pub fn payload_len(&self, align: usize) -> Option<usize> {
+        self.tensors.iter().try_fold(0usize, |acc, t| {
+            acc.checked_add(padded(t.numel().checked_mul(4)?, align)?)
+        })
+    }
+}
+
+/// `len` rounded up to a multiple of `align` (`None` on overflow).
+fn padded(len: usize, align: usize) -> Option<usize> {
+    len.checked_next_multiple_of(align.max(1))
+}
+
+/// Payload alignment of a format version.
+fn version_align(version: u16) -> usize {
+    if version >= 2 {
+        TENSOR_ALIGN
+    } else {
+        1
     }
 }
 
@@ -142,7 +169,8 @@ pub enum BlobError {
     UnsupportedVersion {
         /// The version found.
         found: u16,
-        /// The version this loader reads.
+        /// The newest version this loader reads (it reads every version from
+        /// [`OLDEST_VERSION`] up to this one).
         supported: u16,
     },
     /// The header bytes do not decode (postcard), or decode with bytes left over.
@@ -234,7 +262,7 @@ impl fmt::Display for BlobError {
             ),
             BlobError::UnsupportedVersion { found, supported } => write!(
                 f,
-                "blob format version {found} is not supported (this loader reads version {supported})"
+                "blob format version {found} is not supported (this loader reads versions {OLDEST_VERSION} to {supported})"
             ),
             BlobError::BadHeader => write!(f, "blob header does not decode"),
             BlobError::ChecksumMismatch { stored, computed } => write!(
@@ -296,6 +324,8 @@ impl core::error::Error for BlobError {}
 pub struct Blob<'a> {
     header: Header,
     payload: &'a [u8],
+    /// Bytes each tensor's slot is a multiple of (1: version 1, packed).
+    align: usize,
 }
 
 fn read_u16(b: &[u8], at: usize) -> u16 {
@@ -335,7 +365,7 @@ impl<'a> Blob<'a> {
             return Err(BlobError::BadMagic { found: magic });
         }
         let version = read_u16(bytes, 4);
-        if version != FORMAT_VERSION {
+        if !(OLDEST_VERSION..=FORMAT_VERSION).contains(&version) {
             return Err(BlobError::UnsupportedVersion {
                 found: version,
                 supported: FORMAT_VERSION,
@@ -356,8 +386,10 @@ impl<'a> Blob<'a> {
             Ok((h, [])) => h,
             _ => return Err(BlobError::BadHeader),
         };
-        let payload_len = header.payload_len().ok_or(BlobError::BadHeader)?;
-        let total = header_end
+        let align = version_align(version);
+        let payload_start = padded(header_end, align).ok_or(BlobError::BadHeader)?;
+        let payload_len = header.payload_len(align).ok_or(BlobError::BadHeader)?;
+        let total = payload_start
             .checked_add(payload_len)
             .ok_or(BlobError::BadHeader)?;
         if bytes.len() < total {
@@ -390,13 +422,14 @@ impl<'a> Blob<'a> {
         if !presets_ok {
             return Err(BlobError::BadTaskPresets);
         }
-        let payload = &bytes[header_end..];
-        let blob = Blob { header, payload };
-        let mut start = 0usize;
-        for t in blob.header.tensors.iter() {
-            let len = 4 * t.numel();
-            let data = payload.get(start..start + len).unwrap_or(&[]);
-            start += len;
+        let payload = bytes.get(payload_start..).unwrap_or(&[]);
+        let blob = Blob {
+            header,
+            payload,
+            align,
+        };
+        for (i, t) in blob.header.tensors.iter().enumerate() {
+            let data = blob.tensor_bytes(i).unwrap_or(&[]);
             if let Some(index) = data
                 .chunks_exact(4)
                 .position(|c| !f32::from_le_bytes([c[0], c[1], c[2], c[3]]).is_finite())
@@ -419,7 +452,7 @@ impl<'a> Blob<'a> {
     pub fn tensor_bytes(&self, index: usize) -> Option<&'a [u8]> {
         let mut start = 0usize;
         for t in self.header.tensors.iter().take(index) {
-            start += 4 * t.numel();
+            start += padded(4 * t.numel(), self.align)?;
         }
         let t = self.header.tensors.get(index)?;
         self.payload.get(start..start + 4 * t.numel())
@@ -461,9 +494,71 @@ impl<'a> Blob<'a> {
                     needed: start + len,
                     found: self.payload.len(),
                 })?;
-            start += len;
+            start += padded(len, self.align).unwrap_or(usize::MAX);
         }
         Ok(out)
+    }
+}
+
+/// Blob bytes owned at a [`TENSOR_ALIGN`]-aligned address (feature `alloc`), so
+/// that a version-2 blob's tensors start on cache lines: a `Vec<u8>` from the
+/// allocator or `std::fs::read` is only 16-byte aligned, and every 64-byte
+/// weight load would straddle two lines. Hosts load blobs into this before
+/// viewing them with a model; firmware gets the same from a
+/// `#[repr(align(64))]` static.
+#[cfg(feature = "alloc")]
+#[derive(Clone)]
+pub struct AlignedBytes {
+    buf: alloc::vec::Vec<u8>,
+    start: usize,
+    len: usize,
+}
+
+#[cfg(feature = "alloc")]
+impl AlignedBytes {
+    /// A copy of `bytes` at an aligned address.
+    pub fn copy_from(bytes: &[u8]) -> Self {
+        let mut buf = alloc::vec![0u8; bytes.len() + TENSOR_ALIGN - 1];
+        // `align_offset` may decline (never on the platforms we build for);
+        // the copy is then merely unaligned, never wrong.
+        let start = match buf.as_ptr().align_offset(TENSOR_ALIGN) {
+            off if off < TENSOR_ALIGN => off,
+            _ => 0,
+        };
+        let len = bytes.len();
+        if let Some(dst) = buf.get_mut(start..start + len) {
+            dst.copy_from_slice(bytes);
+        }
+        Self { buf, start, len }
+    }
+
+    /// The bytes.
+    pub fn as_bytes(&self) -> &[u8] {
+        self.buf
+            .get(self.start..self.start + self.len)
+            .unwrap_or(&[])
+    }
+}
+
+#[cfg(feature = "alloc")]
+impl From<alloc::vec::Vec<u8>> for AlignedBytes {
+    fn from(v: alloc::vec::Vec<u8>) -> Self {
+        Self::copy_from(&v)
+    }
+}
+
+#[cfg(feature = "alloc")]
+impl core::ops::Deref for AlignedBytes {
+    type Target = [u8];
+    fn deref(&self) -> &[u8] {
+        self.as_bytes()
+    }
+}
+
+#[cfg(feature = "alloc")]
+impl fmt::Debug for AlignedBytes {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "AlignedBytes({} bytes)", self.len)
     }
 }
 
@@ -625,6 +720,7 @@ pub mod writer {
                     payload.extend_from_slice(&v.to_le_bytes());
                 }
             }
+            payload.resize(payload.len().next_multiple_of(TENSOR_ALIGN), 0);
         }
         let dim = |x: usize| u16::try_from(x).map_err(|_| WriteError::TooLarge("dimension"));
         let header = Header {
@@ -644,12 +740,15 @@ pub mod writer {
             tensors: table,
         };
         let header_bytes = postcard::to_allocvec(&header).map_err(|_| WriteError::Encode)?;
-        let mut out = AVec::with_capacity(PREAMBLE_LEN + header_bytes.len() + payload.len());
+        let header_end = PREAMBLE_LEN + header_bytes.len();
+        let payload_start = header_end.next_multiple_of(TENSOR_ALIGN);
+        let mut out = AVec::with_capacity(payload_start + payload.len());
         out.extend_from_slice(&MAGIC);
         out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
         out.extend_from_slice(&(header_bytes.len() as u32).to_le_bytes());
         out.extend_from_slice(&[0; 4]);
         out.extend_from_slice(&header_bytes);
+        out.resize(payload_start, 0);
         out.extend_from_slice(&payload);
         let crc = crc32(&out[PREAMBLE_LEN..]);
         out[10..14].copy_from_slice(&crc.to_le_bytes());

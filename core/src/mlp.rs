@@ -76,15 +76,44 @@ const ROW_TILE: usize = if AVX_FMA {
     5
 };
 
-/// Outputs of the register tile when the batch is a single row (AVX: 8 vector
-/// accumulators, enough independent chains to hide the FMA latency).
-const WIDE_ONE_ROW: usize = if ZMM {
-    128
+/// Outputs of the register tile when the batch is a single row and the build
+/// has no fused multiply-add (AVX: 8 vector accumulators, enough independent
+/// chains to hide the latency; with FMA, [`Matrix::one_row`] splits instead).
+const WIDE_ONE_ROW: usize = if AVX { 64 } else { OUT_TILE };
+
+/// `f32` lanes of one vector register of the build.
+const VEC: usize = if ZMM {
+    16
 } else if AVX {
-    64
+    8
 } else {
-    OUT_TILE
+    1
 };
+
+/// Partial sums of a one-row product ([`Matrix::one_row`]): a tile of 4 vector
+/// registers then keeps 8 (256-bit) or 16 (512-bit) multiply-add chains in
+/// flight. Four measured slower than two with 256-bit vectors (the policy: 0.52
+/// against 0.45 us), faster with 512-bit ones (0.41 against 0.45 us).
+const ONE_ROW_SPLIT: usize = if ZMM { 4 } else { 2 };
+
+/// `sum_p acc[p]` lane by lane, added pairwise (`P` a power of two or not).
+#[inline(always)]
+fn pairwise<const OW: usize, const P: usize>(acc: &[[f32; OW]; P]) -> [f32; OW] {
+    let mut t = *acc;
+    let mut len = P;
+    while len > 1 {
+        let half = len / 2;
+        let rest = len - half;
+        for i in 0..half {
+            let upper = t[rest + i];
+            for (a, b) in t[i].iter_mut().zip(upper) {
+                *a += b;
+            }
+        }
+        len = rest;
+    }
+    t.first().copied().unwrap_or([0.0; OW])
+}
 
 /// Lanes of the vectorised reductions below.
 const LANES: usize = 16;
@@ -330,8 +359,13 @@ impl<'a, const IN: usize> Matrix<'a, IN> {
         let mut o0 = 0;
         // One row (the policy, the SF observation block): a tile of `OUT_TILE`
         // outputs would be a chain of only `OUT_TILE / lanes` dependent
-        // multiply-adds per input, bound by their latency; a wider one keeps
-        // both FMA ports busy. Same sums in the same order, so same results.
+        // multiply-adds per input, bound by their latency. With fused
+        // multiply-adds the inputs are split over partial sums (`one_row`);
+        // without, a wider tile keeps the plain order, so one row gives the
+        // bits of a batch (the M4F check's host reference relies on it).
+        if rows == 1 && AVX_FMA {
+            return self.one_row(&x[0], y);
+        }
         if rows == 1 && WIDE_ONE_ROW > OUT_TILE {
             while o0 + WIDE_ONE_ROW <= out {
                 self.tile::<WIDE_ONE_ROW, 1>(o0, WIDE_ONE_ROW, x, y, out, o0);
@@ -377,6 +411,117 @@ impl<'a, const IN: usize> Matrix<'a, IN> {
         while o0 < out {
             self.tile_cols::<1>(o0, 1, x, y);
             o0 += 1;
+        }
+    }
+
+    /// `y += W x` for a single row with fused multiply-adds. A tile of `OW`
+    /// outputs has `OW / VEC` accumulators, each a chain of `IN` dependent
+    /// multiply-adds: with fewer than the 8 chains that two FMA ports of 4
+    /// cycles' latency need, the policy's layers waited on latency. So the
+    /// inputs are split over [`ONE_ROW_SPLIT`] interleaved partial sums (input
+    /// `m` into sum `m % P`, the last `IN % P` inputs into one more), added at
+    /// the end. The order depends on `IN` only, not on the tile an output falls
+    /// in, so a window of a matrix gives the bits of the whole (the policy's
+    /// means-only path relies on it). It differs from a batch of rows (equal
+    /// within rounding, tested), and only here: batched products and builds
+    /// without fused multiply-adds (the Cortex-M4F check's host reference among
+    /// them) keep the plain order.
+    #[inline(always)]
+    fn one_row(&self, x: &[f32; IN], y: &mut [f32]) {
+        const P: usize = ONE_ROW_SPLIT;
+        let out = self.out;
+        let mut o0 = 0;
+        while o0 + 4 * VEC <= out {
+            self.split_row::<{ 4 * VEC }, P>(o0, 4 * VEC, x, y);
+            o0 += 4 * VEC;
+        }
+        let live = out - o0;
+        match live {
+            0 => {}
+            l if l <= VEC => self.split_row::<VEC, P>(o0, live, x, y),
+            l if l <= 2 * VEC => self.split_row::<{ 2 * VEC }, P>(o0, live, x, y),
+            _ => self.split_row::<{ 4 * VEC }, P>(o0, live, x, y),
+        }
+    }
+
+    /// Outputs `o0 .. o0 + live` (`live <= OW`) of `y += W x` for one row, with
+    /// `P` partial sums (see [`one_row`](Self::one_row)).
+    #[inline(always)]
+    fn split_row<const OW: usize, const P: usize>(
+        &self,
+        o0: usize,
+        live: usize,
+        x: &[f32; IN],
+        y: &mut [f32],
+    ) {
+        let live = live.min(OW);
+        let Some(yt) = y.get_mut(o0..o0 + live) else {
+            return;
+        };
+        let mut acc = [[0.0f32; OW]; P];
+        if let Ok(full_tile) = <&[f32; OW]>::try_from(&*yt) {
+            acc[0] = *full_tile;
+        } else {
+            for (c, a) in acc[0].iter_mut().enumerate() {
+                if let Some(v) = yt.get(c) {
+                    *a = *v;
+                }
+            }
+        }
+        let first = 4 * (self.col_offset + o0);
+        let row_bytes = 4 * self.stride;
+        // Input rows whose `OW` weights all lie inside the matrix (a padded
+        // tile's may run into the next row: those lanes are never stored); the
+        // rest read only the live weights.
+        let full = match self.bytes.len().checked_sub(first + 4 * OW) {
+            Some(spare) => (spare / row_bytes + 1).min(IN),
+            None => 0,
+        };
+        let seg = |m: usize, width: usize| {
+            let start = m * row_bytes + first;
+            self.bytes.get(start..start + 4 * width)
+        };
+        let (xc, xr) = x.as_chunks::<P>();
+        let wide = (full / P).min(xc.len());
+        for (c, xs) in xc[..wide].iter().enumerate() {
+            for (p, (a, xm)) in acc.iter_mut().zip(xs).enumerate() {
+                let Some(seg) = seg(c * P + p, OW) else {
+                    return;
+                };
+                Self::fma_one(a, *xm, &Self::decode::<OW>(seg));
+            }
+        }
+        for (c, xs) in xc.iter().enumerate().skip(wide) {
+            for (p, (a, xm)) in acc.iter_mut().zip(xs).enumerate() {
+                let m = c * P + p;
+                let Some(seg) = seg(m, if m < full { OW } else { live }) else {
+                    return;
+                };
+                Self::fma_one(a, *xm, &Self::decode::<OW>(seg));
+            }
+        }
+        // The last `IN % P` inputs, in a sum of their own (kept static, so the
+        // partial sums stay in registers).
+        let mut tail = [0.0f32; OW];
+        for (k, xm) in xr.iter().enumerate() {
+            let m = xc.len() * P + k;
+            let Some(seg) = seg(m, if m < full { OW } else { live }) else {
+                return;
+            };
+            Self::fma_one(&mut tail, *xm, &Self::decode::<OW>(seg));
+        }
+        let mut total = pairwise(&acc);
+        for (t, v) in total.iter_mut().zip(tail) {
+            *t += v;
+        }
+        if let Ok(full_tile) = <&mut [f32; OW]>::try_from(&mut *yt) {
+            *full_tile = total;
+        } else {
+            for (c, v) in yt.iter_mut().enumerate() {
+                if let Some(t) = total.get(c) {
+                    *v = *t;
+                }
+            }
         }
     }
 
@@ -501,6 +646,14 @@ impl<'a, const IN: usize> Matrix<'a, IN> {
             *v = le_f32(c);
         }
         wv
+    }
+
+    /// `acc += xm w`.
+    #[inline(always)]
+    fn fma_one<const OW: usize>(acc: &mut [f32; OW], xm: f32, wv: &[f32; OW]) {
+        for (av, wv) in acc.iter_mut().zip(wv.iter()) {
+            *av = mul_add(xm, *wv, *av);
+        }
     }
 
     /// `acc[r] += x[r][m] w` for the rows of a tile.
@@ -840,22 +993,28 @@ mod tests {
                     ys[r][o]
                 );
             }
-            assert_eq!(layer.forward(&xs[r]), ys[r]);
+            let one = layer.forward(&xs[r]);
+            for o in 0..OUT {
+                assert!((one[o] - ys[r][o]).abs() < 1e-6, "row {r} out {o} alone");
+            }
         }
         assert_eq!(layer.weight.get(4, 2), w[4 * IN + 2]);
     }
 
-    #[test]
-    fn padded_tiles_match_the_plain_sum_for_every_width_and_row_count() {
+    /// Every output width around the tile sizes, every row count up to 7: the
+    /// product matches the plain sum; one row alone gives the batch's bits
+    /// wherever one-row tiles keep the plain order (no fused multiply-add, the
+    /// Cortex-M4F's host reference), and its own split-sum order otherwise.
+    fn tiles_match_the_plain_sum<const IN: usize>() {
         // Widths around every tile size (a padded remainder reads past the last
         // live column, and past the end of the matrix on its last input rows).
-        const IN: usize = 7;
         for out in [1, 3, 5, 8, 9, 20, 25, 31, 33, 36, 47, 63, 65, 100, 128, 130] {
             let w: Vec<f32> = (0..out * IN).map(|k| (k as f32 * 0.37).sin()).collect();
             let wb = transposed(&w, out, IN);
             let m = Matrix::<IN>::new(&wb, out).unwrap();
-            let xs: [[f32; IN]; 7] =
-                core::array::from_fn(|r| core::array::from_fn(|i| (r * 7 + i) as f32 * 0.1 - 2.0));
+            let xs: [[f32; IN]; 7] = core::array::from_fn(|r| {
+                core::array::from_fn(|i| ((r * 7 + i) as f32 * 0.1).sin() * 2.0)
+            });
             for rows in 1..=7 {
                 let init: Vec<f32> = (0..rows * out).map(|k| k as f32 * 0.01).collect();
                 let mut y = init.clone();
@@ -863,23 +1022,40 @@ mod tests {
                 for r in 0..rows {
                     let mut one = init[r * out..(r + 1) * out].to_vec();
                     m.matmul_acc(core::slice::from_ref(&xs[r]), &mut one);
-                    assert_eq!(
-                        one,
-                        y[r * out..(r + 1) * out],
-                        "out {out}: row {r} of {rows}"
-                    );
-                    for o in 0..out {
-                        let want = init[r * out + o]
-                            + (0..IN).map(|i| w[o * IN + i] * xs[r][i]).sum::<f32>();
-                        let got = y[r * out + o];
-                        assert!(
-                            (got - want).abs() < 1e-5,
-                            "out {out} row {r} col {o}: {got} vs {want}"
+                    if !AVX_FMA {
+                        assert_eq!(
+                            one,
+                            y[r * out..(r + 1) * out],
+                            "out {out}: row {r} of {rows}"
                         );
+                    }
+                    for o in 0..out {
+                        let want = init[r * out + o] as f64
+                            + (0..IN)
+                                .map(|i| w[o * IN + i] as f64 * xs[r][i] as f64)
+                                .sum::<f64>();
+                        let scale = 1.0
+                            + (0..IN)
+                                .map(|i| (w[o * IN + i] * xs[r][i]).abs() as f64)
+                                .sum::<f64>();
+                        for (what, got) in [("batched", y[r * out + o]), ("one row", one[o])] {
+                            assert!(
+                                (got as f64 - want).abs() < 1e-6 * scale,
+                                "IN {IN} out {out} row {r} of {rows} col {o} {what}: {got} vs {want}"
+                            );
+                        }
                     }
                 }
             }
         }
+    }
+
+    #[test]
+    fn tiles_match_the_plain_sum_for_every_width_and_row_count() {
+        tiles_match_the_plain_sum::<1>();
+        tiles_match_the_plain_sum::<7>();
+        tiles_match_the_plain_sum::<64>();
+        tiles_match_the_plain_sum::<67>();
     }
 
     #[test]

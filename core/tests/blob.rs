@@ -3,7 +3,9 @@
 
 use proptest::prelude::*;
 use sfcomp_core::blob::writer::{random_model, write_blob, BlobMeta, TensorData, WriteError};
-use sfcomp_core::blob::{crc32, Blob, BlobError, ModelKind, FORMAT_VERSION, PREAMBLE_LEN};
+use sfcomp_core::blob::{
+    crc32, AlignedBytes, Blob, BlobError, ModelKind, FORMAT_VERSION, PREAMBLE_LEN, TENSOR_ALIGN,
+};
 use sfcomp_core::nets::{composition_table, Pointer2dRegular, Pointmass2dRegular, SacModel};
 use sfcomp_core::task::{EnvId, FeatureSet};
 
@@ -30,6 +32,25 @@ fn fix_crc(b: &mut [u8]) {
 
 fn header_len(b: &[u8]) -> usize {
     u32::from_le_bytes(b[6..10].try_into().unwrap()) as usize
+}
+
+/// Byte offset of tensor `i` from the blob's first byte.
+fn offset_of(b: &[u8], i: usize) -> usize {
+    let blob = Blob::parse(b).unwrap();
+    blob.tensor_bytes(i).unwrap().as_ptr() as usize - b.as_ptr() as usize
+}
+
+/// The same blob in format version 1: tensors packed, no padding.
+fn as_version_1(b: &[u8]) -> Vec<u8> {
+    let blob = Blob::parse(b).unwrap();
+    let end = PREAMBLE_LEN + header_len(b);
+    let mut v1 = b[..end].to_vec();
+    v1[4..6].copy_from_slice(&1u16.to_le_bytes());
+    for i in 0..blob.header().tensors.len() {
+        v1.extend_from_slice(blob.tensor_bytes(i).unwrap());
+    }
+    fix_crc(&mut v1);
+    v1
 }
 
 /// Named tensors of the composition architecture with simple known values.
@@ -161,6 +182,83 @@ fn bad_magic() {
 }
 
 #[test]
+fn tensors_start_on_64_byte_boundaries_with_zero_padding() {
+    for b in [
+        pm2d(),
+        random_model(
+            &meta(
+                ModelKind::Composition,
+                EnvId::Pointer2d,
+                FeatureSet::Regular,
+            ),
+            2,
+        )
+        .unwrap(),
+        random_model(
+            &meta(ModelKind::Sac, EnvId::Pointer2d, FeatureSet::Regular),
+            3,
+        )
+        .unwrap(),
+    ] {
+        let blob = Blob::parse(&b).unwrap();
+        let n = blob.header().tensors.len();
+        let mut expect = (PREAMBLE_LEN + header_len(&b)).next_multiple_of(TENSOR_ALIGN);
+        assert!(b[PREAMBLE_LEN + header_len(&b)..expect]
+            .iter()
+            .all(|&x| x == 0));
+        for i in 0..n {
+            let at = offset_of(&b, i);
+            assert_eq!(at, expect, "tensor {i}");
+            assert_eq!(at % TENSOR_ALIGN, 0);
+            let len = blob.tensor_bytes(i).unwrap().len();
+            expect = (at + len).next_multiple_of(TENSOR_ALIGN);
+            assert!(
+                b[at + len..expect].iter().all(|&x| x == 0),
+                "padding of {i}"
+            );
+        }
+        assert_eq!(expect, b.len());
+        // Held aligned, every tensor's address is a multiple of 64.
+        let held = AlignedBytes::copy_from(&b);
+        assert_eq!(&held[..], &b[..]);
+        assert_eq!(held.as_ptr() as usize % TENSOR_ALIGN, 0);
+        let blob = Blob::parse(&held).unwrap();
+        for i in 0..n {
+            assert_eq!(
+                blob.tensor_bytes(i).unwrap().as_ptr() as usize % TENSOR_ALIGN,
+                0
+            );
+        }
+    }
+}
+
+#[test]
+fn version_1_blobs_still_load_with_the_same_weights() {
+    let b = pm2d();
+    let v1 = as_version_1(&b);
+    assert!(v1.len() < b.len());
+    let (new, old) = (Blob::parse(&b).unwrap(), Blob::parse(&v1).unwrap());
+    assert_eq!(new.header(), old.header());
+    for i in 0..new.header().tensors.len() {
+        assert_eq!(new.tensor_bytes(i), old.tensor_bytes(i), "tensor {i}");
+    }
+    let (a, c) = (
+        Pointmass2dRegular::from_bytes(&b).unwrap(),
+        Pointmass2dRegular::from_bytes(&v1).unwrap(),
+    );
+    let obs = [0.3, -1.0, 2.0, 0.1, 0.0, 1.5, -0.7];
+    assert_eq!(a.policy.forward(&obs).mean, c.policy.forward(&obs).mean);
+    // Version 1 had no padding: a padded length is trailing bytes there.
+    let mut longer = v1.clone();
+    longer.extend_from_slice(&[0; 4]);
+    fix_crc(&mut longer);
+    assert_eq!(
+        Blob::parse(&longer).unwrap_err(),
+        BlobError::TrailingBytes { extra: 4 }
+    );
+}
+
+#[test]
 fn unsupported_version() {
     let mut b = pm2d();
     b[4..6].copy_from_slice(&7u16.to_le_bytes());
@@ -188,8 +286,8 @@ fn bad_header() {
 #[test]
 fn checksum_mismatch() {
     let mut b = pm2d();
-    let n = b.len();
-    b[n - 8] ^= 0x01; // low mantissa bit of a weight: still finite, only the CRC can tell
+    let at = offset_of(&b, 25) + 8;
+    b[at] ^= 0x01; // low mantissa bit of a weight: still finite, only the CRC can tell
     assert!(matches!(
         Blob::parse(&b),
         Err(BlobError::ChecksumMismatch { .. })
@@ -215,9 +313,8 @@ fn trailing_bytes() {
 #[test]
 fn non_finite_weight_names_tensor_and_index() {
     let mut b = pm2d();
-    let start = PREAMBLE_LEN + header_len(&b);
-    // Tensor 1 is policy.fc1.bias (after fc1.weight, 64 * 7 values); index 3.
-    let at = start + 4 * (64 * 7 + 3);
+    // Tensor 1 is policy.fc1.bias; index 3.
+    let at = offset_of(&b, 1) + 4 * 3;
     b[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
     fix_crc(&mut b);
     match Blob::parse(&b).unwrap_err() {

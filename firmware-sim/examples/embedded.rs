@@ -25,8 +25,14 @@ use sfcomp_core::rng::seeded;
 use sfcomp_core::task::{goal_distance, success, FeatureMap};
 use sfcomp_firmware_sim::onboard::{ComposedActor, Controller, PlanError, TaskPlan, TaskSpec};
 
+/// `include_bytes!` alone places the bytes at any address; this wrapper puts
+/// them on a 64-byte boundary, so the blob's tensors (64-byte aligned within
+/// it, docs/blob-format.md) start on cache lines on cores that have them.
+#[repr(C, align(64))]
+struct Aligned<T: ?Sized>(T);
+
 /// The model, in the image.
-static BLOB: &[u8] = include_bytes!(env!("SFCOMP_EMBEDDED_BLOB"));
+static BLOB: &Aligned<[u8]> = &Aligned(*include_bytes!(env!("SFCOMP_EMBEDDED_BLOB")));
 
 type Firmware = Controller<7, 2, 6, ComposedActor<'static, 7, 2, 6>>;
 
@@ -37,7 +43,7 @@ enum BootError {
 
 /// Boot: validate the embedded blob, set up the mixture task and DAC-GPI.
 fn boot() -> Result<Firmware, BootError> {
-    let model = Pointmass2dRegular::from_bytes(BLOB).map_err(BootError::Blob)?;
+    let model = Pointmass2dRegular::from_bytes(&BLOB.0).map_err(BootError::Blob)?;
     let task = TaskSpec::Mixture {
         nav: model.info.eval_nav,
         hov: model.info.eval_hov,
@@ -113,7 +119,7 @@ fn main() {
     };
     println!(
         "embedded blob: {} bytes, {}/{} DAC-GPI on the mixture task",
-        BLOB.len(),
+        BLOB.0.len(),
         fw.actor().model.info.env,
         fw.actor().model.info.features
     );

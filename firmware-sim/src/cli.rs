@@ -20,7 +20,7 @@ use std::io::{BufWriter, Write};
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand};
-use sfcomp_core::blob::{Blob, BlobError, ModelKind};
+use sfcomp_core::blob::{AlignedBytes, Blob, BlobError, ModelKind};
 use sfcomp_core::compose::{ComposeConfig, Mode, Rule};
 use sfcomp_core::env::Robot;
 use sfcomp_core::nets::{CompositionModel, ModelInfo, SacModel};
@@ -213,14 +213,15 @@ where
     }
 }
 
-/// Reads the blob file and applies `blob-bitflip`.
-fn read_blob(path: &PathBuf, bitflip: Option<u64>) -> Result<Vec<u8>, CliError> {
+/// Reads the blob file and applies `blob-bitflip`. Held cache-line aligned, as
+/// a firmware's flash image is (`TENSOR_ALIGN`).
+fn read_blob(path: &PathBuf, bitflip: Option<u64>) -> Result<AlignedBytes, CliError> {
     let mut bytes = std::fs::read(path)
         .map_err(|e| CliError::Usage(format!("cannot read model {}: {e}", path.display())))?;
     if let Some(bit) = bitflip {
         flip_bit(&mut bytes, bit).map_err(CliError::Usage)?;
     }
-    Ok(bytes)
+    Ok(AlignedBytes::from(bytes))
 }
 
 fn refused(path: &std::path::Path, bitflip: Option<u64>, e: &BlobError) -> CliError {

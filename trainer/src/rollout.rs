@@ -13,7 +13,7 @@
 
 use crate::vecenv::{AnyVecEnv, VecEnvError};
 use rayon::prelude::*;
-use sfcomp_core::blob::BlobError;
+use sfcomp_core::blob::{AlignedBytes, BlobError};
 use sfcomp_core::compose::{sample_candidates, ComposeConfig, ComposeError, Composer, Mode, Rule};
 use sfcomp_core::nets::{CompositionModel, SacModel};
 use sfcomp_core::rng::{seeded, uniform, DefaultRng};
@@ -131,7 +131,8 @@ pub trait Actor: Send {
 /// The actor of one monomorphic model size.
 struct CoreActor<const S: usize, const A: usize, const D: usize> {
     policy: Policy,
-    blob: Vec<u8>,
+    /// Held cache-line aligned: the kernel's weight loads then never split.
+    blob: AlignedBytes,
     composers: Vec<Composer<S, A, D>>,
     rngs: Vec<DefaultRng>,
 }
@@ -145,7 +146,7 @@ impl<const S: usize, const A: usize, const D: usize> CoreActor<S, A, D> {
     fn new(policy: Policy, robots: usize, seed: u64, config: ComposeConfig) -> Self {
         Self {
             policy,
-            blob: Vec::new(),
+            blob: AlignedBytes::copy_from(&[]),
             composers: vec![Composer::new(config); robots],
             rngs: (0..robots).map(|i| seeded(noise_seed(seed, i))).collect(),
         }
@@ -185,7 +186,7 @@ impl<const S: usize, const A: usize, const D: usize> Actor for CoreActor<S, A, D
             }
             Policy::Random => {}
         }
-        self.blob = blob;
+        self.blob = AlignedBytes::from(blob);
         Ok(())
     }
 
