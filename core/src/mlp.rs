@@ -95,6 +95,9 @@ const VEC: usize = if ZMM {
 /// flight. Four measured slower than two with 256-bit vectors (the policy: 0.52
 /// against 0.45 us), faster with 512-bit ones (0.41 against 0.45 us).
 const ONE_ROW_SPLIT: usize = if ZMM { 4 } else { 2 };
+/// Outputs of a full one-row tile: 4 zmm x 4 partial sums, or 8 ymm x 2 (16
+/// accumulators either way, within the 32 vector registers).
+const ONE_ROW_TILE: usize = if ZMM { 4 * VEC } else { 8 * VEC };
 
 /// `sum_p acc[p]` lane by lane, added pairwise (`P` a power of two or not).
 #[inline(always)]
@@ -431,16 +434,17 @@ impl<'a, const IN: usize> Matrix<'a, IN> {
         const P: usize = ONE_ROW_SPLIT;
         let out = self.out;
         let mut o0 = 0;
-        while o0 + 4 * VEC <= out {
-            self.split_row::<{ 4 * VEC }, P>(o0, 4 * VEC, x, y);
-            o0 += 4 * VEC;
+        while o0 + ONE_ROW_TILE <= out {
+            self.split_row::<ONE_ROW_TILE, P>(o0, ONE_ROW_TILE, x, y);
+            o0 += ONE_ROW_TILE;
         }
         let live = out - o0;
         match live {
             0 => {}
             l if l <= VEC => self.split_row::<VEC, P>(o0, live, x, y),
             l if l <= 2 * VEC => self.split_row::<{ 2 * VEC }, P>(o0, live, x, y),
-            _ => self.split_row::<{ 4 * VEC }, P>(o0, live, x, y),
+            l if l <= 4 * VEC => self.split_row::<{ 4 * VEC }, P>(o0, live, x, y),
+            _ => self.split_row::<ONE_ROW_TILE, P>(o0, live, x, y),
         }
     }
 
