@@ -90,13 +90,14 @@ const VEC: usize = if ZMM {
     1
 };
 
-/// Partial sums of a one-row product ([`Matrix::one_row`]): a tile of 4 vector
-/// registers then keeps 8 (256-bit) or 16 (512-bit) multiply-add chains in
-/// flight. Four measured slower than two with 256-bit vectors (the policy: 0.52
-/// against 0.45 us), faster with 512-bit ones (0.41 against 0.45 us).
+/// Partial sums of a one-row product ([`Matrix::one_row`]), and the outputs of
+/// its full tile: 4 zmm x 4 sums, or 8 ymm x 2, i.e. 16 multiply-add chains in
+/// flight and 16 accumulators within the 32 vector registers either way.
+/// Measured (MSF step, docs/benchmarks.md): 512-bit 4 x 4 0.41 us against 0.45
+/// for unsplit tiles; 256-bit 8 x 2 0.46-0.48 us, where 4 ymm x 2 or x 4 took
+/// 0.51-0.52.
 const ONE_ROW_SPLIT: usize = if ZMM { 4 } else { 2 };
-/// Outputs of a full one-row tile: 4 zmm x 4 partial sums, or 8 ymm x 2 (16
-/// accumulators either way, within the 32 vector registers).
+/// See [`ONE_ROW_SPLIT`].
 const ONE_ROW_TILE: usize = if ZMM { 4 * VEC } else { 8 * VEC };
 
 /// `sum_p acc[p]` lane by lane, added pairwise (`P` a power of two or not).
