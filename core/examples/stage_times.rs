@@ -47,23 +47,7 @@ fn main() {
     let w = model.info.eval_nav;
     let mut c = Composer::<S, 2, D>::new(ComposeConfig::default());
     let mut rng = sfcomp_core::rng::seeded(3);
-    if std::env::args().nth(1).as_deref() == Some("loop") {
-        for _ in 0..3_000_000 {
-            black_box(
-                c.compose(
-                    &model,
-                    black_box(&obs),
-                    black_box(&w),
-                    Rule::SfGpi,
-                    Mode::Exploit,
-                    &mut rng,
-                )
-                .unwrap(),
-            );
-        }
-        return;
-    }
-    best("compose sfgpi exploit", || {
+    let mut step = || {
         black_box(
             c.compose(
                 &model,
@@ -75,7 +59,14 @@ fn main() {
             )
             .unwrap(),
         );
-    });
+    };
+    if std::env::args().nth(1).as_deref() == Some("loop") {
+        for _ in 0..3_000_000 {
+            step();
+        }
+        return;
+    }
+    best("compose sfgpi exploit", step);
     best("policy.means", || {
         black_box(model.policy.means(black_box(&obs)));
     });
@@ -106,14 +97,8 @@ fn main() {
     let wb: Vec<u8> = (0..128 * 128)
         .flat_map(|i| (((i * 7919) % 1000) as f32 * 1e-3 - 0.5).to_le_bytes())
         .collect();
-    let m = Matrix::<128>::new(&wb, 128).unwrap();
     let x: [[f32; 128]; D] =
         core::array::from_fn(|r| core::array::from_fn(|i| ((r * 128 + i) as f32 * 0.37).sin()));
-    best("matmul 128x128 x5 rows", || {
-        let mut y = [[0.0f32; 128]; D];
-        m.matmul_acc(black_box(&x), y.as_flattened_mut());
-        black_box(y);
-    });
     {
         // The same product with the weights at every 16-byte offset from a cache line.
         let mut store = vec![0u8; wb.len() + 128];

@@ -428,8 +428,8 @@ impl<'a> Blob<'a> {
             payload,
             align,
         };
-        for (i, t) in blob.header.tensors.iter().enumerate() {
-            let data = blob.tensor_bytes(i).unwrap_or(&[]);
+        for (t, (start, len)) in blob.header.tensors.iter().zip(blob.spans()) {
+            let data = payload.get(start..start.saturating_add(len)).unwrap_or(&[]);
             if let Some(index) = data
                 .chunks_exact(4)
                 .position(|c| !f32::from_le_bytes([c[0], c[1], c[2], c[3]]).is_finite())
@@ -450,12 +450,20 @@ impl<'a> Blob<'a> {
 
     /// The bytes of tensor `index` of the table (`None` past the end).
     pub fn tensor_bytes(&self, index: usize) -> Option<&'a [u8]> {
-        let mut start = 0usize;
-        for t in self.header.tensors.iter().take(index) {
-            start += padded(4 * t.numel(), self.align)?;
-        }
-        let t = self.header.tensors.get(index)?;
-        self.payload.get(start..start + 4 * t.numel())
+        let (start, len) = self.spans().nth(index)?;
+        self.payload.get(start..start.saturating_add(len))
+    }
+
+    /// `(offset in the payload, byte length)` of each tensor of the table, in
+    /// order: each slot is its length rounded up to the version's alignment.
+    /// Offsets saturate rather than overflow, so a bad table reads as truncated.
+    fn spans(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
+        self.header.tensors.iter().scan(0usize, |next, t| {
+            let len = 4 * t.numel();
+            let start = *next;
+            *next = start.saturating_add(padded(len, self.align).unwrap_or(usize::MAX));
+            Some((start, len))
+        })
     }
 
     /// Checks the tensor table against an expected list of (name, shape) and
@@ -471,8 +479,8 @@ impl<'a> Blob<'a> {
             });
         }
         let mut out: [&'a [u8]; N] = [&[]; N];
-        let mut start = 0usize;
-        for (i, ((name, shape), t)) in expected.iter().zip(self.header.tensors.iter()).enumerate() {
+        let tensors = expected.iter().zip(self.header.tensors.iter());
+        for (i, (((name, shape), t), (start, len))) in tensors.zip(self.spans()).enumerate() {
             if t.name.as_str() != *name {
                 return Err(BlobError::UnexpectedTensor {
                     index: i,
@@ -486,15 +494,13 @@ impl<'a> Blob<'a> {
                     found: t.shape,
                 });
             }
-            let len = 4 * t.numel();
-            out[i] = self
-                .payload
-                .get(start..start + len)
-                .ok_or(BlobError::Truncated {
-                    needed: start + len,
-                    found: self.payload.len(),
-                })?;
-            start += padded(len, self.align).unwrap_or(usize::MAX);
+            out[i] =
+                self.payload
+                    .get(start..start.saturating_add(len))
+                    .ok_or(BlobError::Truncated {
+                        needed: start.saturating_add(len),
+                        found: self.payload.len(),
+                    })?;
         }
         Ok(out)
     }

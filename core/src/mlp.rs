@@ -100,23 +100,25 @@ const ONE_ROW_SPLIT: usize = if ZMM { 4 } else { 2 };
 /// See [`ONE_ROW_SPLIT`].
 const ONE_ROW_TILE: usize = if ZMM { 4 * VEC } else { 8 * VEC };
 
-/// `sum_p acc[p]` lane by lane, added pairwise (`P` a power of two or not).
+/// Pairwise reduction of a fixed-size array: at each level the upper part is
+/// added onto the lower (`t[i] += t[rest + i]`), halving the length, so 128
+/// values are 7 dependent additions rather than a serial chain. `add` is the
+/// element's `+=`; [`tree_sum`] (scalars) and the one-row partial sums (arrays
+/// of lanes) both go through here, so they add in the same order.
 #[inline(always)]
-fn pairwise<const OW: usize, const P: usize>(acc: &[[f32; OW]; P]) -> [f32; OW] {
-    let mut t = *acc;
-    let mut len = P;
+fn pairwise<T: Copy, const N: usize>(x: &[T; N], add: impl Fn(&mut T, T)) -> Option<T> {
+    let mut t = *x;
+    let mut len = N;
     while len > 1 {
         let half = len / 2;
         let rest = len - half;
         for i in 0..half {
             let upper = t[rest + i];
-            for (a, b) in t[i].iter_mut().zip(upper) {
-                *a += b;
-            }
+            add(&mut t[i], upper);
         }
         len = rest;
     }
-    t.first().copied().unwrap_or([0.0; OW])
+    t.first().copied()
 }
 
 /// Lanes of the vectorised reductions below.
@@ -139,25 +141,12 @@ pub fn sum(x: &[f32]) -> f32 {
     tree_sum(&acc)
 }
 
-/// Pairwise sum of a fixed-size array: at each level the upper part is added
-/// onto the lower (`t[i] += t[rest + i]`), halving the length, so a row of 128
-/// is 7 dependent vector additions rather than a serial chain. Every LayerNorm
-/// path (forward, batched, JVP) takes its mean and variance from here, so they
-/// agree bit for bit; [`sum`] and [`dot`] end their `LANES` partial sums with
-/// it too.
+/// Pairwise sum of a fixed-size array ([`pairwise`]). Every LayerNorm path
+/// (forward, batched, JVP) takes its mean and variance from here, so they agree
+/// bit for bit; [`sum`] and [`dot`] end their `LANES` partial sums with it too.
 #[inline(always)]
 fn tree_sum<const N: usize>(x: &[f32; N]) -> f32 {
-    let mut t = *x;
-    let mut len = N;
-    while len > 1 {
-        let half = len / 2;
-        let rest = len - half;
-        for i in 0..half {
-            t[i] += t[rest + i];
-        }
-        len = rest;
-    }
-    t.first().copied().unwrap_or(0.0)
+    pairwise(x, |a, b| *a += b).unwrap_or(0.0)
 }
 
 /// `x = relu(gamma (x - mean) / sigma + beta)` for `K` rows side by side: mean,
@@ -475,13 +464,8 @@ impl<'a, const IN: usize> Matrix<'a, IN> {
         }
         let first = 4 * (self.col_offset + o0);
         let row_bytes = 4 * self.stride;
-        // Input rows whose `OW` weights all lie inside the matrix (a padded
-        // tile's may run into the next row: those lanes are never stored); the
-        // rest read only the live weights.
-        let full = match self.bytes.len().checked_sub(first + 4 * OW) {
-            Some(spare) => (spare / row_bytes + 1).min(IN),
-            None => 0,
-        };
+        // Rows past `full` read only the live weights.
+        let full = self.full_rows(first, OW);
         let seg = |m: usize, width: usize| {
             let start = m * row_bytes + first;
             self.bytes.get(start..start + 4 * width)
@@ -515,7 +499,12 @@ impl<'a, const IN: usize> Matrix<'a, IN> {
             };
             Self::fma_one(&mut tail, *xm, &Self::decode::<OW>(seg));
         }
-        let mut total = pairwise(&acc);
+        let mut total = pairwise(&acc, |a: &mut [f32; OW], b| {
+            for (a, b) in a.iter_mut().zip(b) {
+                *a += b;
+            }
+        })
+        .unwrap_or([0.0; OW]);
         for (t, v) in total.iter_mut().zip(tail) {
             *t += v;
         }
@@ -619,10 +608,7 @@ impl<'a, const IN: usize> Matrix<'a, IN> {
         } else {
             // Padded: the input rows whose `OW` weights all lie inside the
             // matrix, then the rest with only the live weights (zeros beyond).
-            let full = match self.bytes.len().checked_sub(first + 4 * OW) {
-                Some(spare) => (spare / row_bytes + 1).min(IN),
-                None => 0,
-            };
+            let full = self.full_rows(first, OW);
             for m in 0..full {
                 let start = m * row_bytes + first;
                 let Some(seg) = self.bytes.get(start..start + 4 * OW) else {
@@ -670,10 +656,18 @@ impl<'a, const IN: usize> Matrix<'a, IN> {
         wv: &[f32; OW],
     ) {
         for (a, xr) in acc.iter_mut().zip(x.iter()) {
-            let xm = xr[m];
-            for (av, wv) in a.iter_mut().zip(wv.iter()) {
-                *av = mul_add(xm, *wv, *av);
-            }
+            Self::fma_one(a, xr[m], wv);
+        }
+    }
+
+    /// Input rows whose `ow` weights from byte `first` of the row all lie inside
+    /// the matrix: all `IN` unless a padded tile reaches past its end (its
+    /// lanes then run into the next row, and are never stored).
+    #[inline(always)]
+    fn full_rows(&self, first: usize, ow: usize) -> usize {
+        match self.bytes.len().checked_sub(first + 4 * ow) {
+            Some(spare) => (spare / (4 * self.stride) + 1).min(IN),
+            None => 0,
         }
     }
 }
