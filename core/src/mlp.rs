@@ -47,6 +47,9 @@ const AVX_FMA: bool = cfg!(all(
     target_feature = "fma"
 ));
 const AVX: bool = cfg!(target_feature = "avx");
+/// 32 vector registers (AVX-512VL gives ymm16-31 too): room for a padded
+/// 32 x 5 remainder tile's 20 accumulators, which spill with AVX2's 16.
+const REGS32: bool = cfg!(target_feature = "avx512vl");
 
 /// Outputs x rows of the matrix kernel's register tile. With AVX: 32 outputs
 /// (4 vector registers) x 6 rows = 24 vector accumulators, which fit AVX-512VL's
@@ -149,12 +152,14 @@ fn tree_sum<const N: usize>(x: &[f32; N]) -> f32 {
     pairwise(x, |a, b| *a += b).unwrap_or(0.0)
 }
 
-/// `x = relu(gamma (x - mean) / sigma + beta)` for `K` rows side by side: mean,
-/// centring, variance and the affine map, each stage for every row before the
-/// next, so that the rows' dependent chains (two reductions and a square root
-/// each) overlap. Every row gets exactly the operations it would get alone.
-/// Not inlined: inlined into a loop over rows, LLVM vectorises across the rows
-/// with gathers instead of along the row.
+/// `x = relu(gamma (x - mean) / sigma + beta)` for `K` rows side by side: the
+/// means of all rows, then their inverse deviations, then the affine map, so
+/// that the rows' dependent chains (two reductions and a square root each)
+/// overlap. The centred values are recomputed rather than stored: a `[K][N]`
+/// buffer of squares cost a `memset` call and a store and reload of every value
+/// (5 rows of 128: 0.166 -> 0.134 us). Every row gets exactly the operations it
+/// would get alone. Not inlined: inlined into a loop over rows, LLVM vectorises
+/// across the rows with gathers instead of along the row.
 #[inline(never)]
 fn layer_norm_relu_rows<const K: usize, const N: usize>(
     x: &mut [[f32; N]; K],
@@ -162,24 +167,18 @@ fn layer_norm_relu_rows<const K: usize, const N: usize>(
     b: &[f32; N],
 ) {
     let n = N as f32;
-    let mut mean = [0.0f32; K];
-    for (m, row) in mean.iter_mut().zip(x.iter()) {
-        *m = tree_sum(row) / n;
-    }
-    let mut sq = [[0.0f32; N]; K];
-    for ((row, q), m) in x.iter_mut().zip(sq.iter_mut()).zip(mean.iter()) {
-        for (v, q) in row.iter_mut().zip(q.iter_mut()) {
-            *v -= m;
-            *q = *v * *v;
+    let mean: [f32; K] = core::array::from_fn(|k| tree_sum(&x[k]) / n);
+    let inv: [f32; K] = core::array::from_fn(|k| {
+        let mut q = [0.0f32; N];
+        for (q, v) in q.iter_mut().zip(x[k].iter()) {
+            let c = v - mean[k];
+            *q = c * c;
         }
-    }
-    let mut inv = [0.0f32; K];
-    for (v, q) in inv.iter_mut().zip(sq.iter()) {
-        *v = 1.0 / math::sqrt(tree_sum(q) / n + LAYER_NORM_EPS);
-    }
-    for (row, inv) in x.iter_mut().zip(inv.iter()) {
+        1.0 / math::sqrt(tree_sum(&q) / n + LAYER_NORM_EPS)
+    });
+    for ((row, m), inv) in x.iter_mut().zip(mean).zip(inv) {
         for i in 0..N {
-            row[i] = (g[i] * (row[i] * inv) + b[i]).max(0.0);
+            row[i] = (g[i] * ((row[i] - m) * inv) + b[i]).max(0.0);
         }
     }
 }
@@ -375,9 +374,13 @@ impl<'a, const IN: usize> Matrix<'a, IN> {
         // columns took three times the latency of one 32-wide tile. The padding
         // lanes read the next weight row (or zeros past the end) and are never
         // stored; the live lanes see exactly the narrow tiles' operations.
-        // Measured faster with 512-bit vectors only; with 256-bit ones the
-        // narrow tiles below were as fast or faster (docs/benchmarks.md).
-        if ZMM {
+        // With 256-bit vectors only for more than one vector's worth and with 32
+        // registers: Pointer2D's 25 outputs x 5 rows took 0.47-0.53 us padded
+        // against 0.58 as 16 + 8 + 1 (cache-aligned weights); Pointmass2D's last
+        // 4 of 36 were slower padded to 8 than as one 4-wide tile; with AVX2's 16
+        // registers the padded tile spills (callgrind: +4.7 % instructions for
+        // Pointer2D SF-GPI). docs/benchmarks.md.
+        if ZMM || (AVX_FMA && REGS32 && out - o0 > 8) {
             let live = out - o0;
             match live {
                 0 => {}
@@ -404,6 +407,32 @@ impl<'a, const IN: usize> Matrix<'a, IN> {
         while o0 < out {
             self.tile_cols::<1>(o0, 1, x, y);
             o0 += 1;
+        }
+    }
+
+    /// `y[r] = base + W x[r]` for a matrix of a few inputs (the SF input
+    /// layer's action block): each output row is written once, from `base`
+    /// plus `IN` multiply-adds per value, where [`matmul_acc`](Self::matmul_acc)
+    /// would need `base` copied into every row first and then reloaded. Each row
+    /// gets the operations, in the order, of a batched `matmul_acc` row (bit for
+    /// bit). Outputs past `out_dim()` (if `OUT` is larger) are `base`.
+    #[inline]
+    pub fn matmul_from_row<const OUT: usize>(
+        &self,
+        x: &[[f32; IN]],
+        base: &[f32; OUT],
+        y: &mut [[f32; OUT]],
+    ) {
+        let mut w = [[0.0f32; OUT]; IN];
+        for (m, wm) in w.iter_mut().enumerate() {
+            self.column_into(m, wm);
+        }
+        for (yr, xr) in y.iter_mut().zip(x) {
+            let mut acc = *base;
+            for (wm, xm) in w.iter().zip(xr) {
+                Self::fma_one(&mut acc, *xm, wm);
+            }
+            *yr = acc;
         }
     }
 
@@ -825,18 +854,12 @@ impl<'a, const N: usize> LayerNorm<'a, N> {
 }
 
 impl<'a, const N: usize> LayerNorm<'a, N> {
-    /// `relu(LayerNorm(x))` for a batch of rows, in place (the SF nets' hidden
-    /// block). Decodes `gamma`/`beta` once for all rows and fuses the ReLU.
+    /// `relu(LayerNorm(x))` for a batch of `R` rows, in place (the SF nets'
+    /// hidden block). Decodes `gamma`/`beta` once for all rows and fuses the ReLU.
     #[inline]
-    pub fn forward_relu_rows(&self, x: &mut [[f32; N]]) {
+    pub fn forward_relu_rows<const R: usize>(&self, x: &mut [[f32; N]; R]) {
         let (g, b) = (self.weight.to_array(), self.bias.to_array());
-        let (pairs, rest) = x.as_chunks_mut::<2>();
-        for pair in pairs {
-            layer_norm_relu_rows(pair, &g, &b);
-        }
-        for row in rest {
-            layer_norm_relu_rows(core::array::from_mut(row), &g, &b);
-        }
+        layer_norm_relu_rows(x, &g, &b);
     }
 
     /// [`forward_relu_rows`](Self::forward_relu_rows) plus the JVP of each row's
@@ -951,6 +974,7 @@ impl Activation {
 mod tests {
     extern crate std;
     use super::*;
+    use std::vec;
     use std::vec::Vec;
 
     fn bytes(v: &[f32]) -> Vec<u8> {
@@ -1074,6 +1098,43 @@ mod tests {
         assert_eq!(col, [12.0, 13.0]);
         assert!(Matrix::<2>::window(&sb, 5, 1, 2, 4).is_none());
         assert!(Matrix::<3>::window(&sb, 5, 1, 0, 2).is_none());
+    }
+
+    #[test]
+    fn matmul_from_row_is_the_base_copy_plus_matmul_acc() {
+        // The SF input layer's action block: 2 inputs, a window of a wider matrix.
+        const OUT: usize = 37;
+        let stored: Vec<f32> = (0..5 * OUT)
+            .map(|k| ((k * 37) % 11) as f32 * 0.3 - 1.4)
+            .collect();
+        let sb = bytes(&stored);
+        let m = Matrix::<2>::window(&sb, OUT, 3, 0, OUT).unwrap();
+        let base: [f32; OUT] = core::array::from_fn(|o| (o as f32 * 0.7).sin());
+        for rows in 1..=7 {
+            let x: Vec<[f32; 2]> = (0..rows)
+                .map(|r| [(r as f32 * 1.3).cos(), (r as f32 * 0.4).sin()])
+                .collect();
+            let mut want = vec![base; rows];
+            if rows > 1 {
+                m.matmul_acc(&x, want.as_flattened_mut());
+            } else {
+                // One row through `matmul_acc` splits its sums; a batch row does not.
+                let mut two = [base; 2];
+                m.matmul_acc(&[x[0], x[0]], two.as_flattened_mut());
+                want[0] = two[0];
+            }
+            let mut got = vec![[f32::NAN; OUT]; rows];
+            m.matmul_from_row(&x, &base, &mut got);
+            assert_eq!(got, want, "{rows} rows");
+        }
+        // A narrower matrix leaves the outputs past its width at `base`.
+        let narrow = Matrix::<2>::window(&sb, OUT, 3, 0, 30).unwrap();
+        let mut got = [[0.0; OUT]];
+        narrow.matmul_from_row(&[[1.0, 2.0]], &base, &mut got);
+        assert_eq!(got[0][30..], base[30..]);
+        let mut full = [[0.0; OUT]];
+        m.matmul_from_row(&[[1.0, 2.0]], &base, &mut full);
+        assert_eq!(got[0][..30], full[0][..30]);
     }
 
     #[test]

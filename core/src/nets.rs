@@ -202,10 +202,7 @@ impl<'a, const S: usize, const A: usize, const H: usize, const F: usize> SfNet<'
         let mut base = self.in_bias.to_array();
         self.in_obs
             .matmul_acc(core::slice::from_ref(obs), &mut base);
-        for row in h.iter_mut() {
-            *row = base;
-        }
-        self.in_act.matmul_acc(actions, h.as_flattened_mut());
+        self.in_act.matmul_from_row(actions, &base, h);
     }
 
     /// `psi[r][j][f]` for each candidate action `actions[r]` at `obs`.
