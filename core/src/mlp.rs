@@ -155,10 +155,10 @@ fn tree_sum<const N: usize>(x: &[f32; N]) -> f32 {
 /// `x = relu(gamma (x - mean) / sigma + beta)` for `K` rows side by side: the
 /// means of all rows, then their inverse deviations, then the affine map, so
 /// that the rows' dependent chains (two reductions and a square root each)
-/// overlap. The centred values are recomputed rather than stored: a `[K][N]`
-/// buffer of squares cost a `memset` call and a store and reload of every value
-/// (5 rows of 128: 0.166 -> 0.134 us). Every row gets exactly the operations it
-/// would get alone. Not inlined: inlined into a loop over rows, LLVM vectorises
+/// overlap. The squares live in one row's buffer at a time: a `[K][N]` buffer
+/// of them cost a `memset` call and a store and reload of every value (5 rows
+/// of 128: 0.18 -> 0.14 us). Every row gets exactly the operations it would
+/// get alone. Not inlined: inlined into a loop over rows, LLVM vectorises
 /// across the rows with gathers instead of along the row.
 #[inline(never)]
 fn layer_norm_relu_rows<const K: usize, const N: usize>(
@@ -170,15 +170,15 @@ fn layer_norm_relu_rows<const K: usize, const N: usize>(
     let mean: [f32; K] = core::array::from_fn(|k| tree_sum(&x[k]) / n);
     let inv: [f32; K] = core::array::from_fn(|k| {
         let mut q = [0.0f32; N];
-        for (q, v) in q.iter_mut().zip(x[k].iter()) {
-            let c = v - mean[k];
-            *q = c * c;
+        for (q, v) in q.iter_mut().zip(x[k].iter_mut()) {
+            *v -= mean[k];
+            *q = *v * *v;
         }
         1.0 / math::sqrt(tree_sum(&q) / n + LAYER_NORM_EPS)
     });
-    for ((row, m), inv) in x.iter_mut().zip(mean).zip(inv) {
+    for (row, inv) in x.iter_mut().zip(inv) {
         for i in 0..N {
-            row[i] = (g[i] * ((row[i] - m) * inv) + b[i]).max(0.0);
+            row[i] = (g[i] * (row[i] * inv) + b[i]).max(0.0);
         }
     }
 }
@@ -1035,10 +1035,11 @@ mod tests {
             let w: Vec<f32> = (0..out * IN).map(|k| (k as f32 * 0.37).sin()).collect();
             let wb = transposed(&w, out, IN);
             let m = Matrix::<IN>::new(&wb, out).unwrap();
-            let xs: [[f32; IN]; 7] = core::array::from_fn(|r| {
+            // Up to two full row tiles and a remainder.
+            let xs: [[f32; IN]; 13] = core::array::from_fn(|r| {
                 core::array::from_fn(|i| ((r * 7 + i) as f32 * 0.1).sin() * 2.0)
             });
-            for rows in 1..=7 {
+            for rows in 1..=13 {
                 let init: Vec<f32> = (0..rows * out).map(|k| k as f32 * 0.01).collect();
                 let mut y = init.clone();
                 m.matmul_acc(&xs[..rows], &mut y);
