@@ -423,6 +423,15 @@ impl<'a, const IN: usize> Matrix<'a, IN> {
         base: &[f32; OUT],
         y: &mut [[f32; OUT]],
     ) {
+        if !AVX && self.out == OUT {
+            // Without vector registers a row of `OUT` sums lives in memory either
+            // way, and the register tile is cheaper (Cortex-M4F: 0.6-0.8 % more
+            // instructions per DAC step this way).
+            for yr in y.iter_mut() {
+                *yr = *base;
+            }
+            return self.matmul_acc(x, y.as_flattened_mut());
+        }
         let mut w = [[0.0f32; OUT]; IN];
         for (m, wm) in w.iter_mut().enumerate() {
             self.column_into(m, wm);
