@@ -1,7 +1,8 @@
 //! Where one SF-GPI step (exploit, Pointer2D) spends its time: the whole step,
 //! then each stage alone (policy, one SF twin, the 128 x 128 product over the 5
-//! candidates at every 16-byte offset from a cache line, the output layer,
-//! LayerNorm), each the best of 40 blocks of 2000 calls (docs/benchmarks.md).
+//! candidates at every 16-byte offset from a cache line, the output layer as
+//! stored and in a 32-wide stride, a 32-wide product, LayerNorm), each the best
+//! of 40 blocks of 2000 calls (docs/benchmarks.md).
 //! `cargo run --release -p sfcomp-core --features std --example stage_times`;
 //! with `loop` (whole steps) or `loopsf` (one twin) it only loops, for
 //! `perf record`.
@@ -121,6 +122,21 @@ fn main() {
     best("matmul 128x25 x5 rows", || {
         let mut y = [[0.0f32; 25]; D];
         m25.matmul_acc(black_box(&x), y.as_flattened_mut());
+        black_box(y);
+    });
+    // The output layer's floor: the same weights cache-aligned, as 25 columns
+    // of rows 32 apart (still a padded tile) and as a full 32-wide matrix.
+    let wa = AlignedBytes::from(wb[..128 * 32 * 4].to_vec());
+    let m25w = Matrix::<128>::window(&wa, 32, 0, 0, 25).unwrap();
+    best("matmul 128x25 x5 stride 32", || {
+        let mut y = [[0.0f32; 25]; D];
+        m25w.matmul_acc(black_box(&x), y.as_flattened_mut());
+        black_box(y);
+    });
+    let m32 = Matrix::<128>::new(&wa, 32).unwrap();
+    best("matmul 128x32 x5 rows", || {
+        let mut y = [[0.0f32; 32]; D];
+        m32.matmul_acc(black_box(&x), y.as_flattened_mut());
         black_box(y);
     });
     let m64 = Matrix::<64>::new(&wb[..64 * 64 * 4], 64).unwrap();

@@ -158,8 +158,8 @@ fn tree_sum<const N: usize>(x: &[f32; N]) -> f32 {
 /// overlap. The squares live in one row's buffer at a time: a `[K][N]` buffer
 /// of them cost a `memset` call and a store and reload of every value (5 rows
 /// of 128: 0.18 -> 0.14 us). Every row gets exactly the operations it would
-/// get alone. Not inlined: inlined into a loop over rows, LLVM vectorises
-/// across the rows with gathers instead of along the row.
+/// get alone. Not inlined: inlined into its callers (when they looped over
+/// rows), LLVM vectorised across the rows with gathers instead of along the row.
 #[inline(never)]
 fn layer_norm_relu_rows<const K: usize, const N: usize>(
     x: &mut [[f32; N]; K],
