@@ -410,41 +410,6 @@ impl<'a, const IN: usize> Matrix<'a, IN> {
         }
     }
 
-    /// `y[r] = base + W x[r]` for a matrix of a few inputs (the SF input
-    /// layer's action block): each output row is written once, from `base`
-    /// plus `IN` multiply-adds per value, where [`matmul_acc`](Self::matmul_acc)
-    /// would need `base` copied into every row first and then reloaded. Each row
-    /// gets the operations, in the order, of a batched `matmul_acc` row (bit for
-    /// bit). Outputs past `out_dim()` (if `OUT` is larger) are `base`.
-    #[inline]
-    pub fn matmul_from_row<const OUT: usize>(
-        &self,
-        x: &[[f32; IN]],
-        base: &[f32; OUT],
-        y: &mut [[f32; OUT]],
-    ) {
-        if !AVX && self.out == OUT {
-            // Without vector registers a row of `OUT` sums lives in memory either
-            // way, and the register tile is cheaper (Cortex-M4F: 0.6-0.8 % more
-            // instructions per DAC step this way).
-            for yr in y.iter_mut() {
-                *yr = *base;
-            }
-            return self.matmul_acc(x, y.as_flattened_mut());
-        }
-        let mut w = [[0.0f32; OUT]; IN];
-        for (m, wm) in w.iter_mut().enumerate() {
-            self.column_into(m, wm);
-        }
-        for (yr, xr) in y.iter_mut().zip(x) {
-            let mut acc = *base;
-            for (wm, xm) in w.iter().zip(xr) {
-                Self::fma_one(&mut acc, *xm, wm);
-            }
-            *yr = acc;
-        }
-    }
-
     /// `y += W x` for a single row with fused multiply-adds. A tile of `OW`
     /// outputs has `OW / VEC` accumulators, each a chain of `IN` dependent
     /// multiply-adds: with fewer than the 8 chains that two FMA ports of 4
@@ -983,7 +948,6 @@ impl Activation {
 mod tests {
     extern crate std;
     use super::*;
-    use std::vec;
     use std::vec::Vec;
 
     fn bytes(v: &[f32]) -> Vec<u8> {
@@ -1108,43 +1072,6 @@ mod tests {
         assert_eq!(col, [12.0, 13.0]);
         assert!(Matrix::<2>::window(&sb, 5, 1, 2, 4).is_none());
         assert!(Matrix::<3>::window(&sb, 5, 1, 0, 2).is_none());
-    }
-
-    #[test]
-    fn matmul_from_row_is_the_base_copy_plus_matmul_acc() {
-        // The SF input layer's action block: 2 inputs, a window of a wider matrix.
-        const OUT: usize = 37;
-        let stored: Vec<f32> = (0..5 * OUT)
-            .map(|k| ((k * 37) % 11) as f32 * 0.3 - 1.4)
-            .collect();
-        let sb = bytes(&stored);
-        let m = Matrix::<2>::window(&sb, OUT, 3, 0, OUT).unwrap();
-        let base: [f32; OUT] = core::array::from_fn(|o| (o as f32 * 0.7).sin());
-        for rows in 1..=7 {
-            let x: Vec<[f32; 2]> = (0..rows)
-                .map(|r| [(r as f32 * 1.3).cos(), (r as f32 * 0.4).sin()])
-                .collect();
-            let mut want = vec![base; rows];
-            if rows > 1 {
-                m.matmul_acc(&x, want.as_flattened_mut());
-            } else {
-                // One row through `matmul_acc` splits its sums; a batch row does not.
-                let mut two = [base; 2];
-                m.matmul_acc(&[x[0], x[0]], two.as_flattened_mut());
-                want[0] = two[0];
-            }
-            let mut got = vec![[f32::NAN; OUT]; rows];
-            m.matmul_from_row(&x, &base, &mut got);
-            assert_eq!(got, want, "{rows} rows");
-        }
-        // A narrower matrix leaves the outputs past its width at `base`.
-        let narrow = Matrix::<2>::window(&sb, OUT, 3, 0, 30).unwrap();
-        let mut got = [[0.0; OUT]];
-        narrow.matmul_from_row(&[[1.0, 2.0]], &base, &mut got);
-        assert_eq!(got[0][30..], base[30..]);
-        let mut full = [[0.0; OUT]];
-        m.matmul_from_row(&[[1.0, 2.0]], &base, &mut full);
-        assert_eq!(got[0][..30], full[0][..30]);
     }
 
     #[test]

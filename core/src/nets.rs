@@ -202,7 +202,10 @@ impl<'a, const S: usize, const A: usize, const H: usize, const F: usize> SfNet<'
         let mut base = self.in_bias.to_array();
         self.in_obs
             .matmul_acc(core::slice::from_ref(obs), &mut base);
-        self.in_act.matmul_from_row(actions, &base, h);
+        for row in h.iter_mut() {
+            *row = base;
+        }
+        self.in_act.matmul_acc(actions, h.as_flattened_mut());
     }
 
     /// `psi[r][j][f]` for each candidate action `actions[r]` at `obs`.
