@@ -1,23 +1,25 @@
 //! sfcomp-trainer: learns successor features and primitives on many simulated robots.
 //!
-//! - [`vecenv`]: thousands of robots over the core's env code, in parallel.
-//! - [`bench`]: throughput figures (`sfcomp bench ...`).
-//! - [`cli`]: the `sfcomp` command line.
+//! The folders follow the architecture:
+//! - [`cli`]: the `sfcomp` command line (one thin layer per subcommand).
+//! - [`config`]: presets and the resolved run configuration.
+//! - [`learning`]: the networks in candle, the learner (losses and their
+//!   gradients), its fused kernels and the optimiser.
+//! - [`running`]: the training loop, rollouts on the vector env, the replay
+//!   buffer and checkpoints.
+//! - [`model_io`]: blob export, PyTorch import, `sfcomp act`.
+//! - [`experiments`]: multi-seed suites, aggregation and figures.
 
-pub mod act;
-pub mod adam;
-pub mod bench;
-pub mod buffer;
-pub mod checkpoint;
 pub mod cli;
 pub mod config;
 pub mod experiments;
-pub mod export;
-pub mod import;
-pub mod kernels;
-pub mod learner;
-pub mod nets;
-pub mod rollout;
-pub mod train;
-pub mod train_cli;
-pub mod vecenv;
+pub mod learning;
+pub mod model_io;
+pub mod running;
+
+// The flat paths of the modules before they were grouped, for callers that
+// have not moved over yet.
+pub use cli::{bench, train as train_cli};
+pub use learning::{adam, kernels, learner, nets};
+pub use model_io::{act, export, import};
+pub use running::{buffer, checkpoint, rollout, train, vecenv};

@@ -1,8 +1,10 @@
 //! The `sfcomp` command line: one subcommand per job, each a thin layer over the
-//! library (`sfcomp bench env ...` today; train, eval, export, act and
-//! import-torch join later).
+//! library.
 
-use crate::bench::{self, EnvBenchConfig};
+pub mod bench;
+pub mod train;
+
+use bench::EnvBenchConfig;
 use crate::vecenv::{DEFAULT_ROBOTS, MAX_ROBOTS};
 use clap::builder::PossibleValue;
 use clap::{Args, Parser, Subcommand, ValueEnum};

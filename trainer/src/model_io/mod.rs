@@ -1,0 +1,6 @@
+//! Model I/O: candle networks to blobs, PyTorch weights to blobs, and
+//! `sfcomp act` (a blob evaluated on given observations).
+
+pub mod act;
+pub mod export;
+pub mod import;

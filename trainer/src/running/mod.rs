@@ -1,0 +1,8 @@
+//! Running: the training loop, the actors that drive robots from a blob, the
+//! vector env, the replay buffer and the checkpoints of a run folder.
+
+pub mod buffer;
+pub mod checkpoint;
+pub mod rollout;
+pub mod train;
+pub mod vecenv;
