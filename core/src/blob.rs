@@ -52,24 +52,8 @@ pub fn crc32(bytes: &[u8]) -> u32 {
     CRC.checksum(bytes)
 }
 
-/// What a blob holds.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub enum ModelKind {
-    /// Multi-head primitives and twin multi-head successor features.
-    Composition,
-    /// The SAC baseline: one policy head and twin Q networks.
-    Sac,
-}
-
-impl ModelKind {
-    /// Lower-case name.
-    pub const fn name(self) -> &'static str {
-        match self {
-            ModelKind::Composition => "composition",
-            ModelKind::Sac => "sac",
-        }
-    }
-}
+/// What a blob holds (the architecture's own enum, re-exported here).
+pub use crate::arch::ModelKind;
 
 /// Task weights the model was trained and is meant to be evaluated with.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -768,12 +752,7 @@ pub mod writer {
         meta: &BlobMeta,
         mut get: impl FnMut(&str) -> Option<(AVec<usize>, AVec<f32>)>,
     ) -> Result<AVec<u8>, WriteError> {
-        let table = match meta.kind {
-            ModelKind::Composition => {
-                crate::nets::composition_table(meta.obs_dim, meta.action_dim, meta.feature_dim)
-            }
-            ModelKind::Sac => crate::nets::sac_table(meta.obs_dim, meta.action_dim),
-        };
+        let table = meta.table();
         let mut missing = AVec::new();
         let mut misshaped = AVec::new();
         let mut owned = AVec::new();
@@ -810,6 +789,11 @@ pub mod writer {
     }
 
     impl BlobMeta {
+        /// The tensor table this header's model must carry.
+        fn table(&self) -> crate::arch::Table {
+            crate::arch::model_table(self.kind, self.obs_dim, self.action_dim, self.feature_dim)
+        }
+
         /// The header fields of a `kind` model for `env` / `features`, with the
         /// task presets of [`crate::task`] (train, eval nav, eval hov, 3 m switch).
         pub fn new(kind: ModelKind, env: EnvId, features: FeatureSet) -> Result<Self, WriteError> {
@@ -843,12 +827,7 @@ pub mod writer {
     /// biases `N(0, 0.1^2)`, LayerNorm `1 + N(0, 0.1^2)` and `N(0, 0.1^2)`.
     /// For tests, benchmarks and demos: its SFs mean nothing.
     pub fn random_model(meta: &BlobMeta, seed: u64) -> Result<AVec<u8>, WriteError> {
-        let table = match meta.kind {
-            ModelKind::Composition => {
-                crate::nets::composition_table(meta.obs_dim, meta.action_dim, meta.feature_dim)
-            }
-            ModelKind::Sac => crate::nets::sac_table(meta.obs_dim, meta.action_dim),
-        };
+        let table = meta.table();
         let mut rng = crate::rng::seeded(seed);
         let mut tensors = AVec::new();
         for (name, [r, c]) in table.iter() {

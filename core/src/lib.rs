@@ -28,6 +28,7 @@ extern crate alloc;
 #[cfg(feature = "std")]
 extern crate std;
 
+pub mod arch;
 pub mod blob;
 pub mod compose;
 pub mod env;
@@ -35,4 +36,5 @@ pub mod math;
 pub mod mlp;
 pub mod nets;
 pub mod rng;
+pub mod shape;
 pub mod task;

@@ -15,18 +15,12 @@
 //! batch; [`SfNet::forward_jvp`] also propagates one tangent per action component
 //! (forward-mode JVP), giving `d psi / d a` analytically.
 
-use crate::blob::{Blob, BlobError, ModelKind};
+use crate::arch::{model_table, ModelKind, POLICY_TENSORS, SEQUENTIAL_SUFFIXES};
+pub use crate::arch::{LOG_STD_MAX, LOG_STD_MIN, POLICY_HIDDEN, SF_HIDDEN};
+use crate::blob::{Blob, BlobError};
 use crate::mlp::{decode_le, Activation, HeadLinear, LayerNorm, Linear, Matrix, Vector};
-use crate::task::{feature_dim, EnvId, FeatureSet};
-
-/// Hidden width of the policy.
-pub const POLICY_HIDDEN: usize = 64;
-/// Hidden width of the SF and Q networks.
-pub const SF_HIDDEN: usize = 128;
-/// Log-std clamp of the policy (reference: `clamp(-5, 2)`).
-pub const LOG_STD_MIN: f32 = -5.0;
-/// Upper log-std clamp.
-pub const LOG_STD_MAX: f32 = 2.0;
+use crate::shape::Shape;
+use crate::task::{EnvId, FeatureSet};
 
 /// Per-head Gaussians: `pi_i = N(mean[i], exp(log_std[i])^2)` per action component.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -327,136 +321,6 @@ pub struct ModelInfo<const D: usize> {
     pub switch_distance: f32,
 }
 
-/// Names of the policy tensors, in blob order.
-pub const POLICY_TENSORS: [&str; 6] = [
-    "policy.fc1.weight",
-    "policy.fc1.bias",
-    "policy.fc2.weight",
-    "policy.fc2.bias",
-    "policy.fc3.weight",
-    "policy.fc3.bias",
-];
-
-/// Names of an SF / Q network's tensors after its prefix (reference `nn.Sequential` indices).
-pub const SEQUENTIAL_SUFFIXES: [&str; 10] = [
-    "0.weight", "0.bias", "1.weight", "1.bias", "3.weight", "3.bias", "4.weight", "4.bias",
-    "6.weight", "6.bias",
-];
-
-/// Full names of the composition model's SF tensors, in blob order.
-pub const SF_TENSORS: [[&str; 10]; 2] = [
-    [
-        "sf1.SF.0.weight",
-        "sf1.SF.0.bias",
-        "sf1.SF.1.weight",
-        "sf1.SF.1.bias",
-        "sf1.SF.3.weight",
-        "sf1.SF.3.bias",
-        "sf1.SF.4.weight",
-        "sf1.SF.4.bias",
-        "sf1.SF.6.weight",
-        "sf1.SF.6.bias",
-    ],
-    [
-        "sf2.SF.0.weight",
-        "sf2.SF.0.bias",
-        "sf2.SF.1.weight",
-        "sf2.SF.1.bias",
-        "sf2.SF.3.weight",
-        "sf2.SF.3.bias",
-        "sf2.SF.4.weight",
-        "sf2.SF.4.bias",
-        "sf2.SF.6.weight",
-        "sf2.SF.6.bias",
-    ],
-];
-
-/// Full names of the SAC critics' tensors, in blob order.
-pub const CRITIC_TENSORS: [[&str; 10]; 2] = [
-    [
-        "critic1.Q.0.weight",
-        "critic1.Q.0.bias",
-        "critic1.Q.1.weight",
-        "critic1.Q.1.bias",
-        "critic1.Q.3.weight",
-        "critic1.Q.3.bias",
-        "critic1.Q.4.weight",
-        "critic1.Q.4.bias",
-        "critic1.Q.6.weight",
-        "critic1.Q.6.bias",
-    ],
-    [
-        "critic2.Q.0.weight",
-        "critic2.Q.0.bias",
-        "critic2.Q.1.weight",
-        "critic2.Q.1.bias",
-        "critic2.Q.3.weight",
-        "critic2.Q.3.bias",
-        "critic2.Q.4.weight",
-        "critic2.Q.4.bias",
-        "critic2.Q.6.weight",
-        "critic2.Q.6.bias",
-    ],
-];
-
-/// Expected `[rows, cols]` shapes (PyTorch convention; vectors as `[n, 1]`).
-fn policy_shapes(s: usize, a: usize, h: usize) -> [[u32; 2]; 6] {
-    let (s, ph, o) = (s as u32, POLICY_HIDDEN as u32, (2 * h * a) as u32);
-    [[ph, s], [ph, 1], [ph, ph], [ph, 1], [o, ph], [o, 1]]
-}
-
-fn sequential_shapes(input: usize, out: usize) -> [[u32; 2]; 10] {
-    let (i, h, o) = (input as u32, SF_HIDDEN as u32, out as u32);
-    [
-        [h, i],
-        [h, 1],
-        [h, 1],
-        [h, 1],
-        [h, h],
-        [h, 1],
-        [h, 1],
-        [h, 1],
-        [o, h],
-        [o, 1],
-    ]
-}
-
-/// The expected tensor table of a model with policy heads `h`, twin networks
-/// named `nets`, each with `out` outputs.
-fn table(
-    s: usize,
-    a: usize,
-    h: usize,
-    nets: &[[&'static str; 10]; 2],
-    out: usize,
-) -> [(&'static str, [u32; 2]); 26] {
-    let mut t = [("", [0u32; 2]); 26];
-    for (i, (n, sh)) in POLICY_TENSORS
-        .iter()
-        .zip(policy_shapes(s, a, h))
-        .enumerate()
-    {
-        t[i] = (n, sh);
-    }
-    let seq = sequential_shapes(s + a, out);
-    for (k, names) in nets.iter().enumerate() {
-        for (i, (n, sh)) in names.iter().zip(seq).enumerate() {
-            t[6 + 10 * k + i] = (n, sh);
-        }
-    }
-    t
-}
-
-/// The expected tensor table of a composition model (S, A, D): names and PyTorch shapes.
-pub fn composition_table(s: usize, a: usize, d: usize) -> [(&'static str, [u32; 2]); 26] {
-    table(s, a, d, &SF_TENSORS, d * d)
-}
-
-/// The expected tensor table of a SAC model (S, A).
-pub fn sac_table(s: usize, a: usize) -> [(&'static str, [u32; 2]); 26] {
-    table(s, a, 1, &CRITIC_TENSORS, 1)
-}
-
 fn check_dims(
     blob: &Blob<'_>,
     kind: ModelKind,
@@ -489,9 +353,8 @@ fn check_dims(
             });
         }
     }
-    let env_ok = h.env.obs_dim() == s
-        && h.env.action_dim() == a
-        && feature_dim(h.env, h.features) == Some(d);
+    let env_ok = Shape::of(h.env, h.features)
+        .is_some_and(|sh| (sh.obs_dim(), sh.action_dim(), sh.feature_dim()) == (s, a, d));
     if !env_ok {
         return Err(BlobError::BadEnv {
             env: h.env,
@@ -514,6 +377,12 @@ fn info<const D: usize>(blob: &Blob<'_>) -> ModelInfo<D> {
         switch_distance: h.tasks.switch_distance,
     }
 }
+
+/// Where each twin's tensors start in a model's table (after the policy's).
+const TWIN: [usize; 2] = [
+    POLICY_TENSORS.len(),
+    POLICY_TENSORS.len() + SEQUENTIAL_SUFFIXES.len(),
+];
 
 fn split<'a, const N: usize>(parts: &[&'a [u8]], at: usize) -> Parts<'a, N> {
     core::array::from_fn(|i| parts.get(at + i).copied().unwrap_or(&[]))
@@ -540,13 +409,13 @@ impl<'a, const S: usize, const A: usize, const D: usize> CompositionModel<'a, S,
     /// Views an already parsed blob.
     pub fn from_blob(blob: &Blob<'a>) -> Result<Self, BlobError> {
         check_dims(blob, ModelKind::Composition, S, A, D, D)?;
-        let parts = blob.expect_tensors(&composition_table(S, A, D))?;
+        let parts = blob.expect_tensors(&model_table(ModelKind::Composition, S, A, D))?;
         Ok(Self {
             policy: GaussianPolicy::from_parts(split(&parts, 0))?,
             sf: TwinSf {
                 nets: [
-                    SfNet::from_parts(split(&parts, 6), "sf1")?,
-                    SfNet::from_parts(split(&parts, 16), "sf2")?,
+                    SfNet::from_parts(split(&parts, TWIN[0]), "sf1")?,
+                    SfNet::from_parts(split(&parts, TWIN[1]), "sf2")?,
                 ],
             },
             info: info(blob),
@@ -574,13 +443,13 @@ impl<'a, const S: usize, const A: usize, const D: usize> SacModel<'a, S, A, D> {
     /// Views an already parsed blob.
     pub fn from_blob(blob: &Blob<'a>) -> Result<Self, BlobError> {
         check_dims(blob, ModelKind::Sac, S, A, D, 1)?;
-        let parts = blob.expect_tensors(&sac_table(S, A))?;
+        let parts = blob.expect_tensors(&model_table(ModelKind::Sac, S, A, D))?;
         Ok(Self {
             policy: GaussianPolicy::from_parts(split(&parts, 0))?,
             critics: TwinSf {
                 nets: [
-                    SfNet::from_parts(split(&parts, 6), "critic1")?,
-                    SfNet::from_parts(split(&parts, 16), "critic2")?,
+                    SfNet::from_parts(split(&parts, TWIN[0]), "critic1")?,
+                    SfNet::from_parts(split(&parts, TWIN[1]), "critic2")?,
                 ],
             },
             info: info(blob),

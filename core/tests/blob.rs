@@ -2,11 +2,12 @@
 //! (random and mutated bytes never panic; any single bit flip is refused).
 
 use proptest::prelude::*;
+use sfcomp_core::arch::model_table;
 use sfcomp_core::blob::writer::{random_model, write_blob, BlobMeta, TensorData, WriteError};
 use sfcomp_core::blob::{
     crc32, AlignedBytes, Blob, BlobError, ModelKind, FORMAT_VERSION, PREAMBLE_LEN, TENSOR_ALIGN,
 };
-use sfcomp_core::nets::{composition_table, Pointer2dRegular, Pointmass2dRegular, SacModel};
+use sfcomp_core::nets::{Pointer2dRegular, Pointmass2dRegular, SacModel};
 use sfcomp_core::task::{EnvId, FeatureSet};
 
 fn meta(kind: ModelKind, env: EnvId, features: FeatureSet) -> BlobMeta {
@@ -55,7 +56,7 @@ fn as_version_1(b: &[u8]) -> Vec<u8> {
 
 /// Named tensors of the composition architecture with simple known values.
 fn named(s: usize, a: usize, d: usize) -> Vec<(&'static str, Vec<usize>, Vec<f32>)> {
-    composition_table(s, a, d)
+    model_table(ModelKind::Composition, s, a, d)
         .iter()
         .map(|(n, [r, c])| {
             let (r, c) = (*r as usize, *c as usize);
@@ -124,7 +125,7 @@ fn blob_sizes_of_the_deployment_shapes() {
     )
     .unwrap();
     let payload = |s: usize, a: usize, d: usize| -> usize {
-        composition_table(s, a, d)
+        model_table(ModelKind::Composition, s, a, d)
             .iter()
             .map(|(_, [r, c])| 4 * (*r as usize) * (*c as usize))
             .sum()

@@ -4,8 +4,8 @@
 pub mod bench;
 pub mod train;
 
-use bench::EnvBenchConfig;
 use crate::vecenv::{DEFAULT_ROBOTS, MAX_ROBOTS};
+use bench::EnvBenchConfig;
 use clap::builder::PossibleValue;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use sfcomp_core::task::{EnvId, FeatureSet};

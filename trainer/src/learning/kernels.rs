@@ -32,7 +32,7 @@
 use candle_core::{Device, Storage, Tensor};
 use rayon::prelude::*;
 
-/// PyTorch's LayerNorm epsilon (the core uses the same, `mlp::LAYER_NORM_EPS`).
+/// PyTorch's LayerNorm epsilon (the core uses the same, `arch::LAYER_NORM_EPS`).
 pub const LN_EPS: f32 = 1e-5;
 /// Rows per rayon task: enough work (8 K values at H = 128) to amortise a task.
 const ROWS: usize = 64;
@@ -179,7 +179,7 @@ pub fn mix64(mut z: u64) -> u64 {
 }
 
 /// Width of the SF networks' hidden layers (the LayerNorm kernels are written for it).
-pub const H: usize = sfcomp_core::nets::SF_HIDDEN;
+pub const H: usize = sfcomp_core::arch::SF_HIDDEN;
 
 /// A hidden-layer-wide vector.
 pub type Row = [f32; H];

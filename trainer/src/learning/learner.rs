@@ -37,7 +37,7 @@ use crate::kernels::{
 use crate::nets::{values, GaussianPolicy, SfNet, TwinSf};
 use candle_core::{Result, Tensor, Var};
 use rayon::prelude::*;
-use sfcomp_core::nets::{LOG_STD_MAX, LOG_STD_MIN};
+use sfcomp_core::arch::{LOG_STD_MAX, LOG_STD_MIN};
 
 const H: usize = kernels::H;
 const LOG_PI_EPS: f32 = 1e-6;
@@ -454,7 +454,7 @@ struct PolicyPass {
 }
 
 fn policy_forward(p: &GaussianPolicy, obs: &Tensor) -> Result<PolicyPass> {
-    let hd = sfcomp_core::nets::POLICY_HIDDEN;
+    let hd = sfcomp_core::arch::POLICY_HIDDEN;
     let b = obs.dims()[0];
     let ha = p.heads * p.act_dim;
     let (b1, b2, b3) = (
@@ -499,7 +499,7 @@ fn policy_backward(
     dmean: &[f32],
     dls: &[f32],
 ) -> Result<Vec<Vec<f32>>> {
-    let hd = sfcomp_core::nets::POLICY_HIDDEN;
+    let hd = sfcomp_core::arch::POLICY_HIDDEN;
     let b = obs.dims()[0];
     let ha = p.heads * p.act_dim;
     let mut dz3 = vec![0.0; b * 2 * ha];

@@ -26,7 +26,9 @@
 
 use crate::kernels::{tensor, to_vec};
 use candle_core::{Result, Tensor, Var, D};
-use sfcomp_core::nets::{LOG_STD_MAX, LOG_STD_MIN, POLICY_HIDDEN, SEQUENTIAL_SUFFIXES, SF_HIDDEN};
+use sfcomp_core::arch::{
+    LOG_STD_MAX, LOG_STD_MIN, POLICY_HIDDEN, POLICY_TENSORS, SEQUENTIAL_SUFFIXES, SF_HIDDEN,
+};
 use sfcomp_core::rng::{seeded, uniform, DefaultRng};
 
 /// `y = x W^T + b`, `W` `[out, in]`.
@@ -255,7 +257,7 @@ impl GaussianPolicy {
 
     /// `(policy.fcN.weight|bias, var)` for the six parameters.
     pub fn named(&self) -> Vec<(String, &Var)> {
-        sfcomp_core::nets::POLICY_TENSORS
+        POLICY_TENSORS
             .iter()
             .zip(self.vars())
             .map(|(n, v)| ((*n).to_string(), v))
@@ -342,7 +344,8 @@ mod tests {
     fn shapes_follow_the_core_tables() {
         let pol = GaussianPolicy::new(7, 2, 6, 1).unwrap();
         let sf = TwinSf::new(7, 2, 6, 6, 2).unwrap();
-        let table = sfcomp_core::nets::composition_table(7, 2, 6);
+        let table =
+            sfcomp_core::arch::model_table(sfcomp_core::arch::ModelKind::Composition, 7, 2, 6);
         let mut named = pol.named();
         named.extend(sf.nets[0].named("sf1.SF."));
         named.extend(sf.nets[1].named("sf2.SF."));

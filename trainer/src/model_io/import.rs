@@ -10,7 +10,7 @@
 //! `weights.safetensors`). The file format is recognised from the content.
 //!
 //! Every parameter is checked against the architecture the core runs
-//! ([`sfcomp_core::nets::composition_table`] / [`sfcomp_core::nets::sac_table`]):
+//! ([`sfcomp_core::arch::model_table`]):
 //! the error lists all missing, unexpected and mis-shaped tensors at once, and
 //! says which env / feature set the tensors would fit if another one does.
 //! The blob itself is written by the core's [`write_model`].
@@ -46,9 +46,9 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
 use clap::{Args, ValueEnum};
+use sfcomp_core::arch::model_table;
 use sfcomp_core::blob::writer::{write_model, BlobMeta, WriteError};
 use sfcomp_core::blob::{Blob, ModelKind};
-use sfcomp_core::nets::{composition_table, sac_table};
 use sfcomp_core::task::{feature_dim, EnvId, FeatureSet};
 
 use crate::cli::{EnvArg, FeatureArg};
@@ -423,8 +423,7 @@ fn undo_dropout_indices(tensors: &mut BTreeMap<String, Named>) {
 /// The blob's expected tensor table for a kind and shape.
 fn table(kind: ModelKind, env: EnvId, d: usize) -> [(&'static str, [u32; 2]); 26] {
     match kind {
-        ModelKind::Composition => composition_table(env.obs_dim(), env.action_dim(), d),
-        ModelKind::Sac => sac_table(env.obs_dim(), env.action_dim()),
+        kind => model_table(kind, env.obs_dim(), env.action_dim(), d),
     }
 }
 
@@ -729,7 +728,7 @@ mod tests {
     #[test]
     fn fitting_shapes_finds_the_env() {
         let mut t = BTreeMap::new();
-        for (name, [r, c]) in composition_table(10, 2, 5) {
+        for (name, [r, c]) in model_table(ModelKind::Composition, 10, 2, 5) {
             let shape = if is_vector(name) {
                 vec![r as usize]
             } else {
