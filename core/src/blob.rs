@@ -552,6 +552,55 @@ impl fmt::Debug for AlignedBytes {
     }
 }
 
+/// A blob checked once and then owned (feature `alloc`): [`OwnedBlob::blob`]
+/// views it again without a second checksum or finiteness pass, for hosts that
+/// act with the same model many times between loads (the trainer's actors).
+/// The only way to make one is [`OwnedBlob::parse`], so every view is of
+/// bytes that passed [`Blob::parse`].
+#[cfg(feature = "alloc")]
+#[derive(Clone, Debug)]
+pub struct OwnedBlob {
+    bytes: AlignedBytes,
+    header: Header,
+    payload_start: usize,
+    align: usize,
+}
+
+#[cfg(feature = "alloc")]
+impl OwnedBlob {
+    /// Copies `bytes` to an aligned buffer and validates them ([`Blob::parse`]).
+    ///
+    /// # Errors
+    /// As [`Blob::parse`].
+    pub fn parse(bytes: &[u8]) -> Result<Self, BlobError> {
+        let bytes = AlignedBytes::copy_from(bytes);
+        let (header, payload_start, align) = {
+            let blob = Blob::parse(&bytes)?;
+            (blob.header, bytes.len() - blob.payload.len(), blob.align)
+        };
+        Ok(Self {
+            bytes,
+            header,
+            payload_start,
+            align,
+        })
+    }
+
+    /// The validated blob, viewed in place.
+    pub fn blob(&self) -> Blob<'_> {
+        Blob {
+            header: self.header.clone(),
+            payload: self.bytes.get(self.payload_start..).unwrap_or(&[]),
+            align: self.align,
+        }
+    }
+
+    /// The blob's bytes.
+    pub fn as_bytes(&self) -> &[u8] {
+        &self.bytes
+    }
+}
+
 /// Host-side blob writer (feature `alloc`): tests, the trainer's exporter and the
 /// PyTorch importer build blobs with it. Tensors are given in PyTorch layout
 /// (row-major `[out, in]`) and transposed here.
@@ -797,7 +846,7 @@ pub mod writer {
         /// The header fields of a `kind` model for `env` / `features`, with the
         /// task presets of [`crate::task`] (train, eval nav, eval hov, 3 m switch).
         pub fn new(kind: ModelKind, env: EnvId, features: FeatureSet) -> Result<Self, WriteError> {
-            use crate::task::{Preset, Weights, SWITCH_DISTANCE};
+            use crate::task::{Preset, Weights, EVAL_SWITCH_DISTANCE};
             let d = crate::task::feature_dim(env, features).ok_or(WriteError::BadEnv(
                 crate::task::TaskError::NoSuchFeatureSet { env, features },
             ))?;
@@ -817,7 +866,7 @@ pub mod writer {
                 train: preset(Preset::Train)?,
                 eval_nav: preset(Preset::EvalNav)?,
                 eval_hov: preset(Preset::EvalHov)?,
-                switch_distance: SWITCH_DISTANCE,
+                switch_distance: EVAL_SWITCH_DISTANCE,
             })
         }
     }

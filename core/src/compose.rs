@@ -114,8 +114,52 @@ pub enum ComposeError {
     },
     /// MSF (paper gating `w / ||w||_1`) needs `w != 0`.
     ZeroTask,
-    /// The networks produced a non-finite value (e.g. weights far outside training range).
-    NonFiniteOutput,
+    /// A value on the way to the action is NaN or infinite: the networks'
+    /// outputs far outside their training range, or a task `w` so large that
+    /// `Q = Psi . w` or `kappa` overflows (scale `w` down: every rule but SFCPI
+    /// chooses the same for `c w`, `c > 0`).
+    NonFinite {
+        /// Where it first appeared.
+        stage: Stage,
+    },
+}
+
+/// A step of the composition whose values are checked before they are used.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stage {
+    /// The primitives' means and log-stds, or the candidate actions.
+    Policy,
+    /// The successor features `Psi` (and their Jacobian, for DAC).
+    Psi,
+    /// `Q = Psi . w`.
+    Q,
+    /// The impact matrix.
+    Impact,
+    /// The advantage `Gamma`.
+    Advantage,
+    /// `kappa`.
+    Kappa,
+    /// The gating and composed Gaussian (MSF, SFCPI, DAC).
+    Gating,
+    /// The action itself.
+    Action,
+}
+
+impl Stage {
+    /// Lower-case name (`policy`, `psi`, `q`, `impact`, `advantage`, `kappa`,
+    /// `gating`, `action`).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Stage::Policy => "policy",
+            Stage::Psi => "psi",
+            Stage::Q => "q",
+            Stage::Impact => "impact",
+            Stage::Advantage => "advantage",
+            Stage::Kappa => "kappa",
+            Stage::Gating => "gating",
+            Stage::Action => "action",
+        }
+    }
 }
 
 impl fmt::Display for ComposeError {
@@ -132,7 +176,11 @@ impl fmt::Display for ComposeError {
                 "MSF gating w/||w||_1 needs w >= 0, but w[{index}] < 0 (use reference-compatible mode or another rule)"
             ),
             ComposeError::ZeroTask => write!(f, "MSF gating w/||w||_1 needs w != 0"),
-            ComposeError::NonFiniteOutput => write!(f, "composition produced a non-finite value"),
+            ComposeError::NonFinite { stage } => write!(
+                f,
+                "composition produced a non-finite {} (network outputs out of range, or task weights too large: scale w down)",
+                stage.name()
+            ),
         }
     }
 }
@@ -315,11 +363,7 @@ impl<const S: usize, const A: usize, const D: usize> Composer<S, A, D> {
                 }
             }
         };
-        let finite = action.iter().all(|v| v.is_finite())
-            && diag.impact.as_flattened().iter().all(|v| v.is_finite());
-        if !finite {
-            return Err(ComposeError::NonFiniteOutput);
-        }
+        check_finite(rule, &diag, &psi, &action)?;
         if rule.uses_impact() {
             self.impact = new_impact;
         }
@@ -346,6 +390,40 @@ impl<const S: usize, const A: usize, const D: usize> Composer<S, A, D> {
                 core::array::from_fn(|k| math::tanh(m[k] + s[k] * crate::rng::normal(rng)))
             }
         }
+    }
+}
+
+/// The first stage of `rule`'s values, in the order they are computed, that
+/// holds a NaN or infinity. What a rule does not compute is zero.
+fn check_finite<const A: usize, const D: usize>(
+    rule: Rule,
+    diag: &Diagnostics<A, D>,
+    psi: &[[[f32; D]; D]; D],
+    action: &[f32; A],
+) -> Result<(), ComposeError> {
+    fn all(v: &[f32]) -> bool {
+        v.iter().all(|x| x.is_finite())
+    }
+    let uses_sf = rule != Rule::Msf;
+    let stages = [
+        (Stage::Policy, all(diag.candidates.as_flattened())),
+        (
+            Stage::Psi,
+            !uses_sf || all(psi.as_flattened().as_flattened()),
+        ),
+        (Stage::Q, all(diag.q.as_flattened())),
+        (Stage::Impact, all(diag.impact.as_flattened())),
+        (Stage::Advantage, all(diag.advantage.as_flattened())),
+        (Stage::Kappa, all(diag.kappa.as_flattened())),
+        (
+            Stage::Gating,
+            all(diag.gating.as_flattened()) && all(&diag.composed_std),
+        ),
+        (Stage::Action, all(action)),
+    ];
+    match stages.iter().find(|(_, ok)| !ok) {
+        Some((stage, _)) => Err(ComposeError::NonFinite { stage: *stage }),
+        None => Ok(()),
     }
 }
 

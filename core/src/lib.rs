@@ -17,14 +17,19 @@
 //!
 //! Data flows one way: [`env`] -> [`task`] (features) -> [`nets`] (policy, SFs)
 //! -> [`compose`] -> action. Weights come from a [`blob`] kept in flash and are
-//! read in place.
+//! read in place; [`arch`] describes the networks once and [`shape`] lists the
+//! model shapes a blob may hold. Front ends act through one entry point,
+//! [`Policy`] (or [`Agent`] for one robot), after one dispatch from a blob's
+//! (env, features) to the typed model, [`with_shape!`].
+//!
+//! The root re-exports what a user needs; the modules hold the rest.
 #![no_std]
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
 #[cfg(feature = "alloc")]
 extern crate alloc;
-// Only for `f32::mul_add` (hardware FMA in the matrix kernel); nothing else uses std.
+// Only for `f32::mul_add` (the `fma` feature) and the one-instruction sqrt.
 #[cfg(feature = "std")]
 extern crate std;
 
@@ -35,6 +40,19 @@ pub mod env;
 pub mod math;
 pub mod mlp;
 pub mod nets;
+mod policy;
 pub mod rng;
 pub mod shape;
 pub mod task;
+
+pub use arch::ModelKind;
+#[cfg(feature = "alloc")]
+pub use blob::AlignedBytes;
+pub use blob::{Blob, BlobError};
+pub use compose::{ComposeConfig, ComposeError, Composer, Diagnostics, Mode, Rule, Stage};
+pub use env::{Pointer2d, Pointmass2d, Pointmass3d, Robot, StepOutcome};
+pub use mlp::{Arithmetic, ARITHMETIC};
+pub use nets::{CompositionModel, ModelInfo, SacModel};
+pub use policy::{Agent, Policy, PolicyError};
+pub use shape::Shape;
+pub use task::{EnvId, FeatureMap, FeatureSet, Mixture, Phase, Preset, Task, Weights};

@@ -20,7 +20,7 @@ pub use crate::arch::{LOG_STD_MAX, LOG_STD_MIN, POLICY_HIDDEN, SF_HIDDEN};
 use crate::blob::{Blob, BlobError};
 use crate::mlp::{decode_le, Activation, HeadLinear, LayerNorm, Linear, Matrix, Vector};
 use crate::shape::Shape;
-use crate::task::{EnvId, FeatureSet};
+use crate::task::{EnvId, FeatureSet, Mixture, TaskError};
 
 /// Per-head Gaussians: `pi_i = N(mean[i], exp(log_std[i])^2)` per action component.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -319,6 +319,18 @@ pub struct ModelInfo<const D: usize> {
     pub eval_hov: [f32; D],
     /// Mixture switch distance (m).
     pub switch_distance: f32,
+}
+
+impl<const D: usize> ModelInfo<D> {
+    /// The blob's mixture task: `eval_nav` farther than `switch_distance` from
+    /// the goal, `eval_hov` at or within it.
+    ///
+    /// # Errors
+    /// Only for presets the loader would have refused (non-finite weights, a
+    /// bad switch distance), i.e. a `ModelInfo` edited after loading.
+    pub fn mixture(&self) -> Result<Mixture<[f32; D]>, TaskError> {
+        Mixture::new(self.env, self.eval_nav, self.eval_hov, self.switch_distance)
+    }
 }
 
 fn check_dims(

@@ -176,8 +176,10 @@ pub const POINTER_GROUPS: [&str; GROUPS] = ["p", "v", "ang", "angvel", "success"
 
 /// Radius of the success feature (m): success when `‖dp‖ < SUCCESS_RADIUS`.
 pub const SUCCESS_RADIUS: f32 = 1.0;
-/// Mixture task switch (m): `w_nav` while `‖dp‖ >= SWITCH_DISTANCE`, else `w_hov`.
-pub const SWITCH_DISTANCE: f32 = 3.0;
+/// The switch distance (m) of the transfer experiments' mixture task, which
+/// the exporter writes into every blob's task presets. The switching itself
+/// reads the distance of its [`Mixture`], i.e. of the blob it flies.
+pub const EVAL_SWITCH_DISTANCE: f32 = 3.0;
 
 /// Which groups a feature set has and how many features each contributes, or
 /// `None` where the env has no such feature set.
@@ -232,6 +234,15 @@ pub enum TaskError {
         /// The length given.
         got: usize,
     },
+    /// A task weight is NaN or infinite.
+    NonFiniteWeight {
+        /// Its index in the weight vector.
+        index: usize,
+    },
+    /// A mixture's switch distance is negative or not finite.
+    BadSwitchDistance,
+    /// The observation gives no finite goal distance (it holds a NaN).
+    NonFiniteObservation,
 }
 
 impl core::fmt::Display for TaskError {
@@ -259,6 +270,15 @@ impl core::fmt::Display for TaskError {
             }
             TaskError::TooManyFeatures { got } => {
                 write!(f, "at most {MAX_FEATURES} features, got {got}")
+            }
+            TaskError::NonFiniteWeight { index } => {
+                write!(f, "task weight w[{index}] is not finite")
+            }
+            TaskError::BadSwitchDistance => {
+                f.write_str("the mixture's switch distance must be finite and >= 0")
+            }
+            TaskError::NonFiniteObservation => {
+                f.write_str("the observation's goal distance is not finite")
             }
         }
     }
@@ -468,6 +488,12 @@ pub struct Weights {
     len: usize,
 }
 
+impl AsRef<[f32]> for Weights {
+    fn as_ref(&self) -> &[f32] {
+        self.as_slice()
+    }
+}
+
 impl Weights {
     /// Weights from explicit values.
     ///
@@ -634,34 +660,134 @@ impl Preset {
     }
 }
 
-/// The mixture task: `w_nav` while `‖dp‖ >= 3` m, else `w_hov`, chosen per
-/// robot at every step from its current observation.
+/// Which half of a [`Mixture`] is in force.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Phase {
+    /// Far from the goal: `w_nav`.
+    Nav,
+    /// At or within the switch distance: `w_hov`.
+    Hov,
+}
+
+impl Phase {
+    /// Lower-case name (`nav`, `hov`).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Phase::Nav => "nav",
+            Phase::Hov => "hov",
+        }
+    }
+}
+
+/// The mixture task: `w_nav` while the goal is farther than the switch
+/// distance, `w_hov` at or within it (`d <= switch distance` hovers, as in the
+/// reference), chosen per robot at every step from its current observation.
+/// THE switching rule: the trainer's evaluation, `sfcomp act`, firmware-sim
+/// and the Cortex-M4F image all go through [`Mixture::phase`].
 ///
+/// `W` holds one weight vector: [`Weights`] on hosts, `[f32; D]` on board.
 /// The weights an agent acts under at step t come from `s_t`, and the reward of
 /// that step is `phi(s_{t+1}) . w(s_t)` (as in the reference's loop).
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Mixture {
+pub struct Mixture<W = Weights> {
     env: EnvId,
-    nav: Weights,
-    hov: Weights,
+    nav: W,
+    hov: W,
+    switch_distance: f32,
+}
+
+impl<W: AsRef<[f32]>> Mixture<W> {
+    /// A mixture of two weight vectors of the same length on `env`, switching
+    /// at `switch_distance` metres.
+    ///
+    /// # Errors
+    /// [`TaskError::WeightLength`] if the lengths differ,
+    /// [`TaskError::NonFiniteWeight`] for a NaN or infinite weight,
+    /// [`TaskError::BadSwitchDistance`] unless the distance is finite and `>= 0`.
+    pub fn new(env: EnvId, nav: W, hov: W, switch_distance: f32) -> Result<Self, TaskError> {
+        let (n, h) = (nav.as_ref(), hov.as_ref());
+        if n.len() != h.len() {
+            return Err(TaskError::WeightLength {
+                expected: n.len(),
+                got: h.len(),
+            });
+        }
+        if let Some(index) = n.iter().chain(h).position(|v| !v.is_finite()) {
+            return Err(TaskError::NonFiniteWeight {
+                index: index % n.len().max(1),
+            });
+        }
+        if !(switch_distance.is_finite() && switch_distance >= 0.0) {
+            return Err(TaskError::BadSwitchDistance);
+        }
+        Ok(Self {
+            env,
+            nav,
+            hov,
+            switch_distance,
+        })
+    }
+}
+
+impl<W> Mixture<W> {
+    /// The env whose observations [`Mixture::select`] reads.
+    pub const fn env(&self) -> EnvId {
+        self.env
+    }
+
+    /// The far-from-goal weights.
+    pub const fn nav(&self) -> &W {
+        &self.nav
+    }
+
+    /// The near-goal weights.
+    pub const fn hov(&self) -> &W {
+        &self.hov
+    }
+
+    /// The switch distance (m).
+    pub const fn switch_distance(&self) -> f32 {
+        self.switch_distance
+    }
+
+    /// The phase at distance `goal_distance` from the goal; `None` for NaN.
+    #[inline]
+    pub fn phase(&self, goal_distance: f32) -> Option<Phase> {
+        if goal_distance > self.switch_distance {
+            Some(Phase::Nav)
+        } else if goal_distance <= self.switch_distance {
+            Some(Phase::Hov)
+        } else {
+            None
+        }
+    }
+
+    /// The weights of `phase`.
+    #[inline]
+    pub const fn weights_of(&self, phase: Phase) -> &W {
+        match phase {
+            Phase::Nav => &self.nav,
+            Phase::Hov => &self.hov,
+        }
+    }
+
+    /// The phase and weights for a robot whose current observation is `obs`.
+    ///
+    /// # Errors
+    /// [`TaskError::ObservationLength`] if `obs` is not of the env's size,
+    /// [`TaskError::NonFiniteObservation`] if its goal distance is NaN.
+    #[inline]
+    pub fn select(&self, obs: &[f32]) -> Result<(Phase, &W), TaskError> {
+        let phase = self
+            .phase(goal_distance(self.env, obs)?)
+            .ok_or(TaskError::NonFiniteObservation)?;
+        Ok((phase, self.weights_of(phase)))
+    }
 }
 
 impl Mixture {
-    /// A mixture of two weight vectors of the same length on `env`.
-    ///
-    /// # Errors
-    /// [`TaskError::WeightLength`] if the lengths differ.
-    pub fn new(env: EnvId, nav: Weights, hov: Weights) -> Result<Self, TaskError> {
-        if nav.len() != hov.len() {
-            return Err(TaskError::WeightLength {
-                expected: nav.len(),
-                got: hov.len(),
-            });
-        }
-        Ok(Self { env, nav, hov })
-    }
-
-    /// The evaluation mixture of the transfer experiments: `EvalNav` / `EvalHov`.
+    /// The evaluation mixture of the transfer experiments: `EvalNav` / `EvalHov`,
+    /// switching at [`EVAL_SWITCH_DISTANCE`].
     ///
     /// # Errors
     /// [`TaskError::NoSuchFeatureSet`] where the pair does not exist.
@@ -670,41 +796,8 @@ impl Mixture {
             env,
             Weights::preset(env, set, Preset::EvalNav)?,
             Weights::preset(env, set, Preset::EvalHov)?,
+            EVAL_SWITCH_DISTANCE,
         )
-    }
-
-    /// The env whose observations [`Mixture::select`] reads.
-    pub const fn env(&self) -> EnvId {
-        self.env
-    }
-
-    /// The far-from-goal weights.
-    pub const fn nav(&self) -> &Weights {
-        &self.nav
-    }
-
-    /// The near-goal weights.
-    pub const fn hov(&self) -> &Weights {
-        &self.hov
-    }
-
-    /// The weights for a robot at distance `goal_distance` from its goal.
-    #[inline]
-    pub fn at_distance(&self, goal_distance: f32) -> &Weights {
-        if goal_distance >= SWITCH_DISTANCE {
-            &self.nav
-        } else {
-            &self.hov
-        }
-    }
-
-    /// The weights for a robot whose current observation is `obs`.
-    ///
-    /// # Errors
-    /// [`TaskError::ObservationLength`] if `obs` is not of the env's size.
-    #[inline]
-    pub fn select(&self, obs: &[f32]) -> Result<&Weights, TaskError> {
-        Ok(self.at_distance(goal_distance(self.env, obs)?))
     }
 }
 
@@ -742,7 +835,7 @@ impl Task {
     pub fn weights(&self, obs: &[f32]) -> Result<&Weights, TaskError> {
         match self {
             Task::Fixed(w) => Ok(w),
-            Task::Mixture(m) => m.select(obs),
+            Task::Mixture(m) => m.select(obs).map(|(_, w)| w),
         }
     }
 }

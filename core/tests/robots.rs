@@ -7,8 +7,8 @@ use sfcomp_core::env::{
 };
 use sfcomp_core::rng::seeded;
 use sfcomp_core::task::{
-    dot, feature_dim, goal_distance, success, EnvId, FeatureMap, FeatureSet, Mixture, Preset, Task,
-    TaskError, Weights, MAX_FEATURES,
+    dot, feature_dim, goal_distance, success, EnvId, FeatureMap, FeatureSet, Mixture, Phase,
+    Preset, Task, TaskError, Weights, MAX_FEATURES,
 };
 
 fn close(a: f32, b: f32, tol: f32) -> bool {
@@ -560,16 +560,21 @@ fn rewards_are_phi_dot_w() {
 }
 
 #[test]
-fn mixture_switches_at_three_metres() {
+fn mixture_switches_at_three_metres_and_hovers_at_exactly_three() {
     let m = Mixture::eval(EnvId::Pointmass2d, FeatureSet::Regular).unwrap();
     let task = Task::Mixture(m);
     let obs_at =
         |dx: f32, dy: f32| Pointmass2d::new([0.0; 2], [0.0; 2], [dx, dy], [0.0; 2]).observe();
-    assert_eq!(task.weights(&obs_at(3.0, 0.0)).unwrap(), m.nav());
-    assert_eq!(task.weights(&obs_at(0.0, -3.0)).unwrap(), m.nav());
+    // At exactly the switch distance the robot hovers (d <= 3), as in the reference.
+    assert_eq!(task.weights(&obs_at(3.0, 0.0)).unwrap(), m.hov());
+    assert_eq!(task.weights(&obs_at(0.0, -3.0)).unwrap(), m.hov());
+    assert_eq!(task.weights(&obs_at(3.0001, 0.0)).unwrap(), m.nav());
     assert_eq!(task.weights(&obs_at(2.9999, 0.0)).unwrap(), m.hov());
-    assert_eq!(task.weights(&obs_at(1.8, 2.4)).unwrap(), m.nav()); // exactly 3
-    assert_eq!(task.weights(&obs_at(1.8, 2.3999)).unwrap(), m.hov());
+    assert_eq!(task.weights(&obs_at(1.8, 2.4)).unwrap(), m.hov()); // exactly 3
+    assert_eq!(task.weights(&obs_at(1.8, 2.4001)).unwrap(), m.nav());
+    assert_eq!(m.phase(3.0), Some(Phase::Hov));
+    assert_eq!(m.phase(f32::NAN), None);
+    assert_eq!(m.switch_distance(), 3.0);
     assert_eq!(task.dim(), 6);
     assert!(task.weights(&[0.0; 6]).is_err());
 
@@ -587,8 +592,12 @@ fn mixture_switches_at_three_metres() {
         )
         .observe()
     };
-    assert_eq!(m.select(&at(0.0, 3.01)).unwrap(), m.nav());
-    assert_eq!(m.select(&at(2.0, 2.0)).unwrap(), m.hov());
+    assert_eq!(m.select(&at(0.0, 3.01)).unwrap(), (Phase::Nav, m.nav()));
+    assert_eq!(m.select(&at(2.0, 2.0)).unwrap(), (Phase::Hov, m.hov()));
+    assert_eq!(
+        m.select(&at(f32::NAN, 0.0)),
+        Err(TaskError::NonFiniteObservation)
+    );
     assert_eq!(m.nav().as_slice(), &[1.0, 0.0, 0.0, 0.0, 10.0]);
     assert_eq!(m.hov().as_slice(), &[0.0, 1.0, 0.0, 0.0, 10.0]);
 
@@ -599,7 +608,22 @@ fn mixture_switches_at_three_metres() {
         &[0.0, 1.0, 0.5, 0.0, 0.0]
     );
     let short = Weights::from_slice(&[1.0; 4]).unwrap();
-    assert!(Mixture::new(EnvId::Pointer2d, *m.nav(), short).is_err());
+    assert!(Mixture::new(EnvId::Pointer2d, *m.nav(), short, 3.0).is_err());
+    for bad in [-1.0, f32::NAN, f32::INFINITY] {
+        assert_eq!(
+            Mixture::new(EnvId::Pointer2d, *m.nav(), *m.hov(), bad),
+            Err(TaskError::BadSwitchDistance)
+        );
+    }
+    let nan = Weights::from_slice(&[1.0, f32::NAN, 0.0, 0.0, 0.0]).unwrap();
+    assert_eq!(
+        Mixture::new(EnvId::Pointer2d, *m.nav(), nan, 3.0),
+        Err(TaskError::NonFiniteWeight { index: 1 })
+    );
+    // A mixture of plain arrays switches the same way (the on-board form).
+    let arr = Mixture::new(EnvId::Pointer2d, [1.0f32; 5], [2.0; 5], 2.5).unwrap();
+    assert_eq!(arr.phase(2.5), Some(Phase::Hov));
+    assert_eq!(arr.phase(2.5001), Some(Phase::Nav));
 }
 
 #[test]

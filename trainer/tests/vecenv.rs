@@ -285,9 +285,9 @@ fn construction_errors() {
     );
     // A mixture of the right dimension but another env's observations.
     let w5 = Weights::from_slice(&[1.0; 5]).unwrap();
-    let mix_ptr5 = Task::Mixture(Mixture::new(EnvId::Pointer2d, w5, w5).unwrap());
+    let mix_ptr5 = Task::Mixture(Mixture::new(EnvId::Pointer2d, w5, w5, 3.0).unwrap());
     let mut env = AnyVecEnv::new(EnvId::Pointer2d, 2, 1, FeatureSet::Regular, mix_ptr5).unwrap();
-    let wrong_env = Task::Mixture(Mixture::new(EnvId::Pointmass2d, w5, w5).unwrap());
+    let wrong_env = Task::Mixture(Mixture::new(EnvId::Pointmass2d, w5, w5, 3.0).unwrap());
     assert_eq!(
         env.set_task(wrong_env),
         Err(VecEnvError::TaskEnv {

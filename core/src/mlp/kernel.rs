@@ -8,18 +8,18 @@
 //! products fuse (different last bits from a firmware build).
 
 /// 512-bit vectors with fused multiply-adds: AVX-512 and a build that lifts
-/// LLVM's 256-bit preference (see build.rs); the core's `std` feature is what
+/// LLVM's 256-bit preference (see build.rs); the core's `fma` feature is what
 /// lets [`mul_add`] fuse.
 const ZMM: bool = cfg!(all(
     sfcomp_zmm,
     target_feature = "avx512f",
-    feature = "std",
+    feature = "fma",
     target_feature = "fma"
 ));
 /// AVX with fused multiply-adds (any vector width).
 pub(crate) const AVX_FMA: bool = cfg!(all(
     target_feature = "avx",
-    feature = "std",
+    feature = "fma",
     target_feature = "fma"
 ));
 const AVX: bool = cfg!(target_feature = "avx");
@@ -35,7 +35,7 @@ const REGS32: bool = cfg!(target_feature = "avx512vl");
 /// SIMD (Cortex-M4F: 32 single-precision registers) 4 x 5 = 20 scalar
 /// accumulators stay in registers instead of being reloaded for every multiply.
 /// With zmm: 64 outputs = 4 zmm x 6 rows, the same 24 accumulators.
-/// AVX without fused multiply-add (the core without `std`): LLVM leaves the
+/// AVX without fused multiply-add (the core without `fma`): LLVM leaves the
 /// 32 x 6 tile of separate multiplies and adds scalar (17x slower, measured);
 /// 16 x 4 vectorises.
 const OUT_TILE: usize = if ZMM {
@@ -145,16 +145,36 @@ pub fn dot(x: &[f32], y: &[f32]) -> f32 {
     tree_sum(&acc)
 }
 
-/// `a b + c`: one fused instruction where the target has FMA and the `std`
+/// `a b + c`: one fused instruction where the target has FMA and the `fma`
 /// feature is on (`f32::mul_add` is std-only on stable Rust; without hardware
 /// FMA it would be a slow software call, hence the target-feature guard).
+/// The matrix kernel's arithmetic in this build (see [`Arithmetic`]).
+pub const ARITHMETIC: Arithmetic = if cfg!(all(feature = "fma", target_feature = "fma")) {
+    Arithmetic::Fused
+} else {
+    Arithmetic::Separate
+};
+
+/// How the matrix kernel multiplies and adds. The two give different last
+/// bits, so which one a build uses is a choice, made by the core's `fma`
+/// feature and stated here: firmware builds, and everything that claims to
+/// reproduce them bit for bit (firmware-sim, the QEMU parity checks), use
+/// [`Arithmetic::Separate`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Arithmetic {
+    /// `a * b + c` rounded twice, as on a Cortex-M4F.
+    Separate,
+    /// Fused multiply-add, rounded once (hosts with FMA, core feature `fma`).
+    Fused,
+}
+
 #[inline(always)]
 fn mul_add(a: f32, b: f32, c: f32) -> f32 {
-    #[cfg(all(feature = "std", target_feature = "fma"))]
+    #[cfg(all(feature = "fma", target_feature = "fma"))]
     {
         a.mul_add(b, c)
     }
-    #[cfg(not(all(feature = "std", target_feature = "fma")))]
+    #[cfg(not(all(feature = "fma", target_feature = "fma")))]
     {
         a * b + c
     }

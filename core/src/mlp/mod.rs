@@ -32,7 +32,7 @@ mod layers;
 pub use crate::arch::LAYER_NORM_EPS;
 #[cfg(test)]
 use kernel::AVX_FMA;
-pub use kernel::{decode_le, dot, sum, Matrix};
+pub use kernel::{decode_le, dot, sum, Arithmetic, Matrix, ARITHMETIC};
 pub use layers::{Activation, HeadLinear, LayerNorm, Linear, Vector};
 
 #[cfg(test)]

@@ -38,11 +38,9 @@ use std::path::PathBuf;
 use clap::{Args, ValueEnum};
 use serde::Serialize;
 use serde_json::Value;
-use sfcomp_core::blob::{Blob, BlobError, ModelKind};
-use sfcomp_core::compose::{sample_candidates, ComposeConfig, ComposeError, Composer, Mode, Rule};
-use sfcomp_core::nets::{CompositionModel, SacModel};
 use sfcomp_core::rng::{seeded, DefaultRng};
-use sfcomp_core::task::{EnvId, FeatureSet};
+use sfcomp_core::{with_shape, Agent, Blob, BlobError, ComposeConfig, ComposeError, EnvId};
+use sfcomp_core::{FeatureSet, Mode, ModelKind, Policy, PolicyError, Rule, Shape, Stage};
 
 use crate::cli::{EnvArg, FeatureArg};
 
@@ -386,18 +384,27 @@ fn rows_of<const N: usize, const M: usize>(x: &[[f32; M]; N]) -> Vec<Vec<f32>> {
     x.iter().map(|r| r.to_vec()).collect()
 }
 
-fn run_composition<const S: usize, const A: usize, const D: usize>(
+/// Acts on every row through the core's one entry point, [`Policy::act`],
+/// and collects what the rule computed.
+fn act_rows<const S: usize, const A: usize, const D: usize>(
     blob: &Blob<'_>,
     input: &ActInput,
     opts: &ActOptions,
-    rule: Rule,
+    rule: Option<Rule>,
     out: &mut ActOutput,
 ) -> Result<(), ActError> {
-    let model = CompositionModel::<S, A, D>::from_blob(blob)?;
-    let rows = fixed_rows::<S, D>(input, model.info.env, model.info.features, true)?;
-    let mut composer = Composer::<S, A, D>::new(ComposeConfig {
-        reference_compat: opts.reference_compat,
-    });
+    let policy = Policy::<S, A, D>::from_blob(blob, rule).map_err(|e| match e {
+        PolicyError::Blob(e) => ActError::Blob(e),
+        other => ActError::Rule(other.to_string()),
+    })?;
+    let info = policy.info();
+    let rows = fixed_rows::<S, D>(input, info.env, info.features, rule.is_some())?;
+    let mut agent = Agent::new(
+        policy,
+        ComposeConfig {
+            reference_compat: opts.reference_compat,
+        },
+    );
     let mut run_rng = seeded(opts.seed);
     let (mut q, mut impact, mut advantage, mut kappa) = (vec![], vec![], vec![], vec![]);
     let (mut gating, mut composed_std, mut chosen) = (vec![], vec![], vec![]);
@@ -406,15 +413,27 @@ fn run_composition<const S: usize, const A: usize, const D: usize>(
         let rng = if opts.sequence {
             &mut run_rng
         } else {
-            composer.reset();
+            agent.reset();
             fresh = row_rng(opts.seed, i);
             &mut fresh
         };
-        let a = composer
-            .compose(&model, obs, w, rule, opts.mode, rng)
+        let a = agent
+            .act(obs, w, opts.mode, rng)
             .map_err(|error| ActError::Compose { row: i, error })?;
-        let d = composer.diagnostics();
         out.actions.push(a.to_vec());
+        let Some(rule) = rule else {
+            // SAC: the critics' value of the action taken, for the report.
+            if let Policy::Sac(model) = &agent.policy {
+                let qv = model.q(obs, &a);
+                if !qv.is_finite() {
+                    let error = ComposeError::NonFinite { stage: Stage::Q };
+                    return Err(ActError::Compose { row: i, error });
+                }
+                q.push(Q::Scalar(qv));
+            }
+            continue;
+        };
+        let d = agent.diagnostics();
         if rule != Rule::Msf {
             q.push(Q::Matrix(rows_of(&d.q)));
         }
@@ -439,47 +458,6 @@ fn run_composition<const S: usize, const A: usize, const D: usize>(
     out.gating = some(gating);
     out.composed_std = (!composed_std.is_empty()).then_some(composed_std);
     out.chosen = (!chosen.is_empty()).then_some(chosen);
-    Ok(())
-}
-
-fn run_sac<const S: usize, const A: usize, const D: usize>(
-    blob: &Blob<'_>,
-    input: &ActInput,
-    opts: &ActOptions,
-    out: &mut ActOutput,
-) -> Result<(), ActError> {
-    let model = SacModel::<S, A, D>::from_blob(blob)?;
-    let rows = fixed_rows::<S, D>(input, model.info.env, model.info.features, false)?;
-    let mut run_rng = seeded(opts.seed);
-    let mut q = Vec::with_capacity(rows.len());
-    for (i, (obs, _)) in rows.iter().enumerate() {
-        if let Some(index) = obs.iter().position(|v| !v.is_finite()) {
-            return Err(ActError::Compose {
-                row: i,
-                error: ComposeError::NonFiniteObservation { index },
-            });
-        }
-        let pi = model.policy.forward(obs);
-        let a = match opts.mode {
-            Mode::Exploit => pi.mean[0],
-            Mode::Explore if opts.sequence => {
-                sample_candidates(&pi.mean, &pi.log_std, &mut run_rng)[0]
-            }
-            Mode::Explore => {
-                sample_candidates(&pi.mean, &pi.log_std, &mut row_rng(opts.seed, i))[0]
-            }
-        };
-        let qv = model.q(obs, &a);
-        if !(a.iter().all(|v| v.is_finite()) && qv.is_finite()) {
-            return Err(ActError::Compose {
-                row: i,
-                error: ComposeError::NonFiniteOutput,
-            });
-        }
-        out.actions.push(a.to_vec());
-        q.push(Q::Scalar(qv));
-    }
-    out.q = Some(q);
     Ok(())
 }
 
@@ -534,30 +512,14 @@ pub fn act(blob_bytes: &[u8], input: &ActInput, opts: &ActOptions) -> Result<Act
         sequence: opts.sequence,
         ..ActOutput::default()
     };
-    use EnvId::{Pointer2d as Ptr2, Pointmass2d as Pm2, Pointmass3d as Pm3};
-    use FeatureSet::{Augment, Regular, Simple};
-    macro_rules! dispatch {
-        ($($e:ident, $f:ident => $s:literal, $a:literal, $d:literal;)*) => {
-            match (rule, env, features) {
-                $(
-                    (RuleChoice::Compose(r), $e, $f) => {
-                        run_composition::<$s, $a, $d>(&blob, input, opts, r, &mut out)
-                    }
-                    (RuleChoice::Sac, $e, $f) => run_sac::<$s, $a, $d>(&blob, input, opts, &mut out),
-                )*
-                _ => Err(ActError::Blob(BlobError::BadEnv { env, features })),
-            }
-        };
-    }
-    dispatch! {
-        Pm2, Simple => 7, 2, 2;
-        Pm2, Regular => 7, 2, 6;
-        Pm2, Augment => 7, 2, 7;
-        Ptr2, Regular => 10, 2, 5;
-        Pm3, Simple => 10, 3, 3;
-        Pm3, Regular => 10, 3, 8;
-        Pm3, Augment => 10, 3, 9;
-    }?;
+    let shape = Shape::of(env, features).ok_or(BlobError::BadEnv { env, features })?;
+    let rule = match rule {
+        RuleChoice::Compose(r) => Some(r),
+        RuleChoice::Sac => None,
+    };
+    with_shape!(shape, |S, A, D, Robot| act_rows::<S, A, D>(
+        &blob, input, opts, rule, &mut out
+    ))?;
     Ok(out)
 }
 

@@ -2,8 +2,8 @@
 //!
 //! An [`Actor`] holds a model blob (exported from the learner, see
 //! [`crate::export`]) and one [`Composer`] and one random generator per robot.
-//! Each call composes every robot's action with the core's own
-//! [`Composer::compose`] (or the SAC policy), in parallel over robots: the
+//! Each call acts for every robot through the core's one entry point,
+//! [`sfcomp_core::Policy::act`], in parallel over robots: the
 //! trainer's rollouts have the core's composition semantics by construction,
 //! not by a second implementation. Composer state (the smoothed DAC impact) is
 //! reset per robot at every episode start ([`Actor::reset`]).
@@ -13,11 +13,11 @@
 
 use crate::vecenv::{AnyVecEnv, VecEnvError};
 use rayon::prelude::*;
-use sfcomp_core::blob::{AlignedBytes, BlobError};
-use sfcomp_core::compose::{sample_candidates, ComposeConfig, ComposeError, Composer, Mode, Rule};
-use sfcomp_core::nets::{CompositionModel, SacModel};
+use sfcomp_core::blob::{BlobError, OwnedBlob};
+use sfcomp_core::compose::{ComposeConfig, ComposeError, Composer, Mode, Rule};
 use sfcomp_core::rng::{seeded, uniform, DefaultRng};
 use sfcomp_core::task::{EnvId, FeatureSet, Task};
+use sfcomp_core::{with_shape, Policy as CorePolicy, PolicyError, Shape};
 use std::fmt;
 
 /// Robots per parallel work item of [`Actor::act`].
@@ -39,6 +39,10 @@ pub enum Policy {
 pub enum RolloutError {
     /// The blob does not load as this actor's model.
     Blob(BlobError),
+    /// The blob's model does not fit the actor's policy (e.g. a rule for SAC).
+    Policy(PolicyError),
+    /// `act` before any blob was loaded.
+    NotLoaded,
     /// The core refused to compose for a robot.
     Compose {
         /// Which robot.
@@ -70,6 +74,8 @@ impl fmt::Display for RolloutError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             RolloutError::Blob(e) => write!(f, "model blob: {e}"),
+            RolloutError::Policy(e) => write!(f, "model blob: {e}"),
+            RolloutError::NotLoaded => write!(f, "no model loaded into the actor yet"),
             RolloutError::Compose { robot, error } => {
                 write!(f, "composing the action of robot {robot}: {error}")
             }
@@ -131,8 +137,9 @@ pub trait Actor: Send {
 /// The actor of one monomorphic model size.
 struct CoreActor<const S: usize, const A: usize, const D: usize> {
     policy: Policy,
-    /// Held cache-line aligned: the kernel's weight loads then never split.
-    blob: AlignedBytes,
+    /// The last blob loaded, validated, held cache-line aligned (the kernel's
+    /// weight loads then never split); `None` before the first load.
+    blob: Option<OwnedBlob>,
     composers: Vec<Composer<S, A, D>>,
     rngs: Vec<DefaultRng>,
 }
@@ -146,7 +153,7 @@ impl<const S: usize, const A: usize, const D: usize> CoreActor<S, A, D> {
     fn new(policy: Policy, robots: usize, seed: u64, config: ComposeConfig) -> Self {
         Self {
             policy,
-            blob: AlignedBytes::copy_from(&[]),
+            blob: None,
             composers: vec![Composer::new(config); robots],
             rngs: (0..robots).map(|i| seeded(noise_seed(seed, i))).collect(),
         }
@@ -177,16 +184,18 @@ fn arr<const N: usize>(s: &[f32]) -> [f32; N] {
 
 impl<const S: usize, const A: usize, const D: usize> Actor for CoreActor<S, A, D> {
     fn load(&mut self, blob: Vec<u8>) -> Result<(), RolloutError> {
-        match self.policy {
-            Policy::Compose(_) => {
-                CompositionModel::<S, A, D>::from_bytes(&blob).map_err(RolloutError::Blob)?;
-            }
-            Policy::Sac => {
-                SacModel::<S, A, D>::from_bytes(&blob).map_err(RolloutError::Blob)?;
-            }
-            Policy::Random => {}
-        }
-        self.blob = AlignedBytes::from(blob);
+        let rule = match self.policy {
+            Policy::Compose(rule) => Some(rule),
+            Policy::Sac => None,
+            Policy::Random => return Ok(()),
+        };
+        // Checked (checksum, finiteness, sizes) once per load; `act` views it again for free.
+        let owned = OwnedBlob::parse(&blob).map_err(RolloutError::Blob)?;
+        CorePolicy::<S, A, D>::from_blob(&owned.blob(), rule).map_err(|e| match e {
+            PolicyError::Blob(e) => RolloutError::Blob(e),
+            other => RolloutError::Policy(other),
+        })?;
+        self.blob = Some(owned);
         Ok(())
     }
 
@@ -198,23 +207,25 @@ impl<const S: usize, const A: usize, const D: usize> Actor for CoreActor<S, A, D
         out: &mut [f32],
     ) -> Result<(), RolloutError> {
         self.check(obs, w, out)?;
-        let policy = self.policy;
-        // Parsed (and checksummed) once per call, then shared read-only by all robots.
-        enum Model<'a, const S: usize, const A: usize, const D: usize> {
-            Comp(CompositionModel<'a, S, A, D>),
-            Sac(SacModel<'a, S, A, D>),
-            None,
-        }
-        let model = match policy {
-            Policy::Compose(_) => Model::Comp(
-                CompositionModel::<S, A, D>::from_bytes(&self.blob).map_err(RolloutError::Blob)?,
-            ),
-            Policy::Sac => {
-                Model::Sac(SacModel::<S, A, D>::from_bytes(&self.blob).map_err(RolloutError::Blob)?)
-            }
-            Policy::Random => Model::None,
+        let blob = match (self.policy, &self.blob) {
+            (Policy::Random, _) => None,
+            (_, Some(owned)) => Some(owned.blob()),
+            (_, None) => return Err(RolloutError::NotLoaded),
         };
-        let model = &model;
+        let rule = match self.policy {
+            Policy::Compose(rule) => Some(rule),
+            _ => None,
+        };
+        // One view of the model per call, shared read-only by all robots.
+        let policy = blob
+            .as_ref()
+            .map(|b| CorePolicy::<S, A, D>::from_blob(b, rule))
+            .transpose()
+            .map_err(|e| match e {
+                PolicyError::Blob(e) => RolloutError::Blob(e),
+                other => RolloutError::Policy(other),
+            })?;
+        let policy = policy.as_ref();
         self.composers
             .par_chunks_mut(CHUNK)
             .zip(self.rngs.par_chunks_mut(CHUNK))
@@ -231,22 +242,14 @@ impl<const S: usize, const A: usize, const D: usize> Actor for CoreActor<S, A, D
                     .zip(out.chunks_exact_mut(A))
                     .enumerate()
                 {
-                    let o: [f32; S] = arr(o);
-                    let act: [f32; A] = match (model, policy) {
-                        (Model::Comp(m), Policy::Compose(rule)) => comp
-                            .compose(m, &o, &arr(wr), rule, mode, rng)
-                            .map_err(|error| RolloutError::Compose {
+                    let act: [f32; A] = match policy {
+                        Some(p) => p.act(comp, &arr(o), &arr(wr), mode, rng).map_err(|error| {
+                            RolloutError::Compose {
                                 robot: c * CHUNK + j,
                                 error,
-                            })?,
-                        (Model::Sac(m), _) => {
-                            let pi = m.policy.forward(&o);
-                            match mode {
-                                Mode::Exploit => pi.mean[0],
-                                Mode::Explore => sample_candidates(&pi.mean, &pi.log_std, rng)[0],
                             }
-                        }
-                        _ => core::array::from_fn(|_| uniform(rng, -1.0, 1.0)),
+                        })?,
+                        None => core::array::from_fn(|_| uniform(rng, -1.0, 1.0)),
                     };
                     a.copy_from_slice(&act);
                 }
@@ -277,21 +280,12 @@ pub fn make_actor(
     seed: u64,
     config: ComposeConfig,
 ) -> Result<Box<dyn Actor>, RolloutError> {
-    macro_rules! actor {
-        ($s:literal, $a:literal, $d:literal) => {
-            Box::new(CoreActor::<$s, $a, $d>::new(policy, robots, seed, config)) as Box<dyn Actor>
-        };
-    }
-    Ok(match (env, features) {
-        (EnvId::Pointmass2d, FeatureSet::Simple) => actor!(7, 2, 2),
-        (EnvId::Pointmass2d, FeatureSet::Regular) => actor!(7, 2, 6),
-        (EnvId::Pointmass2d, FeatureSet::Augment) => actor!(7, 2, 7),
-        (EnvId::Pointer2d, FeatureSet::Regular) => actor!(10, 2, 5),
-        (EnvId::Pointmass3d, FeatureSet::Simple) => actor!(10, 3, 3),
-        (EnvId::Pointmass3d, FeatureSet::Regular) => actor!(10, 3, 8),
-        (EnvId::Pointmass3d, FeatureSet::Augment) => actor!(10, 3, 9),
-        _ => return Err(RolloutError::NoModel { env, features }),
-    })
+    let shape = Shape::of(env, features).ok_or(RolloutError::NoModel { env, features })?;
+    Ok(with_shape!(
+        shape,
+        |S, A, D, Robot| Box::new(CoreActor::<S, A, D>::new(policy, robots, seed, config))
+            as Box<dyn Actor>
+    ))
 }
 
 /// What an evaluation measured.
@@ -387,6 +381,7 @@ mod tests {
     use super::*;
     use sfcomp_core::blob::writer::{random_model, BlobMeta};
     use sfcomp_core::blob::ModelKind;
+    use sfcomp_core::nets::CompositionModel;
 
     /// The parallel, chunked actor gives each robot exactly what the core's
     /// Composer gives it on its own, step after step (DAC's impact state included).
