@@ -457,6 +457,14 @@ pub fn msf_gating<const D: usize>(
     if norm <= 0.0 {
         return Err(ComposeError::ZeroTask);
     }
+    if !norm.is_finite() {
+        // Finite weights whose sum overflows: the same gating from w scaled
+        // down by its largest entry (the gating does not depend on the scale).
+        let max = w.iter().fold(0.0f32, |m, v| m.max(*v));
+        let scaled = w.map(|v| v / max);
+        let norm: f32 = scaled.iter().sum();
+        return Ok(scaled.map(|v| v / norm));
+    }
     Ok(w.map(|v| v / norm))
 }
 

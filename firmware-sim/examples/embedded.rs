@@ -17,13 +17,12 @@
 //! Everything from `boot` to the end of `fly` uses only `core`, `sfcomp-core` and
 //! the on-board module; `main` prints the result with std.
 
-use sfcomp_core::blob::BlobError;
 use sfcomp_core::compose::{ComposeConfig, Mode, Rule};
 use sfcomp_core::env::{Pointmass2d, Robot};
-use sfcomp_core::nets::Pointmass2dRegular;
 use sfcomp_core::rng::seeded;
-use sfcomp_core::task::{goal_distance, success, FeatureMap};
-use sfcomp_firmware_sim::onboard::{ComposedActor, Controller, PlanError, TaskPlan, TaskSpec};
+use sfcomp_core::task::{goal_distance, success, FeatureMap, TaskError};
+use sfcomp_core::{Policy, PolicyError};
+use sfcomp_firmware_sim::onboard::{Controller, PlanError, PolicyActor, TaskPlan, TaskSpec};
 
 /// `include_bytes!` alone places the bytes at any address; this wrapper puts
 /// them on a 64-byte boundary, so the blob's tensors (64-byte aligned within
@@ -34,23 +33,21 @@ struct Aligned<T: ?Sized>(T);
 /// The model, in the image.
 static BLOB: &Aligned<[u8]> = &Aligned(*include_bytes!(env!("SFCOMP_EMBEDDED_BLOB")));
 
-type Firmware = Controller<7, 2, 6, ComposedActor<'static, 7, 2, 6>>;
+type Firmware = Controller<7, 2, 6, PolicyActor<'static, 7, 2, 6>>;
 
 enum BootError {
-    Blob(BlobError),
+    Model(PolicyError),
+    Task(TaskError),
     Plan(PlanError),
 }
 
 /// Boot: validate the embedded blob, set up the mixture task and DAC-GPI.
 fn boot() -> Result<Firmware, BootError> {
-    let model = Pointmass2dRegular::from_bytes(&BLOB.0).map_err(BootError::Blob)?;
-    let task = TaskSpec::Mixture {
-        nav: model.info.eval_nav,
-        hov: model.info.eval_hov,
-        switch_distance: model.info.switch_distance,
-    };
-    let plan = TaskPlan::new(model.info.env, task).map_err(BootError::Plan)?;
-    let actor = ComposedActor::new(model, Rule::DacGpi, Mode::Exploit, ComposeConfig::default());
+    let policy = Policy::from_bytes(&BLOB.0, Some(Rule::DacGpi)).map_err(BootError::Model)?;
+    let info = policy.info();
+    let task = TaskSpec::Mixture(info.mixture().map_err(BootError::Task)?);
+    let plan = TaskPlan::new(info.env, task).map_err(BootError::Plan)?;
+    let actor = PolicyActor::new(policy, Mode::Exploit, ComposeConfig::default());
     Controller::new(actor, plan, seeded(1)).map_err(BootError::Plan)
 }
 
@@ -64,7 +61,7 @@ struct Flight {
 
 fn fly(fw: &mut Firmware, plant: &mut Pointmass2d) -> Flight {
     let features = fw.plan().env();
-    let map = match FeatureMap::new(features, fw.actor().model.info.features) {
+    let map = match FeatureMap::new(features, fw.actor().agent.policy.info().features) {
         Ok(m) => m,
         Err(_) => {
             return Flight {
@@ -108,8 +105,12 @@ fn main() {
     };
     let mut fw = match boot() {
         Ok(fw) => fw,
-        Err(BootError::Blob(e)) => {
+        Err(BootError::Model(e)) => {
             eprintln!("embedded blob refused at boot: {e}");
+            std::process::exit(3);
+        }
+        Err(BootError::Task(e)) => {
+            eprintln!("embedded blob's mixture task refused at boot: {e}");
             std::process::exit(3);
         }
         Err(BootError::Plan(e)) => {
@@ -120,8 +121,8 @@ fn main() {
     println!(
         "embedded blob: {} bytes, {}/{} DAC-GPI on the mixture task",
         BLOB.0.len(),
-        fw.actor().model.info.env,
-        fw.actor().model.info.features
+        fw.actor().agent.policy.info().env,
+        fw.actor().agent.policy.info().features
     );
     let mut rng = seeded(0);
     for ep in 0..episodes {

@@ -4,10 +4,10 @@
 //! (observation and action bits per control step), for the script to compare
 //! with what QEMU printed.
 //!
-//! It lives in sfcomp-firmware-sim, whose build of sfcomp-core has no `std`
-//! feature, so its products are unfused multiply-adds like the M4's (a crate
-//! that pulls in the trainer gets `std` and, on an FMA host, fused ones: the
-//! results then differ in the last bits).
+//! It lives in sfcomp-firmware-sim, whose build of sfcomp-core has no `fma`
+//! feature, so its products are unfused multiply-adds like the M4's (a build
+//! that pulls in the trainer gets `fma` and, on an FMA host, fused ones: the
+//! results then differ in the last bits). It refuses to run on such a build.
 //!
 //! ```text
 //! cargo run -p sfcomp-firmware-sim --example m4_reference -- PM2D.sfc PTR2D.sfc [STEPS]
@@ -40,6 +40,14 @@ fn read(path: &str) -> Result<Vec<u8>, String> {
 }
 
 fn main() -> ExitCode {
+    if sfcomp_core::ARITHMETIC != sfcomp_core::Arithmetic::Separate {
+        eprintln!(
+            "m4_reference: this build's core fuses multiply-adds (cargo unified the trainer's \
+             `fma` feature into it), so it cannot reproduce the M4's bits; build it alone: \
+             cargo run -p sfcomp-firmware-sim --example m4_reference -- ..."
+        );
+        return ExitCode::FAILURE;
+    }
     let args: Vec<String> = std::env::args().skip(1).collect();
     let result = match args.as_slice() {
         [flag, bad] if flag == "--blob-error" => blob_error(bad),

@@ -23,11 +23,12 @@ use clap::{Args, Parser, Subcommand};
 use sfcomp_core::blob::{AlignedBytes, Blob, BlobError, ModelKind};
 use sfcomp_core::compose::{ComposeConfig, Mode, Rule};
 use sfcomp_core::env::Robot;
-use sfcomp_core::nets::{CompositionModel, ModelInfo, SacModel};
-use sfcomp_core::task::{EnvId, FeatureMap, FeatureSet};
+use sfcomp_core::nets::ModelInfo;
+use sfcomp_core::task::FeatureMap;
+use sfcomp_core::{with_shape, Policy, PolicyError, Shape};
 
 use crate::faults::{flip_bit, Fault, FaultSet};
-use crate::onboard::{Actor, ComposedActor, Controller, SacActor};
+use crate::onboard::{Actor, Controller, PolicyActor};
 use crate::report::{ModelSummary, Report, RunConfig};
 use crate::schedule::{build_plan, Schedule};
 use crate::sim::{fly_sampled, hold_for_rate, onboard_rng, SimConfig, PLANT_HZ};
@@ -254,22 +255,22 @@ fn summary(path: &std::path::Path, bytes: &[u8], blob: &Blob<'_>) -> ModelSummar
     }
 }
 
-/// Calls `$f::<S, A, D, Robot>(args)` for the model shape of header `$h`.
-macro_rules! dispatch {
-    ($h:expr, $f:ident ( $($arg:expr),* $(,)? )) => {{
-        use sfcomp_core::env::{Pointer2d, Pointmass2d, Pointmass3d};
-        let h = $h;
-        match (h.env, h.features) {
-            (EnvId::Pointmass2d, FeatureSet::Simple) => $f::<7, 2, 2, Pointmass2d>($($arg),*),
-            (EnvId::Pointmass2d, FeatureSet::Regular) => $f::<7, 2, 6, Pointmass2d>($($arg),*),
-            (EnvId::Pointmass2d, FeatureSet::Augment) => $f::<7, 2, 7, Pointmass2d>($($arg),*),
-            (EnvId::Pointer2d, FeatureSet::Regular) => $f::<10, 2, 5, Pointer2d>($($arg),*),
-            (EnvId::Pointmass3d, FeatureSet::Simple) => $f::<10, 3, 3, Pointmass3d>($($arg),*),
-            (EnvId::Pointmass3d, FeatureSet::Regular) => $f::<10, 3, 8, Pointmass3d>($($arg),*),
-            (EnvId::Pointmass3d, FeatureSet::Augment) => $f::<10, 3, 9, Pointmass3d>($($arg),*),
-            (env, features) => Err(BlobError::BadEnv { env, features }),
-        }
-    }};
+/// The shape of a parsed blob: the one dispatch key to the typed model.
+fn shape_of(blob: &Blob<'_>) -> Result<Shape, BlobError> {
+    let h = blob.header();
+    Shape::of(h.env, h.features).ok_or(BlobError::BadEnv {
+        env: h.env,
+        features: h.features,
+    })
+}
+
+/// The rule a blob flies with: `rule` for a composition model, none for SAC
+/// (it has one policy; `--rule` does not apply).
+fn rule_for(blob: &Blob<'_>, rule: Rule) -> Option<Rule> {
+    match blob.header().kind {
+        ModelKind::Composition => Some(rule),
+        ModelKind::Sac => None,
+    }
 }
 
 /// `run`: load, fly, report.
@@ -306,7 +307,12 @@ pub fn run(args: &RunArgs) -> Result<Report, CliError> {
         schedule,
         model: summary(&args.model, &bytes, &blob),
     };
-    match dispatch!(blob.header(), fly_shape(&blob, &ctx)) {
+    let flown = shape_of(&blob).and_then(|shape| {
+        with_shape!(shape, |S, A, D, Robot| fly_shape::<S, A, D, Robot>(
+            &blob, &ctx
+        ))
+    });
+    match flown {
         Ok(r) => r,
         Err(e) => Err(refused(&args.model, ctx.faults.blob_bitflip, &e)),
     }
@@ -327,20 +333,24 @@ fn fly_shape<const S: usize, const A: usize, const D: usize, Rb: Robot<S, A>>(
     ctx: &RunCtx<'_>,
 ) -> Result<Result<Report, CliError>, BlobError> {
     let a = ctx.args;
-    Ok(match blob.header().kind {
-        ModelKind::Composition => {
-            let model = CompositionModel::<S, A, D>::from_blob(blob)?;
-            let config = ComposeConfig {
-                reference_compat: a.reference_compat,
-            };
-            let actor = ComposedActor::new(model, a.rule, a.mode, config);
-            fly_actor::<S, A, D, Rb, _>(actor, &model.info, ctx, Some(a.rule))
-        }
-        ModelKind::Sac => {
-            let model = SacModel::<S, A, D>::from_blob(blob)?;
-            fly_actor::<S, A, D, Rb, _>(SacActor { model }, &model.info, ctx, None)
-        }
-    })
+    let rule = rule_for(blob, a.rule);
+    let policy = match Policy::<S, A, D>::from_blob(blob, rule) {
+        Ok(p) => p,
+        Err(PolicyError::Blob(e)) => return Err(e),
+        Err(e) => return Ok(Err(CliError::Usage(e.to_string()))),
+    };
+    let config = ComposeConfig {
+        reference_compat: a.reference_compat,
+    };
+    // SAC flies its deterministic policy (the mean), as a deployment would.
+    let mode = if rule.is_some() {
+        a.mode
+    } else {
+        Mode::Exploit
+    };
+    let info = *policy.info();
+    let actor = PolicyActor::new(policy, mode, config);
+    Ok(fly_actor::<S, A, D, Rb, _>(actor, &info, ctx, rule))
 }
 
 fn fly_actor<
@@ -425,14 +435,14 @@ fn fly_actor<
     Ok(Report::build(ctx.model.clone(), config, &segments, &log))
 }
 
-// `Rb` only because `dispatch!` names the robot of every shape.
-#[allow(clippy::extra_unused_type_parameters)]
-fn check_shape<const S: usize, const A: usize, const D: usize, Rb: Robot<S, A>>(
+fn check_shape<const S: usize, const A: usize, const D: usize>(
     blob: &Blob<'_>,
 ) -> Result<(), BlobError> {
-    match blob.header().kind {
-        ModelKind::Composition => CompositionModel::<S, A, D>::from_blob(blob).map(|_| ()),
-        ModelKind::Sac => SacModel::<S, A, D>::from_blob(blob).map(|_| ()),
+    match Policy::<S, A, D>::from_blob(blob, rule_for(blob, Rule::SfGpi)) {
+        Ok(_) => Ok(()),
+        Err(PolicyError::Blob(e)) => Err(e),
+        // Unreachable: the rule was chosen to fit the model's kind.
+        Err(_) => Ok(()),
     }
 }
 
@@ -443,7 +453,9 @@ fn check_shape<const S: usize, const A: usize, const D: usize, Rb: Robot<S, A>>(
 pub fn info(args: &InfoArgs) -> Result<String, CliError> {
     let bytes = read_blob(&args.model, None)?;
     let blob = Blob::parse(&bytes).map_err(|e| refused(&args.model, None, &e))?;
-    dispatch!(blob.header(), check_shape(&blob)).map_err(|e| refused(&args.model, None, &e))?;
+    shape_of(&blob)
+        .and_then(|shape| with_shape!(shape, |S, A, D, Robot| check_shape::<S, A, D>(&blob)))
+        .map_err(|e| refused(&args.model, None, &e))?;
     let m = summary(&args.model, &bytes, &blob);
     let t = &blob.header().tasks;
     if args.json {

@@ -27,10 +27,11 @@
 
 use core::fmt;
 
-use sfcomp_core::compose::{ComposeConfig, ComposeError, Composer, Mode, Rule};
+use sfcomp_core::compose::{ComposeConfig, ComposeError, Mode, Rule};
 use sfcomp_core::nets::{CompositionModel, SacModel};
 use sfcomp_core::rng::DefaultRng;
-use sfcomp_core::task::{goal_distance, EnvId};
+use sfcomp_core::task::{self, goal_distance, EnvId, Mixture};
+use sfcomp_core::{Agent, Policy};
 
 /// Most task segments one plan holds (fixed capacity: no heap on board).
 pub const MAX_SEGMENTS: usize = 16;
@@ -42,20 +43,15 @@ pub const fn safe_action<const A: usize>() -> [f32; A] {
     [0.0; A]
 }
 
-/// A task: fixed weights, or the mixture that switches on the goal distance.
+/// A task: fixed weights, or the core's mixture that switches on the goal
+/// distance (hovering at or within the switch distance).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum TaskSpec<const D: usize> {
     /// The same `w` at every tick.
     Fixed([f32; D]),
-    /// `nav` while the goal is at least `switch_distance` away, else `hov`.
-    Mixture {
-        /// Far-from-goal weights.
-        nav: [f32; D],
-        /// Near-goal weights.
-        hov: [f32; D],
-        /// Switch distance (m), 3 in the experiments.
-        switch_distance: f32,
-    },
+    /// `nav` farther than the switch distance from the goal, else `hov`
+    /// (checked when it was made: finite weights and distance).
+    Mixture(Mixture<[f32; D]>),
 }
 
 /// Which weights a tick acts under.
@@ -104,11 +100,6 @@ pub enum PlanError {
         /// Weight index.
         index: usize,
     },
-    /// A mixture's switch distance is negative or not finite.
-    BadSwitchDistance {
-        /// Segment index.
-        segment: usize,
-    },
     /// Segment start ticks must increase strictly.
     NotIncreasing {
         /// Segment index.
@@ -131,10 +122,6 @@ impl fmt::Display for PlanError {
             PlanError::NonFiniteWeight { segment, index } => {
                 write!(f, "task segment {segment}: w[{index}] is not finite")
             }
-            PlanError::BadSwitchDistance { segment } => write!(
-                f,
-                "task segment {segment}: the mixture switch distance must be finite and >= 0"
-            ),
             PlanError::NotIncreasing { segment } => write!(
                 f,
                 "task segment {segment} does not start after the previous one"
@@ -152,25 +139,13 @@ impl core::error::Error for PlanError {}
 
 impl<const D: usize> TaskSpec<D> {
     fn check(&self, segment: usize) -> Result<(), PlanError> {
-        let bad = |w: &[f32; D]| w.iter().position(|v| !v.is_finite());
         match self {
-            TaskSpec::Fixed(w) => match bad(w) {
+            TaskSpec::Fixed(w) => match w.iter().position(|v| !v.is_finite()) {
                 Some(index) => Err(PlanError::NonFiniteWeight { segment, index }),
                 None => Ok(()),
             },
-            TaskSpec::Mixture {
-                nav,
-                hov,
-                switch_distance,
-            } => {
-                if let Some(index) = bad(nav).or(bad(hov)) {
-                    return Err(PlanError::NonFiniteWeight { segment, index });
-                }
-                if !(switch_distance.is_finite() && *switch_distance >= 0.0) {
-                    return Err(PlanError::BadSwitchDistance { segment });
-                }
-                Ok(())
-            }
+            // The core's constructor already refused bad weights and distances.
+            TaskSpec::Mixture(_) => Ok(()),
         }
     }
 
@@ -179,19 +154,11 @@ impl<const D: usize> TaskSpec<D> {
     pub fn at_distance(&self, distance: f32) -> (Phase, [f32; D]) {
         match self {
             TaskSpec::Fixed(w) => (Phase::Fixed, *w),
-            TaskSpec::Mixture {
-                nav,
-                hov,
-                switch_distance,
-            } => {
-                if distance.is_nan() {
-                    (Phase::Unknown, [0.0; D])
-                } else if distance >= *switch_distance {
-                    (Phase::Nav, *nav)
-                } else {
-                    (Phase::Hov, *hov)
-                }
-            }
+            TaskSpec::Mixture(m) => match m.phase(distance) {
+                Some(task::Phase::Nav) => (Phase::Nav, *m.nav()),
+                Some(task::Phase::Hov) => (Phase::Hov, *m.hov()),
+                None => (Phase::Unknown, [0.0; D]),
+            },
         }
     }
 
@@ -199,7 +166,7 @@ impl<const D: usize> TaskSpec<D> {
     pub fn weight_vectors(&self) -> [Option<&[f32; D]>; 2] {
         match self {
             TaskSpec::Fixed(w) => [Some(w), None],
-            TaskSpec::Mixture { nav, hov, .. } => [Some(nav), Some(hov)],
+            TaskSpec::Mixture(m) => [Some(m.nav()), Some(m.hov())],
         }
     }
 }
@@ -305,7 +272,7 @@ impl<const D: usize> TaskPlan<D> {
         let task = &self.tasks[segment];
         let distance = match task {
             TaskSpec::Fixed(_) => 0.0,
-            TaskSpec::Mixture { .. } => goal_distance(self.env, obs).unwrap_or(f32::NAN),
+            TaskSpec::Mixture(m) => goal_distance(m.env(), obs).unwrap_or(f32::NAN),
         };
         let (phase, w) = task.at_distance(distance);
         Selection { segment, phase, w }
@@ -339,39 +306,50 @@ pub trait Actor<const S: usize, const A: usize, const D: usize> {
     ) -> Result<Act<A, D>, ComposeError>;
 }
 
-/// The composition agent: `D` primitives composed by `rule` for task `w`.
+/// The actor of a model: the core's [`Agent`] (a composition model with its
+/// rule, or SAC) acting in one mode. Everything it computes is the core's.
 #[derive(Clone, Copy, Debug)]
-pub struct ComposedActor<'m, const S: usize, const A: usize, const D: usize> {
-    /// The model, borrowed from the blob's bytes.
-    pub model: CompositionModel<'m, S, A, D>,
-    /// Per-robot composition state.
-    pub composer: Composer<S, A, D>,
-    /// Composition rule.
-    pub rule: Rule,
+pub struct PolicyActor<'m, const S: usize, const A: usize, const D: usize> {
+    /// The policy and this robot's composition state.
+    pub agent: Agent<'m, S, A, D>,
     /// Exploit (deterministic, deployment) or explore.
     pub mode: Mode,
 }
 
-impl<'m, const S: usize, const A: usize, const D: usize> ComposedActor<'m, S, A, D> {
+impl<'m, const S: usize, const A: usize, const D: usize> PolicyActor<'m, S, A, D> {
     /// An actor at episode start.
-    pub const fn new(
+    pub const fn new(policy: Policy<'m, S, A, D>, mode: Mode, config: ComposeConfig) -> Self {
+        Self {
+            agent: Agent::new(policy, config),
+            mode,
+        }
+    }
+
+    /// `D` primitives composed by `rule`.
+    pub const fn composition(
         model: CompositionModel<'m, S, A, D>,
         rule: Rule,
         mode: Mode,
         config: ComposeConfig,
     ) -> Self {
-        Self {
-            model,
-            composer: Composer::new(config),
-            rule,
-            mode,
-        }
+        Self::new(Policy::Composition { model, rule }, mode, config)
+    }
+
+    /// The SAC baseline's deterministic policy (its mean); `w` is not used.
+    pub const fn sac(model: SacModel<'m, S, A, D>) -> Self {
+        Self::new(
+            Policy::Sac(model),
+            Mode::Exploit,
+            ComposeConfig {
+                reference_compat: false,
+            },
+        )
     }
 }
 
-impl<const S: usize, const A: usize, const D: usize> Actor<S, A, D> for ComposedActor<'_, S, A, D> {
+impl<const S: usize, const A: usize, const D: usize> Actor<S, A, D> for PolicyActor<'_, S, A, D> {
     fn reset(&mut self) {
-        self.composer.reset();
+        self.agent.reset();
     }
 
     #[inline]
@@ -381,46 +359,12 @@ impl<const S: usize, const A: usize, const D: usize> Actor<S, A, D> for Composed
         w: &[f32; D],
         rng: &mut DefaultRng,
     ) -> Result<Act<A, D>, ComposeError> {
-        let action = self
-            .composer
-            .compose(&self.model, obs, w, self.rule, self.mode, rng)?;
-        let diag = self.composer.diagnostics();
+        let action = self.agent.act(obs, w, self.mode, rng)?;
+        let diag = self.agent.diagnostics();
         Ok(Act {
             action,
             chosen: diag.chosen,
             kappa: diag.kappa,
-        })
-    }
-}
-
-/// The SAC baseline: its deterministic policy (the mean); `w` is not used.
-#[derive(Clone, Copy, Debug)]
-pub struct SacActor<'m, const S: usize, const A: usize, const D: usize> {
-    /// The model, borrowed from the blob's bytes.
-    pub model: SacModel<'m, S, A, D>,
-}
-
-impl<const S: usize, const A: usize, const D: usize> Actor<S, A, D> for SacActor<'_, S, A, D> {
-    fn reset(&mut self) {}
-
-    #[inline]
-    fn act(
-        &mut self,
-        obs: &[f32; S],
-        _w: &[f32; D],
-        _rng: &mut DefaultRng,
-    ) -> Result<Act<A, D>, ComposeError> {
-        if let Some(index) = obs.iter().position(|v| !v.is_finite()) {
-            return Err(ComposeError::NonFiniteObservation { index });
-        }
-        let action = self.model.act(obs);
-        if !action.iter().all(|v| v.is_finite()) {
-            return Err(ComposeError::NonFiniteOutput);
-        }
-        Ok(Act {
-            action,
-            chosen: [0; A],
-            kappa: [[0.0; A]; D],
         })
     }
 }

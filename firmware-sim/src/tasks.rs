@@ -2,7 +2,7 @@
 //!
 //! | text | task |
 //! | --- | --- |
-//! | `mixture` | the blob's `eval_nav` while the goal is at least `switch_distance` (3 m) away, else `eval_hov` |
+//! | `mixture` | the blob's `eval_nav` while the goal is farther than `switch_distance` (3 m), else `eval_hov` |
 //! | `nav` | the blob's `eval_nav` |
 //! | `hov` | the blob's `eval_hov` |
 //! | `train` | the blob's training task |
@@ -86,11 +86,10 @@ pub fn parse_task<const D: usize>(text: &str, info: &ModelInfo<D>) -> Result<Tas
         return parse_weights::<D>(w, info.env, info.features).map(TaskSpec::Fixed);
     }
     match t {
-        "mixture" => Ok(TaskSpec::Mixture {
-            nav: info.eval_nav,
-            hov: info.eval_hov,
-            switch_distance: info.switch_distance,
-        }),
+        "mixture" => info
+            .mixture()
+            .map(TaskSpec::Mixture)
+            .map_err(|e| format!("task mixture: {e}")),
         "nav" => Ok(TaskSpec::Fixed(info.eval_nav)),
         "hov" => Ok(TaskSpec::Fixed(info.eval_hov)),
         "train" => Ok(TaskSpec::Fixed(info.train)),
@@ -112,14 +111,11 @@ pub fn describe<const D: usize>(task: &TaskSpec<D>) -> String {
     };
     match task {
         TaskSpec::Fixed(w) => format!("w={}", list(w)),
-        TaskSpec::Mixture {
-            nav,
-            hov,
-            switch_distance,
-        } => format!(
-            "mixture(nav w={} while >= {switch_distance} m, else hov w={})",
-            list(nav),
-            list(hov)
+        TaskSpec::Mixture(m) => format!(
+            "mixture(nav w={} while > {} m, else hov w={})",
+            list(m.nav()),
+            m.switch_distance(),
+            list(m.hov())
         ),
     }
 }
@@ -176,7 +172,7 @@ mod tests {
         );
         assert!(matches!(
             parse_task("mixture", &i).unwrap(),
-            TaskSpec::Mixture { switch_distance, .. } if switch_distance == 3.0
+            TaskSpec::Mixture(m) if m.switch_distance() == 3.0
         ));
         assert_eq!(
             parse_task("w=1, 0,0,0,0,-2.5", &i).unwrap(),

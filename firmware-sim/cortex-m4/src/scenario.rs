@@ -9,11 +9,12 @@
 //! For each shape (Pointmass2D, Pointer2D) the blob is validated with the core's
 //! loader, then for each rule (SF-GPI, MSF, DAC, DAC-GPI) a robot of the core's
 //! plant model is drawn from a fixed seed (the same start for every rule) and
-//! flown for `steps` control steps: observe, pick the task weights of the blob
-//! (mixture: `eval_nav` while the goal is at least `switch_distance` away, else
-//! `eval_hov`), compose the action in exploit mode, step the plant. One control
-//! step, the region the instruction counter measures, is one
-//! [`Composer::compose`] call.
+//! flown for `steps` control steps by firmware-sim's on-board [`Controller`],
+//! as it is: its tick checks the reading, selects the blob's mixture task
+//! (`eval_nav` farther than `switch_distance` from the goal, else `eval_hov`),
+//! acts through the core's policy in exploit mode and checks the command. One
+//! control step, the region the instruction counter measures, is one
+//! [`Controller::tick`].
 //!
 //! Output, one record per line:
 //! - `M <label>`: a measured region follows; the k-th `M` line belongs to the
@@ -27,10 +28,14 @@
 use core::fmt::{self, Write};
 
 use sfcomp_core::blob::BlobError;
-use sfcomp_core::compose::{ComposeConfig, ComposeError, Composer, Mode, Rule};
+use sfcomp_core::compose::{ComposeConfig, Mode, Rule};
 use sfcomp_core::env::{EnvError, Pointer2d, Pointmass2d, Robot};
 use sfcomp_core::nets::CompositionModel;
-use sfcomp_core::task::{goal_distance, EnvId};
+use sfcomp_core::task::{goal_distance, EnvId, TaskError};
+use sfcomp_core::Policy;
+use sfcomp_firmware_sim::onboard::{
+    Controller, PlanError, PolicyActor, SafeReason, TaskPlan, TaskSpec,
+};
 
 /// The rules measured, in report order.
 pub const RULES: [Rule; 4] = [Rule::SfGpi, Rule::Msf, Rule::Dac, Rule::DacGpi];
@@ -69,8 +74,12 @@ pub enum Error {
     Blob(&'static str, BlobError),
     /// The blob is valid but for another robot.
     WrongEnv(&'static str, EnvId),
-    /// A composition failed.
-    Compose(&'static str, Rule, usize, ComposeError),
+    /// The blob's mixture task or the task plan was refused.
+    Task(&'static str, TaskError),
+    /// The controller refused the plan.
+    Plan(&'static str, PlanError),
+    /// The controller commanded its safe action (it never should here).
+    Safe(&'static str, Rule, usize, SafeReason),
     /// The plant refused an action.
     Env(&'static str, Rule, usize, EnvError),
     /// Writing the report failed.
@@ -84,8 +93,10 @@ impl fmt::Display for Error {
             Error::WrongEnv(shape, env) => {
                 write!(f, "blob {shape} is a model of {}", env.name())
             }
-            Error::Compose(shape, rule, t, e) => {
-                write!(f, "{shape} {} step {t}: {e}", rule.name())
+            Error::Task(shape, e) => write!(f, "blob {shape}: mixture task: {e}"),
+            Error::Plan(shape, e) => write!(f, "blob {shape}: task plan: {e}"),
+            Error::Safe(shape, rule, t, why) => {
+                write!(f, "{shape} {} step {t}: safe action ({why:?})", rule.name())
             }
             Error::Env(shape, rule, t, e) => write!(f, "{shape} {} step {t}: {e}", rule.name()),
             Error::Write => write!(f, "cannot write the report"),
@@ -169,28 +180,31 @@ where
 {
     let mut rng = sfcomp_core::rng::seeded(SEED);
     let mut robot = Rb::sampled(&mut rng);
-    let mut composer = Composer::<S, A, D>::new(ComposeConfig::default());
+    let task = model.info.mixture().map_err(|e| Error::Task(name, e))?;
+    let plan = TaskPlan::new(Rb::ENV, TaskSpec::Mixture(task)).map_err(|e| Error::Plan(name, e))?;
+    let policy = Policy::Composition {
+        model: *model,
+        rule,
+    };
+    let actor = PolicyActor::new(policy, Mode::Exploit, ComposeConfig::default());
+    // Exploit mode draws nothing from the controller's generator.
+    let mut ctl = Controller::<S, A, D, _>::new(actor, plan, sfcomp_core::rng::seeded(SEED))
+        .map_err(|e| Error::Plan(name, e))?;
+    ctl.start_episode();
     let start = goal_distance(Rb::ENV, &robot.observe()).unwrap_or(f32::NAN);
     let mut episodes = 1u32;
     for t in 0..steps {
         let obs = robot.observe();
-        let far = goal_distance(Rb::ENV, &obs).unwrap_or(f32::NAN) >= model.info.switch_distance;
-        let w = if far {
-            &model.info.eval_nav
-        } else {
-            &model.info.eval_hov
-        };
         writeln!(out, "M step {name} {} {t}", rule.name())?;
         probe.begin();
-        let action = composer.compose(model, &obs, w, rule, Mode::Exploit, &mut rng);
+        let command = ctl.tick(&obs);
         probe.end();
-        let action = action.map_err(|e| Error::Compose(name, rule, t, e))?;
-        write!(
-            out,
-            "R {name} {} {t} task {} obs",
-            rule.name(),
-            if far { "nav" } else { "hov" }
-        )?;
+        if let Some(why) = command.safe {
+            return Err(Error::Safe(name, rule, t, why));
+        }
+        let action = command.action;
+        let phase = command.selection.phase.name();
+        write!(out, "R {name} {} {t} task {phase} obs", rule.name())?;
         for v in obs {
             write!(out, " {:08x}", v.to_bits())?;
         }
@@ -204,7 +218,7 @@ where
             .map_err(|e| Error::Env(name, rule, t, e))?;
         if outcome.is_done() {
             robot.reset(&mut rng);
-            composer.reset();
+            ctl.start_episode();
             episodes += 1;
         }
     }

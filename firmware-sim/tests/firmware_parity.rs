@@ -1,12 +1,15 @@
-//! firmware-sim end to end (issue 7, "Parity"): the simulated firmware's loop
-//! against the core used directly, its bookkeeping on crafted flights, every
-//! fault kind counted and survived, NaN never reaching the actuator, the
-//! loader refusing a flipped bit, and the `--json` report of a real flight.
+//! firmware-sim end to end: the simulated firmware's loop against the core
+//! used directly, its bookkeeping on crafted flights, every fault kind counted
+//! and survived, NaN never reaching the actuator, the loader refusing a
+//! flipped bit, and the `--json` report of a real flight.
 //!
 //! Blobs: the golden `pm2d_regular` weights of the published reference (with
-//! the core's task presets) and random models of the core's writer. No trained
-//! blob exists yet; when the trainer exports one, `fly_golden_via_cli_json`
-//! is the test to point at it.
+//! the core's task presets) and random models of the core's writer.
+//!
+//! These tests claim the firmware's arithmetic, so they run only on a core
+//! built without fused multiply-add: `cargo test -p sfcomp-firmware-sim` (a
+//! workspace-wide build unifies the trainer's `fma` into the core, and
+//! `firmware_arithmetic_is_separate_multiply_add` then fails, naming the fix).
 
 use std::convert::Infallible;
 use std::path::{Path, PathBuf};
@@ -17,15 +20,26 @@ use sfcomp_core::compose::{ComposeConfig, ComposeError, Composer, Mode, Rule};
 use sfcomp_core::env::{Pointmass2d, Robot, StepOutcome};
 use sfcomp_core::nets::{Pointmass2dRegular, SacModel};
 use sfcomp_core::rng::DefaultRng;
-use sfcomp_core::task::{goal_distance, success, EnvId, FeatureMap, FeatureSet};
+use sfcomp_core::task::{goal_distance, success, EnvId, FeatureMap, FeatureSet, Mixture};
 use sfcomp_firmware_sim::cli::run_cli;
 use sfcomp_firmware_sim::faults::{flip_bit, FaultSet};
 use sfcomp_firmware_sim::onboard::{
-    Act, Actor, ComposedActor, Controller, Phase, SacActor, SafeReason, TaskPlan, TaskSpec,
+    Act, Actor, Controller, Phase, PolicyActor, SafeReason, TaskPlan, TaskSpec,
 };
 use sfcomp_firmware_sim::sim::{self, fly, fly_sampled, FlightLog, SimConfig, StepRecord};
 
 type Rec = StepRecord<7, 2, 6>;
+
+#[test]
+fn firmware_arithmetic_is_separate_multiply_add() {
+    assert_eq!(
+        sfcomp_core::ARITHMETIC,
+        sfcomp_core::Arithmetic::Separate,
+        "the firmware parity tests ran on a core with fused multiply-add (cargo unified \
+         the trainer's `fma` feature into it); run them on their own: \
+         cargo test -p sfcomp-firmware-sim"
+    );
+}
 
 const SEED: u64 = 5;
 
@@ -44,11 +58,7 @@ fn map() -> FeatureMap {
 }
 
 fn mixture(m: &Pointmass2dRegular<'_>) -> TaskSpec<6> {
-    TaskSpec::Mixture {
-        nav: m.info.eval_nav,
-        hov: m.info.eval_hov,
-        switch_distance: m.info.switch_distance,
-    }
+    TaskSpec::Mixture(m.info.mixture().unwrap())
 }
 
 fn cfg(episodes: u32, faults: FaultSet) -> SimConfig {
@@ -77,9 +87,10 @@ fn record<Ac: Actor<7, 2, 6>>(
     (log, recs)
 }
 
-/// The mixture's weights for an observation, computed here (not by the sim).
+/// The mixture's weights for an observation, computed here (not by the sim):
+/// hover at or within the switch distance.
 fn mixture_w(m: &Pointmass2dRegular<'_>, obs: &[f32; 7]) -> [f32; 6] {
-    if (obs[0] * obs[0] + obs[1] * obs[1]).sqrt() >= m.info.switch_distance {
+    if (obs[0] * obs[0] + obs[1] * obs[1]).sqrt() > m.info.switch_distance {
         m.info.eval_nav
     } else {
         m.info.eval_hov
@@ -96,7 +107,7 @@ fn loop_actions_equal_direct_core_composition_for_every_rule() {
     let model = Pointmass2dRegular::from_bytes(&bytes).unwrap();
     for mode in [Mode::Exploit, Mode::Explore] {
         for rule in Rule::ALL {
-            let actor = ComposedActor::new(model, rule, mode, ComposeConfig::default());
+            let actor = PolicyActor::composition(model, rule, mode, ComposeConfig::default());
             let (log, recs) = record(actor, mixture(&model), &cfg(2, FaultSet::default()));
             assert_eq!(log.episodes.len(), 2);
             assert_eq!(log.onboard.safe_actions, 0);
@@ -132,7 +143,8 @@ fn loop_actions_equal_direct_core_composition_for_every_rule() {
 fn whole_loop_equals_a_loop_written_on_the_core() {
     let bytes = golden();
     let model = Pointmass2dRegular::from_bytes(&bytes).unwrap();
-    let actor = ComposedActor::new(model, Rule::DacGpi, Mode::Exploit, ComposeConfig::default());
+    let actor =
+        PolicyActor::composition(model, Rule::DacGpi, Mode::Exploit, ComposeConfig::default());
     let (log, recs) = record(actor, mixture(&model), &cfg(3, FaultSet::default()));
     // The same flight on the core alone: plant stream seeded(seed), reward
     // phi(s') . w(s), success ||dp|| < 1 after the step, stop at timeout/failure.
@@ -181,7 +193,7 @@ fn sac_blob_flies_its_policy_mean() {
     let bytes = random_model(&meta, 3).unwrap();
     let model = SacModel::<7, 2, 6>::from_bytes(&bytes).unwrap();
     let task = TaskSpec::Fixed(model.info.eval_nav);
-    let (_, recs) = record(SacActor { model }, task, &cfg(1, FaultSet::default()));
+    let (_, recs) = record(PolicyActor::sac(model), task, &cfg(1, FaultSet::default()));
     assert!(!recs.is_empty());
     for r in &recs {
         assert_eq!(bits(&r.command.action), bits(&model.act(&r.reading)));
@@ -276,18 +288,14 @@ fn bookkeeping_mixture_switches_on_board_at_3m() {
     // Coasting through the goal at 1 m/s: nav until 3 m, hover inside, the
     // success radius from t = 3 s to t = 5 s.
     let start = Pointmass2d::new([0.0; 2], [1.0, 0.0], [4.0, 0.0], [0.0; 2]);
-    let task = TaskSpec::Mixture {
-        nav: NAV,
-        hov: HOV,
-        switch_distance: 3.0,
-    };
+    let task = TaskSpec::Mixture(Mixture::new(EnvId::Pointmass2d, NAV, HOV, 3.0).unwrap());
     let (log, recs) = coast(start, TaskPlan::new(EnvId::Pointmass2d, task).unwrap());
     let m = map();
     let e = &log.episodes[0];
     let mut switched = None;
     for (i, r) in recs.iter().enumerate() {
         let d = goal_distance(EnvId::Pointmass2d, &r.truth).unwrap();
-        let (phase, w) = if d >= 3.0 {
+        let (phase, w) = if d > 3.0 {
             (Phase::Nav, NAV)
         } else {
             (Phase::Hov, HOV)
@@ -336,7 +344,8 @@ fn bookkeeping_failure_ends_the_episode() {
 fn nan_never_reaches_the_actuator_and_the_loop_recovers() {
     let bytes = golden();
     let model = Pointmass2dRegular::from_bytes(&bytes).unwrap();
-    let actor = ComposedActor::new(model, Rule::DacGpi, Mode::Exploit, ComposeConfig::default());
+    let actor =
+        PolicyActor::composition(model, Rule::DacGpi, Mode::Exploit, ComposeConfig::default());
     let faults = FaultSet {
         sensor_nan: Some(0.1),
         ..Default::default()
@@ -396,7 +405,8 @@ fn nan_never_reaches_the_actuator_and_the_loop_recovers() {
 fn all_faults_at_once_the_loop_survives() {
     let bytes = golden();
     let model = Pointmass2dRegular::from_bytes(&bytes).unwrap();
-    let actor = ComposedActor::new(model, Rule::DacGpi, Mode::Exploit, ComposeConfig::default());
+    let actor =
+        PolicyActor::composition(model, Rule::DacGpi, Mode::Exploit, ComposeConfig::default());
     let faults = FaultSet::parse(&[
         "sensor-nan@0.05",
         "sensor-dropout@0.3",
