@@ -73,7 +73,7 @@ def report(elf, fw_out, counts_path, host_out):
         if kind == "step":
             steps.setdefault((rest[0], rest[1]), []).append(n - overhead)
 
-    print(f"instructions per control step (one Composer::compose call, exploit mode), counted by the")
+    print(f"instructions per control step (one on-board Controller::tick, exploit mode), counted by the")
     print(f"QEMU TCG plugin between the marker functions, marker overhead ({overhead}) subtracted;")
     print(f"time and rate on a 168 MHz Cortex-M4F at CPI {CPI[1]} (CPI {CPI[0]} .. {CPI[2]} in brackets)")
     print(f"  {'shape':<12} {'rule':<8} {'steps':>5} {'min':>9} {'mean':>11} {'max':>9}   {'ms/step':>7}  {'Hz':>8}  {'Hz range':>15}")

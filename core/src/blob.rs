@@ -34,9 +34,8 @@ pub const OLDEST_VERSION: u16 = 1;
 /// this many bytes from the blob's first byte (zero padding in between). Held
 /// at an address aligned to it ([`AlignedBytes`], or `#[repr(align(64))]` for
 /// an embedded blob), every weight row the kernel loads as a 64-byte vector
-/// lies in one cache line instead of straddling two (measured: the 128 x 128
-/// product over 5 rows takes 1.06 us aligned, 1.38 us at any other offset,
-/// docs/benchmarks.md).
+/// lies in one cache line instead of straddling two (the 128 x 128 product is
+/// markedly faster aligned: docs/benchmarks.md).
 pub const TENSOR_ALIGN: usize = 64;
 /// Bytes before the header: magic, version, header length, CRC.
 pub const PREAMBLE_LEN: usize = 14;

@@ -29,14 +29,13 @@ const REGS32: bool = cfg!(target_feature = "avx512vl");
 
 /// Outputs x rows of the matrix kernel's register tile. With AVX: 32 outputs
 /// (4 vector registers) x 6 rows = 24 vector accumulators, which fit AVX-512VL's
-/// 32 registers with room for the weights (measured best against 16 x 6, 8 x 6,
-/// 8 x 8, 16 x 4, 32 x 4 on the benchmark machine, docs/benchmarks.md) when the
-/// kernel fuses multiply-adds; 16 x 4 when it does not (see below). Without
+/// 32 registers with room for the weights (the best of 16 x 6, 8 x 6, 8 x 8,
+/// 16 x 4 and 32 x 4 in docs/benchmarks.md) when the kernel fuses multiply-adds; 16 x 4 when it does not (see below). Without
 /// SIMD (Cortex-M4F: 32 single-precision registers) 4 x 5 = 20 scalar
 /// accumulators stay in registers instead of being reloaded for every multiply.
 /// With zmm: 64 outputs = 4 zmm x 6 rows, the same 24 accumulators.
 /// AVX without fused multiply-add (the core without `fma`): LLVM leaves the
-/// 32 x 6 tile of separate multiplies and adds scalar (17x slower, measured);
+/// 32 x 6 tile of separate multiplies and adds scalar (docs/benchmarks.md);
 /// 16 x 4 vectorises.
 const OUT_TILE: usize = if ZMM {
     64
@@ -71,10 +70,8 @@ const VEC: usize = if ZMM {
 
 /// Partial sums of a one-row product ([`Matrix::one_row`]), and the outputs of
 /// its full tile: 4 zmm x 4 sums, or 8 ymm x 2, i.e. 16 multiply-add chains in
-/// flight and 16 accumulators within the 32 vector registers either way.
-/// Measured (MSF step, docs/benchmarks.md): 512-bit 4 x 4 0.41 us against 0.45
-/// for unsplit tiles; 256-bit 8 x 2 0.46-0.48 us, where 4 ymm x 2 or x 4 took
-/// 0.51-0.52.
+/// flight and 16 accumulators within the 32 vector registers either way: the
+/// fastest split of the MSF step in docs/benchmarks.md for each width.
 const ONE_ROW_SPLIT: usize = if ZMM { 4 } else { 2 };
 /// See [`ONE_ROW_SPLIT`].
 const ONE_ROW_TILE: usize = if ZMM { 4 * VEC } else { 8 * VEC };
@@ -313,11 +310,8 @@ impl<'a, const IN: usize> Matrix<'a, IN> {
         // lanes read the next weight row (or zeros past the end) and are never
         // stored; the live lanes see exactly the narrow tiles' operations.
         // With 256-bit vectors only for more than one vector's worth and with 32
-        // registers: Pointer2D's 25 outputs x 5 rows took 0.47-0.53 us padded
-        // against 0.58 as 16 + 8 + 1 (cache-aligned weights); Pointmass2D's last
-        // 4 of 36 were slower padded to 8 than as one 4-wide tile; with AVX2's 16
-        // registers the padded tile spills (callgrind: +4.7 % instructions for
-        // Pointer2D SF-GPI). docs/benchmarks.md.
+        // registers: a remainder of one narrow tile is faster unpadded, and with
+        // AVX2's 16 registers the padded tile spills (docs/benchmarks.md).
         if ZMM || (AVX_FMA && REGS32 && out - o0 > 8) {
             let live = out - o0;
             match live {

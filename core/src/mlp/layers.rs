@@ -37,8 +37,8 @@ impl<'a, const N: usize> Vector<'a, N> {
 /// means of all rows, then their inverse deviations, then the affine map, so
 /// that the rows' dependent chains (two reductions and a square root each)
 /// overlap. The squares live in one row's buffer at a time: a `[K][N]` buffer
-/// of them cost a `memset` call and a store and reload of every value (5 rows
-/// of 128: 0.18 -> 0.14 us). Every row gets exactly the operations it would
+/// of them cost a `memset` call and a store and reload of every value
+/// (docs/benchmarks.md). Every row gets exactly the operations it would
 /// get alone. Not inlined: inlined into its callers (when they looped over
 /// rows), LLVM vectorised across the rows with gathers instead of along the row.
 #[inline(never)]
