@@ -1,7 +1,13 @@
 #!/usr/bin/env bash
 # The main job, end to end: train a DAC-GPI agent on Pointmass2D (velocity task,
-# `quick` preset, about 3 minutes here with the build: measured 3 min 18 s on 2026-12-14), export the core's weight blob,
-# and fly it in the firmware simulator on the mixture task it was never trained on.
+# `quick` preset: 128 robots, 10 episodes), evaluate it on the mixture task it was
+# never trained on (against uniform random actions), export the core's weight blob,
+# and fly it in the firmware simulator. The first run builds both binaries in release
+# mode, which takes far longer than the training (README, "Set-up", has measured times);
+# a quick DAC-GPI run takes 77-105 s on one core (docs/results.md, "Wall time").
+# Running it again reuses the run folder: a finished run (model.sfc present) is
+# evaluated, exported and flown again without training; an interrupted one resumes
+# from its checkpoint. Remove the folder to train from scratch.
 # Override with e.g. ENV=pointer2d AGENT=dac PRESET=tiny RUN=runs/mine ./scripts/quickstart.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -15,8 +21,11 @@ RULE=${RULE:-$AGENT}
 echo "== build (release)"
 cargo build --release -q -p sfcomp-trainer -p sfcomp-firmware-sim
 
-if [ -f "$RUN/checkpoint.safetensors" ] || [ -f "$RUN/config.toml" ]; then
-  echo "== train: resuming $RUN"
+if [ -f "$RUN/model.sfc" ]; then
+  echo "== train: $RUN is a finished run (it holds model.sfc); not training again"
+  echo "   (remove $RUN to train from scratch, or extend it: sfcomp train --resume --out $RUN --episodes N)"
+elif [ -f "$RUN/checkpoint/state.safetensors" ]; then
+  echo "== train: $RUN was interrupted; resuming it from its checkpoint"
   ./target/release/sfcomp train --resume --out "$RUN"
 else
   echo "== train: $AGENT on $ENV, preset $PRESET, seed $SEED -> $RUN"
@@ -26,9 +35,10 @@ fi
 echo "== evaluate on the mixture task, against a uniform-random policy"
 ./target/release/sfcomp eval --run "$RUN" --random
 
-echo "== export the blob"
-./target/release/sfcomp export --run "$RUN" -o "$RUN/model.sfc"
+echo "== export the blob (the run's latest checkpoint; the run's own model.sfc is the same networks)"
+./target/release/sfcomp export --run "$RUN" -o "$RUN/exported.sfc"
 
 if [ "$AGENT" = sac ]; then RULE_ARGS=(); else RULE_ARGS=(--rule "$RULE"); fi
-echo "== fly it in the firmware simulator (60 Hz loop, nav/hover switch at 3 m on board)"
-./target/release/sfcomp-firmware-sim run --model "$RUN/model.sfc" "${RULE_ARGS[@]}" --task mixture --episodes 5 --seed "$SEED"
+echo "== fly it in the firmware simulator (60 Hz loop, nav/hover switched on board at the blob's 3 m;"
+echo "   episodes end at the first failure, so returns differ from eval's: docs/robots.md)"
+./target/release/sfcomp-firmware-sim run --model "$RUN/exported.sfc" "${RULE_ARGS[@]}" --task mixture --episodes 5 --seed "$SEED"

@@ -261,6 +261,23 @@ fn links_and_file_names_exist() {
                 missing.push(format!("{}:{line}: path {path}", doc.display()));
             }
         }
+        for (n, l) in text.lines().enumerate() {
+            // The method's account is docs/method.md; nothing outside the repository is cited.
+            for outside in [
+                "spec/method.md",
+                "spec `method.md`",
+                "shared/spec",
+                "shared/",
+            ] {
+                if l.contains(outside) {
+                    missing.push(format!(
+                        "{}:{}: outside the repository: {outside}",
+                        doc.display(),
+                        n + 1
+                    ));
+                }
+            }
+        }
         for (line, span) in inline_code(&text) {
             if let Some(name) = bare_file_name(&span) {
                 if !names.contains(name) && !WRITTEN_NAMES.contains(&name) {
@@ -336,7 +353,10 @@ fn process_talk_patterns() {
     assert_eq!(process_talk("as the issue asks").len(), 1);
     assert_eq!(process_talk("Issue 6's check").len(), 1);
     assert_eq!(process_talk("the previous session's tables").len(), 1);
-    assert_eq!(process_talk("a copy of the project lead's fixtures").len(), 1);
+    assert_eq!(
+        process_talk("a copy of the project lead's fixtures").len(),
+        1
+    );
     assert!(process_talk("a dual-issue Cortex-M7").is_empty());
     assert!(process_talk("seconds of training so far (all training sessions)").is_empty());
     assert!(process_talk("this leads to; lead-free; misleading").is_empty());
@@ -352,7 +372,10 @@ fn runnable_commands(readme: &str) -> Vec<String> {
     for line in readme.lines() {
         let t = line.trim();
         if t.starts_with("```") {
-            inside = !inside && t.trim_start_matches('`').split_whitespace().eq(["sh", "runnable"]);
+            inside = !inside
+                && t.trim_start_matches('`')
+                    .split_whitespace()
+                    .eq(["sh", "runnable"]);
             continue;
         }
         if !inside || (cur.is_empty() && (t.is_empty() || t.starts_with('#'))) {
@@ -374,14 +397,24 @@ fn bin_dir() -> PathBuf {
     let has_both = |d: &Path| d.join("sfcomp").is_file() && d.join("sfcomp-firmware-sim").is_file();
     if let Some(dir) = std::env::var_os("SFCOMP_BIN_DIR") {
         let dir = PathBuf::from(dir);
-        assert!(has_both(&dir), "SFCOMP_BIN_DIR={} lacks the binaries", dir.display());
+        assert!(
+            has_both(&dir),
+            "SFCOMP_BIN_DIR={} lacks the binaries",
+            dir.display()
+        );
         return dir;
     }
     // This test runs as target/<profile>/deps/docs-<hash>.
     let exe = std::env::current_exe().expect("test executable");
     let profile = exe.parent().and_then(Path::parent).map(Path::to_path_buf);
-    let target = profile.as_ref().and_then(|p| p.parent()).map(Path::to_path_buf);
-    for dir in [profile, target.map(|t| t.join("release"))].into_iter().flatten() {
+    let target = profile
+        .as_ref()
+        .and_then(|p| p.parent())
+        .map(Path::to_path_buf);
+    for dir in [profile, target.map(|t| t.join("release"))]
+        .into_iter()
+        .flatten()
+    {
         if has_both(&dir) {
             return dir;
         }
@@ -400,7 +433,10 @@ fn scratch_mirror() -> PathBuf {
     let dir = std::env::temp_dir().join(format!("sfcomp-readme-{}", std::process::id()));
     let _ = fs::remove_dir_all(&dir);
     fs::create_dir_all(&dir).expect("scratch folder");
-    for entry in fs::read_dir(&root).expect("repository root").filter_map(Result::ok) {
+    for entry in fs::read_dir(&root)
+        .expect("repository root")
+        .filter_map(Result::ok)
+    {
         let name = entry.file_name();
         let name_str = name.to_string_lossy();
         if SKIP_DIRS.contains(&name_str.as_ref()) {
@@ -423,11 +459,9 @@ fn readme_runnable_commands_run() {
     );
     let bins = bin_dir();
     let scratch = scratch_mirror();
-    let path = std::env::join_paths(
-        std::iter::once(bins.clone()).chain(std::env::split_paths(
-            &std::env::var_os("PATH").unwrap_or_default(),
-        )),
-    )
+    let path = std::env::join_paths(std::iter::once(bins.clone()).chain(std::env::split_paths(
+        &std::env::var_os("PATH").unwrap_or_default(),
+    )))
     .expect("PATH");
     let mut failures = Vec::new();
     for cmd in &commands {
@@ -461,7 +495,10 @@ fn runnable_block_parsing() {
     assert_eq!(runnable_commands(md), ["a --b c", "d"]);
     assert_eq!(
         repo_paths("see `docs/method.md`, and ./target/x and trainer/src/*.rs"),
-        [(1, "docs/method.md".to_owned()), (1, "trainer/src/".to_owned())]
+        [
+            (1, "docs/method.md".to_owned()),
+            (1, "trainer/src/".to_owned())
+        ]
     );
     assert!(repo_paths("firmware-sim/tests/cli.rs").len() == 1);
     assert_eq!(bare_file_name("model.sfc"), Some("model.sfc"));
