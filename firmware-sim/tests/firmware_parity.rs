@@ -650,7 +650,7 @@ fn flipped_bits_are_refused_by_the_loader() {
 #[test]
 fn embedded_asset_is_the_golden_blob() {
     let asset =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../firmware-sim/assets/pm2d_regular.sfc");
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/pm2d_regular.sfc");
     let want = golden();
     if std::env::var_os("SFCOMP_REGENERATE_ASSETS").is_some() {
         std::fs::write(&asset, &want).unwrap();
@@ -659,7 +659,7 @@ fn embedded_asset_is_the_golden_blob() {
     assert!(
         got == want,
         "firmware-sim/assets/pm2d_regular.sfc is stale: regenerate it with \
-         SFCOMP_REGENERATE_ASSETS=1 cargo test -p sfcomp-tests --test firmware_parity embedded_asset"
+         SFCOMP_REGENERATE_ASSETS=1 cargo test -p sfcomp-firmware-sim --test firmware_parity embedded_asset"
     );
     assert!(Pointmass2dRegular::from_bytes(&got).is_ok());
 }
