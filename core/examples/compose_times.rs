@@ -1,7 +1,7 @@
 //! One control step of every rule and mode, timed as the best of 40 blocks of
 //! 2000 calls: on a shared machine the minimum is far steadier than criterion's
 //! median, so two builds can be compared by running them alternately.
-//! `cargo run --release -p sfcomp-core --features std --example compose_times`
+//! `cargo run --release -p sfcomp-core --example compose_times`
 //! (prints `shape rule mode microseconds`; see docs/benchmarks.md).
 use sfcomp_core::blob::writer::{random_model, BlobMeta};
 use sfcomp_core::blob::{AlignedBytes, ModelKind};
