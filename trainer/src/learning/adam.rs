@@ -89,29 +89,30 @@ impl Adam {
         }
     }
 
-    /// One step on candle variables: each `vars[i]` is read, updated with
-    /// `grads[i]` and written back.
+    /// One step on candle variables: each parameter is read, updated with its
+    /// gradient and written back. `params` pairs every variable with its
+    /// gradient (the networks' `with_grads`), always in the same order: the
+    /// `i`-th pair owns the `i`-th moments.
     ///
     /// # Errors
-    /// candle's (a variable of another size than at construction).
-    pub fn step_vars(&mut self, vars: &[&Var], grads: &[Vec<f32>]) -> Result<()> {
-        self.step_vars_then(vars, grads, |_, _| Ok(()))
+    /// candle's; a variable or gradient of another size than at construction.
+    pub fn step_vars(&mut self, params: &[(&Var, &[f32])]) -> Result<()> {
+        self.step_vars_then(params, |_, _| Ok(()))
     }
 
     /// [`Adam::step_vars`], then Polyak averaging of `targets[i]` toward the
-    /// updated `vars[i]`, `target <- (1 - tau) target + tau online`, in the same
-    /// pass over the parameters (the values are those of a separate Polyak pass).
+    /// updated `i`-th variable, `target <- (1 - tau) target + tau online`, in the
+    /// same pass over the parameters (the values are those of a separate Polyak pass).
     ///
     /// # Errors
     /// As [`Adam::step_vars`]; a target of another size than its variable.
     pub fn step_vars_polyak(
         &mut self,
-        vars: &[&Var],
-        grads: &[Vec<f32>],
+        params: &[(&Var, &[f32])],
         targets: &[&Var],
         tau: f32,
     ) -> Result<()> {
-        self.step_vars_then(vars, grads, |i, p| {
+        self.step_vars_then(params, |i, p| {
             let Some(t) = targets.get(i) else {
                 return Ok(());
             };
@@ -132,13 +133,12 @@ impl Adam {
 
     fn step_vars_then(
         &mut self,
-        vars: &[&Var],
-        grads: &[Vec<f32>],
+        params: &[(&Var, &[f32])],
         mut then: impl FnMut(usize, &[f32]) -> Result<()>,
     ) -> Result<()> {
         self.t += 1;
         let (c1, c2) = self.corrections();
-        for (i, (var, g)) in vars.iter().zip(grads).enumerate() {
+        for (i, (var, g)) in params.iter().enumerate() {
             let mut p = crate::nets::values(var)?;
             if let (Some(m), Some(v)) = (self.m.get_mut(i), self.v.get_mut(i)) {
                 if m.len() != p.len() || g.len() != p.len() {
@@ -234,9 +234,8 @@ mod tests {
         let (mut a, mut b) = (Adam::new(h, &[3]), Adam::new(h, &[3]));
         let tau = 0.05f32;
         for g in [[0.1f32, 0.2, -0.3], [1.0, -1.0, 0.5]] {
-            a.step_vars_polyak(&[&p1], &[g.to_vec()], &[&t1], tau)
-                .unwrap();
-            b.step_vars(&[&p2], &[g.to_vec()]).unwrap();
+            a.step_vars_polyak(&[(&p1, &g[..])], &[&t1], tau).unwrap();
+            b.step_vars(&[(&p2, &g[..])]).unwrap();
             let (o, t) = (
                 crate::nets::values(&p2).unwrap(),
                 crate::nets::values(&t2).unwrap(),
@@ -266,7 +265,7 @@ mod tests {
         let mut b = Adam::new(h, &[3]);
         let mut p = vec![vec![0.5f32, 1.5, -1.0]];
         for g in [[0.1f32, 0.2, -0.3], [1.0, -1.0, 0.5]] {
-            a.step_vars(&[&var], &[g.to_vec()]).unwrap();
+            a.step_vars(&[(&var, &g[..])]).unwrap();
             b.step_slices(&mut p, &[g.to_vec()]);
         }
         assert_eq!(crate::nets::values(&var).unwrap(), p[0]);

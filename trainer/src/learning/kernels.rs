@@ -8,7 +8,8 @@
 //! per row, over rayon's pool, and are checked against candle's autograd in
 //! `learner`'s tests.
 //!
-//! LayerNorm + ReLU, per row of width `H` (PyTorch `LayerNorm(H)`, eps 1e-5):
+//! LayerNorm + ReLU, per row of width `H` (PyTorch `LayerNorm(H)`, eps
+//! `arch::LAYER_NORM_EPS`):
 //!
 //! ```text
 //! forward:  v = z + b (then v *= mask / (1 - p) under dropout)
@@ -31,9 +32,8 @@
 
 use candle_core::{Device, Storage, Tensor};
 use rayon::prelude::*;
+use sfcomp_core::arch::LAYER_NORM_EPS;
 
-/// PyTorch's LayerNorm epsilon (the core uses the same, `arch::LAYER_NORM_EPS`).
-pub const LN_EPS: f32 = 1e-5;
 /// Rows per rayon task: enough work (8 K values at H = 128) to amortise a task.
 const ROWS: usize = 64;
 
@@ -178,7 +178,9 @@ pub fn mix64(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Width of the SF networks' hidden layers (the LayerNorm kernels are written for it).
+/// Width of the SF networks' hidden layers, from the core's description of
+/// them: the LayerNorm kernels work on fixed-size rows of this width (constant
+/// bounds are what lets LLVM vectorise them).
 pub const H: usize = sfcomp_core::arch::SF_HIDDEN;
 
 /// A hidden-layer-wide vector.
@@ -284,7 +286,7 @@ fn ln_relu_row(
         }
     }
     let var = lanes_sum(&q) / H as f32;
-    let rstd = 1.0 / (var + LN_EPS).sqrt();
+    let rstd = 1.0 / (var + LAYER_NORM_EPS).sqrt();
     for c in 0..H {
         let x = v[c] * rstd;
         v[c] = x;

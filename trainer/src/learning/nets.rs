@@ -1,19 +1,21 @@
-//! The networks as candle modules, with the core's shapes and parameter names
-//! (`sfcomp_core::nets`), so that export maps every tensor 1:1 onto the blob.
+//! The networks as candle modules, built from the core's one description of
+//! them ([`sfcomp_core::arch`]: layers, widths, tensor names and their order),
+//! so that export maps every tensor 1:1 onto the blob.
 //!
-//! - [`SfNet`]: `concat(s, a) -> Linear(S + A, 128) -> LayerNorm -> ReLU ->
-//!   Linear(128, 128) -> LayerNorm -> ReLU -> Linear(128, H F)`, output `[M, H F]`
-//!   read as `[M, H, F]` (head-major). Parameters `0.weight, 0.bias, 1.weight,
-//!   1.bias, 3.weight, 3.bias, 4.weight, 4.bias, 6.weight, 6.bias` after a prefix
-//!   such as `sf1.SF.` (the reference's `nn.Sequential` indices). With `H = F = 1`
-//!   it is SAC's Q network (`critic1.Q.`).
-//! - [`GaussianPolicy`]: `s -> Linear(S, 64) -> SiLU -> Linear(64, 64) -> SiLU ->
-//!   Linear(64, 2 H A) -> tanh`; columns `0 .. H A` are the means (head-major),
-//!   `H A .. 2 H A` the log-stds, clamped to `[-5, 2]`.
+//! - [`SfNet`]: [`SfArch::layers`] on `concat(s, a)`, output `[M, H F]` read as
+//!   `[M, H, F]` (head-major); parameters named by [`SEQUENTIAL_SUFFIXES`] after
+//!   a prefix such as `sf1.SF.`. With `H = F = 1` it is SAC's Q network
+//!   (`critic1.Q.`).
+//! - [`GaussianPolicy`]: [`PolicyArch::layers`] on `s`; columns `0 .. H A` of
+//!   the output are the means (head-major), `H A .. 2 H A` the log-stds, clamped
+//!   to `[LOG_STD_MIN, LOG_STD_MAX]`.
 //!
 //! Weights are PyTorch layout (`[out, in]`, `y = x W^T + b`) in candle [`Var`]s.
 //! `forward` uses plain candle ops, so candle's autograd differentiates it; the
 //! learner's fast path (`learner`) reads the same `Var`s and is tested against it.
+//! Gradients travel in [`SfGrads`] / [`PolicyGrads`], one named field per
+//! parameter; `with_grads` is the one place that pairs them with the `Var`s
+//! (and so fixes the order Adam's moments and the checkpoints use).
 //!
 //! ```
 //! use candle_core::{Device, Tensor};
@@ -24,12 +26,31 @@
 //! assert_eq!(net.forward(&s, &a).unwrap().dims(), &[3, 36]);
 //! ```
 
-use crate::kernels::{tensor, to_vec};
+use crate::kernels::{mix64, tensor, to_vec};
 use candle_core::{Result, Tensor, Var, D};
 use sfcomp_core::arch::{
-    LOG_STD_MAX, LOG_STD_MIN, POLICY_HIDDEN, POLICY_TENSORS, SEQUENTIAL_SUFFIXES, SF_HIDDEN,
+    Activation, Layer, PolicyArch, SfArch, LAYER_NORM_EPS, LOG_STD_MAX, LOG_STD_MIN,
+    POLICY_TENSORS, SEQUENTIAL_SUFFIXES,
 };
 use sfcomp_core::rng::{seeded, uniform, DefaultRng};
+
+/// The seed of stream `role` of a run seeded with `seed`.
+///
+/// Every random initialisation draws from its own `(seed, role)` stream, so
+/// that no two roles of two runs share a stream: with `seed + k` offsets twin 2
+/// of seed `k` started equal to twin 1 of seed `k + 1`. `mix64` is a bijection,
+/// so for one role distinct seeds give distinct streams.
+pub fn stream(seed: u64, role: u64) -> u64 {
+    mix64(mix64(seed) ^ role)
+}
+
+/// Roles of [`stream`].
+pub mod role {
+    /// The policy's initial weights.
+    pub const POLICY: u64 = 0x9011_C700;
+    /// The twin SF (Q) networks' initial weights (twin `t` is `stream(.., t)` of it).
+    pub const SF: u64 = 0x5F00_0000;
+}
 
 /// `y = x W^T + b`, `W` `[out, in]`.
 #[derive(Clone, Debug)]
@@ -69,7 +90,8 @@ impl Linear {
     }
 }
 
-/// `LayerNorm(H)`: `(x - mean) / sqrt(var + 1e-5) * weight + bias` per row.
+/// `LayerNorm(H)`: `(x - mean) / sqrt(var + eps) * weight + bias` per row
+/// (eps [`LAYER_NORM_EPS`]).
 #[derive(Clone, Debug)]
 pub struct LayerNorm {
     /// `[H]`, initialised to 1.
@@ -98,23 +120,152 @@ impl LayerNorm {
         let mean = x.mean_keepdim(D::Minus1)?;
         let c = x.broadcast_sub(&mean)?;
         let var = c.sqr()?.mean_keepdim(D::Minus1)?;
-        let xhat = c.broadcast_div(&(var + f64::from(crate::kernels::LN_EPS))?.sqrt()?)?;
+        let xhat = c.broadcast_div(&(var + f64::from(LAYER_NORM_EPS))?.sqrt()?)?;
         xhat.broadcast_mul(&self.weight)?.broadcast_add(&self.bias)
+    }
+}
+
+/// The `(inputs, outputs)` of the Linear layers and the widths of the
+/// LayerNorm layers of `layers`, in order.
+fn widths(layers: &[Layer]) -> (Vec<(usize, usize)>, Vec<usize>) {
+    let mut linear = Vec::new();
+    let mut norm = Vec::new();
+    for l in layers {
+        match *l {
+            Layer::Linear { inputs, outputs } => linear.push((inputs, outputs)),
+            Layer::LayerNorm { width } => norm.push(width),
+            Layer::Act(_) => {}
+        }
+    }
+    (linear, norm)
+}
+
+/// `layers` applied to `x`, taking the Linear and LayerNorm modules in order.
+fn run(layers: &[Layer], linear: &[&Linear], norm: &[&LayerNorm], x: Tensor) -> Result<Tensor> {
+    let (mut li, mut ni) = (linear.iter(), norm.iter());
+    let missing = || candle_core::Error::Msg("nets: fewer modules than the architecture".into());
+    let mut h = x;
+    for l in layers {
+        h = match l {
+            Layer::Linear { .. } => li.next().ok_or_else(missing)?.forward(&h)?,
+            Layer::LayerNorm { .. } => ni.next().ok_or_else(missing)?.forward(&h)?,
+            Layer::Act(Activation::Relu) => h.relu()?,
+            Layer::Act(Activation::Silu) => candle_nn::ops::silu(&h)?,
+            Layer::Act(Activation::Tanh) => h.tanh()?,
+        };
+    }
+    Ok(h)
+}
+
+/// Gradients of one [`SfNet`], one field per parameter (PyTorch shapes, flat).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SfGrads {
+    /// Input Linear's weight `[128, S + A]` (`0.weight`).
+    pub fc0_w: Vec<f32>,
+    /// Input Linear's bias (`0.bias`).
+    pub fc0_b: Vec<f32>,
+    /// First LayerNorm's weight (`1.weight`).
+    pub ln1_w: Vec<f32>,
+    /// First LayerNorm's bias (`1.bias`).
+    pub ln1_b: Vec<f32>,
+    /// Hidden Linear's weight `[128, 128]` (`3.weight`).
+    pub fc3_w: Vec<f32>,
+    /// Hidden Linear's bias (`3.bias`).
+    pub fc3_b: Vec<f32>,
+    /// Second LayerNorm's weight (`4.weight`).
+    pub ln4_w: Vec<f32>,
+    /// Second LayerNorm's bias (`4.bias`).
+    pub ln4_b: Vec<f32>,
+    /// Output Linear's weight `[H F, 128]` (`6.weight`).
+    pub fc6_w: Vec<f32>,
+    /// Output Linear's bias (`6.bias`).
+    pub fc6_b: Vec<f32>,
+}
+
+/// Gradients of a [`GaussianPolicy`], one field per parameter.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PolicyGrads {
+    /// `fc1.weight` `[64, S]`.
+    pub fc1_w: Vec<f32>,
+    /// `fc1.bias`.
+    pub fc1_b: Vec<f32>,
+    /// `fc2.weight` `[64, 64]`.
+    pub fc2_w: Vec<f32>,
+    /// `fc2.bias`.
+    pub fc2_b: Vec<f32>,
+    /// `fc3.weight` `[2 H A, 64]`.
+    pub fc3_w: Vec<f32>,
+    /// `fc3.bias`.
+    pub fc3_b: Vec<f32>,
+}
+
+/// Elementwise `acc += x` over the fields of two gradient structs (any order,
+/// as long as both sides list the same fields in the same order).
+fn add_fields(acc: &mut [&mut Vec<f32>], x: &[&Vec<f32>]) {
+    for (a, b) in acc.iter_mut().zip(x) {
+        for (u, v) in a.iter_mut().zip(b.iter()) {
+            *u += v;
+        }
+    }
+}
+
+impl SfGrads {
+    /// `self += other`, field by field (summing the chunks of a pass).
+    pub fn add(&mut self, o: &SfGrads) {
+        let Self {
+            fc0_w,
+            fc0_b,
+            ln1_w,
+            ln1_b,
+            fc3_w,
+            fc3_b,
+            ln4_w,
+            ln4_b,
+            fc6_w,
+            fc6_b,
+        } = self;
+        add_fields(
+            &mut [
+                fc0_w, fc0_b, ln1_w, ln1_b, fc3_w, fc3_b, ln4_w, ln4_b, fc6_w, fc6_b,
+            ],
+            &[
+                &o.fc0_w, &o.fc0_b, &o.ln1_w, &o.ln1_b, &o.fc3_w, &o.fc3_b, &o.ln4_w, &o.ln4_b,
+                &o.fc6_w, &o.fc6_b,
+            ],
+        );
+    }
+}
+
+impl PolicyGrads {
+    /// `self += other`, field by field (summing the chunks of a pass).
+    pub fn add(&mut self, o: &PolicyGrads) {
+        let Self {
+            fc1_w,
+            fc1_b,
+            fc2_w,
+            fc2_b,
+            fc3_w,
+            fc3_b,
+        } = self;
+        add_fields(
+            &mut [fc1_w, fc1_b, fc2_w, fc2_b, fc3_w, fc3_b],
+            &[&o.fc1_w, &o.fc1_b, &o.fc2_w, &o.fc2_b, &o.fc3_w, &o.fc3_b],
+        );
     }
 }
 
 /// One successor-feature (or Q) network: `psi(s, a)` `[M, H F]`.
 #[derive(Clone, Debug)]
 pub struct SfNet {
-    /// `Linear(S + A, 128)` (`0.`).
+    /// Input Linear (`0.`).
     pub fc0: Linear,
-    /// `LayerNorm(128)` (`1.`).
+    /// First LayerNorm (`1.`).
     pub ln1: LayerNorm,
-    /// `Linear(128, 128)` (`3.`).
+    /// Hidden Linear (`3.`).
     pub fc3: Linear,
-    /// `LayerNorm(128)` (`4.`).
+    /// Second LayerNorm (`4.`).
     pub ln4: LayerNorm,
-    /// `Linear(128, H F)` (`6.`).
+    /// Output Linear (`6.`).
     pub fc6: Linear,
     /// S.
     pub obs_dim: usize,
@@ -130,7 +281,7 @@ impl SfNet {
     /// A freshly initialised network; `seed` fixes its weights.
     ///
     /// # Errors
-    /// candle's.
+    /// candle's; an architecture other than three Linear and two LayerNorm layers.
     pub fn new(
         obs_dim: usize,
         act_dim: usize,
@@ -138,13 +289,25 @@ impl SfNet {
         features: usize,
         seed: u64,
     ) -> Result<Self> {
+        let arch = SfArch {
+            inputs: obs_dim + act_dim,
+            outputs: heads * features,
+        };
+        let (linear, norm) = widths(&arch.layers());
+        let (&[l0, l3, l6], &[n1, n4]) = (&linear[..], &norm[..]) else {
+            return Err(candle_core::Error::Msg(format!(
+                "nets: SfNet holds 3 Linear and 2 LayerNorm layers, the architecture {} and {}",
+                linear.len(),
+                norm.len()
+            )));
+        };
         let mut rng = seeded(seed);
         Ok(Self {
-            fc0: Linear::new(obs_dim + act_dim, SF_HIDDEN, &mut rng)?,
-            ln1: LayerNorm::new(SF_HIDDEN)?,
-            fc3: Linear::new(SF_HIDDEN, SF_HIDDEN, &mut rng)?,
-            ln4: LayerNorm::new(SF_HIDDEN)?,
-            fc6: Linear::new(SF_HIDDEN, heads * features, &mut rng)?,
+            fc0: Linear::new(l0.0, l0.1, &mut rng)?,
+            ln1: LayerNorm::new(n1)?,
+            fc3: Linear::new(l3.0, l3.1, &mut rng)?,
+            ln4: LayerNorm::new(n4)?,
+            fc6: Linear::new(l6.0, l6.1, &mut rng)?,
             obs_dim,
             act_dim,
             heads,
@@ -152,31 +315,48 @@ impl SfNet {
         })
     }
 
+    /// The core's description of this network.
+    pub fn arch(&self) -> SfArch {
+        SfArch {
+            inputs: self.obs_dim + self.act_dim,
+            outputs: self.heads * self.features,
+        }
+    }
+
     /// `psi` for `s` `[M, S]` and `a` `[M, A]`: `[M, H F]` (no dropout).
     ///
     /// # Errors
     /// candle's (shape mismatch).
     pub fn forward(&self, s: &Tensor, a: &Tensor) -> Result<Tensor> {
-        let x = Tensor::cat(&[s, a], 1)?;
-        let h = self.ln1.forward(&self.fc0.forward(&x)?)?.relu()?;
-        let h = self.ln4.forward(&self.fc3.forward(&h)?)?.relu()?;
-        self.fc6.forward(&h)
+        run(
+            &self.arch().layers(),
+            &[&self.fc0, &self.fc3, &self.fc6],
+            &[&self.ln1, &self.ln4],
+            Tensor::cat(&[s, a], 1)?,
+        )
+    }
+
+    /// Each parameter with its gradient in `g`, in blob order
+    /// ([`SEQUENTIAL_SUFFIXES`]): the one place where SF gradients meet their
+    /// variables.
+    pub fn with_grads<'a, 'g>(&'a self, g: &'g SfGrads) -> [(&'a Var, &'g [f32]); 10] {
+        [
+            (&self.fc0.weight, &g.fc0_w),
+            (&self.fc0.bias, &g.fc0_b),
+            (&self.ln1.weight, &g.ln1_w),
+            (&self.ln1.bias, &g.ln1_b),
+            (&self.fc3.weight, &g.fc3_w),
+            (&self.fc3.bias, &g.fc3_b),
+            (&self.ln4.weight, &g.ln4_w),
+            (&self.ln4.bias, &g.ln4_b),
+            (&self.fc6.weight, &g.fc6_w),
+            (&self.fc6.bias, &g.fc6_b),
+        ]
     }
 
     /// The ten parameters in blob order (see [`SEQUENTIAL_SUFFIXES`]).
     pub fn vars(&self) -> [&Var; 10] {
-        [
-            &self.fc0.weight,
-            &self.fc0.bias,
-            &self.ln1.weight,
-            &self.ln1.bias,
-            &self.fc3.weight,
-            &self.fc3.bias,
-            &self.ln4.weight,
-            &self.ln4.bias,
-            &self.fc6.weight,
-            &self.fc6.bias,
-        ]
+        self.with_grads(&SfGrads::default()).map(|(v, _)| v)
     }
 
     /// `(prefix + suffix, var)` for the ten parameters.
@@ -192,11 +372,11 @@ impl SfNet {
 /// The multi-head Gaussian policy (the primitives; one head for SAC).
 #[derive(Clone, Debug)]
 pub struct GaussianPolicy {
-    /// `Linear(S, 64)`.
+    /// Input Linear (`fc1`).
     pub fc1: Linear,
-    /// `Linear(64, 64)`.
+    /// Hidden Linear (`fc2`).
     pub fc2: Linear,
-    /// `Linear(64, 2 H A)`.
+    /// Output Linear (`fc3`), means then log-stds.
     pub fc3: Linear,
     /// S.
     pub obs_dim: usize,
@@ -210,17 +390,38 @@ impl GaussianPolicy {
     /// A freshly initialised policy; `seed` fixes its weights.
     ///
     /// # Errors
-    /// candle's.
+    /// candle's; an architecture other than three Linear layers.
     pub fn new(obs_dim: usize, act_dim: usize, heads: usize, seed: u64) -> Result<Self> {
+        let arch = PolicyArch {
+            obs: obs_dim,
+            action: act_dim,
+            heads,
+        };
+        let (linear, _) = widths(&arch.layers());
+        let &[l1, l2, l3] = &linear[..] else {
+            return Err(candle_core::Error::Msg(format!(
+                "nets: GaussianPolicy holds 3 Linear layers, the architecture {}",
+                linear.len()
+            )));
+        };
         let mut rng = seeded(seed);
         Ok(Self {
-            fc1: Linear::new(obs_dim, POLICY_HIDDEN, &mut rng)?,
-            fc2: Linear::new(POLICY_HIDDEN, POLICY_HIDDEN, &mut rng)?,
-            fc3: Linear::new(POLICY_HIDDEN, 2 * heads * act_dim, &mut rng)?,
+            fc1: Linear::new(l1.0, l1.1, &mut rng)?,
+            fc2: Linear::new(l2.0, l2.1, &mut rng)?,
+            fc3: Linear::new(l3.0, l3.1, &mut rng)?,
             obs_dim,
             act_dim,
             heads,
         })
+    }
+
+    /// The core's description of this network.
+    pub fn arch(&self) -> PolicyArch {
+        PolicyArch {
+            obs: self.obs_dim,
+            action: self.act_dim,
+            heads: self.heads,
+        }
     }
 
     /// Means and log-stds `[M, H, A]` at `s` `[M, S]`.
@@ -228,9 +429,12 @@ impl GaussianPolicy {
     /// # Errors
     /// candle's (shape mismatch).
     pub fn forward(&self, s: &Tensor) -> Result<(Tensor, Tensor)> {
-        let h = candle_nn::ops::silu(&self.fc1.forward(s)?)?;
-        let h = candle_nn::ops::silu(&self.fc2.forward(&h)?)?;
-        let out = self.fc3.forward(&h)?.tanh()?;
+        let out = run(
+            &self.arch().layers(),
+            &[&self.fc1, &self.fc2, &self.fc3],
+            &[],
+            s.clone(),
+        )?;
         let ha = self.heads * self.act_dim;
         let m = s.dims()[0];
         let mean = out
@@ -243,16 +447,23 @@ impl GaussianPolicy {
         Ok((mean, log_std))
     }
 
+    /// Each parameter with its gradient in `g`, in blob order
+    /// ([`POLICY_TENSORS`]): the one place where policy gradients meet their
+    /// variables.
+    pub fn with_grads<'a, 'g>(&'a self, g: &'g PolicyGrads) -> [(&'a Var, &'g [f32]); 6] {
+        [
+            (&self.fc1.weight, &g.fc1_w),
+            (&self.fc1.bias, &g.fc1_b),
+            (&self.fc2.weight, &g.fc2_w),
+            (&self.fc2.bias, &g.fc2_b),
+            (&self.fc3.weight, &g.fc3_w),
+            (&self.fc3.bias, &g.fc3_b),
+        ]
+    }
+
     /// The six parameters in blob order.
     pub fn vars(&self) -> [&Var; 6] {
-        [
-            &self.fc1.weight,
-            &self.fc1.bias,
-            &self.fc2.weight,
-            &self.fc2.bias,
-            &self.fc3.weight,
-            &self.fc3.bias,
-        ]
+        self.with_grads(&PolicyGrads::default()).map(|(v, _)| v)
     }
 
     /// `(policy.fcN.weight|bias, var)` for the six parameters.
@@ -273,7 +484,7 @@ pub struct TwinSf {
 }
 
 impl TwinSf {
-    /// Two freshly initialised networks (seeds `seed`, `seed + 1`).
+    /// Two freshly initialised networks, twin `t` from `stream(seed, t)`.
     ///
     /// # Errors
     /// candle's.
@@ -284,11 +495,9 @@ impl TwinSf {
         features: usize,
         seed: u64,
     ) -> Result<Self> {
+        let net = |t| SfNet::new(obs_dim, act_dim, heads, features, stream(seed, t));
         Ok(Self {
-            nets: [
-                SfNet::new(obs_dim, act_dim, heads, features, seed)?,
-                SfNet::new(obs_dim, act_dim, heads, features, seed.wrapping_add(1))?,
-            ],
+            nets: [net(0)?, net(1)?],
         })
     }
 
@@ -319,6 +528,15 @@ impl TwinSf {
             }
         }
         Ok(out)
+    }
+
+    /// Both twins' parameters with their gradients, twin 1 then twin 2.
+    pub fn with_grads<'a, 'g>(&'a self, g: &'g [SfGrads; 2]) -> Vec<(&'a Var, &'g [f32])> {
+        self.nets
+            .iter()
+            .zip(g)
+            .flat_map(|(n, g)| n.with_grads(g))
+            .collect()
     }
 
     /// All twenty parameters, twin 1 then twin 2.

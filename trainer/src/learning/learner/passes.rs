@@ -1,0 +1,527 @@
+//! The forward and backward passes of the networks over a mini-batch: the
+//! fused fast path that the losses are built from.
+//!
+//! All heads go through the networks in one pass: the `n B` (head, state) pairs
+//! are cut into chunks of [`CHUNK_ROWS`] rows that run in parallel, each through
+//! every layer while its activations are in cache (no loop over heads, no
+//! `[n B, 128]` arrays in memory). Matrix products are candle's; the elementwise
+//! parts of each layer (bias, dropout, LayerNorm, activation and their
+//! derivatives) are the fused kernels of [`crate::kernels`].
+//!
+//! The passes are written for the layer sequence of the core's description
+//! ([`SfArch::layers`], [`PolicyArch::layers`]) and widths it gives
+//! ([`kernels::H`] is `SF_HIDDEN`); the `const` checks below stop the build if
+//! that description changes shape under them.
+
+use super::{HALF_LOG_2PI, LOG_PI_EPS};
+use crate::kernels::{
+    self, bias_silu_fwd, col_sums, ln_relu_bwd, ln_relu_fwd, row, silu_bwd, tensor, with_f32,
+    with_f32_2, Dropout, GradIn, LnCache, LnGrads, LnParams, PreAct, Row,
+};
+use crate::nets::{values, GaussianPolicy, PolicyGrads, SfNet};
+use candle_core::{Result, Tensor};
+use rayon::prelude::*;
+use sfcomp_core::arch::{
+    Activation, Layer, PolicyArch, SfArch, LOG_STD_MAX, LOG_STD_MIN, POLICY_HIDDEN, SF_HIDDEN,
+};
+
+pub(super) const H: usize = kernels::H;
+
+/// Whether `l` is the SF sequence the fused passes implement:
+/// `Linear -> LayerNorm(H) -> ReLU -> Linear(H, H) -> LayerNorm(H) -> ReLU -> Linear(H, _)`.
+const fn fits_sf_passes(l: [Layer; 7]) -> bool {
+    matches!(
+        l,
+        [
+            Layer::Linear {
+                outputs: SF_HIDDEN,
+                ..
+            },
+            Layer::LayerNorm { width: SF_HIDDEN },
+            Layer::Act(Activation::Relu),
+            Layer::Linear {
+                inputs: SF_HIDDEN,
+                outputs: SF_HIDDEN
+            },
+            Layer::LayerNorm { width: SF_HIDDEN },
+            Layer::Act(Activation::Relu),
+            Layer::Linear {
+                inputs: SF_HIDDEN,
+                ..
+            },
+        ]
+    ) && SF_HIDDEN == H
+}
+
+/// Whether `l` is the policy sequence [`policy_forward`] implements:
+/// `Linear -> SiLU -> Linear -> SiLU -> Linear -> tanh`, hidden width `POLICY_HIDDEN`.
+const fn fits_policy_passes(l: [Layer; 6]) -> bool {
+    matches!(
+        l,
+        [
+            Layer::Linear {
+                outputs: POLICY_HIDDEN,
+                ..
+            },
+            Layer::Act(Activation::Silu),
+            Layer::Linear {
+                inputs: POLICY_HIDDEN,
+                outputs: POLICY_HIDDEN
+            },
+            Layer::Act(Activation::Silu),
+            Layer::Linear {
+                inputs: POLICY_HIDDEN,
+                ..
+            },
+            Layer::Act(Activation::Tanh),
+        ]
+    )
+}
+
+const _: () = assert!(fits_sf_passes(
+    SfArch {
+        inputs: 9,
+        outputs: 36
+    }
+    .layers()
+));
+const _: () = assert!(fits_policy_passes(
+    PolicyArch {
+        obs: 7,
+        action: 2,
+        heads: 6
+    }
+    .layers()
+));
+
+/// Rows per chunk of the SF passes. Each chunk runs all layers of a net for its
+/// rows while they are in cache (about 256 KiB per activation array), and the
+/// chunks run in parallel.
+pub const CHUNK_ROWS: usize = 512;
+
+/// The per-pass dropout of the two hidden layers of one chunk.
+pub(super) fn drops(p: f32, seed: u64) -> [Option<Dropout>; 2] {
+    if p > 0.0 {
+        [
+            Some(Dropout {
+                p,
+                seed: kernels::mix64(seed),
+            }),
+            Some(Dropout {
+                p,
+                seed: kernels::mix64(seed ^ 0xD0),
+            }),
+        ]
+    } else {
+        [None, None]
+    }
+}
+
+/// One SF net's parameters, read once per pass: the matrices as candle tensors
+/// (shared, no copy), the vectors as plain values.
+pub(super) struct NetView {
+    /// `[S + A, H]`: the input layer's weight transposed, for the kernel.
+    w0_t: Vec<f32>,
+    /// `[H, S]` observation columns of the input layer.
+    w0_obs: Tensor,
+    /// `[A, H]`: the action columns transposed.
+    pub(super) w_act_t: Vec<f32>,
+    obs_dim: usize,
+    act_dim: usize,
+    w3: Tensor,
+    /// The output layer's weight `[n d, H]`.
+    pub(super) w6: Tensor,
+    b0: Row,
+    g1: Row,
+    be1: Row,
+    b3: Row,
+    g4: Row,
+    be4: Row,
+    /// The output layer's bias `[n d]`.
+    pub(super) b6: Vec<f32>,
+    w6_vals: Vec<f32>,
+    features: usize,
+}
+
+impl NetView {
+    pub(super) fn of(net: &SfNet) -> Result<Self> {
+        let (s, a) = (net.obs_dim, net.act_dim);
+        let w0_act = net.fc0.weight.narrow(1, s, a)?;
+        Ok(Self {
+            w0_t: kernels::to_vec(&net.fc0.weight.t()?)?,
+            w0_obs: net.fc0.weight.narrow(1, 0, s)?,
+            w_act_t: kernels::to_vec(&w0_act.t()?)?,
+            obs_dim: s,
+            act_dim: a,
+            w3: net.fc3.weight.as_tensor().clone(),
+            w6: net.fc6.weight.as_tensor().clone(),
+            b0: row(&values(&net.fc0.bias)?)?,
+            g1: row(&values(&net.ln1.weight)?)?,
+            be1: row(&values(&net.ln1.bias)?)?,
+            b3: row(&values(&net.fc3.bias)?)?,
+            g4: row(&values(&net.ln4.weight)?)?,
+            be4: row(&values(&net.ln4.bias)?)?,
+            b6: values(&net.fc6.bias)?,
+            w6_vals: values(&net.fc6.weight)?,
+            features: net.features,
+        })
+    }
+
+    /// `s W_s^T` for all states `[B, H]`: the observation part of the input
+    /// layer once per state, shared by the `n` heads (worth it for `n > 1`).
+    pub(super) fn base(&self, obs: &Tensor) -> Result<Vec<f32>> {
+        kernels::to_vec(&obs.matmul(&self.w0_obs.t()?)?)
+    }
+
+    /// Row `i d + j` of the output layer and its bias: head `i`'s feature `j`.
+    pub(super) fn out_row(&self, i: usize, j: usize) -> Result<(Row, f32)> {
+        let r = i * self.features + j;
+        Ok((row(&self.w6_vals[r * H..(r + 1) * H])?, self.b6[r]))
+    }
+}
+
+/// Hidden activations of one chunk (and the backward caches).
+pub(super) struct Hidden {
+    pub(super) h1: Tensor,
+    c1: LnCache,
+    /// The last hidden layer's activations `[len, H]` (input of the output layer).
+    pub(super) h2: Tensor,
+    c2: LnCache,
+}
+
+/// What the input layer of a chunk starts from.
+#[derive(Clone, Copy)]
+pub(super) enum Obs<'a> {
+    /// The observations `[len, S]`.
+    Rows(&'a [f32]),
+    /// `s W_s^T` `[len, H]`, precomputed per state ([`NetView::base`]).
+    Base(&'a [f32]),
+}
+
+/// The two hidden layers for `len` rows: observation `obs[r]` with action `act[r]`.
+pub(super) fn hidden(
+    v: &NetView,
+    obs: Obs<'_>,
+    act: &[f32],
+    len: usize,
+    drop: [Option<Dropout>; 2],
+    cache: bool,
+) -> Result<Hidden> {
+    let pre = match obs {
+        Obs::Rows(obs) => PreAct::Input {
+            obs,
+            obs_dim: v.obs_dim,
+            act,
+            act_dim: v.act_dim,
+            w_t: &v.w0_t,
+        },
+        Obs::Base(base) => PreAct::StateAction {
+            base,
+            act,
+            w_act: &v.w_act_t,
+        },
+    };
+    let (h1, c1) = ln_relu_fwd(
+        pre,
+        len,
+        LnParams {
+            bias: &v.b0,
+            gamma: &v.g1,
+            beta: &v.be1,
+        },
+        drop[0],
+        cache,
+    );
+    let h1 = tensor(h1, &[len, H])?;
+    let z3 = h1.matmul(&v.w3.t()?)?;
+    let (h2, c2) = with_f32(&z3, |z3| {
+        ln_relu_fwd(
+            PreAct::Rows(z3),
+            len,
+            LnParams {
+                bias: &v.b3,
+                gamma: &v.g4,
+                beta: &v.be4,
+            },
+            drop[1],
+            cache,
+        )
+    })?;
+    Ok(Hidden {
+        h1,
+        c1: c1.unwrap_or_default(),
+        h2: tensor(h2, &[len, H])?,
+        c2: c2.unwrap_or_default(),
+    })
+}
+
+/// Parameter gradients of the two hidden layers.
+pub(super) struct HiddenGrads {
+    /// The hidden Linear's weight (`3.weight`).
+    pub(super) fc3_w: Vec<f32>,
+    /// Its bias and the second LayerNorm (`3.bias`, `4.weight`, `4.bias`).
+    pub(super) ln4: LnGrads,
+    /// The input Linear's bias and the first LayerNorm (`0.bias`, `1.weight`, `1.bias`).
+    pub(super) ln1: LnGrads,
+}
+
+/// Backward through both hidden layers from `dL/dh2` (given by `dy`): returns
+/// `dL/dz0` `[len, H]` (before the input layer's bias) and, if `param_grads`,
+/// the hidden layers' parameter gradients.
+pub(super) fn hidden_backward(
+    v: &NetView,
+    hid: &Hidden,
+    dy: GradIn<'_>,
+    len: usize,
+    drop: [Option<Dropout>; 2],
+    param_grads: bool,
+) -> Result<(Tensor, Option<HiddenGrads>)> {
+    let (dz3, g4) = with_f32(&hid.h2, |h2| {
+        ln_relu_bwd(dy, h2, &hid.c2, &v.g4, len, drop[1], param_grads)
+    })?;
+    let dz3 = tensor(dz3, &[len, H])?;
+    let dw3 = if param_grads {
+        Some(kernels::to_vec(&dz3.t()?.matmul(&hid.h1)?)?)
+    } else {
+        None
+    };
+    let dh1 = dz3.matmul(&v.w3)?;
+    let (dz0, g1) = with_f32_2(&dh1, &hid.h1, |dh1, h1| {
+        ln_relu_bwd(
+            GradIn::Rows(dh1),
+            h1,
+            &hid.c1,
+            &v.g1,
+            len,
+            drop[0],
+            param_grads,
+        )
+    })?;
+    let dz0 = tensor(dz0, &[len, H])?;
+    Ok((
+        dz0,
+        dw3.map(|fc3_w| HiddenGrads {
+            fc3_w,
+            ln4: g4,
+            ln1: g1,
+        }),
+    ))
+}
+
+/// The chunks of a pass over `n` heads and `b` states: `(head, first state, states)`.
+pub(super) fn chunks(n: usize, b: usize) -> Vec<(usize, usize, usize)> {
+    (0..n)
+        .flat_map(|i| {
+            (0..b)
+                .step_by(CHUNK_ROWS)
+                .map(move |b0| (i, b0, CHUNK_ROWS.min(b - b0)))
+        })
+        .collect()
+}
+
+/// The policy over a batch in parallel chunks of [`CHUNK_ROWS`] states.
+pub(super) struct PolicyBatch {
+    /// `(first state, the chunk's observations, its pass)`.
+    parts: Vec<(usize, Tensor, PolicyPass)>,
+    /// `[B, nA]` means.
+    pub(super) mean: Vec<f32>,
+    /// `[B, nA]` log-stds.
+    pub(super) log_std: Vec<f32>,
+}
+
+/// The policy's means and log-stds at the states `obs` `[b, S]` (and the caches
+/// of its backward pass).
+pub(super) fn policy_forward_batch(
+    p: &GaussianPolicy,
+    obs: &[f32],
+    b: usize,
+) -> Result<PolicyBatch> {
+    let s = p.obs_dim;
+    let parts = chunks(1, b)
+        .into_par_iter()
+        .map(|(_, b0, len)| -> Result<(usize, Tensor, PolicyPass)> {
+            let o = tensor(obs[b0 * s..(b0 + len) * s].to_vec(), &[len, s])?;
+            let pass = policy_forward(p, &o)?;
+            Ok((b0, o, pass))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let mean = parts
+        .iter()
+        .flat_map(|(_, _, q)| q.mean.iter().copied())
+        .collect();
+    let log_std = parts
+        .iter()
+        .flat_map(|(_, _, q)| q.log_std.iter().copied())
+        .collect();
+    Ok(PolicyBatch {
+        parts,
+        mean,
+        log_std,
+    })
+}
+
+/// The policy's parameter gradients from `dL/dmean`, `dL/dlog_std` `[B, nA]`.
+pub(super) fn policy_backward_batch(
+    p: &GaussianPolicy,
+    pb: &PolicyBatch,
+    dmean: &[f32],
+    dls: &[f32],
+) -> Result<PolicyGrads> {
+    let ha = p.heads * p.act_dim;
+    let grads = pb
+        .parts
+        .par_iter()
+        .map(|(b0, o, pass)| {
+            let len = o.dims()[0];
+            let r = b0 * ha..(b0 + len) * ha;
+            policy_backward(p, o, pass, &dmean[r.clone()], &dls[r])
+        })
+        .collect::<Result<Vec<_>>>()?;
+    // Sum the chunks' gradients in chunk order (deterministic).
+    let mut it = grads.into_iter();
+    let mut total = it.next().unwrap_or_default();
+    for g in it {
+        total.add(&g);
+    }
+    Ok(total)
+}
+
+/// Head `i`'s actions of states `b0 .. b0 + len` from `[B, n, A]`.
+pub(super) fn head_actions(
+    act: &[f32],
+    n: usize,
+    a: usize,
+    i: usize,
+    b0: usize,
+    len: usize,
+) -> Vec<f32> {
+    let mut out = Vec::with_capacity(len * a);
+    for b in b0..b0 + len {
+        let at = (b * n + i) * a;
+        out.extend_from_slice(&act[at..at + a]);
+    }
+    out
+}
+
+/// Policy activations at a batch of states (and the backward caches).
+struct PolicyPass {
+    /// `[B, nA]` means, row-major `(b, i, k)`.
+    mean: Vec<f32>,
+    /// `[B, nA]` log-stds.
+    log_std: Vec<f32>,
+    /// `tanh` outputs of the log-std half before the clamp (for the clamp mask).
+    ls_raw: Vec<f32>,
+    h1: Tensor,
+    pre1: Vec<f32>,
+    h2: Tensor,
+    pre2: Vec<f32>,
+}
+
+fn policy_forward(p: &GaussianPolicy, obs: &Tensor) -> Result<PolicyPass> {
+    let hd = POLICY_HIDDEN;
+    let b = obs.dims()[0];
+    let ha = p.heads * p.act_dim;
+    let (b1, b2, b3) = (
+        values(&p.fc1.bias)?,
+        values(&p.fc2.bias)?,
+        values(&p.fc3.bias)?,
+    );
+    let z1 = obs.matmul(&p.fc1.weight.t()?)?;
+    let (h1, pre1) = with_f32(&z1, |z| bias_silu_fwd(z, &b1, hd))?;
+    let h1 = tensor(h1, &[b, hd])?;
+    let z2 = h1.matmul(&p.fc2.weight.t()?)?;
+    let (h2, pre2) = with_f32(&z2, |z| bias_silu_fwd(z, &b2, hd))?;
+    let h2 = tensor(h2, &[b, hd])?;
+    let z3 = kernels::to_vec(&h2.matmul(&p.fc3.weight.t()?)?)?;
+    let mut mean = vec![0.0; b * ha];
+    let mut log_std = vec![0.0; b * ha];
+    let mut ls_raw = vec![0.0; b * ha];
+    for r in 0..b {
+        for j in 0..ha {
+            mean[r * ha + j] = (z3[r * 2 * ha + j] + b3[j]).tanh();
+            let t = (z3[r * 2 * ha + ha + j] + b3[ha + j]).tanh();
+            ls_raw[r * ha + j] = t;
+            log_std[r * ha + j] = t.clamp(LOG_STD_MIN, LOG_STD_MAX);
+        }
+    }
+    Ok(PolicyPass {
+        mean,
+        log_std,
+        ls_raw,
+        h1,
+        pre1,
+        h2,
+        pre2,
+    })
+}
+
+/// Gradients of the policy parameters from `dL/dmean`, `dL/dlog_std` `[B, nA]`.
+fn policy_backward(
+    p: &GaussianPolicy,
+    obs: &Tensor,
+    pass: &PolicyPass,
+    dmean: &[f32],
+    dls: &[f32],
+) -> Result<PolicyGrads> {
+    let hd = POLICY_HIDDEN;
+    let b = obs.dims()[0];
+    let ha = p.heads * p.act_dim;
+    let mut dz3 = vec![0.0; b * 2 * ha];
+    for r in 0..b {
+        for j in 0..ha {
+            let m = pass.mean[r * ha + j];
+            dz3[r * 2 * ha + j] = dmean[r * ha + j] * (1.0 - m * m);
+            let t = pass.ls_raw[r * ha + j];
+            let inside = (LOG_STD_MIN..=LOG_STD_MAX).contains(&t);
+            dz3[r * 2 * ha + ha + j] = if inside {
+                dls[r * ha + j] * (1.0 - t * t)
+            } else {
+                0.0
+            };
+        }
+    }
+    let db3 = col_sums(&dz3, 2 * ha);
+    let dz3 = tensor(dz3, &[b, 2 * ha])?;
+    let dw3 = kernels::to_vec(&dz3.t()?.matmul(&pass.h2)?)?;
+    let dh2 = dz3.matmul(p.fc3.weight.as_tensor())?;
+    let (dz2, db2) = with_f32(&dh2, |d| silu_bwd(d, &pass.pre2, hd))?;
+    let dz2 = tensor(dz2, &[b, hd])?;
+    let dw2 = kernels::to_vec(&dz2.t()?.matmul(&pass.h1)?)?;
+    let dh1 = dz2.matmul(p.fc2.weight.as_tensor())?;
+    let (dz1, db1) = with_f32(&dh1, |d| silu_bwd(d, &pass.pre1, hd))?;
+    let dz1 = tensor(dz1, &[b, hd])?;
+    let dw1 = kernels::to_vec(&dz1.t()?.matmul(obs)?)?;
+    Ok(PolicyGrads {
+        fc1_w: dw1,
+        fc1_b: db1,
+        fc2_w: dw2,
+        fc2_b: db2,
+        fc3_w: dw3,
+        fc3_b: db3,
+    })
+}
+
+/// Sampled actions `a = tanh(mu + sigma eps)` and `log pi(a|s)` per (state, head):
+/// the Gaussian's log-density of `u = mu + sigma eps` minus the log-Jacobian of
+/// the tanh, `log(1 - a^2 + 1e-6)` (the epsilon keeps it finite at `|a| = 1`).
+pub(super) fn sample(mean: &[f32], log_std: &[f32], eps: &[f32], a: usize) -> (Vec<f32>, Vec<f32>) {
+    let act: Vec<f32> = mean
+        .iter()
+        .zip(log_std)
+        .zip(eps)
+        .map(|((m, ls), e)| (m + ls.exp() * e).tanh())
+        .collect();
+    let logp = act
+        .chunks_exact(a)
+        .zip(log_std.chunks_exact(a).zip(eps.chunks_exact(a)))
+        .map(|(ak, (lk, ek))| {
+            ak.iter()
+                .zip(lk.iter().zip(ek))
+                .map(|(av, (l, e))| {
+                    -0.5 * e * e - l - HALF_LOG_2PI - (1.0 - av * av + LOG_PI_EPS).ln()
+                })
+                .sum()
+        })
+        .collect();
+    (act, logp)
+}
