@@ -300,10 +300,6 @@ fn ln_relu_row(
 pub enum PreAct<'a> {
     /// A matrix product's output `[R, H]` (the bias is added by the kernel).
     Rows(&'a [f32]),
-    /// The SF input layer `z = [s, a] W^T` of row `r`, computed in the kernel
-    /// (S + A multiply-adds per output; no matrix product with a tiny inner
-    /// dimension, no `[R, H]` array): `obs` `[R, S]`, `act` `[R, A]`, `w_t` the
-    /// weight transposed `[S + A, H]`.
     /// The SF input layer of row `r` as `base[r] + a[r] W_a^T`, with
     /// `base = s W_s^T` `[R, H]` computed once per state and shared by the heads,
     /// `act` `[R, A]`, `w_act` the action columns transposed `[A, H]`.
@@ -315,7 +311,10 @@ pub enum PreAct<'a> {
         /// Action columns of the weight, `[A, H]`.
         w_act: &'a [f32],
     },
-    /// Like `StateAction` with the observation part computed here too.
+    /// The SF input layer `z = [s, a] W^T` of row `r`, computed in the kernel
+    /// (S + A multiply-adds per output; no matrix product with a tiny inner
+    /// dimension, no `[R, H]` array): like `StateAction` with the observation
+    /// part computed here too.
     Input {
         /// Observations `[R, S]`.
         obs: &'a [f32],

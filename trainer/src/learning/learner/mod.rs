@@ -20,22 +20,22 @@
 //! ```
 //!
 //! with `log pi = sum_k [-eps_k^2 / 2 - log sigma_k - log(2 pi) / 2 - log(1 - a_k^2 + 1e-6)]`.
-//! Every head goes through the networks at once ([`passes`]); timeouts are not
+//! Every head goes through the networks at once (`passes.rs`); timeouts are not
 //! terminal (the replay buffer's business). The reference soft-updates the
 //! targets at the start of each update, before the SF step; doing it right
 //! after the SF step gives the same sequence of target networks.
 //!
-//! One file per concept: [`targets`] (step 1), [`critic`] (step 2's loss and
-//! gradients), [`policy`] (step 3), [`temperature`] (step 4) and [`passes`] (the
-//! forward and backward passes they are built from). The gradients are written
-//! out by hand and checked against candle's autograd on [`crate::nets`]'
-//! modules (tests).
+//! One file per concept: `targets.rs` (step 1), `critic.rs` (step 2's loss and
+//! gradients), `policy.rs` (step 3), `temperature.rs` (step 4) and `passes.rs`
+//! (the forward and backward passes they are built from). The gradients are
+//! written out by hand and checked against candle's autograd on
+//! [`crate::nets`]' modules (`tests.rs`).
 
-pub mod critic;
-pub mod passes;
-pub mod policy;
-pub mod targets;
-pub mod temperature;
+mod critic;
+mod passes;
+mod policy;
+mod targets;
+mod temperature;
 
 pub use critic::SfLoss;
 pub use passes::CHUNK_ROWS;
@@ -43,11 +43,11 @@ pub use policy::PolicyLoss;
 pub use temperature::TemperatureLoss;
 
 use crate::adam::{Adam, AdamParams};
-use crate::kernels::{self};
+use crate::kernels;
 use crate::nets::{role, stream, GaussianPolicy, PolicyGrads, SfGrads, TwinSf};
 use candle_core::{Result, Var};
 
-/// Keeps `log(1 - a^2 + eps)` finite where `tanh` saturates (the reference's value).
+/// Keeps `log(1 - a^2 + eps)` finite where `tanh` saturates (`spec/method.md` section 5).
 const LOG_PI_EPS: f32 = 1e-6;
 /// `log(2 pi) / 2`, the Gaussian's normalising constant.
 const HALF_LOG_2PI: f32 = 0.918_938_5;

@@ -9,9 +9,9 @@
 //! derivatives) are the fused kernels of [`crate::kernels`].
 //!
 //! The passes are written for the layer sequence of the core's description
-//! ([`SfArch::layers`], [`PolicyArch::layers`]) and widths it gives
-//! ([`kernels::H`] is `SF_HIDDEN`); the `const` checks below stop the build if
-//! that description changes shape under them.
+//! ([`SfArch::layers`], [`PolicyArch::layers`]) and the widths it gives
+//! (the kernels' row width [`kernels::H`] is `SF_HIDDEN`); the `const` checks
+//! below stop the build if that description changes shape under them.
 
 use super::{HALF_LOG_2PI, LOG_PI_EPS};
 use crate::kernels::{
@@ -50,7 +50,7 @@ const fn fits_sf_passes(l: [Layer; 7]) -> bool {
                 ..
             },
         ]
-    ) && SF_HIDDEN == H
+    )
 }
 
 /// Whether `l` is the policy sequence [`policy_forward`] implements:
