@@ -8,7 +8,8 @@
 //! per row, over rayon's pool, and are checked against candle's autograd in
 //! `learner`'s tests.
 //!
-//! LayerNorm + ReLU, per row of width `H` (PyTorch `LayerNorm(H)`, eps 1e-5):
+//! LayerNorm + ReLU, per row of width `H` (PyTorch `LayerNorm(H)`, eps
+//! `arch::LAYER_NORM_EPS`):
 //!
 //! ```text
 //! forward:  v = z + b (then v *= mask / (1 - p) under dropout)
@@ -31,9 +32,8 @@
 
 use candle_core::{Device, Storage, Tensor};
 use rayon::prelude::*;
+use sfcomp_core::arch::LAYER_NORM_EPS;
 
-/// PyTorch's LayerNorm epsilon (the core uses the same, `arch::LAYER_NORM_EPS`).
-pub const LN_EPS: f32 = 1e-5;
 /// Rows per rayon task: enough work (8 K values at H = 128) to amortise a task.
 const ROWS: usize = 64;
 
@@ -178,7 +178,9 @@ pub fn mix64(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Width of the SF networks' hidden layers (the LayerNorm kernels are written for it).
+/// Width of the SF networks' hidden layers, from the core's description of
+/// them: the LayerNorm kernels work on fixed-size rows of this width (constant
+/// bounds are what lets LLVM vectorise them).
 pub const H: usize = sfcomp_core::arch::SF_HIDDEN;
 
 /// A hidden-layer-wide vector.
@@ -284,7 +286,7 @@ fn ln_relu_row(
         }
     }
     let var = lanes_sum(&q) / H as f32;
-    let rstd = 1.0 / (var + LN_EPS).sqrt();
+    let rstd = 1.0 / (var + LAYER_NORM_EPS).sqrt();
     for c in 0..H {
         let x = v[c] * rstd;
         v[c] = x;
@@ -298,10 +300,6 @@ fn ln_relu_row(
 pub enum PreAct<'a> {
     /// A matrix product's output `[R, H]` (the bias is added by the kernel).
     Rows(&'a [f32]),
-    /// The SF input layer `z = [s, a] W^T` of row `r`, computed in the kernel
-    /// (S + A multiply-adds per output; no matrix product with a tiny inner
-    /// dimension, no `[R, H]` array): `obs` `[R, S]`, `act` `[R, A]`, `w_t` the
-    /// weight transposed `[S + A, H]`.
     /// The SF input layer of row `r` as `base[r] + a[r] W_a^T`, with
     /// `base = s W_s^T` `[R, H]` computed once per state and shared by the heads,
     /// `act` `[R, A]`, `w_act` the action columns transposed `[A, H]`.
@@ -313,7 +311,10 @@ pub enum PreAct<'a> {
         /// Action columns of the weight, `[A, H]`.
         w_act: &'a [f32],
     },
-    /// Like `StateAction` with the observation part computed here too.
+    /// The SF input layer `z = [s, a] W^T` of row `r`, computed in the kernel
+    /// (S + A multiply-adds per output; no matrix product with a tiny inner
+    /// dimension, no `[R, H]` array): like `StateAction` with the observation
+    /// part computed here too.
     Input {
         /// Observations `[R, S]`.
         obs: &'a [f32],
