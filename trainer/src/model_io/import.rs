@@ -421,10 +421,8 @@ fn undo_dropout_indices(tensors: &mut BTreeMap<String, Named>) {
 }
 
 /// The blob's expected tensor table for a kind and shape.
-fn table(kind: ModelKind, env: EnvId, d: usize) -> [(&'static str, [u32; 2]); 26] {
-    match kind {
-        kind => model_table(kind, env.obs_dim(), env.action_dim(), d),
-    }
+fn table(kind: ModelKind, env: EnvId, d: usize) -> sfcomp_core::arch::Table {
+    model_table(kind, env.obs_dim(), env.action_dim(), d)
 }
 
 fn shape_fits(found: &[usize], expected: [u32; 2]) -> bool {
