@@ -15,13 +15,31 @@
 //! [`Blob::parse`] validates everything once (lengths, checksum, header, every
 //! weight finite) and returns a typed [`BlobError`]; after that the nets read
 //! the weights in place, with no copy. Parsing never panics, whatever the bytes.
+//!
+//! Sizes and offsets are computed in checked `u32` arithmetic on every target
+//! (a blob longer than `u32::MAX` bytes is refused as [`BlobError::TooLarge`]),
+//! so a test on a 64-bit host exercises exactly the arithmetic of a 32-bit
+//! microcontroller. Rules every header must keep (checked after the CRC, so a
+//! blob rewritten with a fresh CRC is still refused when it breaks one):
+//! - every dimension is at least 1;
+//! - `is_matrix` is true exactly when the tensor has more than one column
+//!   (`shape[1] > 1`): the writer stores a one-column 2-D tensor as a vector,
+//!   which is the same bytes ([`BlobError::BadTensor`]);
+//! - all padding (after the header and after each tensor, version 2) is zero
+//!   ([`BlobError::NonZeroPadding`]);
+//! - the env / feature-set pair exists and agrees with `obs_dim`, `action_dim`
+//!   and `feature_dim` ([`BlobError::BadEnv`]); `n_heads` is `feature_dim` for
+//!   a composition model and 1 for SAC, and each task preset has `feature_dim`
+//!   values ([`BlobError::DimMismatch`]);
+//! - task presets are finite and the switch distance is finite and `>= 0`
+//!   ([`BlobError::BadTaskPresets`]).
 
 use core::fmt;
 
 use heapless::{String, Vec};
 use serde::{Deserialize, Serialize};
 
-use crate::task::{EnvId, FeatureSet, MAX_FEATURES};
+use crate::task::{feature_dim, EnvId, FeatureSet, MAX_FEATURES};
 
 /// First four bytes of every blob.
 pub const MAGIC: [u8; 4] = *b"SFCB";
@@ -92,14 +110,20 @@ pub struct TensorInfo {
     pub name: String<MAX_NAME>,
     /// `[rows, cols]`; a 1-D tensor has `cols == 1` and `is_matrix == false`.
     pub shape: [u32; 2],
-    /// 2-D tensor (stored transposed) or vector.
+    /// 2-D tensor of more than one column (stored transposed) or vector; true
+    /// exactly when `shape[1] > 1` (checked by [`Blob::parse`]).
     pub is_matrix: bool,
 }
 
 impl TensorInfo {
-    /// Number of `f32` values.
-    pub fn numel(&self) -> usize {
-        self.shape[0] as usize * self.shape[1] as usize
+    /// Number of `f32` values (`None` when `rows * cols` overflows `u32`).
+    pub fn numel(&self) -> Option<usize> {
+        usize::try_from(self.shape[0].checked_mul(self.shape[1])?).ok()
+    }
+
+    /// Bytes of its values, 4 per value (`None` when that overflows `u32`).
+    pub fn byte_len(&self) -> Option<u32> {
+        self.shape[0].checked_mul(self.shape[1])?.checked_mul(4)
     }
 }
 
@@ -128,23 +152,26 @@ pub struct Header {
 
 impl Header {
     /// Bytes of tensor payload the table describes when each tensor occupies a
-    /// multiple of `align` bytes (`None` on overflow).
+    /// multiple of `align` bytes (`None` when it overflows `u32`, whatever the
+    /// target's pointer width).
     pub fn payload_len(&self, align: usize) -> Option<usize> {
-        self.tensors.iter().try_fold(0usize, |acc, t| {
-            acc.checked_add(padded(t.numel().checked_mul(4)?, align)?)
-        })
+        let align = u32::try_from(align).ok()?;
+        let len = self.tensors.iter().try_fold(0u32, |acc, t| {
+            acc.checked_add(padded(t.byte_len()?, align)?)
+        })?;
+        usize::try_from(len).ok()
     }
 }
 
-/// `len` rounded up to a multiple of `align` (`None` on overflow).
-fn padded(len: usize, align: usize) -> Option<usize> {
+/// `len` rounded up to a multiple of `align` (`None` on overflow of `u32`).
+fn padded(len: u32, align: u32) -> Option<u32> {
     len.checked_next_multiple_of(align.max(1))
 }
 
 /// Payload alignment of a format version.
-fn version_align(version: u16) -> usize {
+fn version_align(version: u16) -> u32 {
     if version >= 2 {
-        TENSOR_ALIGN
+        TENSOR_ALIGN as u32
     } else {
         1
     }
@@ -242,6 +269,24 @@ pub enum BlobError {
     },
     /// A task preset holds a NaN or infinite value, or a negative switch distance.
     BadTaskPresets,
+    /// A size or offset does not fit 32-bit arithmetic (the blob would be
+    /// longer than `u32::MAX` bytes).
+    TooLarge {
+        /// Which size.
+        what: &'static str,
+    },
+    /// A tensor-table entry breaks a rule of the format.
+    BadTensor {
+        /// Tensor name.
+        tensor: String<MAX_NAME>,
+        /// The rule broken.
+        problem: &'static str,
+    },
+    /// A padding byte is not zero.
+    NonZeroPadding {
+        /// Offset of the first non-zero padding byte from the blob's first byte.
+        offset: usize,
+    },
     /// Tensors validated against the table could not be viewed as layers
     /// (the table and the network code disagree: a bug in sfcomp).
     Layout {
@@ -313,6 +358,17 @@ impl fmt::Display for BlobError {
             BlobError::BadTaskPresets => {
                 write!(f, "blob task presets hold a non-finite or negative value")
             }
+            BlobError::TooLarge { what } => write!(
+                f,
+                "blob {what} overflows 32-bit arithmetic (a blob is at most {} bytes)",
+                u32::MAX
+            ),
+            BlobError::BadTensor { tensor, problem } => {
+                write!(f, "blob tensor `{tensor}`: {problem}")
+            }
+            BlobError::NonZeroPadding { offset } => {
+                write!(f, "blob padding byte at offset {offset} is not zero")
+            }
         }
     }
 }
@@ -325,7 +381,7 @@ pub struct Blob<'a> {
     header: Header,
     payload: &'a [u8],
     /// Bytes each tensor's slot is a multiple of (1: version 1, packed).
-    align: usize,
+    align: u32,
 }
 
 fn read_u16(b: &[u8], at: usize) -> u16 {
@@ -344,10 +400,77 @@ fn read_u32(b: &[u8], at: usize) -> u32 {
     u32::from_le_bytes(x)
 }
 
+/// The header rules [`Blob::parse`] checks after the CRC (see the module docs).
+fn check_header(h: &Header) -> Result<(), BlobError> {
+    let env_ok = h.env.obs_dim() == h.obs_dim as usize
+        && h.env.action_dim() == h.action_dim as usize
+        && feature_dim(h.env, h.features) == Some(h.feature_dim as usize);
+    if !env_ok {
+        return Err(BlobError::BadEnv {
+            env: h.env,
+            features: h.features,
+        });
+    }
+    let d = h.feature_dim as usize;
+    let heads = match h.kind {
+        ModelKind::Composition => d,
+        ModelKind::Sac => 1,
+    };
+    let t = &h.tasks;
+    for (what, expected, found) in [
+        ("n_heads", heads, h.n_heads as usize),
+        ("train task length", d, t.train.len()),
+        ("eval_nav task length", d, t.eval_nav.len()),
+        ("eval_hov task length", d, t.eval_hov.len()),
+    ] {
+        if expected != found {
+            return Err(BlobError::DimMismatch {
+                what,
+                expected,
+                found,
+            });
+        }
+    }
+    let presets_ok = t
+        .train
+        .iter()
+        .chain(t.eval_nav.iter())
+        .chain(t.eval_hov.iter())
+        .all(|v| v.is_finite())
+        && t.switch_distance.is_finite()
+        && t.switch_distance >= 0.0;
+    if !presets_ok {
+        return Err(BlobError::BadTaskPresets);
+    }
+    for ti in &h.tensors {
+        let [rows, cols] = ti.shape;
+        let problem = if rows == 0 || cols == 0 {
+            Some("a dimension is 0")
+        } else if ti.is_matrix != (cols > 1) {
+            Some(if ti.is_matrix {
+                "flagged as a matrix but has one column (a one-column tensor is stored as a vector)"
+            } else {
+                "flagged as a vector but has more than one column"
+            })
+        } else {
+            None
+        };
+        if let Some(problem) = problem {
+            return Err(BlobError::BadTensor {
+                tensor: ti.name.clone(),
+                problem,
+            });
+        }
+    }
+    Ok(())
+}
+
 impl<'a> Blob<'a> {
     /// Validates `bytes` completely. Checks, in order: preamble length, magic,
-    /// version, header length, header decoding, total length (truncated /
-    /// trailing), CRC, task presets, and that every weight is finite.
+    /// version, header length, header decoding, sizes (checked `u32`), total
+    /// length (truncated / trailing), CRC, the header rules of the module docs
+    /// (env and dimensions, heads, task presets, tensor shapes and `is_matrix`),
+    /// zero padding, and that every weight is finite.
     pub fn parse(bytes: &'a [u8]) -> Result<Self, BlobError> {
         if bytes.len() < PREAMBLE_LEN {
             if bytes.len() >= 4 && bytes[..4] != MAGIC {
@@ -371,27 +494,36 @@ impl<'a> Blob<'a> {
                 supported: FORMAT_VERSION,
             });
         }
-        let header_len = read_u32(bytes, 6) as usize;
+        let header_len = read_u32(bytes, 6);
         let stored_crc = read_u32(bytes, 10);
-        let header_end = PREAMBLE_LEN
+        let too_large = |what| BlobError::TooLarge { what };
+        // Every size below is u32 arithmetic, checked, on every target.
+        let header_end = (PREAMBLE_LEN as u32)
             .checked_add(header_len)
-            .ok_or(BlobError::BadHeader)?;
-        let header_bytes = bytes
-            .get(PREAMBLE_LEN..header_end)
-            .ok_or(BlobError::Truncated {
-                needed: header_end,
-                found: bytes.len(),
-            })?;
+            .ok_or(too_large("header length"))?;
+        let header_bytes =
+            bytes
+                .get(PREAMBLE_LEN..header_end as usize)
+                .ok_or(BlobError::Truncated {
+                    needed: header_end as usize,
+                    found: bytes.len(),
+                })?;
         let header: Header = match postcard::take_from_bytes(header_bytes) {
             Ok((h, [])) => h,
             _ => return Err(BlobError::BadHeader),
         };
         let align = version_align(version);
-        let payload_start = padded(header_end, align).ok_or(BlobError::BadHeader)?;
-        let payload_len = header.payload_len(align).ok_or(BlobError::BadHeader)?;
+        let payload_start = padded(header_end, align).ok_or(too_large("header length"))?;
+        let payload_len = header
+            .tensors
+            .iter()
+            .try_fold(0u32, |acc, t| {
+                acc.checked_add(padded(t.byte_len()?, align)?)
+            })
+            .ok_or(too_large("tensor table"))?;
         let total = payload_start
             .checked_add(payload_len)
-            .ok_or(BlobError::BadHeader)?;
+            .ok_or(too_large("blob length"))? as usize;
         if bytes.len() < total {
             return Err(BlobError::Truncated {
                 needed: total,
@@ -410,17 +542,13 @@ impl<'a> Blob<'a> {
                 computed,
             });
         }
-        let t = &header.tasks;
-        let presets_ok = t
-            .train
-            .iter()
-            .chain(t.eval_nav.iter())
-            .chain(t.eval_hov.iter())
-            .all(|v| v.is_finite())
-            && t.switch_distance.is_finite()
-            && t.switch_distance >= 0.0;
-        if !presets_ok {
-            return Err(BlobError::BadTaskPresets);
+        check_header(&header)?;
+        let payload_start = payload_start as usize;
+        let header_pad = bytes.get(header_end as usize..payload_start).unwrap_or(&[]);
+        if let Some(i) = header_pad.iter().position(|&b| b != 0) {
+            return Err(BlobError::NonZeroPadding {
+                offset: header_end as usize + i,
+            });
         }
         let payload = bytes.get(payload_start..).unwrap_or(&[]);
         let blob = Blob {
@@ -439,10 +567,19 @@ impl<'a> Blob<'a> {
                     index,
                 });
             }
+            // Zero padding up to the next slot (version 2; none in version 1).
+            let end = start.saturating_add(len);
+            let slot_end =
+                padded(len as u32, align).map_or(end, |p| start.saturating_add(p as usize));
+            let pad = payload.get(end..slot_end).unwrap_or(&[]);
+            if let Some(i) = pad.iter().position(|&b| b != 0) {
+                return Err(BlobError::NonZeroPadding {
+                    offset: payload_start + end + i,
+                });
+            }
         }
         Ok(blob)
     }
-
     /// The decoded header.
     pub fn header(&self) -> &Header {
         &self.header
@@ -456,13 +593,17 @@ impl<'a> Blob<'a> {
 
     /// `(offset in the payload, byte length)` of each tensor of the table, in
     /// order: each slot is its length rounded up to the version's alignment.
-    /// Offsets saturate rather than overflow, so a bad table reads as truncated.
+    /// Sizes are checked `u32` arithmetic; an entry that overflows (impossible
+    /// after [`Blob::parse`]) and those after it read as `(usize::MAX, 0)`,
+    /// which no slice holds.
     fn spans(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
-        self.header.tensors.iter().scan(0usize, |next, t| {
-            let len = 4 * t.numel();
-            let start = *next;
-            *next = start.saturating_add(padded(len, self.align).unwrap_or(usize::MAX));
-            Some((start, len))
+        let align = self.align;
+        self.header.tensors.iter().scan(Some(0u32), move |next, t| {
+            let span = next.zip(t.byte_len());
+            *next = span.and_then(|(start, len)| start.checked_add(padded(len, align)?));
+            Some(span.map_or((usize::MAX, 0), |(start, len)| {
+                (start as usize, len as usize)
+            }))
         })
     }
 
@@ -685,12 +826,16 @@ pub mod writer {
         let mut table: Vec<TensorInfo, MAX_TENSORS> = Vec::new();
         let mut payload = AVec::new();
         for t in tensors {
+            // A one-column matrix is stored as a vector: the same bytes, and
+            // the rule `is_matrix == (cols > 1)` that `Blob::parse` checks.
             let (shape, is_matrix) = match *t.shape {
                 [n] => ([n, 1], false),
-                [r, c] => ([r, c], true),
+                [r, c] => ([r, c], c > 1),
                 _ => return Err(WriteError::TooLarge("tensor of rank other than 1 or 2")),
             };
-            let numel = shape[0] * shape[1];
+            let numel = shape[0]
+                .checked_mul(shape[1])
+                .ok_or(WriteError::TooLarge("dimension"))?;
             if t.data.len() != numel {
                 return Err(WriteError::DataLength {
                     name: t.name.into(),
@@ -751,7 +896,9 @@ pub mod writer {
         let mut out = AVec::with_capacity(payload_start + payload.len());
         out.extend_from_slice(&MAGIC);
         out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-        out.extend_from_slice(&(header_bytes.len() as u32).to_le_bytes());
+        let header_len =
+            u32::try_from(header_bytes.len()).map_err(|_| WriteError::TooLarge("header"))?;
+        out.extend_from_slice(&header_len.to_le_bytes());
         out.extend_from_slice(&[0; 4]);
         out.extend_from_slice(&header_bytes);
         out.resize(payload_start, 0);
@@ -786,7 +933,10 @@ pub mod writer {
                         [r, c] => Some([r, c]),
                         _ => None,
                     };
-                    let ok = as_table.is_some_and(|[r, c]| [r as u32, c as u32] == *shape);
+                    let ok = as_table.is_some_and(|[r, c]| {
+                        [u32::try_from(r).ok(), u32::try_from(c).ok()]
+                            == [Some(shape[0]), Some(shape[1])]
+                    });
                     if ok {
                         owned.push((*name, dims, data));
                     } else {
