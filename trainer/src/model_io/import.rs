@@ -728,7 +728,7 @@ mod pickle {
         None,
         Tuple(Vec<Rc<Node>>),
         List(Vec<Rc<Node>>),
-        Dict(Vec<(Rc<Node>, Rc<Node>)>),
+        Dict(Pairs),
         Reduce(Rc<Node>, Rc<Node>),
         Build(Rc<Node>, Rc<Node>),
         PersId(Rc<Node>),
@@ -1168,8 +1168,11 @@ mod pickle {
         }
     }
 
-    fn pairs(mut items: Vec<Rc<Node>>) -> Result<Vec<(Rc<Node>, Rc<Node>)>, String> {
-        if items.len() % 2 != 0 {
+    /// Dict items: `(key, value)` pairs.
+    type Pairs = Vec<(Rc<Node>, Rc<Node>)>;
+
+    fn pairs(mut items: Vec<Rc<Node>>) -> Result<Pairs, String> {
+        if !items.len().is_multiple_of(2) {
             return Err("a dict of an odd number of keys and values".into());
         }
         let mut out = Vec::with_capacity(items.len() / 2);
@@ -1222,7 +1225,7 @@ mod pickle {
         Ok(out)
     }
 
-    fn global<'a>(n: &'a Node) -> Option<(&'a str, &'a str)> {
+    fn global(n: &Node) -> Option<(&str, &str)> {
         match &n.v {
             V::Global(m, c) => Some((m, c)),
             _ => None,
