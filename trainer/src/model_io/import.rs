@@ -1737,6 +1737,16 @@ mod tests {
     }
 
     #[test]
+    fn a_panic_while_reading_becomes_an_error_with_its_message() {
+        let e = without_panics(|| -> u32 { panic!("boom {}", 7) }).unwrap_err();
+        assert!(e.starts_with("boom 7 at "), "{e}");
+        assert!(e.contains("import.rs"), "{e}");
+        assert_eq!(without_panics(|| 5), Ok(5));
+        // Outside the guard, panics still unwind as before.
+        assert!(std::panic::catch_unwind(|| panic!("after")).is_err());
+    }
+
+    #[test]
     fn dropout_layout_is_renamed() {
         let mut t = BTreeMap::new();
         for i in ["0", "2", "4", "6", "8"] {
