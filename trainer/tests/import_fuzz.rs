@@ -1003,6 +1003,83 @@ fn fuzz_the_zip_pickle_and_safetensors_readers() {
     }
 }
 
+/// The whole import (reader, checks against the architecture, blob writer)
+/// on the golden policy with a mutated data.pkl beside the real SF files:
+/// a blob that parses, or an error; never a panic.
+#[test]
+fn fuzz_the_whole_import_of_a_mutated_policy() {
+    use sfcomp_core::task::{EnvId, FeatureSet};
+    use sfcomp_trainer::import::{import, ImportConfig, Role};
+    let golden_dir =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/golden/pm2d_regular/torch");
+    let golden = golden_policy();
+    let mut z = zip::ZipArchive::new(Cursor::new(&golden[..])).unwrap();
+    let read = |z: &mut zip::ZipArchive<Cursor<&[u8]>>, n: &str| {
+        let mut v = Vec::new();
+        std::io::Read::read_to_end(&mut z.by_name(n).unwrap(), &mut v).unwrap();
+        v
+    };
+    let pkl = read(&mut z, "policy/data.pkl");
+    let storages: Vec<(String, Vec<u8>)> = (0..6)
+        .map(|k| (k.to_string(), read(&mut z, &format!("policy/data/{k}"))))
+        .collect();
+    let dir = scratch("whole");
+    let policy = dir.join("policy");
+    let (ok, err) = (AtomicUsize::new(0), AtomicUsize::new(0));
+    let mut runner = TestRunner::new(Config {
+        cases: 300,
+        failure_persistence: None,
+        ..Config::default()
+    });
+    let edits = proptest::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..6);
+    runner
+        .run(
+            &(edits, proptest::option::of(any::<prop::sample::Index>())),
+            |(e, c)| {
+                let s: Vec<(&str, Vec<u8>)> = storages
+                    .iter()
+                    .map(|(k, v)| (k.as_str(), v.clone()))
+                    .collect();
+                std::fs::write(
+                    &policy,
+                    torch_zip(&mutate(pkl.clone(), &e, c), &s, Some("little")),
+                )
+                .unwrap();
+                let cfg = ImportConfig {
+                    env: EnvId::Pointmass2d,
+                    features: FeatureSet::Regular,
+                    kind: None,
+                    sources: vec![
+                        (Some(Role::Policy), policy.clone()),
+                        (Some(Role::Sf1), golden_dir.join("sf1")),
+                        (Some(Role::Sf2), golden_dir.join("sf2")),
+                    ],
+                };
+                match import(&cfg) {
+                    Ok(m) => {
+                        prop_assert!(sfcomp_core::blob::Blob::parse(&m.blob).is_ok());
+                        ok.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Err(e) => {
+                        prop_assert!(!e.to_string().is_empty());
+                        prop_assert!(!e.to_string().contains("internal error"), "{e}");
+                        err.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+                Ok(())
+            },
+        )
+        .unwrap();
+    let (ok, err) = (ok.into_inner(), err.into_inner());
+    TRIED.fetch_add(ok + err, Ordering::Relaxed);
+    REFUSED.fetch_add(err, Ordering::Relaxed);
+    println!(
+        "fuzz whole import: {} inputs, {ok} imported, {err} refused, 0 panics",
+        ok + err
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn zz_report() {
     // Printed last only by chance (tests run in parallel); the per-test lines
