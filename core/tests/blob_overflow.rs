@@ -87,6 +87,12 @@ fn numel_and_byte_len_are_checked_u32() {
     assert_eq!(h.payload_len(TENSOR_ALIGN), None);
     h.tensors.truncate(3); // 3 GiB fits
     assert_eq!(h.payload_len(TENSOR_ALIGN), Some(3 << 30));
+    // Offsets are u32: an alignment or a slot near usize::MAX (64-bit) is no
+    // size, and rounding 3 GiB + 1 up to 2^31 overflows 32 bits.
+    assert_eq!(h.payload_len(usize::MAX), None);
+    assert_eq!(h.payload_len(1 << 32), None);
+    assert_eq!(h.payload_len(1 << 31), None);
+    assert_eq!(h.payload_len(1 << 30), Some(3 << 30));
 }
 
 #[test]
