@@ -703,7 +703,7 @@ pub struct OwnedBlob {
     bytes: AlignedBytes,
     header: Header,
     payload_start: usize,
-    align: usize,
+    align: u32,
 }
 
 #[cfg(feature = "alloc")]
