@@ -285,12 +285,7 @@ impl<const S: usize, const A: usize, const D: usize> Composer<S, A, D> {
         mode: Mode,
         rng: &mut R,
     ) -> Result<[f32; A], ComposeError> {
-        if let Some(index) = obs.iter().position(|v| !v.is_finite()) {
-            return Err(ComposeError::NonFiniteObservation { index });
-        }
-        if let Some(index) = w.iter().position(|v| !v.is_finite()) {
-            return Err(ComposeError::NonFiniteTask { index });
-        }
+        check_inputs(obs, w)?;
         let compat = self.config.reference_compat;
         let msf_gate = if rule == Rule::Msf {
             Some(msf_gating(w, compat)?)
@@ -391,6 +386,17 @@ impl<const S: usize, const A: usize, const D: usize> Composer<S, A, D> {
             }
         }
     }
+}
+
+/// Observation and task weights must be finite, whatever acts on them.
+pub(crate) fn check_inputs(obs: &[f32], w: &[f32]) -> Result<(), ComposeError> {
+    if let Some(index) = obs.iter().position(|v| !v.is_finite()) {
+        return Err(ComposeError::NonFiniteObservation { index });
+    }
+    if let Some(index) = w.iter().position(|v| !v.is_finite()) {
+        return Err(ComposeError::NonFiniteTask { index });
+    }
+    Ok(())
 }
 
 /// The first stage of `rule`'s values, in the order they are computed, that

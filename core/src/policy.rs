@@ -32,7 +32,8 @@ use rand_core::Rng;
 
 use crate::arch::ModelKind;
 use crate::blob::{Blob, BlobError};
-use crate::compose::{sample_candidates, ComposeConfig, ComposeError, Composer, Diagnostics};
+use crate::compose::Diagnostics;
+use crate::compose::{check_inputs, sample_candidates, ComposeConfig, ComposeError, Composer};
 use crate::compose::{Mode, Rule, Stage};
 use crate::nets::{CompositionModel, ModelInfo, SacModel};
 
@@ -164,12 +165,7 @@ fn sac_act<R: Rng + ?Sized, const S: usize, const A: usize, const D: usize>(
     mode: Mode,
     rng: &mut R,
 ) -> Result<[f32; A], ComposeError> {
-    if let Some(index) = obs.iter().position(|v| !v.is_finite()) {
-        return Err(ComposeError::NonFiniteObservation { index });
-    }
-    if let Some(index) = w.iter().position(|v| !v.is_finite()) {
-        return Err(ComposeError::NonFiniteTask { index });
-    }
+    check_inputs(obs, w)?;
     let action = match mode {
         Mode::Exploit => model.policy.means(obs)[0],
         Mode::Explore => {
