@@ -5,7 +5,7 @@ use sfcomp_core::compose::{Composer, Mode, Rule};
 use sfcomp_core::nets::Pointmass2dRegular;
 use sfcomp_core::rng::seeded;
 use sfcomp_trainer::config::resolve;
-use sfcomp_trainer::train::{self, Outcome, Progress, TrainOptions};
+use sfcomp_trainer::running::train::{self, Outcome, Progress, TrainOptions};
 
 #[test]
 fn train_tiny_export_load_in_core_and_act() {

@@ -8,7 +8,7 @@
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use sfcomp_core::rng::{seeded, uniform};
 use sfcomp_core::task::{EnvId, FeatureSet, Preset, Task};
-use sfcomp_trainer::vecenv::AnyVecEnv;
+use sfcomp_trainer::running::vecenv::AnyVecEnv;
 use std::time::Instant;
 
 fn vecenv(c: &mut Criterion) {

@@ -21,7 +21,7 @@
 //! assert!(err.to_string().contains("unknown field `robot`"));
 //! ```
 
-use crate::learner::TargetAction;
+use crate::learning::learner::TargetAction;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use sfcomp_core::compose::{msf_gating, Rule};
 use sfcomp_core::task::{feature_dim, EnvId, FeatureSet, Mixture, Preset, Task, Weights};
@@ -785,7 +785,7 @@ impl Config {
                 ),
             ));
         }
-        let max = crate::vecenv::MAX_ROBOTS;
+        let max = crate::running::vecenv::MAX_ROBOTS;
         for (name, v, lo, hi) in [
             ("robots", self.robots, 1, max),
             ("eval_robots", self.eval_robots, 1, max),

@@ -16,10 +16,3 @@ pub mod experiments;
 pub mod learning;
 pub mod model_io;
 pub mod running;
-
-// The flat paths of the modules before they were grouped, for callers that
-// have not moved over yet.
-pub use cli::{bench, train as train_cli};
-pub use learning::{adam, kernels, learner, nets};
-pub use model_io::{act, export, import};
-pub use running::{buffer, checkpoint, rollout, train, vecenv};

@@ -5,7 +5,7 @@
 use sfcomp_core::task::EnvId;
 use sfcomp_trainer::config::Agent;
 use sfcomp_trainer::experiments::{self, mean_sd, Name, Plan};
-use sfcomp_trainer::train::{read_metrics, Progress};
+use sfcomp_trainer::running::train::{read_metrics, Progress};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::atomic::AtomicBool;

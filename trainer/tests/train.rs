@@ -6,7 +6,7 @@ use candle_core::{Device, Tensor};
 use sfcomp_core::blob::ModelKind;
 use sfcomp_core::nets::{CompositionModel, SacModel};
 use sfcomp_trainer::config::{resolve, Config};
-use sfcomp_trainer::train::{self, Outcome, Progress, TrainOptions};
+use sfcomp_trainer::running::train::{self, Outcome, Progress, TrainOptions};
 use std::path::PathBuf;
 
 fn tmp(name: &str) -> PathBuf {
@@ -117,7 +117,7 @@ fn a_stopped_run_resumes_from_its_checkpoint() {
         (185, 185, 185)
     );
     assert!(learner.opt_sf.v.iter().flatten().any(|v| *v > 0.0));
-    let saved = sfcomp_trainer::nets::values(&learner.policy.fc3.weight).unwrap();
+    let saved = sfcomp_trainer::learning::nets::values(&learner.policy.fc3.weight).unwrap();
 
     // Resume: same networks and optimiser to start with, counters continue.
     let s = train::train(&c, &run, true, &quiet()).unwrap();
@@ -128,7 +128,7 @@ fn a_stopped_run_resumes_from_its_checkpoint() {
     let (learner, _) = train::load_learner(&c, &run).unwrap();
     assert_eq!(learner.opt_sf.t, 985);
     assert_ne!(
-        sfcomp_trainer::nets::values(&learner.policy.fc3.weight).unwrap(),
+        sfcomp_trainer::learning::nets::values(&learner.policy.fc3.weight).unwrap(),
         saved
     );
     let m = train::read_metrics(&run).unwrap();
@@ -173,10 +173,11 @@ fn close(a: f32, b: f32, what: &str) {
 #[test]
 fn the_core_reproduces_candle_forward_passes_from_the_exported_blob() {
     let c = cfg(&[("agent", "dacgpi")]);
-    let learner = sfcomp_trainer::learner::Learner::new(train::learner_config(&c)).unwrap();
+    let learner =
+        sfcomp_trainer::learning::learner::Learner::new(train::learner_config(&c)).unwrap();
     randomise(&learner.policy.vars(), 1);
     randomise(&learner.sf.vars(), 2);
-    let blob = sfcomp_trainer::export::export_blob(
+    let blob = sfcomp_trainer::model_io::export::export_blob(
         &train::blob_meta(&c).unwrap(),
         &learner.policy,
         &learner.sf,
@@ -239,12 +240,14 @@ fn the_core_reproduces_candle_forward_passes_from_the_exported_blob() {
 #[test]
 fn sac_exports_its_critics_and_policy() {
     let c = cfg(&[("agent", "sac"), ("env", "pointer2d")]);
-    let learner = sfcomp_trainer::learner::Learner::new(train::learner_config(&c)).unwrap();
+    let learner =
+        sfcomp_trainer::learning::learner::Learner::new(train::learner_config(&c)).unwrap();
     randomise(&learner.policy.vars(), 3);
     randomise(&learner.sf.vars(), 4);
     let meta = train::blob_meta(&c).unwrap();
     assert_eq!(meta.kind, ModelKind::Sac);
-    let blob = sfcomp_trainer::export::export_blob(&meta, &learner.policy, &learner.sf).unwrap();
+    let blob =
+        sfcomp_trainer::model_io::export::export_blob(&meta, &learner.policy, &learner.sf).unwrap();
     let model = SacModel::<10, 2, 5>::from_bytes(&blob).unwrap();
     let o = [0.3f32, 0.1, 0.9, 2.0, -1.0, 0.5, 0.2, -0.4, 2.0, 0.0];
     let act = [0.2f32, -0.7];

@@ -4,7 +4,9 @@
 use sfcomp_core::env::{Pointer2d, Pointmass2d, Pointmass3d, Robot, StepOutcome, EPISODE_STEPS};
 use sfcomp_core::rng::{seeded, uniform};
 use sfcomp_core::task::{EnvId, FeatureMap, FeatureSet, Mixture, Preset, Task, TaskError, Weights};
-use sfcomp_trainer::vecenv::{robot_seed, AnyVecEnv, EpisodeEnd, VecEnv, VecEnvError, CHUNK};
+use sfcomp_trainer::running::vecenv::{
+    robot_seed, AnyVecEnv, EpisodeEnd, VecEnv, VecEnvError, CHUNK,
+};
 
 fn train_task(env: EnvId, set: FeatureSet) -> Task {
     Task::preset(env, set, Preset::Train).unwrap()

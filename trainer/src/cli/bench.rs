@@ -7,7 +7,7 @@
 //! `[-1, 1]` (drawn once, so that no action generation is timed); robots that
 //! fly off are reset as in training.
 
-use crate::vecenv::{AnyVecEnv, VecEnvError};
+use crate::running::vecenv::{AnyVecEnv, VecEnvError};
 use sfcomp_core::rng::{seeded, uniform};
 use sfcomp_core::task::{EnvId, FeatureSet, Preset, Task};
 use std::fmt;

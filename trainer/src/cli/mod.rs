@@ -4,8 +4,8 @@
 pub mod bench;
 pub mod train;
 
+use crate::running::vecenv::{DEFAULT_ROBOTS, MAX_ROBOTS};
 use bench::EnvBenchConfig;
-use crate::vecenv::{DEFAULT_ROBOTS, MAX_ROBOTS};
 use clap::builder::PossibleValue;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use sfcomp_core::task::{EnvId, FeatureSet};
@@ -28,17 +28,17 @@ pub enum Command {
     Bench(BenchCommand),
     /// Convert state dicts of the published PyTorch code (torch.save zip or
     /// safetensors) into an sfcomp blob, checking every tensor.
-    ImportTorch(crate::import::ImportArgs),
+    ImportTorch(crate::model_io::import::ImportArgs),
     /// Evaluate a blob on observations and tasks from a JSON file.
-    Act(crate::act::ActArgs),
+    Act(crate::model_io::act::ActArgs),
     /// Train an agent (SAC or a composition agent) on parallel robots.
-    Train(crate::train_cli::TrainArgs),
+    Train(crate::cli::train::TrainArgs),
     /// Evaluate a run's model on freshly reset robots.
-    Eval(crate::train_cli::EvalArgs),
+    Eval(crate::cli::train::EvalArgs),
     /// Write a run's latest checkpoint as the core's model blob.
-    Export(crate::train_cli::ExportArgs),
+    Export(crate::cli::train::ExportArgs),
     /// Reproduce an experiment of the paper: runs over seeds, curves, CSV and figures.
-    Experiment(crate::train_cli::ExperimentArgs),
+    Experiment(crate::cli::train::ExperimentArgs),
 }
 
 /// `sfcomp bench ...`
@@ -48,7 +48,7 @@ pub enum BenchCommand {
     /// print `robot-steps/s: X`.
     Env(EnvBenchArgs),
     /// Learner updates/s, action selection time and whole-loop robot-steps/s.
-    Train(crate::train_cli::BenchTrainArgs),
+    Train(crate::cli::train::BenchTrainArgs),
 }
 
 /// Arguments of `sfcomp bench env`.
@@ -146,13 +146,13 @@ fn parse_threads(s: &str) -> Result<usize, String> {
 /// Whatever the subcommand refuses, as a message for the user.
 pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     match cli.command {
-        Command::ImportTorch(args) => crate::import::run(&args),
-        Command::Act(args) => crate::act::run(&args),
-        Command::Train(args) => crate::train_cli::run_train(&args),
-        Command::Eval(args) => crate::train_cli::run_eval(&args),
-        Command::Export(args) => crate::train_cli::run_export(&args),
-        Command::Experiment(args) => crate::train_cli::run_experiment(&args),
-        Command::Bench(BenchCommand::Train(args)) => crate::train_cli::run_bench_train(&args),
+        Command::ImportTorch(args) => crate::model_io::import::run(&args),
+        Command::Act(args) => crate::model_io::act::run(&args),
+        Command::Train(args) => crate::cli::train::run_train(&args),
+        Command::Eval(args) => crate::cli::train::run_eval(&args),
+        Command::Export(args) => crate::cli::train::run_export(&args),
+        Command::Experiment(args) => crate::cli::train::run_experiment(&args),
+        Command::Bench(BenchCommand::Train(args)) => crate::cli::train::run_bench_train(&args),
         Command::Bench(BenchCommand::Env(args)) => {
             let cfg = EnvBenchConfig {
                 env: args.env.0,

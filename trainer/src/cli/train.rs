@@ -1,12 +1,12 @@
 //! The training commands of `sfcomp`: `train`, `eval`, `export` and `bench train`
-//! (argument structs and their thin `run` functions; the work is in [`crate::train`]).
+//! (argument structs and their thin `run` functions; the work is in [`crate::running::train`]).
 
-use crate::checkpoint;
 use crate::cli::{EnvArg, FeatureArg};
 use crate::config::{self, Agent, Config, TaskName};
-use crate::rollout::{make_actor, Policy};
-use crate::train::{self, Outcome, Progress, TrainOptions};
-use crate::vecenv::AnyVecEnv;
+use crate::running::checkpoint;
+use crate::running::rollout::{make_actor, Policy};
+use crate::running::train::{self, Outcome, Progress, TrainOptions};
+use crate::running::vecenv::AnyVecEnv;
 use clap::builder::PossibleValue;
 use clap::{Args, ValueEnum};
 use sfcomp_core::compose::{ComposeConfig, Mode};
@@ -520,8 +520,8 @@ fn bench_inner(
     args: &BenchTrainArgs,
     batch: usize,
 ) -> Result<TrainBenchReport, SendErr> {
-    use crate::buffer::{Batch, ReplayBuffer};
-    use crate::learner::{BatchRef, Learner};
+    use crate::learning::learner::{BatchRef, Learner};
+    use crate::running::buffer::{Batch, ReplayBuffer};
     let (env_id, features) = (cfg.env.0, cfg.features.0);
     let (s, a, d) = (env_id.obs_dim(), env_id.action_dim(), cfg.feature_dim());
     let task = cfg.train_task.task(env_id, features)?;
@@ -594,7 +594,7 @@ fn bench_inner(
     let t = Instant::now();
     let mut k = 0u32;
     while k < 3 || t.elapsed().as_secs_f64() < args.seconds.min(2.0) {
-        actor.load(crate::export::export_blob(
+        actor.load(crate::model_io::export::export_blob(
             &meta,
             &learner.policy,
             &learner.sf,
@@ -617,7 +617,7 @@ fn bench_inner(
     let t = Instant::now();
     let mut steps = 0u64;
     while t.elapsed().as_secs_f64() < args.seconds {
-        actor.load(crate::export::export_blob(
+        actor.load(crate::model_io::export::export_blob(
             &meta,
             &learner.policy,
             &learner.sf,

@@ -19,7 +19,7 @@ pub mod plot;
 pub mod probe;
 
 use crate::config::{self, Agent, Config, TaskName};
-use crate::train::{self, Metrics, Outcome, Progress, TrainOptions};
+use crate::running::train::{self, Metrics, Outcome, Progress, TrainOptions};
 use clap::ValueEnum;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use plot::{Curve, CurveFigure, CurvePanel};
@@ -570,7 +570,7 @@ fn resolve_job(spec: &RunSpec, plan: &Plan, threads: usize) -> Result<Job, Exper
         }
         if dir.join("model.sfc").is_file() {
             RunState::Done
-        } else if crate::checkpoint::exists(&dir) {
+        } else if crate::running::checkpoint::exists(&dir) {
             RunState::Resume(last_step(&dir))
         } else {
             RunState::Fresh
@@ -935,7 +935,7 @@ fn csv_field(s: &str) -> String {
 }
 
 fn write_file(path: &Path, text: &str) -> Result<(), ExperimentError> {
-    crate::checkpoint::write_atomic(path, text.as_bytes())
+    crate::running::checkpoint::write_atomic(path, text.as_bytes())
         .map_err(|e| err(format!("{}: {e}", path.display())))
 }
 
@@ -965,8 +965,13 @@ fn random_return(p: &PanelSpec, runs: &Path) -> Result<Option<f32>, ExperimentEr
         cfg.eval_task = t;
     }
     let setup = train::eval_setup(&cfg).map_err(|e| err(e.to_string()))?;
-    let r = train::evaluate_blob(&cfg, &setup, Vec::new(), crate::rollout::Policy::Random)
-        .map_err(|e| err(format!("random baseline of {}: {e}", p.id)))?;
+    let r = train::evaluate_blob(
+        &cfg,
+        &setup,
+        Vec::new(),
+        crate::running::rollout::Policy::Random,
+    )
+    .map_err(|e| err(format!("random baseline of {}: {e}", p.id)))?;
     Ok(Some(r.mean_return))
 }
 

@@ -11,7 +11,7 @@
 //! ```
 //!
 //! ```
-//! use sfcomp_trainer::adam::{Adam, AdamParams};
+//! use sfcomp_trainer::learning::adam::{Adam, AdamParams};
 //! let mut opt = Adam::new(AdamParams { lr: 0.1, ..AdamParams::default() }, &[1]);
 //! let mut p = vec![vec![1.0f32]];
 //! opt.step_slices(&mut p, &[vec![0.5]]);
@@ -19,7 +19,7 @@
 //! assert!((p[0][0] - 0.9).abs() < 1e-6);
 //! ```
 
-use crate::kernels::tensor;
+use crate::learning::kernels::tensor;
 use candle_core::{Result, Var};
 
 /// Hyper-parameters of [`Adam`].
@@ -115,7 +115,7 @@ impl Adam {
             let Some(t) = targets.get(i) else {
                 return Ok(());
             };
-            let mut tv = crate::nets::values(t)?;
+            let mut tv = crate::learning::nets::values(t)?;
             if tv.len() != p.len() {
                 return Err(candle_core::Error::Msg(format!(
                     "polyak: target {i} has {} values, online {}",
@@ -139,7 +139,7 @@ impl Adam {
         self.t += 1;
         let (c1, c2) = self.corrections();
         for (i, (var, g)) in vars.iter().zip(grads).enumerate() {
-            let mut p = crate::nets::values(var)?;
+            let mut p = crate::learning::nets::values(var)?;
             if let (Some(m), Some(v)) = (self.m.get_mut(i), self.v.get_mut(i)) {
                 if m.len() != p.len() || g.len() != p.len() {
                     return Err(candle_core::Error::Msg(format!(
@@ -238,8 +238,8 @@ mod tests {
                 .unwrap();
             b.step_vars(&[&p2], &[g.to_vec()]).unwrap();
             let (o, t) = (
-                crate::nets::values(&p2).unwrap(),
-                crate::nets::values(&t2).unwrap(),
+                crate::learning::nets::values(&p2).unwrap(),
+                crate::learning::nets::values(&t2).unwrap(),
             );
             let nt: Vec<f32> = t
                 .iter()
@@ -249,12 +249,12 @@ mod tests {
             t2.set(&tensor(nt, &[3]).unwrap()).unwrap();
         }
         assert_eq!(
-            crate::nets::values(&p1).unwrap(),
-            crate::nets::values(&p2).unwrap()
+            crate::learning::nets::values(&p1).unwrap(),
+            crate::learning::nets::values(&p2).unwrap()
         );
         assert_eq!(
-            crate::nets::values(&t1).unwrap(),
-            crate::nets::values(&t2).unwrap()
+            crate::learning::nets::values(&t1).unwrap(),
+            crate::learning::nets::values(&t2).unwrap()
         );
     }
 
@@ -269,7 +269,7 @@ mod tests {
             a.step_vars(&[&var], &[g.to_vec()]).unwrap();
             b.step_slices(&mut p, &[g.to_vec()]);
         }
-        assert_eq!(crate::nets::values(&var).unwrap(), p[0]);
+        assert_eq!(crate::learning::nets::values(&var).unwrap(), p[0]);
         assert_eq!(a, b);
     }
 }

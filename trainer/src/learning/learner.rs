@@ -25,16 +25,16 @@
 //! every layer while its activations are in cache (no loop over heads, no
 //! `[n B, 128]` arrays in memory). Matrix products are candle's; the elementwise
 //! parts of each layer (bias, dropout, LayerNorm, activation and their
-//! derivatives) are the fused kernels of [`crate::kernels`].
+//! derivatives) are the fused kernels of [`crate::learning::kernels`].
 //! The gradients are written out by hand and checked against candle's autograd
-//! on [`crate::nets`]' modules (tests below).
+//! on [`crate::learning::nets`]' modules (tests below).
 
-use crate::adam::{Adam, AdamParams};
-use crate::kernels::{
+use crate::learning::adam::{Adam, AdamParams};
+use crate::learning::kernels::{
     self, bias_silu_fwd, col_sums, ln_relu_bwd, ln_relu_fwd, row, row_dot, silu_bwd, tensor,
     with_f32, with_f32_2, Dropout, GradIn, LnCache, LnParams, PreAct, Row,
 };
-use crate::nets::{values, GaussianPolicy, SfNet, TwinSf};
+use crate::learning::nets::{values, GaussianPolicy, SfNet, TwinSf};
 use candle_core::{Result, Tensor, Var};
 use rayon::prelude::*;
 use sfcomp_core::nets::{LOG_STD_MAX, LOG_STD_MIN};

@@ -17,14 +17,14 @@
 //!
 //! ```
 //! use candle_core::{Device, Tensor};
-//! use sfcomp_trainer::nets::SfNet;
+//! use sfcomp_trainer::learning::nets::SfNet;
 //! let net = SfNet::new(7, 2, 6, 6, 0).unwrap();
 //! let s = Tensor::zeros((3, 7), candle_core::DType::F32, &Device::Cpu).unwrap();
 //! let a = Tensor::zeros((3, 2), candle_core::DType::F32, &Device::Cpu).unwrap();
 //! assert_eq!(net.forward(&s, &a).unwrap().dims(), &[3, 36]);
 //! ```
 
-use crate::kernels::{tensor, to_vec};
+use crate::learning::kernels::{tensor, to_vec};
 use candle_core::{Result, Tensor, Var, D};
 use sfcomp_core::nets::{LOG_STD_MAX, LOG_STD_MIN, POLICY_HIDDEN, SEQUENTIAL_SUFFIXES, SF_HIDDEN};
 use sfcomp_core::rng::{seeded, uniform, DefaultRng};
@@ -96,7 +96,8 @@ impl LayerNorm {
         let mean = x.mean_keepdim(D::Minus1)?;
         let c = x.broadcast_sub(&mean)?;
         let var = c.sqr()?.mean_keepdim(D::Minus1)?;
-        let xhat = c.broadcast_div(&(var + f64::from(crate::kernels::LN_EPS))?.sqrt()?)?;
+        let xhat =
+            c.broadcast_div(&(var + f64::from(crate::learning::kernels::LN_EPS))?.sqrt()?)?;
         xhat.broadcast_mul(&self.weight)?.broadcast_add(&self.bias)
     }
 }

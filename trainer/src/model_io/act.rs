@@ -20,7 +20,7 @@
 //! use sfcomp_core::blob::ModelKind;
 //! use sfcomp_core::compose::{Mode, Rule};
 //! use sfcomp_core::task::{EnvId, FeatureSet};
-//! use sfcomp_trainer::act::{act, parse_input, ActOptions, RuleChoice};
+//! use sfcomp_trainer::model_io::act::{act, parse_input, ActOptions, RuleChoice};
 //!
 //! let meta = BlobMeta::new(ModelKind::Composition, EnvId::Pointmass2d, FeatureSet::Simple).unwrap();
 //! let blob = random_model(&meta, 1).unwrap();

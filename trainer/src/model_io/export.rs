@@ -10,8 +10,8 @@
 //! use sfcomp_core::blob::ModelKind;
 //! use sfcomp_core::nets::Pointmass2dRegular;
 //! use sfcomp_core::task::{EnvId, FeatureSet};
-//! use sfcomp_trainer::export::{export_blob, model_meta};
-//! use sfcomp_trainer::nets::{GaussianPolicy, TwinSf};
+//! use sfcomp_trainer::model_io::export::{export_blob, model_meta};
+//! use sfcomp_trainer::learning::nets::{GaussianPolicy, TwinSf};
 //! let policy = GaussianPolicy::new(7, 2, 6, 0).unwrap();
 //! let sf = TwinSf::new(7, 2, 6, 6, 1).unwrap();
 //! let meta = model_meta(ModelKind::Composition, EnvId::Pointmass2d, FeatureSet::Regular).unwrap();
@@ -19,7 +19,7 @@
 //! assert!(Pointmass2dRegular::from_bytes(&blob).is_ok());
 //! ```
 
-use crate::nets::{GaussianPolicy, TwinSf};
+use crate::learning::nets::{GaussianPolicy, TwinSf};
 use sfcomp_core::blob::writer::{write_model, BlobMeta, WriteError};
 use sfcomp_core::blob::ModelKind;
 use sfcomp_core::task::{EnvId, FeatureSet};
@@ -86,7 +86,7 @@ pub fn named_tensors(
     }
     named
         .into_iter()
-        .map(|(n, v)| Ok((n, v.dims().to_vec(), crate::nets::values(v)?)))
+        .map(|(n, v)| Ok((n, v.dims().to_vec(), crate::learning::nets::values(v)?)))
         .collect()
 }
 

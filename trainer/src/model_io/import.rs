@@ -24,7 +24,7 @@
 //! indices `0, 1, 3, 4, 6` (dropout has no parameters and is off at inference).
 //!
 //! ```no_run
-//! use sfcomp_trainer::import::{import, ImportConfig, Role};
+//! use sfcomp_trainer::model_io::import::{import, ImportConfig, Role};
 //! use sfcomp_core::task::{EnvId, FeatureSet};
 //! let cfg = ImportConfig {
 //!     env: EnvId::Pointmass2d,

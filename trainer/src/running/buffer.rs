@@ -9,7 +9,7 @@
 //!
 //! ```
 //! use sfcomp_core::env::StepOutcome;
-//! use sfcomp_trainer::buffer::ReplayBuffer;
+//! use sfcomp_trainer::running::buffer::ReplayBuffer;
 //! let mut rb = ReplayBuffer::new(3, 1, 1, 1).unwrap();
 //! rb.push_many(&[1.0, 2.0], &[0.1, 0.2], &[0.0, 0.0], &[1.5, 2.5],
 //!              &[StepOutcome::Timeout, StepOutcome::Failure]).unwrap();

@@ -9,10 +9,10 @@
 //! Files are written to a temporary name and renamed, so a checkpoint on disk
 //! is always complete (an interrupted save leaves the previous one).
 
-use crate::adam::Adam;
-use crate::buffer::ReplayBuffer;
-use crate::learner::Learner;
-use crate::nets::values;
+use crate::learning::adam::Adam;
+use crate::learning::learner::Learner;
+use crate::learning::nets::values;
+use crate::running::buffer::ReplayBuffer;
 use candle_core::Var;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
@@ -292,7 +292,7 @@ pub fn load(
     let set = |names: &[String], vars: &[&Var], prefix: &str| -> Result<(), CheckpointError> {
         for (n, v) in names.iter().zip(vars) {
             let vals = tensor(&st, &format!("{prefix}{n}"), v.elem_count())?;
-            v.set(&crate::kernels::tensor(vals, v.dims())?)?;
+            v.set(&crate::learning::kernels::tensor(vals, v.dims())?)?;
         }
         Ok(())
     };

@@ -1,7 +1,7 @@
 //! Acting on many robots with the core's composition code, and evaluation.
 //!
 //! An [`Actor`] holds a model blob (exported from the learner, see
-//! [`crate::export`]) and one [`Composer`] and one random generator per robot.
+//! [`crate::model_io::export`]) and one [`Composer`] and one random generator per robot.
 //! Each call composes every robot's action with the core's own
 //! [`Composer::compose`] (or the SAC policy), in parallel over robots: the
 //! trainer's rollouts have the core's composition semantics by construction,
@@ -11,7 +11,7 @@
 //! Sizes are const generics in the core; [`make_actor`] picks the monomorphic
 //! actor for an env / feature set at run time.
 
-use crate::vecenv::{AnyVecEnv, VecEnvError};
+use crate::running::vecenv::{AnyVecEnv, VecEnvError};
 use rayon::prelude::*;
 use sfcomp_core::blob::{AlignedBytes, BlobError};
 use sfcomp_core::compose::{sample_candidates, ComposeConfig, ComposeError, Composer, Mode, Rule};
@@ -139,7 +139,7 @@ struct CoreActor<const S: usize, const A: usize, const D: usize> {
 
 /// Seed of robot `i`'s action noise in an actor seeded with `seed`.
 fn noise_seed(seed: u64, i: usize) -> u64 {
-    crate::kernels::mix64(seed ^ crate::kernels::mix64(0xAC7 ^ i as u64))
+    crate::learning::kernels::mix64(seed ^ crate::learning::kernels::mix64(0xAC7 ^ i as u64))
 }
 
 impl<const S: usize, const A: usize, const D: usize> CoreActor<S, A, D> {

@@ -15,18 +15,18 @@
 //!
 //! Run folder (`--out`): `config.toml` (the resolved config), `metrics.jsonl`
 //! (one JSON object per evaluation, see [`Metrics`]), `checkpoint/` (see
-//! [`crate::checkpoint`]), `best.sfc` (the networks of the best evaluation so
+//! [`crate::running::checkpoint`]), `best.sfc` (the networks of the best evaluation so
 //! far), `model.sfc` (the final networks) at the end. A stop request (Ctrl-C)
 //! writes a checkpoint before returning; [`train`] with `resume` continues from it.
 
-use crate::adam::AdamParams;
-use crate::buffer::{Batch, ReplayBuffer};
-use crate::checkpoint::{self, TrainState};
 use crate::config::{Agent, Config};
-use crate::export::{export_blob, model_meta};
-use crate::learner::{BatchRef, Learner, LearnerConfig, UpdateStats};
-use crate::rollout::{evaluate, make_actor, Actor, EvalResult, EvalSetup, Policy};
-use crate::vecenv::AnyVecEnv;
+use crate::learning::adam::AdamParams;
+use crate::learning::learner::{BatchRef, Learner, LearnerConfig, UpdateStats};
+use crate::model_io::export::{export_blob, model_meta};
+use crate::running::buffer::{Batch, ReplayBuffer};
+use crate::running::checkpoint::{self, TrainState};
+use crate::running::rollout::{evaluate, make_actor, Actor, EvalResult, EvalSetup, Policy};
+use crate::running::vecenv::AnyVecEnv;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::{Deserialize, Serialize};
 use sfcomp_core::blob::writer::BlobMeta;
@@ -162,11 +162,11 @@ pub enum TrainError {
     /// Networks or learner.
     Candle(candle_core::Error),
     /// Export to the blob.
-    Export(crate::export::ExportError),
+    Export(crate::model_io::export::ExportError),
     /// Rollout or evaluation.
-    Rollout(crate::rollout::RolloutError),
+    Rollout(crate::running::rollout::RolloutError),
     /// Replay buffer.
-    Buffer(crate::buffer::BufferError),
+    Buffer(crate::running::buffer::BufferError),
     /// Checkpoint.
     Checkpoint(checkpoint::CheckpointError),
     /// The learner diverged (non-finite loss).
@@ -202,13 +202,13 @@ macro_rules! from {
 }
 from!(crate::config::ConfigError, Config);
 from!(candle_core::Error, Candle);
-from!(crate::export::ExportError, Export);
-from!(crate::rollout::RolloutError, Rollout);
-from!(crate::buffer::BufferError, Buffer);
+from!(crate::model_io::export::ExportError, Export);
+from!(crate::running::rollout::RolloutError, Rollout);
+from!(crate::running::buffer::BufferError, Buffer);
 from!(checkpoint::CheckpointError, Checkpoint);
 
-impl From<crate::vecenv::VecEnvError> for TrainError {
-    fn from(e: crate::vecenv::VecEnvError) -> Self {
+impl From<crate::running::vecenv::VecEnvError> for TrainError {
+    fn from(e: crate::running::vecenv::VecEnvError) -> Self {
         TrainError::Rollout(e.into())
     }
 }
@@ -534,7 +534,7 @@ fn train_loop(
     let eval_period = cfg.eval_every as u64 * u64::from(EPISODE_STEPS);
 
     // Robots and exploration noise; a resumed session reseeds them (its robots start fresh episodes).
-    let session = crate::kernels::mix64(cfg.seed ^ state.resumes.wrapping_mul(0x9E37));
+    let session = crate::learning::kernels::mix64(cfg.seed ^ state.resumes.wrapping_mul(0x9E37));
     let train_task = cfg
         .train_task
         .task(env_id, features)

@@ -31,7 +31,7 @@
 //! ```
 //! use sfcomp_core::env::Pointmass2d;
 //! use sfcomp_core::task::{EnvId, FeatureSet, Preset, Task};
-//! use sfcomp_trainer::vecenv::VecEnv;
+//! use sfcomp_trainer::running::vecenv::VecEnv;
 //!
 //! let task = Task::preset(EnvId::Pointmass2d, FeatureSet::Regular, Preset::Train).unwrap();
 //! let mut env = VecEnv::<Pointmass2d, 7, 2>::new(4, 42, FeatureSet::Regular, task).unwrap();
