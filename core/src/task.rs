@@ -53,7 +53,11 @@ use serde::{Deserialize, Serialize};
 pub const MAX_FEATURES: usize = 9;
 
 /// Which robot a model was trained for.
+///
+/// Parses from and prints as its [`name`](Self::name), in `FromStr`, `Display`,
+/// serde's self-describing formats and (feature `clap`) on the command line.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum EnvId {
     /// Point mass in the plane (S = 7, A = 2).
     Pointmass2d,
@@ -64,7 +68,10 @@ pub enum EnvId {
 }
 
 /// Which feature map `phi` a model was trained with.
+///
+/// Parses and prints as its [`name`](Self::name), like [`EnvId`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum FeatureSet {
     /// Pointmass: -|dx|, -|dy| (d = 2).
     Simple,
@@ -162,6 +169,83 @@ impl core::fmt::Display for EnvId {
 impl core::fmt::Display for FeatureSet {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.write_str(self.name())
+    }
+}
+
+/// A name that is no [`EnvId`] or [`FeatureSet`]; its message lists the valid names.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct UnknownName {
+    /// What kind of name was asked for (`env`, `feature set`).
+    pub kind: &'static str,
+    /// The valid names, in variant order.
+    pub expected: &'static [&'static str],
+}
+
+impl core::fmt::Display for UnknownName {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "unknown {} (expected one of: ", self.kind)?;
+        for (i, name) in self.expected.iter().enumerate() {
+            if i > 0 {
+                f.write_str(", ")?;
+            }
+            f.write_str(name)?;
+        }
+        f.write_str(")")
+    }
+}
+
+impl core::error::Error for UnknownName {}
+
+const ENV_NAMES: [&str; 3] = [
+    EnvId::ALL[0].name(),
+    EnvId::ALL[1].name(),
+    EnvId::ALL[2].name(),
+];
+const FEATURE_SET_NAMES: [&str; 3] = [
+    FeatureSet::ALL[0].name(),
+    FeatureSet::ALL[1].name(),
+    FeatureSet::ALL[2].name(),
+];
+
+impl core::str::FromStr for EnvId {
+    type Err = UnknownName;
+    fn from_str(s: &str) -> Result<Self, UnknownName> {
+        Self::from_name(s).ok_or(UnknownName {
+            kind: "env",
+            expected: &ENV_NAMES,
+        })
+    }
+}
+
+impl core::str::FromStr for FeatureSet {
+    type Err = UnknownName;
+    fn from_str(s: &str) -> Result<Self, UnknownName> {
+        Self::from_name(s).ok_or(UnknownName {
+            kind: "feature set",
+            expected: &FEATURE_SET_NAMES,
+        })
+    }
+}
+
+// By hand rather than derived: the derive would spell the names itself, and
+// they must stay the ones `name()` (and serde) give.
+#[cfg(feature = "clap")]
+impl clap::ValueEnum for EnvId {
+    fn value_variants<'a>() -> &'a [Self] {
+        &Self::ALL
+    }
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        Some(clap::builder::PossibleValue::new(self.name()))
+    }
+}
+
+#[cfg(feature = "clap")]
+impl clap::ValueEnum for FeatureSet {
+    fn value_variants<'a>() -> &'a [Self] {
+        &Self::ALL
+    }
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        Some(clap::builder::PossibleValue::new(self.name()))
     }
 }
 

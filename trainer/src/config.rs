@@ -22,11 +22,14 @@
 //! ```
 
 use crate::learning::learner::TargetAction;
-use serde::{Deserialize, Deserializer, Serialize, Serializer};
+use clap::builder::PossibleValue;
+use clap::ValueEnum;
+use serde::{Deserialize, Serialize};
 use sfcomp_core::compose::{msf_gating, Rule};
 use sfcomp_core::task::{feature_dim, EnvId, FeatureSet, Mixture, Preset, Task, Weights};
 use std::fmt;
 use std::path::Path;
+use thiserror::Error;
 
 /// The built-in presets: name, TOML text.
 pub const PRESETS: [(&str, &str); 3] = [
@@ -100,6 +103,16 @@ impl fmt::Display for Agent {
     }
 }
 
+// By hand so that the command line spells agents as `name()` and serde do.
+impl ValueEnum for Agent {
+    fn value_variants<'a>() -> &'a [Self] {
+        &Agent::ALL
+    }
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        Some(PossibleValue::new(self.name()))
+    }
+}
+
 /// A task preset by name.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -114,6 +127,15 @@ pub enum TaskName {
     EvalHov,
     /// `eval-nav` while the goal is at least 3 m away, else `eval-hov`, per robot and step.
     Mixture,
+}
+
+impl ValueEnum for TaskName {
+    fn value_variants<'a>() -> &'a [Self] {
+        &TaskName::ALL
+    }
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        Some(PossibleValue::new(self.name()).help(self.help()))
+    }
 }
 
 impl TaskName {
@@ -139,6 +161,17 @@ impl TaskName {
             TaskName::EvalNav => "eval-nav",
             TaskName::EvalHov => "eval-hov",
             TaskName::Mixture => "mixture",
+        }
+    }
+
+    /// What the task is, for `--help`.
+    const fn help(self) -> &'static str {
+        match self {
+            TaskName::Train => "The velocity task",
+            TaskName::Single => "p 1, success 1",
+            TaskName::EvalNav => "Navigation weights",
+            TaskName::EvalHov => "Hover weights",
+            TaskName::Mixture => "Navigation beyond 3 m, hover within",
         }
     }
 
@@ -180,137 +213,198 @@ impl TaskName {
     }
 }
 
-/// A robot by name in a config (`pointmass2d`, `pointer2d`, `pointmass3d`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct EnvName(pub EnvId);
-
-/// A feature set by name in a config (`simple`, `regular`, `augment`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct FeatureName(pub FeatureSet);
-
-impl Serialize for EnvName {
-    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        s.serialize_str(self.0.name())
-    }
-}
-
-impl<'de> Deserialize<'de> for EnvName {
-    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        let s = String::deserialize(d)?;
-        EnvId::from_name(&s).map(EnvName).ok_or_else(|| {
-            serde::de::Error::custom(format!(
-                "unknown env `{s}` (expected one of: {})",
-                EnvId::ALL.map(|e| e.name()).join(", ")
-            ))
-        })
-    }
-}
-
-impl Serialize for FeatureName {
-    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        s.serialize_str(self.0.name())
-    }
-}
-
-impl<'de> Deserialize<'de> for FeatureName {
-    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        let s = String::deserialize(d)?;
-        FeatureSet::from_name(&s).map(FeatureName).ok_or_else(|| {
-            serde::de::Error::custom(format!(
-                "unknown feature set `{s}` (expected one of: {})",
-                FeatureSet::ALL.map(|f| f.name()).join(", ")
-            ))
-        })
-    }
-}
-
 /// Everything a training run needs.
+///
+/// Each field is documented in [`FIELD_DOCS`] (what `sfcomp train
+/// --help-config` prints), so that the documentation is data the binary can
+/// show rather than text it would have to parse out of this file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
-    /// Robot: `pointmass2d`, `pointer2d` or `pointmass3d`.
-    pub env: EnvName,
-    /// Agent: `sac` (baseline) or a composition agent `sfgpi`, `msf`, `sfcpi`, `dac`, `dacgpi`.
+    pub env: EnvId,
     pub agent: Agent,
-    /// Feature set of `phi`: `simple`, `regular` or `augment` (the pointer has only `regular`).
-    pub features: FeatureName,
-    /// Task trained on (rewards of SAC; weights the composite explores with): `train` or `single`
-    /// (or `eval-nav`, `eval-hov`, `mixture`).
+    pub features: FeatureSet,
     pub train_task: TaskName,
-    /// Task evaluated on: `mixture` (transfer experiments), `train`, `single`, `eval-nav`, `eval-hov`.
     pub eval_task: TaskName,
-    /// Further tasks evaluated at every evaluation, comma-separated (e.g. `eval-nav`; empty: none);
-    /// their returns go to `eval_also` in metrics.jsonl.
-    pub also_eval: String,
-    /// Seed of the networks, the robots and all training noise.
+    pub also_eval: Vec<TaskName>,
     pub seed: u64,
-    /// Robots stepped together.
     pub robots: usize,
-    /// Training length in episodes of 500 vector steps (robot-steps = episodes x 500 x robots).
     pub episodes: usize,
-    /// Evaluate and checkpoint every this many episodes (0: only at the start and the end).
     pub eval_every: usize,
-    /// Freshly reset robots per evaluation (each runs one 500-step episode).
     pub eval_robots: usize,
-    /// Seed of the evaluation robots: the same start states at every evaluation.
     pub eval_seed: u64,
-    /// Mini-batch size of each update.
     pub batch_size: usize,
-    /// Replay buffer capacity (transitions).
     pub buffer_size: usize,
-    /// Learner updates per vector step (once warm-up is over).
     pub updates_per_step: usize,
-    /// Robot-steps of uniform random actions at the start; learning starts after them.
     pub warmup: usize,
-    /// Discount factor.
     pub gamma: f64,
-    /// Polyak rate of the target SF (Q) networks, applied after every update.
     pub tau: f64,
-    /// Adam learning rate of the SF networks (SAC: the Q networks).
     pub lr_sf: f64,
-    /// Adam learning rate of the policy.
     pub lr_policy: f64,
-    /// Adam learning rate of the per-head log temperatures.
     pub lr_alpha: f64,
-    /// Adam beta1 (all optimisers).
     pub adam_beta1: f64,
-    /// Adam beta2 (all optimisers).
     pub adam_beta2: f64,
-    /// Adam epsilon (all optimisers).
     pub adam_eps: f64,
-    /// Initial `log alpha` of every head.
     pub init_log_alpha: f64,
-    /// Entropy target of every head; leave out for `-A` (minus the action size).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target_entropy: Option<f64>,
-    /// Bootstrap action of the SF target: `mean` (reference composition agents) or `sample`
-    /// (the paper's Upsilon; the reference's SAC).
-    pub target_action: TargetAction,
-    /// Subtract `alpha log pi` in the target (soft target); needs `target_action = "sample"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target_action: Option<TargetAction>,
     pub target_entropy_bonus: bool,
-    /// Dropout after each hidden Linear of the SF networks (0 = off; the paper's UTD trick).
     pub dropout: f64,
-    /// Reference-compatible composition (`softmax(g / n)` gating, `1 / sigma` weighting).
     pub reference_compat: bool,
-    /// Vector steps between weight copies from the learner to the rollout composers.
     pub sync_every: usize,
-    /// Worker threads (0: one per core).
     pub threads: usize,
-    /// Save the replay buffer with each checkpoint, so that a resumed run keeps its data.
     pub save_buffer: bool,
 }
+
+/// Every field of [`Config`] with its documentation, in declaration order.
+pub const FIELD_DOCS: [(&str, &str); 33] = [
+    (
+        "env",
+        "Robot: `pointmass2d`, `pointer2d` or `pointmass3d`.",
+    ),
+    (
+        "agent",
+        "Agent: `sac` (baseline) or a composition agent `sfgpi`, `msf`, `sfcpi`, `dac`, `dacgpi`.",
+    ),
+    (
+        "features",
+        "Feature set of `phi`: `simple`, `regular` or `augment` (the pointer has only `regular`).",
+    ),
+    (
+        "train_task",
+        "Task trained on (rewards of SAC; weights the composite explores with): `train` or `single` (or `eval-nav`, `eval-hov`, `mixture`).",
+    ),
+    (
+        "eval_task",
+        "Task evaluated on: `mixture` (transfer experiments), `train`, `single`, `eval-nav`, `eval-hov`.",
+    ),
+    (
+        "also_eval",
+        "Further tasks evaluated at every evaluation, a list of task names (e.g. `[\"eval-nav\"]`; empty: none); their returns go to `eval_also` in metrics.jsonl.",
+    ),
+    (
+        "seed",
+        "Seed of the networks, the robots and all training noise.",
+    ),
+    (
+        "robots",
+        "Robots stepped together.",
+    ),
+    (
+        "episodes",
+        "Training length in episodes of 500 vector steps (robot-steps = episodes x 500 x robots).",
+    ),
+    (
+        "eval_every",
+        "Evaluate and checkpoint every this many episodes (0: only at the start and the end).",
+    ),
+    (
+        "eval_robots",
+        "Freshly reset robots per evaluation (each runs one 500-step episode).",
+    ),
+    (
+        "eval_seed",
+        "Seed of the evaluation robots: the same start states at every evaluation.",
+    ),
+    (
+        "batch_size",
+        "Mini-batch size of each update.",
+    ),
+    (
+        "buffer_size",
+        "Replay buffer capacity (transitions).",
+    ),
+    (
+        "updates_per_step",
+        "Learner updates per vector step (once warm-up is over).",
+    ),
+    (
+        "warmup",
+        "Robot-steps of uniform random actions at the start; learning starts after them.",
+    ),
+    (
+        "gamma",
+        "Discount factor.",
+    ),
+    (
+        "tau",
+        "Polyak rate of the target SF (Q) networks, applied after every update.",
+    ),
+    (
+        "lr_sf",
+        "Adam learning rate of the SF networks (SAC: the Q networks).",
+    ),
+    (
+        "lr_policy",
+        "Adam learning rate of the policy.",
+    ),
+    (
+        "lr_alpha",
+        "Adam learning rate of the per-head log temperatures.",
+    ),
+    (
+        "adam_beta1",
+        "Adam beta1 (all optimisers).",
+    ),
+    (
+        "adam_beta2",
+        "Adam beta2 (all optimisers).",
+    ),
+    (
+        "adam_eps",
+        "Adam epsilon (all optimisers).",
+    ),
+    (
+        "init_log_alpha",
+        "Initial `log alpha` of every head.",
+    ),
+    (
+        "target_entropy",
+        "Entropy target of every head; leave out for `-A` (minus the action size).",
+    ),
+    (
+        "target_action",
+        "Bootstrap action of the SF target: `mean` (the reference's composition agents) or `sample` (the paper's Upsilon; the reference's SAC); leave out for the method's value: `sample` for SAC, `mean` otherwise.",
+    ),
+    (
+        "target_entropy_bonus",
+        "Subtract `alpha log pi` in the target (soft target); needs `target_action = \"sample\"`.",
+    ),
+    (
+        "dropout",
+        "Dropout after each hidden Linear of the SF networks (0 = off; the paper's UTD trick).",
+    ),
+    (
+        "reference_compat",
+        "Reference-compatible composition (`softmax(g / n)` gating, `1 / sigma` weighting).",
+    ),
+    (
+        "sync_every",
+        "Vector steps between weight copies from the learner to the rollout composers.",
+    ),
+    (
+        "threads",
+        "Worker threads (0: one per core).",
+    ),
+    (
+        "save_buffer",
+        "Save the replay buffer with each checkpoint, so that a resumed run keeps its data.",
+    ),
+];
 
 impl Default for Config {
     /// The reference's DAC configuration on Pointmass2D (`spec/method.md` section 5),
     /// at a small size: the `paper` preset sets the published sizes.
     fn default() -> Self {
         Self {
-            env: EnvName(EnvId::Pointmass2d),
+            env: EnvId::Pointmass2d,
             agent: Agent::Dacgpi,
-            features: FeatureName(FeatureSet::Regular),
+            features: FeatureSet::Regular,
             train_task: TaskName::Train,
             eval_task: TaskName::Mixture,
-            also_eval: String::new(),
+            also_eval: Vec::new(),
             seed: 1,
             robots: 128,
             episodes: 20,
@@ -331,7 +425,7 @@ impl Default for Config {
             adam_eps: 1e-8,
             init_log_alpha: 0.0,
             target_entropy: None,
-            target_action: TargetAction::Mean,
+            target_action: None,
             target_entropy_bonus: false,
             dropout: 0.0,
             reference_compat: false,
@@ -343,9 +437,13 @@ impl Default for Config {
 }
 
 /// A config that could not be built.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Error)]
 pub enum ConfigError {
     /// Neither a built-in preset nor a readable file.
+    #[error(
+        "unknown preset `{name}`: not one of {} and not a readable TOML file ({reason})",
+        PRESETS.map(|p| p.0).join(", ")
+    )]
     UnknownPreset {
         /// What was asked for.
         name: String,
@@ -353,24 +451,31 @@ pub enum ConfigError {
         reason: String,
     },
     /// The preset (or config file) is not valid TOML, or not a table of fields.
+    #[error("cannot read config `{origin}`: {}", message.trim_end())]
     BadToml {
         /// Which preset / file.
-        source: String,
+        origin: String,
         /// The parser's message.
         message: String,
     },
     /// A field that does not exist.
+    #[error(
+        "unknown field `{field}` (in {origin}){} (`sfcomp train --help-config` lists the fields)",
+        suggestion.as_ref().map(|s| format!("; did you mean `{s}`?")).unwrap_or_default()
+    )]
     UnknownField {
         /// The field.
         field: String,
         /// Where it came from (`--set`, a preset, a table).
-        source: String,
+        origin: String,
         /// The closest known field, if any.
         suggestion: Option<String>,
     },
     /// A `--set` argument without `=`.
+    #[error("override `{0}` is not of the form key=value")]
     BadOverride(String),
     /// A field of the wrong type or with an unusable value.
+    #[error("field `{field}`: {message}")]
     Field {
         /// The field.
         field: String,
@@ -378,40 +483,6 @@ pub enum ConfigError {
         message: String,
     },
 }
-
-impl fmt::Display for ConfigError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            ConfigError::UnknownPreset { name, reason } => {
-                write!(
-                    f,
-                    "unknown preset `{name}`: not one of {} and not a readable TOML file ({reason})",
-                    PRESETS.map(|p| p.0).join(", ")
-                )
-            }
-            ConfigError::BadToml { source, message } => {
-                write!(f, "cannot read config `{source}`: {}", message.trim_end())
-            }
-            ConfigError::UnknownField {
-                field,
-                source,
-                suggestion,
-            } => {
-                write!(f, "unknown field `{field}` (in {source})")?;
-                if let Some(s) = suggestion {
-                    write!(f, "; did you mean `{s}`?")?;
-                }
-                write!(f, " (`sfcomp train --help-config` lists the fields)")
-            }
-            ConfigError::BadOverride(s) => {
-                write!(f, "override `{s}` is not of the form key=value")
-            }
-            ConfigError::Field { field, message } => write!(f, "field `{field}`: {message}"),
-        }
-    }
-}
-
-impl std::error::Error for ConfigError {}
 
 fn field_err(field: &str, message: impl Into<String>) -> ConfigError {
     ConfigError::Field {
@@ -425,68 +496,34 @@ fn defaults_table() -> toml::Table {
     toml::Table::try_from(Config::default()).unwrap_or_default()
 }
 
-/// Names of every field of [`Config`].
+/// Names of every field of [`Config`], sorted.
 pub fn field_names() -> Vec<String> {
-    let mut names: Vec<String> = defaults_table().keys().cloned().collect();
-    names.push("target_entropy".into());
+    let mut names: Vec<String> = FIELD_DOCS.iter().map(|(n, _)| (*n).to_string()).collect();
     names.sort();
     names
 }
 
-/// The field docs, one `name: doc` line each, parsed from this file's declarations.
+/// The field docs, one `name  doc` line each, in declaration order.
 pub fn field_docs() -> String {
-    let src = include_str!("config.rs");
-    let body = src
-        .split("pub struct Config {")
-        .nth(1)
-        .and_then(|s| s.split("\n}\n").next())
-        .unwrap_or("");
-    let mut out = String::new();
-    let mut doc = String::new();
-    for line in body.lines() {
-        let t = line.trim();
-        if let Some(d) = t.strip_prefix("///") {
-            if !doc.is_empty() {
-                doc.push(' ');
-            }
-            doc.push_str(d.trim());
-        } else if let Some(rest) = t.strip_prefix("pub ") {
-            let name = rest.split(':').next().unwrap_or("").trim();
-            out.push_str(&format!("{name:<22} {doc}\n"));
-            doc.clear();
-        }
-    }
-    out
-}
-
-fn edit_distance(a: &str, b: &str) -> usize {
-    let b: Vec<char> = b.chars().collect();
-    let mut prev: Vec<usize> = (0..=b.len()).collect();
-    for (i, ca) in a.chars().enumerate() {
-        let mut cur = vec![i + 1];
-        for (j, cb) in b.iter().enumerate() {
-            let sub = prev[j] + usize::from(ca != *cb);
-            cur.push(sub.min(prev[j + 1] + 1).min(cur[j] + 1));
-        }
-        prev = cur;
-    }
-    prev[b.len()]
+    FIELD_DOCS
+        .iter()
+        .map(|(name, doc)| format!("{name:<22} {doc}\n"))
+        .collect()
 }
 
 fn check_known(field: &str, source: &str) -> Result<(), ConfigError> {
-    let names = field_names();
-    if names.iter().any(|n| n == field) {
+    if FIELD_DOCS.iter().any(|(n, _)| *n == field) {
         return Ok(());
     }
-    let suggestion = names
+    let suggestion = FIELD_DOCS
         .iter()
-        .map(|n| (edit_distance(field, n), n))
+        .map(|(n, _)| (strsim::levenshtein(field, n), *n))
         .filter(|(d, _)| *d <= 3)
         .min()
-        .map(|(_, n)| n.clone());
+        .map(|(_, n)| n.to_string());
     Err(ConfigError::UnknownField {
         field: field.into(),
-        source: source.into(),
+        origin: source.into(),
         suggestion,
     })
 }
@@ -496,12 +533,15 @@ fn check_known(field: &str, source: &str) -> Result<(), ConfigError> {
 fn typed(field: &str, value: toml::Value) -> Result<toml::Value, ConfigError> {
     use toml::Value as V;
     let defaults = defaults_table();
-    let want = defaults.get(field);
+    // The optional fields are absent from the defaults: stand in a value of their type.
+    let optional = match field {
+        "target_entropy" => Some(V::Float(0.0)),
+        "target_action" => Some(V::String(String::new())),
+        _ => None,
+    };
+    let want = defaults.get(field).or(optional.as_ref());
     let got_kind = value.type_str();
     match (want, value) {
-        // Optional float (target_entropy): absent from the defaults.
-        (None, V::Float(x)) => Ok(V::Float(x)),
-        (None, V::Integer(i)) => Ok(V::Float(i as f64)),
         (Some(V::Float(_)), V::Float(x)) => {
             if x.is_finite() {
                 Ok(V::Float(x))
@@ -522,9 +562,21 @@ fn typed(field: &str, value: toml::Value) -> Result<toml::Value, ConfigError> {
         }
         (Some(V::Boolean(_)), V::Boolean(b)) => Ok(V::Boolean(b)),
         (Some(V::String(_)), V::String(s)) => Ok(V::String(s)),
+        (Some(V::Array(_)), V::Array(a)) => Ok(V::Array(a)),
+        // A list of names given as one string: `also_eval = "eval-nav,eval-hov"` as
+        // run folders written before it became a list have it, and `--set
+        // also_eval=eval-nav,eval-hov`.
+        (Some(V::Array(_)), V::String(s)) => Ok(V::Array(
+            s.split(',')
+                .map(str::trim)
+                .filter(|t| !t.is_empty())
+                .map(|t| V::String(t.to_string()))
+                .collect(),
+        )),
         (w, v) => {
             let want = match w {
                 None | Some(V::Float(_)) => "a number",
+                Some(V::Array(_)) => "a list of names",
                 Some(V::Integer(_)) => "a whole number",
                 Some(V::Boolean(_)) => "true or false",
                 Some(V::String(_)) => "a name (string)",
@@ -581,7 +633,7 @@ struct PresetLayers {
 
 fn parse_preset(source: &str, text: &str) -> Result<PresetLayers, ConfigError> {
     let mut base: toml::Table = toml::from_str(text).map_err(|e| ConfigError::BadToml {
-        source: source.into(),
+        origin: source.into(),
         message: e.to_string(),
     })?;
     let mut take = |key: &str| -> Result<toml::Table, ConfigError> {
@@ -589,7 +641,7 @@ fn parse_preset(source: &str, text: &str) -> Result<PresetLayers, ConfigError> {
             None => Ok(toml::Table::new()),
             Some(toml::Value::Table(t)) => Ok(t),
             Some(_) => Err(ConfigError::BadToml {
-                source: source.into(),
+                origin: source.into(),
                 message: format!("`{key}` must be a table of tables"),
             }),
         }
@@ -619,7 +671,7 @@ fn sub_table<'a>(
         None => Ok(None),
         Some(toml::Value::Table(x)) => Ok(Some(x)),
         Some(_) => Err(ConfigError::BadToml {
-            source: source.into(),
+            origin: source.into(),
             message: format!("`{key}` must be a table"),
         }),
     }
@@ -666,11 +718,14 @@ pub fn resolve(preset: &str, overrides: &[(String, String)]) -> Result<Config, C
 /// # Errors
 /// [`ConfigError`] naming the field at fault.
 pub fn from_table(table: toml::Table) -> Result<Config, ConfigError> {
-    for (k, v) in &table {
-        check_known(k, "the config")?;
-        typed(k, v.clone())?;
+    let mut checked = toml::Table::new();
+    for (k, v) in table {
+        check_known(&k, "the config")?;
+        let v = typed(&k, v)?;
+        checked.insert(k, v);
     }
-    let cfg = Config::deserialize(toml::Value::Table(table.clone())).map_err(|e| {
+    let table = checked;
+    let cfg = Config::deserialize(toml::Value::Table(table)).map_err(|e| {
         // The only failures left are names (env, agent, ...); toml's message ends
         // with "in `field`", which becomes the error's field.
         let msg = e.to_string();
@@ -695,11 +750,11 @@ pub fn from_table(table: toml::Table) -> Result<Config, ConfigError> {
 /// [`ConfigError`] for an unreadable or invalid file.
 pub fn load(path: &Path) -> Result<Config, ConfigError> {
     let text = std::fs::read_to_string(path).map_err(|e| ConfigError::BadToml {
-        source: path.display().to_string(),
+        origin: path.display().to_string(),
         message: e.to_string(),
     })?;
     let table: toml::Table = toml::from_str(&text).map_err(|e| ConfigError::BadToml {
-        source: path.display().to_string(),
+        origin: path.display().to_string(),
         message: e.to_string(),
     })?;
     let mut full = defaults_table();
@@ -728,13 +783,13 @@ impl Config {
 
     /// Feature dimension d.
     pub fn feature_dim(&self) -> usize {
-        feature_dim(self.env.0, self.features.0).unwrap_or(0)
+        feature_dim(self.env, self.features).unwrap_or(0)
     }
 
     /// The entropy target of every head.
     pub fn target_entropy(&self) -> f64 {
         self.target_entropy
-            .unwrap_or(-(self.env.0.action_dim() as f64))
+            .unwrap_or(-(self.env.action_dim() as f64))
     }
 
     /// Vector steps of the whole run.
@@ -742,27 +797,14 @@ impl Config {
         self.episodes as u64 * u64::from(sfcomp_core::env::EPISODE_STEPS)
     }
 
-    /// The tasks of `also_eval`, in order.
-    ///
-    /// # Errors
-    /// [`ConfigError::Field`] naming an unknown task.
-    pub fn also_eval_tasks(&self) -> Result<Vec<TaskName>, ConfigError> {
-        self.also_eval
-            .split(',')
-            .map(str::trim)
-            .filter(|s| !s.is_empty())
-            .map(|s| {
-                TaskName::from_name(s).ok_or_else(|| {
-                    field_err(
-                        "also_eval",
-                        format!(
-                            "unknown task `{s}` (expected a comma-separated list of: {})",
-                            TaskName::ALL.map(TaskName::name).join(", ")
-                        ),
-                    )
-                })
-            })
-            .collect()
+    /// The bootstrap action of the SF target: the config's, else the method's
+    /// (`spec/method.md` section 5: a sample for SAC, the mean for the composition agents).
+    pub fn target_action(&self) -> TargetAction {
+        self.target_action.unwrap_or(if self.agent == Agent::Sac {
+            TargetAction::Sample
+        } else {
+            TargetAction::Mean
+        })
     }
 
     /// Checks ranges and combinations; each error names its field.
@@ -770,7 +812,7 @@ impl Config {
     /// # Errors
     /// [`ConfigError::Field`].
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let (env, features) = (self.env.0, self.features.0);
+        let (env, features) = (self.env, self.features);
         if feature_dim(env, features).is_none() {
             let valid: Vec<&str> = FeatureSet::ALL
                 .iter()
@@ -848,14 +890,14 @@ impl Config {
         if let Some(t) = self.target_entropy {
             open("target_entropy", t, -1000.0, 1000.0, true, true)?;
         }
-        if self.target_entropy_bonus && self.target_action != TargetAction::Sample {
+        if self.target_entropy_bonus && self.target_action() != TargetAction::Sample {
             return Err(field_err(
                 "target_entropy_bonus",
                 "the entropy bonus needs a sampled bootstrap action: set target_action = \"sample\"",
             ));
         }
-        let also = self.also_eval_tasks()?;
-        for t in &also {
+        let also = &self.also_eval;
+        for t in also {
             t.task(env, features)
                 .map_err(|e| field_err("also_eval", format!("task {}: {e}", t.name())))?;
         }
@@ -942,7 +984,7 @@ mod tests {
         assert_eq!((gpi.lr_sf, gpi.lr_policy), (0.004976, 0.001527));
         let sac = resolve("paper", &[set("agent", "sac")]).unwrap();
         assert_eq!((sac.lr_sf, sac.lr_policy), (0.00818, 0.003568));
-        assert_eq!(sac.target_action, TargetAction::Sample);
+        assert_eq!(sac.target_action(), TargetAction::Sample);
         let ptr = resolve("paper", &[set("env", "pointer2d")]).unwrap();
         assert_eq!((ptr.episodes, ptr.eval_every), (100, 4));
     }
@@ -985,7 +1027,17 @@ mod tests {
         assert!(e(&[set("robots", "-4")]).contains("field `robots`: must not be negative"));
         assert!(e(&[set("robots", "0")]).contains("field `robots`: must be between 1"));
         assert!(e(&[set("agent", "ppo")]).contains("field `agent`"));
-        assert!(e(&[set("env", "quadrotor")]).contains("unknown env `quadrotor`"));
+        let s = e(&[set("env", "quadrotor")]);
+        assert!(
+            s.contains("field `env`") && s.contains("`quadrotor`") && s.contains("pointer2d"),
+            "{s}"
+        );
+        let s = e(&[set("also_eval", "eval-nav,eval-hoover")]);
+        assert!(
+            s.contains("also_eval") && s.contains("`eval-hoover`") && s.contains("eval-hov"),
+            "{s}"
+        );
+        assert!(e(&[set("also_eval", "3")]).contains("field `also_eval`: expects a list of names"));
         let s = e(&[set("env", "pointer2d"), set("features", "simple")]);
         assert!(
             s.contains("field `features`") && s.contains("has: regular"),
@@ -1040,6 +1092,14 @@ mod tests {
 
     #[test]
     fn field_docs_cover_every_field() {
+        // Every serialised field plus the optional ones left out of the defaults.
+        let mut fields: Vec<String> = defaults_table().keys().cloned().collect();
+        fields.extend(["target_entropy".to_string(), "target_action".to_string()]);
+        fields.sort();
+        assert_eq!(field_names(), fields);
+        for (name, doc) in FIELD_DOCS {
+            assert!(doc.len() > 5, "{name}");
+        }
         let docs = field_docs();
         for f in field_names() {
             assert!(
@@ -1048,5 +1108,46 @@ mod tests {
                 "{f}"
             );
         }
+    }
+
+    #[test]
+    fn sac_bootstraps_with_a_sample_unless_told_otherwise() {
+        let sac = Config {
+            agent: Agent::Sac,
+            ..Config::default()
+        };
+        assert_eq!(sac.target_action(), TargetAction::Sample);
+        assert_eq!(Config::default().target_action(), TargetAction::Mean);
+        // A user preset without [agents.sac] gets the method's value.
+        let dir = std::env::temp_dir().join(format!("sfcomp-cfg-sac-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("nosac.toml");
+        std::fs::write(&p, "robots = 3\n[agents.dac]\nlr_sf = 0.1\n").unwrap();
+        let path = p.to_str().unwrap();
+        let c = resolve(path, &[set("agent", "sac")]).unwrap();
+        assert_eq!(c.target_action(), TargetAction::Sample);
+        let c = resolve(path, &[set("agent", "dac")]).unwrap();
+        assert_eq!(c.target_action(), TargetAction::Mean);
+        let c = resolve(path, &[set("agent", "sac"), set("target_action", "mean")]).unwrap();
+        assert_eq!(c.target_action(), TargetAction::Mean);
+        assert_eq!(load_str(&c.to_toml()), c);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn also_eval_is_a_list_and_reads_old_comma_strings() {
+        let c = resolve("tiny", &[set("also_eval", "[\"eval-nav\", \"eval-hov\"]")]).unwrap();
+        assert_eq!(c.also_eval, vec![TaskName::EvalNav, TaskName::EvalHov]);
+        assert!(c
+            .to_toml()
+            .contains("also_eval = [\"eval-nav\", \"eval-hov\"]"));
+        let c2 = resolve("tiny", &[set("also_eval", "eval-nav, eval-hov")]).unwrap();
+        assert_eq!(c2, c);
+        // A run folder's config.toml from before the list.
+        let mut t: toml::Table = toml::from_str(&Config::default().to_toml()).unwrap();
+        t.insert("also_eval".into(), toml::Value::String("eval-nav".into()));
+        assert_eq!(from_table(t).unwrap().also_eval, vec![TaskName::EvalNav]);
+        let none = resolve("tiny", &[set("also_eval", "")]).unwrap();
+        assert!(none.also_eval.is_empty());
     }
 }

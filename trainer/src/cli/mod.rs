@@ -6,8 +6,7 @@ pub mod train;
 
 use crate::running::vecenv::{DEFAULT_ROBOTS, MAX_ROBOTS};
 use bench::EnvBenchConfig;
-use clap::builder::PossibleValue;
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::{Args, Parser, Subcommand};
 use sfcomp_core::task::{EnvId, FeatureSet};
 use std::process::ExitCode;
 
@@ -56,7 +55,7 @@ pub enum BenchCommand {
 pub struct EnvBenchArgs {
     /// Robot to simulate.
     #[arg(long)]
-    pub env: EnvArg,
+    pub env: EnvId,
     /// Number of robots stepped together.
     #[arg(long, default_value_t = DEFAULT_ROBOTS, value_parser = parse_robots)]
     pub robots: usize,
@@ -68,47 +67,10 @@ pub struct EnvBenchArgs {
     pub threads: Option<usize>,
     /// Feature set whose features are computed.
     #[arg(long, default_value = "regular")]
-    pub features: FeatureArg,
+    pub features: FeatureSet,
     /// Seed of the robots and of the fixed random actions.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-}
-
-/// An [`EnvId`] on the command line.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct EnvArg(pub EnvId);
-
-/// A [`FeatureSet`] on the command line.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct FeatureArg(pub FeatureSet);
-
-const ENV_ARGS: [EnvArg; 3] = [
-    EnvArg(EnvId::ALL[0]),
-    EnvArg(EnvId::ALL[1]),
-    EnvArg(EnvId::ALL[2]),
-];
-const FEATURE_ARGS: [FeatureArg; 3] = [
-    FeatureArg(FeatureSet::ALL[0]),
-    FeatureArg(FeatureSet::ALL[1]),
-    FeatureArg(FeatureSet::ALL[2]),
-];
-
-impl ValueEnum for EnvArg {
-    fn value_variants<'a>() -> &'a [Self] {
-        &ENV_ARGS
-    }
-    fn to_possible_value(&self) -> Option<PossibleValue> {
-        Some(PossibleValue::new(self.0.name()))
-    }
-}
-
-impl ValueEnum for FeatureArg {
-    fn value_variants<'a>() -> &'a [Self] {
-        &FEATURE_ARGS
-    }
-    fn to_possible_value(&self) -> Option<PossibleValue> {
-        Some(PossibleValue::new(self.0.name()))
-    }
 }
 
 fn parse_robots(s: &str) -> Result<usize, String> {
@@ -155,11 +117,11 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Bench(BenchCommand::Train(args)) => crate::cli::train::run_bench_train(&args),
         Command::Bench(BenchCommand::Env(args)) => {
             let cfg = EnvBenchConfig {
-                env: args.env.0,
+                env: args.env,
                 robots: args.robots,
                 seconds: args.seconds,
                 threads: args.threads,
-                features: args.features.0,
+                features: args.features,
                 seed: args.seed,
             };
             let report = bench::run_env(&cfg)?;

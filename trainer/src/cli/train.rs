@@ -1,44 +1,21 @@
 //! The training commands of `sfcomp`: `train`, `eval`, `export` and `bench train`
 //! (argument structs and their thin `run` functions; the work is in [`crate::running::train`]).
 
-use crate::cli::{EnvArg, FeatureArg};
 use crate::config::{self, Agent, Config, TaskName};
 use crate::running::checkpoint;
 use crate::running::rollout::{make_actor, Policy};
 use crate::running::train::{self, Outcome, Progress, TrainOptions};
 use crate::running::vecenv::AnyVecEnv;
-use clap::builder::PossibleValue;
 use clap::{Args, ValueEnum};
 use sfcomp_core::compose::{ComposeConfig, Mode};
 use sfcomp_core::rng::{seeded, uniform};
+use sfcomp_core::task::{EnvId, FeatureSet};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, OnceLock};
 use std::time::Instant;
 
 type Res = Result<(), Box<dyn std::error::Error>>;
-
-/// An [`Agent`] on the command line.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct AgentArg(pub Agent);
-
-const AGENT_ARGS: [AgentArg; 6] = [
-    AgentArg(Agent::ALL[0]),
-    AgentArg(Agent::ALL[1]),
-    AgentArg(Agent::ALL[2]),
-    AgentArg(Agent::ALL[3]),
-    AgentArg(Agent::ALL[4]),
-    AgentArg(Agent::ALL[5]),
-];
-
-impl ValueEnum for AgentArg {
-    fn value_variants<'a>() -> &'a [Self] {
-        &AGENT_ARGS
-    }
-    fn to_possible_value(&self) -> Option<PossibleValue> {
-        Some(PossibleValue::new(self.0.name()))
-    }
-}
 
 /// Progress display on the command line.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -56,13 +33,13 @@ pub enum ProgressArg {
 pub struct TrainArgs {
     /// Robot [default: the preset's, pointmass2d].
     #[arg(long)]
-    pub env: Option<EnvArg>,
+    pub env: Option<EnvId>,
     /// Agent [default: the preset's, dacgpi].
     #[arg(long)]
-    pub agent: Option<AgentArg>,
+    pub agent: Option<Agent>,
     /// Feature set [default: the preset's, regular].
     #[arg(long)]
-    pub features: Option<FeatureArg>,
+    pub features: Option<FeatureSet>,
     /// Preset: tiny, quick, paper, or the path of a TOML file.
     #[arg(long, default_value = "quick")]
     pub preset: String,
@@ -113,9 +90,9 @@ impl TrainArgs {
                 o.push((k.into(), v));
             }
         };
-        put("env", self.env.map(|e| e.0.name().to_string()));
-        put("agent", self.agent.map(|a| a.0.name().to_string()));
-        put("features", self.features.map(|f| f.0.name().to_string()));
+        put("env", self.env.map(|e| e.name().to_string()));
+        put("agent", self.agent.map(|a| a.name().to_string()));
+        put("features", self.features.map(|f| f.name().to_string()));
         put("seed", self.seed.map(|s| s.to_string()));
         put("robots", self.robots.map(|s| s.to_string()));
         put("episodes", self.episodes.map(|s| s.to_string()));
@@ -140,7 +117,7 @@ fn preset_stem(preset: &str) -> &str {
 
 fn default_out(cfg: &Config, preset: &str) -> PathBuf {
     let stem = preset_stem(preset);
-    let base = format!("runs/{}-{}-{}-s{}", cfg.agent, cfg.env.0, stem, cfg.seed);
+    let base = format!("runs/{}-{}-{}-s{}", cfg.agent, cfg.env, stem, cfg.seed);
     let mut p = PathBuf::from(&base);
     let mut k = 2;
     while p.exists() {
@@ -251,33 +228,6 @@ pub fn run_train(args: &TrainArgs) -> Res {
     Ok(())
 }
 
-/// A task preset on the command line.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum TaskArg {
-    /// The velocity task.
-    Train,
-    /// p 1, success 1.
-    Single,
-    /// Navigation weights.
-    EvalNav,
-    /// Hover weights.
-    EvalHov,
-    /// Navigation beyond 3 m, hover within.
-    Mixture,
-}
-
-impl TaskArg {
-    fn name(self) -> TaskName {
-        match self {
-            TaskArg::Train => TaskName::Train,
-            TaskArg::Single => TaskName::Single,
-            TaskArg::EvalNav => TaskName::EvalNav,
-            TaskArg::EvalHov => TaskName::EvalHov,
-            TaskArg::Mixture => TaskName::Mixture,
-        }
-    }
-}
-
 /// Arguments of `sfcomp eval`.
 #[derive(Debug, Args)]
 pub struct EvalArgs {
@@ -298,7 +248,7 @@ pub struct EvalArgs {
     pub seed: Option<u64>,
     /// Task [default: the run's eval_task].
     #[arg(long, value_enum)]
-    pub task: Option<TaskArg>,
+    pub task: Option<TaskName>,
     /// Also evaluate uniform random actions on the same robots (a baseline).
     #[arg(long)]
     pub random: bool,
@@ -322,7 +272,7 @@ pub fn run_eval(args: &EvalArgs) -> Res {
         o.push(("eval_seed".to_string(), s.to_string()));
     }
     if let Some(t) = args.task {
-        o.push(("eval_task".to_string(), format!("\"{}\"", t.name().name())));
+        o.push(("eval_task".to_string(), format!("\"{}\"", t.name())));
     }
     let cfg = config::with_overrides(&cfg, &o)?;
     let model = args.run.join("model.sfc");
@@ -423,8 +373,8 @@ pub fn run_export(args: &ExportArgs) -> Res {
         blob.len(),
         train::model_kind(cfg.agent).name(),
         cfg.agent,
-        cfg.env.0,
-        cfg.features.0
+        cfg.env,
+        cfg.features
     );
     Ok(())
 }
@@ -434,13 +384,13 @@ pub fn run_export(args: &ExportArgs) -> Res {
 pub struct BenchTrainArgs {
     /// Robot.
     #[arg(long, default_value = "pointmass2d")]
-    pub env: EnvArg,
+    pub env: EnvId,
     /// Agent.
     #[arg(long, default_value = "dac")]
-    pub agent: AgentArg,
+    pub agent: Agent,
     /// Feature set.
     #[arg(long, default_value = "regular")]
-    pub features: FeatureArg,
+    pub features: FeatureSet,
     /// Mini-batch sizes whose update rate is measured (comma-separated).
     #[arg(long, default_value = "4096,256", value_delimiter = ',')]
     pub batch_sizes: Vec<usize>,
@@ -486,9 +436,9 @@ pub fn bench_train(args: &BenchTrainArgs) -> Result<TrainBenchReport, Box<dyn st
         .unwrap_or(256)
         .max(args.loop_batch);
     let o = vec![
-        ("env".to_string(), args.env.0.name().to_string()),
-        ("agent".to_string(), args.agent.0.name().to_string()),
-        ("features".to_string(), args.features.0.name().to_string()),
+        ("env".to_string(), args.env.name().to_string()),
+        ("agent".to_string(), args.agent.name().to_string()),
+        ("features".to_string(), args.features.name().to_string()),
         ("robots".to_string(), args.robots.to_string()),
         ("batch_size".to_string(), args.loop_batch.to_string()),
         (
@@ -522,7 +472,7 @@ fn bench_inner(
 ) -> Result<TrainBenchReport, SendErr> {
     use crate::learning::learner::{BatchRef, Learner};
     use crate::running::buffer::{Batch, ReplayBuffer};
-    let (env_id, features) = (cfg.env.0, cfg.features.0);
+    let (env_id, features) = (cfg.env, cfg.features);
     let (s, a, d) = (env_id.obs_dim(), env_id.action_dim(), cfg.feature_dim());
     let task = cfg.train_task.task(env_id, features)?;
     let mut env = AnyVecEnv::new(env_id, cfg.robots, cfg.seed, features, task)?;
@@ -651,7 +601,7 @@ pub fn run_bench_train(args: &BenchTrainArgs) -> Res {
     let r = bench_train(args)?;
     eprintln!(
         "agent {} on {} ({}), {} threads, {} robots",
-        args.agent.0, args.env.0, args.features.0, r.threads, args.robots
+        args.agent, args.env, args.features, r.threads, args.robots
     );
     for (bs, u) in &r.updates_per_s {
         println!("updates/s at mini-batch {bs}: {u:.1}");
@@ -676,10 +626,10 @@ pub struct ExperimentArgs {
     pub name: crate::experiments::Name,
     /// Robots (comma-separated) [default: the experiment's, e.g. pointmass2d,pointer2d].
     #[arg(long, value_delimiter = ',')]
-    pub env: Vec<EnvArg>,
+    pub env: Vec<EnvId>,
     /// Agents (comma-separated) [default: the experiment's, e.g. sfgpi,msf,dac,dacgpi,sac].
     #[arg(long, value_delimiter = ',')]
-    pub agents: Vec<AgentArg>,
+    pub agents: Vec<Agent>,
     /// Seeds per curve (seeds 1..=N).
     #[arg(long, default_value_t = 5)]
     pub seeds: usize,
@@ -736,8 +686,8 @@ pub fn run_experiment(args: &ExperimentArgs) -> Res {
         .collect::<Result<Vec<_>, _>>()?;
     let plan = Plan {
         name: args.name,
-        envs: (!args.env.is_empty()).then(|| args.env.iter().map(|e| e.0).collect()),
-        agents: (!args.agents.is_empty()).then(|| args.agents.iter().map(|a| a.0).collect()),
+        envs: (!args.env.is_empty()).then(|| args.env.clone()),
+        agents: (!args.agents.is_empty()).then(|| args.agents.clone()),
         seeds: args.seeds,
         preset: args.preset.clone(),
         sets,

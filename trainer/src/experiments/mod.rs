@@ -175,12 +175,14 @@ impl RunSpec {
             ("eval_task".into(), q(self.eval.name())),
             (
                 "also_eval".into(),
-                q(&self
-                    .also
-                    .iter()
-                    .map(|t| t.name())
-                    .collect::<Vec<_>>()
-                    .join(",")),
+                format!(
+                    "[{}]",
+                    self.also
+                        .iter()
+                        .map(|t| q(t.name()))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
             ),
             ("seed".into(), self.seed.to_string()),
         ]

@@ -101,12 +101,12 @@ fn need(
     features: FeatureSet,
     run: &Path,
 ) -> Result<Rule, ExperimentError> {
-    if cfg.env.0 != env || cfg.features.0 != features {
+    if cfg.env != env || cfg.features != features {
         return Err(err(format!(
             "{} is a {}/{} run; this probe needs {env}/{features}",
             run.display(),
-            cfg.env.0,
-            cfg.features.0
+            cfg.env,
+            cfg.features
         )));
     }
     cfg.agent.rule().ok_or_else(|| {

@@ -44,8 +44,6 @@ use sfcomp_core::nets::{CompositionModel, SacModel};
 use sfcomp_core::rng::{seeded, DefaultRng};
 use sfcomp_core::task::{EnvId, FeatureSet};
 
-use crate::cli::{EnvArg, FeatureArg};
-
 /// The observations and tasks to act on.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct ActInput {
@@ -711,10 +709,10 @@ pub struct ActArgs {
     pub json: bool,
     /// Refuse a model of another env.
     #[arg(long)]
-    pub env: Option<EnvArg>,
+    pub env: Option<EnvId>,
     /// Refuse a model of another feature set.
     #[arg(long)]
-    pub features: Option<FeatureArg>,
+    pub features: Option<FeatureSet>,
 }
 
 /// Runs `sfcomp act`: prints the table or JSON to stdout.
@@ -744,8 +742,8 @@ pub fn run(args: &ActArgs) -> Result<(), Box<dyn std::error::Error>> {
         reference_compat: args.reference_compat,
         seed: args.seed,
         sequence: args.sequence,
-        expect_env: args.env.map(|e| e.0),
-        expect_features: args.features.map(|f| f.0),
+        expect_env: args.env,
+        expect_features: args.features,
     };
     let out = act(&blob, &input, &opts).map_err(|e| match e {
         ActError::Blob(b) => format!("{}: {b}", args.model.display()),

@@ -51,8 +51,6 @@ use sfcomp_core::blob::{Blob, ModelKind};
 use sfcomp_core::nets::{composition_table, sac_table};
 use sfcomp_core::task::{feature_dim, EnvId, FeatureSet};
 
-use crate::cli::{EnvArg, FeatureArg};
-
 /// One network of a model, as the reference saves it (one file each).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, ValueEnum)]
 pub enum Role {
@@ -622,10 +620,10 @@ pub struct ImportArgs {
     pub weights: Vec<PathBuf>,
     /// Robot the model was trained for.
     #[arg(long)]
-    pub env: EnvArg,
+    pub env: EnvId,
     /// Feature set it was trained with (SAC: that of its task presets).
     #[arg(long)]
-    pub features: FeatureArg,
+    pub features: FeatureSet,
     /// Model kind (default: SAC if critics are given, else composition).
     #[arg(long)]
     pub kind: Option<KindArg>,
@@ -649,8 +647,8 @@ impl ImportArgs {
         .collect();
         sources.extend(self.weights.iter().map(|p| (None, p.clone())));
         ImportConfig {
-            env: self.env.0,
-            features: self.features.0,
+            env: self.env,
+            features: self.features,
             kind: self.kind.map(|k| match k {
                 KindArg::Composition => ModelKind::Composition,
                 KindArg::Sac => ModelKind::Sac,

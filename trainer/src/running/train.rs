@@ -236,7 +236,7 @@ pub fn model_kind(agent: Agent) -> ModelKind {
 
 /// The learner's sizes and hyper-parameters for `cfg`.
 pub fn learner_config(cfg: &Config) -> LearnerConfig {
-    let env = cfg.env.0;
+    let env = cfg.env;
     let d = cfg.feature_dim();
     // SAC learns one Q: one head, one "feature", the reward phi . w.
     let (heads, features) = if cfg.agent == Agent::Sac {
@@ -262,7 +262,7 @@ pub fn learner_config(cfg: &Config) -> LearnerConfig {
         alpha_adam: adam(cfg.lr_alpha),
         init_log_alpha: cfg.init_log_alpha as f32,
         target_entropy: cfg.target_entropy() as f32,
-        target_action: cfg.target_action,
+        target_action: cfg.target_action(),
         target_entropy_bonus: cfg.target_entropy_bonus,
         dropout: cfg.dropout as f32,
         seed: cfg.seed,
@@ -275,7 +275,7 @@ pub fn learner_config(cfg: &Config) -> LearnerConfig {
 /// # Errors
 /// [`TrainError::Export`] where the env has no such feature set.
 pub fn blob_meta(cfg: &Config) -> Result<BlobMeta, TrainError> {
-    let (env, features) = (cfg.env.0, cfg.features.0);
+    let (env, features) = (cfg.env, cfg.features);
     let mut meta = model_meta(model_kind(cfg.agent), env, features)?;
     let task = |t: crate::config::TaskName| {
         t.task(env, features)
@@ -302,7 +302,7 @@ pub fn blob_meta(cfg: &Config) -> Result<BlobMeta, TrainError> {
 /// # Errors
 /// Where the env has no such feature set.
 pub fn eval_setup(cfg: &Config) -> Result<EvalSetup, TrainError> {
-    let (env, features) = (cfg.env.0, cfg.features.0);
+    let (env, features) = (cfg.env, cfg.features);
     Ok(EvalSetup {
         env,
         features,
@@ -501,7 +501,7 @@ fn train_loop(
     opts: &TrainOptions,
 ) -> Result<Summary, TrainError> {
     // ---------------- setup ----------------
-    let (env_id, features) = (cfg.env.0, cfg.features.0);
+    let (env_id, features) = (cfg.env, cfg.features);
     let (s_dim, a_dim, d) = (env_id.obs_dim(), env_id.action_dim(), cfg.feature_dim());
     let kind = model_kind(cfg.agent);
     std::fs::create_dir_all(run).map_err(io(run))?;
@@ -556,8 +556,8 @@ fn train_loop(
     let meta = blob_meta(cfg)?;
     let setup = eval_setup(cfg)?;
     let also: Vec<(String, EvalSetup)> = cfg
-        .also_eval_tasks()?
-        .into_iter()
+        .also_eval
+        .iter()
         .map(|t| {
             let task = t
                 .task(env_id, features)
