@@ -10,8 +10,8 @@
 use crate::running::vecenv::{AnyVecEnv, VecEnvError};
 use sfcomp_core::rng::{seeded, uniform};
 use sfcomp_core::task::{EnvId, FeatureSet, Preset, Task};
-use std::fmt;
 use std::time::{Duration, Instant};
+use thiserror::Error;
 
 /// What to measure.
 #[derive(Clone, Debug, PartialEq)]
@@ -51,32 +51,17 @@ impl EnvBenchReport {
 }
 
 /// Why a benchmark could not run.
-#[derive(Debug)]
+#[derive(Debug, Error)]
 pub enum BenchError {
     /// The duration is not a positive number of seconds (at most an hour).
+    #[error("--seconds must be in (0, 3600], got {0}")]
     Seconds(f64),
     /// The vector env refused the configuration.
-    VecEnv(VecEnvError),
+    #[error(transparent)]
+    VecEnv(#[from] VecEnvError),
     /// The thread pool could not be built.
-    Threads(String),
-}
-
-impl fmt::Display for BenchError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            BenchError::Seconds(s) => write!(f, "--seconds must be in (0, 3600], got {s}"),
-            BenchError::VecEnv(e) => write!(f, "{e}"),
-            BenchError::Threads(e) => write!(f, "cannot start the worker threads: {e}"),
-        }
-    }
-}
-
-impl std::error::Error for BenchError {}
-
-impl From<VecEnvError> for BenchError {
-    fn from(e: VecEnvError) -> Self {
-        BenchError::VecEnv(e)
-    }
+    #[error("cannot start the worker threads: {0}")]
+    Threads(#[from] rayon::ThreadPoolBuildError),
 }
 
 /// Step `cfg.robots` robots for `cfg.seconds` and count.
@@ -118,7 +103,6 @@ pub fn run_env(cfg: &EnvBenchConfig) -> Result<EnvBenchReport, BenchError> {
     // and waiting for it costs more than stepping 1024 robots.
     rayon::ThreadPoolBuilder::new()
         .num_threads(cfg.threads.unwrap_or(0))
-        .build()
-        .map_err(|e| BenchError::Threads(e.to_string()))?
+        .build()?
         .install(timed)
 }

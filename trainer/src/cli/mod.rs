@@ -2,6 +2,7 @@
 //! library.
 
 pub mod bench;
+pub mod error;
 pub mod train;
 
 use crate::running::vecenv::{DEFAULT_ROBOTS, MAX_ROBOTS};

@@ -1,6 +1,7 @@
 //! The training commands of `sfcomp`: `train`, `eval`, `export` and `bench train`
 //! (argument structs and their thin `run` functions; the work is in [`crate::running::train`]).
 
+use crate::cli::error::CliError;
 use crate::config::{self, Agent, Config, TaskName};
 use crate::running::checkpoint;
 use crate::running::rollout::{make_actor, Policy};
@@ -163,13 +164,10 @@ pub fn run_train(args: &TrainArgs) -> Res {
     }
     let overrides = args.overrides()?;
     let (cfg, out) = if args.resume {
-        let out = args
-            .out
-            .clone()
-            .ok_or("--resume needs --out: the run folder to continue")?;
+        let out = args.out.clone().ok_or(CliError::ResumeNeedsOut)?;
         let path = out.join("config.toml");
         if !checkpoint::exists(&out) {
-            return Err(format!("{} holds no checkpoint to resume", out.display()).into());
+            return Err(CliError::NoCheckpointToResume(out).into());
         }
         let saved = config::load(&path)?;
         let cfg = config::with_overrides(&saved, &overrides)?;
@@ -180,7 +178,7 @@ pub fn run_train(args: &TrainArgs) -> Res {
             ("buffer_size", cfg.buffer_size == saved.buffer_size),
         ] {
             if !same {
-                return Err(format!("field `{field}` cannot change when resuming (the checkpoint's networks and buffer depend on it)").into());
+                return Err(CliError::FixedOnResume(field).into());
             }
         }
         (cfg, out)
@@ -279,14 +277,14 @@ pub fn run_eval(args: &EvalArgs) -> Res {
     let best = args.run.join("best.sfc");
     let (blob, source) = if args.best {
         (
-            std::fs::read(&best).map_err(|e| format!("{}: {e}", best.display()))?,
+            std::fs::read(&best).map_err(|e| CliError::Read(best.clone(), e))?,
             "best.sfc",
         )
     } else if args.checkpoint || !model.is_file() {
         (train::export_run(&cfg, &args.run)?, "checkpoint")
     } else {
         (
-            std::fs::read(&model).map_err(|e| format!("{}: {e}", model.display()))?,
+            std::fs::read(&model).map_err(|e| CliError::Read(model.clone(), e))?,
             "model.sfc",
         )
     };
@@ -359,9 +357,9 @@ pub fn run_export(args: &ExportArgs) -> Res {
     let cfg = config::load(&args.run.join("config.toml"))?;
     let blob = if args.best {
         let best = args.run.join("best.sfc");
-        let b = std::fs::read(&best).map_err(|e| format!("{}: {e}", best.display()))?;
+        let b = std::fs::read(&best).map_err(|e| CliError::Read(best.clone(), e))?;
         // Refuse a damaged file here rather than on the robot.
-        sfcomp_core::blob::Blob::parse(&b).map_err(|e| format!("{}: {e}", best.display()))?;
+        sfcomp_core::blob::Blob::parse(&b).map_err(|e| CliError::BadBlob(best.clone(), e))?;
         b
     } else {
         train::export_run(&cfg, &args.run)?
@@ -449,7 +447,7 @@ pub fn bench_train(args: &BenchTrainArgs) -> Result<TrainBenchReport, Box<dyn st
     ];
     let cfg = config::resolve("paper", &o)?;
     if !(args.seconds > 0.0 && args.seconds <= 600.0) {
-        return Err("--seconds must be in (0, 600]".into());
+        return Err(CliError::Seconds(args.seconds).into());
     }
     let threads = if args.threads == 0 {
         std::thread::available_parallelism().map_or(1, usize::from)
@@ -677,7 +675,7 @@ pub fn run_experiment(args: &ExperimentArgs) -> Res {
     let cores = std::thread::available_parallelism().map_or(1, usize::from);
     let jobs = args.jobs.unwrap_or(cores);
     if jobs == 0 || jobs > 256 {
-        return Err(format!("--jobs must be between 1 and 256, got {jobs}").into());
+        return Err(CliError::Jobs(jobs).into());
     }
     let sets = args
         .set

@@ -23,35 +23,20 @@ use crate::learning::nets::{GaussianPolicy, TwinSf};
 use sfcomp_core::blob::writer::{write_model, BlobMeta, WriteError};
 use sfcomp_core::blob::ModelKind;
 use sfcomp_core::task::{EnvId, FeatureSet};
-use std::fmt;
+use thiserror::Error;
 
 /// `(name, PyTorch shape, row-major values)`.
 pub type Named = (String, Vec<usize>, Vec<f32>);
 
 /// Why a model could not be exported.
-#[derive(Debug)]
+#[derive(Debug, Error)]
 pub enum ExportError {
     /// Reading a tensor failed.
-    Candle(candle_core::Error),
+    #[error("export: {0}")]
+    Candle(#[from] candle_core::Error),
     /// The core's writer refused the tensors.
-    Write(WriteError),
-}
-
-impl fmt::Display for ExportError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            ExportError::Candle(e) => write!(f, "export: {e}"),
-            ExportError::Write(e) => write!(f, "export: {e}"),
-        }
-    }
-}
-
-impl std::error::Error for ExportError {}
-
-impl From<candle_core::Error> for ExportError {
-    fn from(e: candle_core::Error) -> Self {
-        ExportError::Candle(e)
-    }
+    #[error("export: {0}")]
+    Write(#[from] WriteError),
 }
 
 /// The header fields of a model for `env` / `features` with the core's task

@@ -18,14 +18,42 @@
 //! ```
 
 use sfcomp_core::env::StepOutcome;
-use std::fmt;
+use thiserror::Error;
 
 /// What the buffer refused.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq, Eq, Error)]
 pub enum BufferError {
-    /// Capacity or a dimension of 0, or a buffer too large to address.
-    Size(String),
+    /// Capacity or a dimension of 0.
+    #[error("replay buffer: capacity and dimensions must be positive (capacity {capacity}, S {obs_dim}, A {act_dim}, d {feat_dim})")]
+    ZeroSize {
+        /// Transitions asked for.
+        capacity: usize,
+        /// S.
+        obs_dim: usize,
+        /// A.
+        act_dim: usize,
+        /// d.
+        feat_dim: usize,
+    },
+    /// A buffer too large to address.
+    #[error("replay buffer: {capacity} transitions do not fit in memory")]
+    TooLarge {
+        /// Transitions asked for.
+        capacity: usize,
+    },
+    /// An index past the stored transitions.
+    #[error("replay buffer: index {index} past the {len} stored transitions")]
+    Index {
+        /// The index.
+        index: usize,
+        /// Transitions stored.
+        len: usize,
+    },
+    /// A sample asked of an empty buffer.
+    #[error("replay buffer: cannot sample an empty buffer")]
+    Empty,
     /// Arrays of a push that disagree with each other or with the buffer's dimensions.
+    #[error("replay buffer: `{what}` has {got} values, expected {expected}")]
     Length {
         /// Which array.
         what: &'static str,
@@ -35,24 +63,6 @@ pub enum BufferError {
         got: usize,
     },
 }
-
-impl fmt::Display for BufferError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            BufferError::Size(m) => write!(f, "replay buffer: {m}"),
-            BufferError::Length {
-                what,
-                expected,
-                got,
-            } => write!(
-                f,
-                "replay buffer: `{what}` has {got} values, expected {expected}"
-            ),
-        }
-    }
-}
-
-impl std::error::Error for BufferError {}
 
 /// A fixed-capacity ring of transitions.
 #[derive(Clone, Debug, PartialEq)]
@@ -91,7 +101,8 @@ impl ReplayBuffer {
     /// An empty buffer of `capacity` transitions; all memory is allocated here.
     ///
     /// # Errors
-    /// [`BufferError::Size`] for a zero capacity or dimension, or an overflowing size.
+    /// [`BufferError::ZeroSize`] for a zero capacity or dimension, [`BufferError::TooLarge`]
+    /// for an overflowing size.
     pub fn new(
         capacity: usize,
         obs_dim: usize,
@@ -99,17 +110,18 @@ impl ReplayBuffer {
         feat_dim: usize,
     ) -> Result<Self, BufferError> {
         if capacity == 0 || obs_dim == 0 || act_dim == 0 || feat_dim == 0 {
-            return Err(BufferError::Size(format!(
-                "capacity and dimensions must be positive (capacity {capacity}, S {obs_dim}, A {act_dim}, d {feat_dim})"
-            )));
+            return Err(BufferError::ZeroSize {
+                capacity,
+                obs_dim,
+                act_dim,
+                feat_dim,
+            });
         }
         let row = 2 * obs_dim + act_dim + feat_dim + 1;
         capacity
             .checked_mul(row)
             .and_then(|n| n.checked_mul(4))
-            .ok_or_else(|| {
-                BufferError::Size(format!("{capacity} transitions do not fit in memory"))
-            })?;
+            .ok_or(BufferError::TooLarge { capacity })?;
         Ok(Self {
             capacity,
             obs_dim,
@@ -190,13 +202,13 @@ impl ReplayBuffer {
     /// Fills `out` with the transitions at `indices` (each `< len`).
     ///
     /// # Errors
-    /// [`BufferError::Size`] for an index past the stored data.
+    /// [`BufferError::Index`] for an index past the stored data.
     pub fn gather(&self, indices: &[usize], out: &mut Batch) -> Result<(), BufferError> {
         if let Some(i) = indices.iter().find(|i| **i >= self.len) {
-            return Err(BufferError::Size(format!(
-                "index {i} past the {} stored transitions",
-                self.len
-            )));
+            return Err(BufferError::Index {
+                index: *i,
+                len: self.len,
+            });
         }
         let (s, a, d) = (self.obs_dim, self.act_dim, self.feat_dim);
         let take = |src: &[f32], w: usize, dst: &mut Vec<f32>| {
@@ -217,7 +229,7 @@ impl ReplayBuffer {
     /// `batch` transitions drawn uniformly with replacement, into `out`.
     ///
     /// # Errors
-    /// [`BufferError::Size`] when the buffer is empty.
+    /// [`BufferError::Empty`] when the buffer is empty.
     pub fn sample<R: rand_core::Rng + ?Sized>(
         &self,
         batch: usize,
@@ -225,7 +237,7 @@ impl ReplayBuffer {
         out: &mut Batch,
     ) -> Result<(), BufferError> {
         if self.len == 0 {
-            return Err(BufferError::Size("cannot sample an empty buffer".into()));
+            return Err(BufferError::Empty);
         }
         let n = self.len as u64;
         // Multiply-shift: unbiased enough for n << 2^32, and one draw per index.

@@ -18,7 +18,7 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
 use sfcomp_core::blob::ModelKind;
 use std::collections::HashMap;
-use std::fmt;
+use thiserror::Error;
 
 /// `(name, PyTorch shape, row-major values)`.
 pub type Named = (String, Vec<usize>, Vec<f32>);
@@ -47,35 +47,45 @@ pub struct TrainState {
 }
 
 /// Why a checkpoint could not be written or read.
-#[derive(Debug)]
+#[derive(Debug, Error)]
 pub enum CheckpointError {
     /// File system.
-    Io(PathBuf, std::io::Error),
+    #[error("checkpoint {}: {}", .0.display(), .1)]
+    Io(PathBuf, #[source] std::io::Error),
     /// safetensors encoding or decoding.
-    Format(PathBuf, String),
-    /// A tensor is missing or has another shape than the networks.
-    Mismatch(String),
+    #[error("checkpoint {}: {}", .0.display(), .1)]
+    Safetensors(PathBuf, #[source] safetensors::SafeTensorError),
+    /// A safetensors file that is not one of this trainer's checkpoints.
+    #[error("checkpoint {}: not an {FORMAT} file", .0.display())]
+    NotACheckpoint(PathBuf),
+    /// The training state in the metadata could not be encoded or decoded.
+    #[error("checkpoint {}: state: {}", .0.display(), .1)]
+    State(PathBuf, #[source] serde_json::Error),
+    /// The optimisers' step counts are missing from the metadata.
+    #[error("checkpoint {}: adam_steps missing", .0.display())]
+    AdamStepsMissing(PathBuf),
+    /// A tensor of the networks is not in the file.
+    #[error("checkpoint does not fit this run: tensor `{0}` is missing")]
+    TensorMissing(String),
+    /// A tensor with another size than the networks'.
+    #[error("checkpoint does not fit this run: tensor `{name}` has {got} values, the networks need {need}")]
+    TensorSize {
+        /// The tensor.
+        name: String,
+        /// Values in the file.
+        got: usize,
+        /// Values the networks have.
+        need: usize,
+    },
+    /// An array of the replay buffer is not in the file.
+    #[error("checkpoint does not fit this run: buffer array `{0}` is missing")]
+    BufferArrayMissing(String),
+    /// The saved buffer does not fit this run's buffer.
+    #[error("checkpoint does not fit this run: {0}")]
+    Buffer(#[from] crate::running::buffer::BufferError),
     /// candle.
-    Candle(candle_core::Error),
-}
-
-impl fmt::Display for CheckpointError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            CheckpointError::Io(p, e) => write!(f, "checkpoint {}: {e}", p.display()),
-            CheckpointError::Format(p, e) => write!(f, "checkpoint {}: {e}", p.display()),
-            CheckpointError::Mismatch(m) => write!(f, "checkpoint does not fit this run: {m}"),
-            CheckpointError::Candle(e) => write!(f, "checkpoint: {e}"),
-        }
-    }
-}
-
-impl std::error::Error for CheckpointError {}
-
-impl From<candle_core::Error> for CheckpointError {
-    fn from(e: candle_core::Error) -> Self {
-        CheckpointError::Candle(e)
-    }
+    #[error("checkpoint: {0}")]
+    Candle(#[from] candle_core::Error),
 }
 
 /// Writes `bytes` to `path` atomically (temporary file, then rename).
@@ -179,11 +189,11 @@ fn serialize(
         .map(|(n, s, b)| {
             TensorView::new(Dtype::F32, s.clone(), b)
                 .map(|v| (n.clone(), v))
-                .map_err(|e| CheckpointError::Format(path.to_path_buf(), e.to_string()))
+                .map_err(|e| CheckpointError::Safetensors(path.to_path_buf(), e))
         })
         .collect::<Result<Vec<_>, _>>()?;
     safetensors::tensor::serialize(views, Some(meta))
-        .map_err(|e| CheckpointError::Format(path.to_path_buf(), e.to_string()))
+        .map_err(|e| CheckpointError::Safetensors(path.to_path_buf(), e))
 }
 
 /// Saves the learner (networks, targets, temperatures, optimisers), the counters
@@ -208,8 +218,7 @@ pub fn save(
     meta.insert("format".into(), FORMAT.into());
     meta.insert(
         "state".into(),
-        serde_json::to_string(state)
-            .map_err(|e| CheckpointError::Format(path.clone(), e.to_string()))?,
+        serde_json::to_string(state).map_err(|e| CheckpointError::State(path.clone(), e))?,
     );
     meta.insert(
         "adam_steps".into(),
@@ -242,13 +251,10 @@ fn read(path: &Path) -> Result<Vec<u8>, CheckpointError> {
 
 fn metadata(path: &Path, bytes: &[u8]) -> Result<HashMap<String, String>, CheckpointError> {
     let (_, m) = SafeTensors::read_metadata(bytes)
-        .map_err(|e| CheckpointError::Format(path.to_path_buf(), e.to_string()))?;
+        .map_err(|e| CheckpointError::Safetensors(path.to_path_buf(), e))?;
     let meta = m.metadata().clone().unwrap_or_default();
     if meta.get("format").map(String::as_str) != Some(FORMAT) {
-        return Err(CheckpointError::Format(
-            path.to_path_buf(),
-            format!("not an {FORMAT} file"),
-        ));
+        return Err(CheckpointError::NotACheckpoint(path.to_path_buf()));
     }
     Ok(meta)
 }
@@ -256,13 +262,14 @@ fn metadata(path: &Path, bytes: &[u8]) -> Result<HashMap<String, String>, Checkp
 fn tensor(st: &SafeTensors<'_>, name: &str, numel: usize) -> Result<Vec<f32>, CheckpointError> {
     let t = st
         .tensor(name)
-        .map_err(|_| CheckpointError::Mismatch(format!("tensor `{name}` is missing")))?;
+        .map_err(|_| CheckpointError::TensorMissing(name.to_string()))?;
     let v = from_bytes(t.data());
     if t.dtype() != Dtype::F32 || v.len() != numel {
-        return Err(CheckpointError::Mismatch(format!(
-            "tensor `{name}` has {} values, the networks need {numel}",
-            v.len()
-        )));
+        return Err(CheckpointError::TensorSize {
+            name: name.to_string(),
+            got: v.len(),
+            need: numel,
+        });
     }
     Ok(v)
 }
@@ -283,10 +290,10 @@ pub fn load(
     let bytes = read(&path)?;
     let meta = metadata(&path, &bytes)?;
     let st = SafeTensors::deserialize(&bytes)
-        .map_err(|e| CheckpointError::Format(path.clone(), e.to_string()))?;
+        .map_err(|e| CheckpointError::Safetensors(path.clone(), e))?;
     let state: TrainState =
         serde_json::from_str(meta.get("state").map(String::as_str).unwrap_or(""))
-            .map_err(|e| CheckpointError::Format(path.clone(), format!("state: {e}")))?;
+            .map_err(|e| CheckpointError::State(path.clone(), e))?;
     let pn = policy_names(learner);
     let sn = sf_names(kind, learner);
     let set = |names: &[String], vars: &[&Var], prefix: &str| -> Result<(), CheckpointError> {
@@ -318,7 +325,7 @@ pub fn load(
     if let [a, b, c] = steps[..] {
         (learner.opt_sf.t, learner.opt_policy.t, learner.opt_alpha.t) = (a, b, c);
     } else {
-        return Err(CheckpointError::Format(path, "adam_steps missing".into()));
+        return Err(CheckpointError::AdamStepsMissing(path));
     }
     learner.updates = meta
         .get("learner_updates")
@@ -330,11 +337,11 @@ pub fn load(
             let bytes = read(&bpath)?;
             let bm = metadata(&bpath, &bytes)?;
             let bst = SafeTensors::deserialize(&bytes)
-                .map_err(|e| CheckpointError::Format(bpath.clone(), e.to_string()))?;
+                .map_err(|e| CheckpointError::Safetensors(bpath.clone(), e))?;
             let get = |n: &str| -> Result<Vec<f32>, CheckpointError> {
-                let t = bst.tensor(n).map_err(|_| {
-                    CheckpointError::Mismatch(format!("buffer array `{n}` is missing"))
-                })?;
+                let t = bst
+                    .tensor(n)
+                    .map_err(|_| CheckpointError::BufferArrayMissing(n.to_string()))?;
                 Ok(from_bytes(t.data()))
             };
             let pos = bm.get("position").and_then(|s| s.parse().ok()).unwrap_or(0);
@@ -345,8 +352,7 @@ pub fn load(
                 &get("next_obs")?,
                 &get("terminal")?,
                 pos,
-            )
-            .map_err(|e| CheckpointError::Mismatch(e.to_string()))?;
+            )?;
         }
     }
     Ok(state)

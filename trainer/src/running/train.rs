@@ -36,12 +36,12 @@ use sfcomp_core::env::EPISODE_STEPS;
 use sfcomp_core::rng::{seeded, uniform};
 use sfcomp_core::task::{Task, Weights};
 use std::collections::BTreeMap;
-use std::fmt;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+use thiserror::Error;
 
 /// How progress is shown on stderr.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -151,61 +151,60 @@ pub struct Metrics {
 }
 
 /// Why training failed.
-#[derive(Debug)]
+#[derive(Debug, Error)]
 pub enum TrainError {
     /// Configuration.
-    Config(crate::config::ConfigError),
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
     /// File system.
-    Io(PathBuf, std::io::Error),
-    /// The run folder is not in the state the command needs.
-    RunFolder(String),
+    #[error("{}: {}", .0.display(), .1)]
+    Io(PathBuf, #[source] std::io::Error),
+    /// A new run asked for in a folder that already holds one.
+    #[error("{} already holds a run; use --resume to continue it or another --out", .0.display())]
+    RunExists(PathBuf),
+    /// A run folder without the checkpoint the command needs.
+    #[error("{} holds no checkpoint", .0.display())]
+    NoCheckpoint(PathBuf),
+    /// The worker thread pool could not be built.
+    #[error("cannot start {threads} worker threads: {source}")]
+    Threads {
+        /// Threads asked for.
+        threads: usize,
+        /// rayon's reason.
+        source: rayon::ThreadPoolBuildError,
+    },
+    /// A task that does not fit the env and feature set, or a reward that could not be computed.
+    #[error(transparent)]
+    Task(#[from] sfcomp_core::task::TaskError),
+    /// A metrics line could not be encoded.
+    #[error("metrics: {0}")]
+    Metrics(#[from] serde_json::Error),
     /// Networks or learner.
-    Candle(candle_core::Error),
+    #[error("learner: {0}")]
+    Candle(#[from] candle_core::Error),
     /// Export to the blob.
-    Export(crate::model_io::export::ExportError),
+    #[error(transparent)]
+    Export(#[from] crate::model_io::export::ExportError),
     /// Rollout or evaluation.
-    Rollout(crate::running::rollout::RolloutError),
+    #[error(transparent)]
+    Rollout(#[from] crate::running::rollout::RolloutError),
     /// Replay buffer.
-    Buffer(crate::running::buffer::BufferError),
+    #[error(transparent)]
+    Buffer(#[from] crate::running::buffer::BufferError),
     /// Checkpoint.
-    Checkpoint(checkpoint::CheckpointError),
+    #[error(transparent)]
+    Checkpoint(#[from] checkpoint::CheckpointError),
     /// The learner diverged (non-finite loss).
-    Diverged(String),
+    #[error("training diverged: non-finite loss at step {step} (sf {loss_sf}, policy {loss_policy}); try smaller learning rates")]
+    Diverged {
+        /// Vector step of the update.
+        step: u64,
+        /// Its SF (Q) loss.
+        loss_sf: f32,
+        /// Its policy loss.
+        loss_policy: f32,
+    },
 }
-
-impl fmt::Display for TrainError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            TrainError::Config(e) => write!(f, "{e}"),
-            TrainError::Io(p, e) => write!(f, "{}: {e}", p.display()),
-            TrainError::RunFolder(m) => write!(f, "{m}"),
-            TrainError::Candle(e) => write!(f, "learner: {e}"),
-            TrainError::Export(e) => write!(f, "{e}"),
-            TrainError::Rollout(e) => write!(f, "{e}"),
-            TrainError::Buffer(e) => write!(f, "{e}"),
-            TrainError::Checkpoint(e) => write!(f, "{e}"),
-            TrainError::Diverged(m) => write!(f, "training diverged: {m}"),
-        }
-    }
-}
-
-impl std::error::Error for TrainError {}
-
-macro_rules! from {
-    ($t:ty, $v:ident) => {
-        impl From<$t> for TrainError {
-            fn from(e: $t) -> Self {
-                TrainError::$v(e)
-            }
-        }
-    };
-}
-from!(crate::config::ConfigError, Config);
-from!(candle_core::Error, Candle);
-from!(crate::model_io::export::ExportError, Export);
-from!(crate::running::rollout::RolloutError, Rollout);
-from!(crate::running::buffer::BufferError, Buffer);
-from!(checkpoint::CheckpointError, Checkpoint);
 
 impl From<crate::running::vecenv::VecEnvError> for TrainError {
     fn from(e: crate::running::vecenv::VecEnvError) -> Self {
@@ -277,10 +276,7 @@ pub fn learner_config(cfg: &Config) -> LearnerConfig {
 pub fn blob_meta(cfg: &Config) -> Result<BlobMeta, TrainError> {
     let (env, features) = (cfg.env, cfg.features);
     let mut meta = model_meta(model_kind(cfg.agent), env, features)?;
-    let task = |t: crate::config::TaskName| {
-        t.task(env, features)
-            .map_err(|e| TrainError::RunFolder(e.to_string()))
-    };
+    let task = |t: crate::config::TaskName| t.task(env, features).map_err(TrainError::from);
     if let Task::Fixed(w) = task(cfg.train_task)? {
         meta.train = w.as_slice().to_vec();
     }
@@ -306,10 +302,7 @@ pub fn eval_setup(cfg: &Config) -> Result<EvalSetup, TrainError> {
     Ok(EvalSetup {
         env,
         features,
-        task: cfg
-            .eval_task
-            .task(env, features)
-            .map_err(|e| TrainError::RunFolder(e.to_string()))?,
+        task: cfg.eval_task.task(env, features)?,
         robots: cfg.eval_robots,
         seed: cfg.eval_seed,
         steps: EPISODE_STEPS as usize,
@@ -485,9 +478,7 @@ pub fn train(
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
-        .map_err(|e| {
-            TrainError::RunFolder(format!("cannot start {threads} worker threads: {e}"))
-        })?;
+        .map_err(|source| TrainError::Threads { threads, source })?;
     // The whole loop runs on the pool's threads: the vector env, the composers and
     // the learner's chunks then never hand work across to the pool and back.
     pool.install(|| train_loop(cfg, run, resume, opts))
@@ -506,10 +497,7 @@ fn train_loop(
     let kind = model_kind(cfg.agent);
     std::fs::create_dir_all(run).map_err(io(run))?;
     if !resume && checkpoint::exists(run) {
-        return Err(TrainError::RunFolder(format!(
-            "{} already holds a run; use --resume to continue it or another --out",
-            run.display()
-        )));
+        return Err(TrainError::RunExists(run.to_path_buf()));
     }
     let cfg_path = run.join("config.toml");
     checkpoint::write_atomic(&cfg_path, cfg.to_toml().as_bytes())?;
@@ -535,10 +523,7 @@ fn train_loop(
 
     // Robots and exploration noise; a resumed session reseeds them (its robots start fresh episodes).
     let session = crate::learning::kernels::mix64(cfg.seed ^ state.resumes.wrapping_mul(0x9E37));
-    let train_task = cfg
-        .train_task
-        .task(env_id, features)
-        .map_err(|e| TrainError::RunFolder(e.to_string()))?;
+    let train_task = cfg.train_task.task(env_id, features)?;
     let mut env = AnyVecEnv::new(env_id, cfg.robots, session, features, train_task)?;
     let compose = ComposeConfig {
         reference_compat: cfg.reference_compat,
@@ -559,9 +544,7 @@ fn train_loop(
         .also_eval
         .iter()
         .map(|t| {
-            let task = t
-                .task(env_id, features)
-                .map_err(|e| TrainError::RunFolder(e.to_string()))?;
+            let task = t.task(env_id, features)?;
             Ok((t.name().to_string(), EvalSetup { task, ..setup }))
         })
         .collect::<Result<_, TrainError>>()?;
@@ -657,7 +640,7 @@ fn train_loop(
             .append(true)
             .open(&metrics_path)
             .map_err(io(&metrics_path))?;
-        let line = serde_json::to_string(&m).map_err(|e| TrainError::RunFolder(e.to_string()))?;
+        let line = serde_json::to_string(&m)?;
         writeln!(f, "{line}").map_err(io(&metrics_path))?;
         display.line(&format!(
             "ep {:>6.1} step {:>7} | eval {:>9.1} (+-{:.0}, fail {:.0}%) | train {} | loss sf {} pi {} | alpha {} | {:.0} robot-steps/s, {:.1} updates/s",
@@ -754,10 +737,11 @@ fn train_loop(
                     terminal: &batch.terminal,
                 })?;
                 if !(stats.loss_sf.is_finite() && stats.loss_policy.is_finite()) {
-                    return Err(TrainError::Diverged(format!(
-                        "non-finite loss at step {} (sf {}, policy {}); try smaller learning rates",
-                        state.steps, stats.loss_sf, stats.loss_policy
-                    )));
+                    return Err(TrainError::Diverged {
+                        step: state.steps,
+                        loss_sf: stats.loss_sf,
+                        loss_policy: stats.loss_policy,
+                    });
                 }
                 window.add(&stats);
                 state.updates += 1;
@@ -839,13 +823,8 @@ fn rewards(
 ) -> Result<(), TrainError> {
     out.clear();
     for (s, phi) in batch.obs.chunks_exact(s_dim).zip(batch.phi.chunks_exact(d)) {
-        let w: &Weights = task
-            .weights(s)
-            .map_err(|e| TrainError::RunFolder(e.to_string()))?;
-        out.push(
-            w.reward(phi)
-                .map_err(|e| TrainError::RunFolder(e.to_string()))?,
-        );
+        let w: &Weights = task.weights(s)?;
+        out.push(w.reward(phi)?);
     }
     Ok(())
 }
@@ -856,10 +835,7 @@ fn rewards(
 /// [`TrainError`] if the folder has no usable checkpoint.
 pub fn load_learner(cfg: &Config, run: &Path) -> Result<(Learner, TrainState), TrainError> {
     if !checkpoint::exists(run) {
-        return Err(TrainError::RunFolder(format!(
-            "{} holds no checkpoint",
-            run.display()
-        )));
+        return Err(TrainError::NoCheckpoint(run.to_path_buf()));
     }
     let mut learner = Learner::new(learner_config(cfg))?;
     let state = checkpoint::load(run, model_kind(cfg.agent), &mut learner, None)?;

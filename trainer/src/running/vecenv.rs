@@ -46,7 +46,7 @@ use rayon::prelude::*;
 use sfcomp_core::env::{EnvError, Pointer2d, Pointmass2d, Pointmass3d, Robot, StepOutcome};
 use sfcomp_core::rng::{seeded, DefaultRng};
 use sfcomp_core::task::{EnvId, FeatureMap, FeatureSet, Task, TaskError};
-use std::fmt;
+use thiserror::Error;
 
 /// Number of robots when none is given.
 pub const DEFAULT_ROBOTS: usize = 1024;
@@ -72,16 +72,19 @@ fn mix64(mut z: u64) -> u64 {
 }
 
 /// What a vector env refused.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Error)]
 pub enum VecEnvError {
     /// Zero robots, or more than [`MAX_ROBOTS`].
+    #[error("need between 1 and {MAX_ROBOTS} robots, got {got}")]
     RobotCount {
         /// The number asked for.
         got: usize,
     },
     /// The env has no such feature set, or a task does not fit it.
-    Task(TaskError),
+    #[error(transparent)]
+    Task(#[from] TaskError),
     /// A task written for another feature dimension.
+    #[error("the task has {got} weights but the feature map has {expected} features")]
     TaskDim {
         /// The feature map's d.
         expected: usize,
@@ -89,6 +92,7 @@ pub enum VecEnvError {
         got: usize,
     },
     /// A mixture task that switches on another env's observations.
+    #[error("a mixture task for {got} cannot drive {expected} robots")]
     TaskEnv {
         /// The robots' env.
         expected: EnvId,
@@ -96,6 +100,7 @@ pub enum VecEnvError {
         got: EnvId,
     },
     /// An action buffer whose length is not `N * A`.
+    #[error("need {expected} action values (robots x action size), got {got}")]
     ActionLength {
         /// `N * A`.
         expected: usize,
@@ -103,6 +108,7 @@ pub enum VecEnvError {
         got: usize,
     },
     /// An output buffer of the wrong length.
+    #[error("output buffer needs {expected} values, got {got}")]
     BufferLength {
         /// The length needed.
         expected: usize,
@@ -110,49 +116,13 @@ pub enum VecEnvError {
         got: usize,
     },
     /// A NaN or infinite action; no robot was stepped.
+    #[error("action component {component} of robot {robot} is not finite; nothing was stepped")]
     NonFiniteAction {
         /// Which robot.
         robot: usize,
         /// Which action component.
         component: usize,
     },
-}
-
-impl fmt::Display for VecEnvError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            VecEnvError::RobotCount { got } => {
-                write!(f, "need between 1 and {MAX_ROBOTS} robots, got {got}")
-            }
-            VecEnvError::Task(e) => write!(f, "{e}"),
-            VecEnvError::TaskDim { expected, got } => write!(
-                f,
-                "the task has {got} weights but the feature map has {expected} features"
-            ),
-            VecEnvError::TaskEnv { expected, got } => {
-                write!(f, "a mixture task for {got} cannot drive {expected} robots")
-            }
-            VecEnvError::ActionLength { expected, got } => write!(
-                f,
-                "need {expected} action values (robots x action size), got {got}"
-            ),
-            VecEnvError::BufferLength { expected, got } => {
-                write!(f, "output buffer needs {expected} values, got {got}")
-            }
-            VecEnvError::NonFiniteAction { robot, component } => write!(
-                f,
-                "action component {component} of robot {robot} is not finite; nothing was stepped"
-            ),
-        }
-    }
-}
-
-impl std::error::Error for VecEnvError {}
-
-impl From<TaskError> for VecEnvError {
-    fn from(e: TaskError) -> Self {
-        VecEnvError::Task(e)
-    }
 }
 
 /// One finished episode, reported by [`VecEnv::finished`] after the step that ended it.
