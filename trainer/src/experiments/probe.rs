@@ -5,8 +5,9 @@
 //! A single primitive `i` is the MSF composite under the one-hot task `e_i`
 //! (its gating `w / ||w||_1` is then exactly that primitive).
 
+use super::output::write_file;
 use super::plot::{self, HeatFigure, HeatMap, PlaneFigure, PlanePanel};
-use super::{err, write_file, ExperimentError};
+use super::ExperimentError;
 use crate::config::{self, Agent};
 use sfcomp_core::compose::{ComposeConfig, Composer, Mode, Rule};
 use sfcomp_core::env::{Pointer2d, Pointmass2d, Robot, StepOutcome, EPISODE_STEPS};
@@ -72,8 +73,14 @@ fn rollout<const S: usize, const A: usize, const D: usize, R: Robot<S, A>>(
     for _ in 0..EPISODE_STEPS {
         let a = composer
             .compose(model, &robot.observe(), w, rule, mode, &mut rng)
-            .map_err(|e| err(format!("{label}: {e}")))?;
-        let out = robot.step(&a).map_err(|e| err(format!("{label}: {e}")))?;
+            .map_err(|source| ExperimentError::Compose {
+                at: label.to_string(),
+                source,
+            })?;
+        let out = robot.step(&a).map_err(|source| ExperimentError::Robot {
+            at: label.to_string(),
+            source,
+        })?;
         points.push(pose(&robot));
         if out != StepOutcome::Running {
             break;
@@ -87,12 +94,12 @@ fn rollout<const S: usize, const A: usize, const D: usize, R: Robot<S, A>>(
 
 fn run_config(run: &Path) -> Result<config::Config, ExperimentError> {
     let p = run.join("config.toml");
-    config::load(&p).map_err(|e| err(format!("{}: {e}", p.display())))
+    config::load(&p).map_err(|e| ExperimentError::SavedConfig(p, e))
 }
 
 fn read_model(run: &Path) -> Result<Vec<u8>, ExperimentError> {
     let p = run.join("model.sfc");
-    std::fs::read(&p).map_err(|e| err(format!("{}: {e}", p.display())))
+    std::fs::read(&p).map_err(|e| ExperimentError::Io(p, e))
 }
 
 fn need(
@@ -102,23 +109,22 @@ fn need(
     run: &Path,
 ) -> Result<Rule, ExperimentError> {
     if cfg.env != env || cfg.features != features {
-        return Err(err(format!(
-            "{} is a {}/{} run; this probe needs {env}/{features}",
-            run.display(),
-            cfg.env,
-            cfg.features
-        )));
+        return Err(ExperimentError::ProbeRun {
+            run: run.to_path_buf(),
+            why: format!(
+                "is a {}/{} run; this probe needs {env}/{features}",
+                cfg.env, cfg.features
+            ),
+        });
     }
-    cfg.agent.rule().ok_or_else(|| {
-        err(format!(
-            "{} is a SAC run: it has no primitives",
-            run.display()
-        ))
+    cfg.agent.rule().ok_or_else(|| ExperimentError::ProbeRun {
+        run: run.to_path_buf(),
+        why: "is a SAC run: it has no primitives".into(),
     })
 }
 
 fn load_err(run: &Path) -> impl Fn(sfcomp_core::blob::BlobError) -> ExperimentError + '_ {
-    move |e| err(format!("{}: {e}", run.join("model.sfc").display()))
+    move |e| ExperimentError::Blob(run.join("model.sfc"), e)
 }
 
 impl Probe {
@@ -131,7 +137,7 @@ impl Probe {
         match self {
             Probe::Primitives(EnvId::Pointmass2d) => primitives_pointmass(run, dir),
             Probe::Primitives(EnvId::Pointer2d) => primitives_pointer(run, dir),
-            Probe::Primitives(e) => Err(err(format!("experiment primitives has no probe for {e}"))),
+            Probe::Primitives(e) => Err(ExperimentError::NoProbe(*e)),
             Probe::Kappa => kappa(run, dir),
         }
     }
@@ -240,8 +246,12 @@ fn primitives_pointmass(run: &Path, dir: &Path) -> Result<(Vec<PathBuf>, String)
         ),
         panels,
     };
-    let mut files = plot::save(&fig, &dir.join("primitives-pointmass2d"))
-        .map_err(|e| err(format!("figure primitives-pointmass2d: {e}")))?;
+    let mut files = plot::save(&fig, &dir.join("primitives-pointmass2d")).map_err(|e| {
+        ExperimentError::Figure {
+            figure: "primitives-pointmass2d".into(),
+            message: e.to_string(),
+        }
+    })?;
     files.push(csv);
     Ok((files, summary))
 }
@@ -320,8 +330,12 @@ fn primitives_pointer(run: &Path, dir: &Path) -> Result<(Vec<PathBuf>, String), 
         ),
         panels,
     };
-    let mut files = plot::save(&fig, &dir.join("primitives-pointer2d"))
-        .map_err(|e| err(format!("figure primitives-pointer2d: {e}")))?;
+    let mut files = plot::save(&fig, &dir.join("primitives-pointer2d")).map_err(|e| {
+        ExperimentError::Figure {
+            figure: "primitives-pointer2d".into(),
+            message: e.to_string(),
+        }
+    })?;
     files.push(csv);
     Ok((files, summary))
 }
@@ -330,11 +344,10 @@ fn kappa(run: &Path, dir: &Path) -> Result<(Vec<PathBuf>, String), ExperimentErr
     let cfg = run_config(run)?;
     let rule = need(&cfg, EnvId::Pointmass2d, FeatureSet::Simple, run)?;
     if !matches!(cfg.agent, Agent::Dac | Agent::Dacgpi) {
-        return Err(err(format!(
-            "{} is a {} run; kappa needs dac or dacgpi",
-            run.display(),
-            cfg.agent
-        )));
+        return Err(ExperimentError::ProbeRun {
+            run: run.to_path_buf(),
+            why: format!("is a {} run; kappa needs dac or dacgpi", cfg.agent),
+        });
     }
     let blob = read_model(run)?;
     let model = CompositionModel::<7, 2, 2>::from_bytes(&blob).map_err(load_err(run))?;
@@ -354,12 +367,18 @@ fn kappa(run: &Path, dir: &Path) -> Result<(Vec<PathBuf>, String), ExperimentErr
             let obs = robot.observe();
             let mut c = Composer::<7, 2, 2>::new(ComposeConfig::default());
             c.compose(&model, &obs, &w, rule, Mode::Exploit, &mut rng)
-                .map_err(|e| err(format!("composing at ({dx}, {dy}): {e}")))?;
+                .map_err(|source| ExperimentError::Compose {
+                    at: format!("composing at ({dx}, {dy})"),
+                    source,
+                })?;
             // The smoothed impact of a robot held at this state: P = P_now.
             let p_now = c.diagnostics().impact.map(|r| r.map(|v| 2.0 * v));
             c.set_impact_state(p_now);
             c.compose(&model, &obs, &w, rule, Mode::Exploit, &mut rng)
-                .map_err(|e| err(format!("composing at ({dx}, {dy}): {e}")))?;
+                .map_err(|source| ExperimentError::Compose {
+                    at: format!("composing at ({dx}, {dy})"),
+                    source,
+                })?;
             let d = c.diagnostics();
             for h in 0..2 {
                 for k in 0..2 {
@@ -414,8 +433,10 @@ fn kappa(run: &Path, dir: &Path) -> Result<(Vec<PathBuf>, String), ExperimentErr
         maps: heat,
         columns: 4,
     };
-    let mut files =
-        plot::save(&fig, &dir.join("kappa")).map_err(|e| err(format!("figure kappa: {e}")))?;
+    let mut files = plot::save(&fig, &dir.join("kappa")).map_err(|e| ExperimentError::Figure {
+        figure: "kappa".into(),
+        message: e.to_string(),
+    })?;
     files.push(path);
     let cells = (n * n) as f64;
     let summary = format!(

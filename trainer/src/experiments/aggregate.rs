@@ -1,0 +1,118 @@
+//! Aggregation: per curve and evaluation, the mean and standard deviation over
+//! seeds; per curve, the first, final and best returns.
+
+use super::plan::{CurveSpec, Measure};
+use crate::running::train::{self, Metrics};
+use serde::Serialize;
+use std::path::Path;
+
+/// Sample mean and standard deviation (n - 1; 0 for one value).
+pub fn mean_sd(x: &[f64]) -> (f64, f64) {
+    let n = x.len();
+    if n == 0 {
+        return (f64::NAN, f64::NAN);
+    }
+    let m = x.iter().sum::<f64>() / n as f64;
+    if n == 1 {
+        return (m, 0.0);
+    }
+    let v = x.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / (n - 1) as f64;
+    (m, v.sqrt())
+}
+
+/// One evaluation of a curve, aggregated over its seeds.
+#[derive(Clone, Debug, Serialize)]
+pub struct CurvePoint {
+    /// Training episodes done.
+    pub episode: f64,
+    /// Robot-steps done.
+    pub robot_steps: u64,
+    /// Seeds that reached this evaluation.
+    pub seeds: usize,
+    /// Mean return.
+    pub mean: f64,
+    /// Standard deviation over seeds.
+    pub sd: f64,
+    /// Mean training seconds at this evaluation.
+    pub wall_s: f64,
+}
+
+pub(super) fn measure_of(m: &Metrics, measure: &Measure) -> Option<f64> {
+    match measure {
+        Measure::Eval => Some(f64::from(m.eval_return)),
+        Measure::Also(t) => m.eval_also.get(t.name()).map(|v| f64::from(*v)),
+    }
+}
+
+/// Aggregates a curve's runs: evaluation `k` of every seed that has it.
+pub(super) fn aggregate(curve: &CurveSpec, runs: &Path) -> (Vec<CurvePoint>, Vec<Vec<Metrics>>) {
+    let metrics: Vec<Vec<Metrics>> = curve
+        .runs
+        .iter()
+        .filter_map(|r| train::read_metrics(&runs.join(r.dir_name())).ok())
+        .filter(|m| !m.is_empty())
+        .collect();
+    let len = metrics.iter().map(Vec::len).max().unwrap_or(0);
+    let points = (0..len)
+        .filter_map(|k| {
+            let at: Vec<&Metrics> = metrics.iter().filter_map(|m| m.get(k)).collect();
+            let vals: Vec<f64> = at
+                .iter()
+                .filter_map(|m| measure_of(m, &curve.measure))
+                .collect();
+            if vals.is_empty() {
+                return None;
+            }
+            let (mean, sd) = mean_sd(&vals);
+            let first = at.first()?;
+            Some(CurvePoint {
+                episode: first.episode,
+                robot_steps: first.robot_steps,
+                seeds: vals.len(),
+                mean,
+                sd,
+                wall_s: at.iter().map(|m| m.wall_s).sum::<f64>() / at.len() as f64,
+            })
+        })
+        .collect();
+    (points, metrics)
+}
+
+/// Final and best returns of a curve over its seeds.
+#[derive(Clone, Debug, Serialize)]
+pub struct FinalRow {
+    /// Figure stem.
+    pub figure: String,
+    /// Panel id.
+    pub panel: String,
+    /// Curve label.
+    pub curve: String,
+    /// Seeds with a finished run.
+    pub seeds: usize,
+    /// Mean over seeds of the first evaluation (untrained networks).
+    pub first_mean: f64,
+    /// Mean over seeds of the last evaluation.
+    pub final_mean: f64,
+    /// Two standard deviations of the last evaluation over seeds.
+    pub final_two_sd: f64,
+    /// Mean over seeds of each seed's best evaluation.
+    pub best_mean: f64,
+    /// Two standard deviations of the best evaluations.
+    pub best_two_sd: f64,
+    /// Mean training seconds of a run.
+    pub wall_s: f64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mean_and_sample_sd() {
+        let (m, s) = mean_sd(&[1.0, 2.0, 3.0, 4.0]);
+        assert!((m - 2.5).abs() < 1e-12);
+        assert!((s - (5.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        assert_eq!(mean_sd(&[7.0]), (7.0, 0.0));
+        assert!(mean_sd(&[]).0.is_nan());
+    }
+}
