@@ -3,11 +3,15 @@
 //! evaluation), CSV tables and figures.
 //!
 //! ```text
-//! plan     the experiment's figures -> panels -> curves -> one run per seed
+//! plan     the experiment file (trainer/experiments/<name>.toml: figures, panels,
+//!          curves as data) -> one run per curve and seed
 //! train    every run not finished yet, `--jobs` at a time (a stopped run resumes)
 //! gather   per curve and evaluation: mean, sd over seeds -> curves.csv, final.csv
 //! draw     <figure>.png / .svg; probes (primitives, kappa) roll the core's composer
 //! ```
+//!
+//! One module per step: [`plan`], [`pool`] (train), [`aggregate`] (gather),
+//! [`output`] and [`plot`] (draw), [`probe`].
 //!
 //! Runs live in a pool folder (`<out>/runs` unless `--runs`), named by what
 //! they train (`dacgpi-pointmass2d-regular-train-mixture-s1`), so experiments that
@@ -54,13 +58,25 @@ pub enum ExperimentError {
     /// `--agents` given but empty where the experiment needs one agent.
     #[error("--agents is empty")]
     NoAgents,
-    /// `features` on an env without both the regular and the augment set.
-    #[error("experiment features compares the regular and augment feature sets, but {env} has only {has}")]
+    /// An env without every feature set the experiment runs.
+    #[error("experiment {experiment} runs the feature sets {wanted}, but {env} has only {has}")]
     FeatureSets {
+        /// The experiment.
+        experiment: &'static str,
+        /// Its feature sets, comma-separated.
+        wanted: String,
         /// The env.
         env: EnvId,
-        /// Its feature sets among the two, comma-separated.
+        /// The env's feature sets among them, comma-separated.
         has: String,
+    },
+    /// An experiment file (`trainer/experiments/*.toml`) that does not describe an experiment.
+    #[error("experiment file {experiment}.toml: {message}")]
+    BadSpec {
+        /// The experiment.
+        experiment: &'static str,
+        /// What is wrong.
+        message: String,
     },
     /// `primitives` with SAC.
     #[error("experiment primitives needs a composition agent (SAC has no primitives)")]

@@ -3,7 +3,9 @@
 
 use super::{probe, ExperimentError, Name, Plan};
 use crate::config::{Agent, TaskName};
+use serde::Deserialize;
 use sfcomp_core::task::{EnvId, FeatureSet};
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
@@ -151,14 +153,118 @@ impl ExperimentSpec {
     }
 }
 
-const COMPOSITION: [Agent; 4] = [Agent::Sfgpi, Agent::Msf, Agent::Dac, Agent::Dacgpi];
-const WITH_SAC: [Agent; 5] = [
-    Agent::Sfgpi,
-    Agent::Msf,
-    Agent::Dac,
-    Agent::Dacgpi,
-    Agent::Sac,
+/// The experiment files: what each experiment trains and draws, as data.
+const SPECS: [(Name, &str); 5] = [
+    (
+        Name::Transfer,
+        include_str!("../../experiments/transfer.toml"),
+    ),
+    (
+        Name::Features,
+        include_str!("../../experiments/features.toml"),
+    ),
+    (Name::Single, include_str!("../../experiments/single.toml")),
+    (
+        Name::Primitives,
+        include_str!("../../experiments/primitives.toml"),
+    ),
+    (Name::Kappa, include_str!("../../experiments/kappa.toml")),
 ];
+
+/// One experiment file (`trainer/experiments/<name>.toml`).
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SpecFile {
+    /// Robots unless `--env` says otherwise.
+    envs: Vec<EnvId>,
+    /// Agents unless `--agents` says otherwise.
+    agents: Vec<Agent>,
+    /// What every run trains.
+    run: RunTemplate,
+    /// Learning-curve figures.
+    #[serde(default)]
+    figure: Vec<FigureTemplate>,
+    /// The probe the experiment draws, if any.
+    probe: Option<ProbeTemplate>,
+}
+
+/// The part of a run that the experiment fixes (agent, env and seed vary).
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RunTemplate {
+    /// Feature sets; the first unless the curves are over feature sets.
+    features: Vec<FeatureSet>,
+    /// Task trained on.
+    train: TaskName,
+    /// Task evaluated on.
+    eval: TaskName,
+    /// Further tasks evaluated, by env name.
+    #[serde(default)]
+    also: BTreeMap<String, Vec<TaskName>>,
+}
+
+/// What one figure, panel or curve stands for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+enum Axis {
+    /// One per robot.
+    Env,
+    /// One per agent.
+    Agent,
+    /// One per feature set of [`RunTemplate::features`].
+    Features,
+}
+
+/// A figure; `{env}`, `{Env}` and `{agent}` in its texts name what it stands for.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FigureTemplate {
+    /// `env`: one figure per robot; absent: one figure.
+    per: Option<Axis>,
+    /// File stem.
+    stem: String,
+    /// Title.
+    title: String,
+    /// What a panel stands for (`env`, or `agent` in a figure per env).
+    panels: Axis,
+    /// What a curve stands for (`agent` in panels per env, `features` in panels per agent).
+    curves: Axis,
+    /// The panels drawn for each value of `panels`, in order.
+    panel: Vec<PanelTemplate>,
+}
+
+/// A panel drawn for each value of its figure's `panels`.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PanelTemplate {
+    /// Short id.
+    id: String,
+    /// Caption.
+    title: String,
+    /// Captions for particular envs, by env name.
+    #[serde(default)]
+    titles: BTreeMap<String, String>,
+    /// A further task of the runs to plot instead of their evaluation task.
+    measure: Option<TaskName>,
+    /// Only for these envs (absent: every env).
+    only: Option<Vec<EnvId>>,
+}
+
+/// The probe an experiment draws.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ProbeTemplate {
+    kind: ProbeKind,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+enum ProbeKind {
+    /// Trajectories of the primitives and the composite, one probe per env.
+    Primitives,
+    /// The impact matrix's kappa on a grid (one env).
+    Kappa,
+}
 
 fn pretty(env: EnvId) -> &'static str {
     match env {
@@ -166,6 +272,18 @@ fn pretty(env: EnvId) -> &'static str {
         EnvId::Pointer2d => "Pointer2D",
         EnvId::Pointmass3d => "Pointmass3D",
     }
+}
+
+/// `text` with `{env}`, `{Env}` and `{agent}` filled in.
+fn fill(text: &str, env: Option<EnvId>, agent: Option<Agent>) -> String {
+    let mut t = text.to_string();
+    if let Some(e) = env {
+        t = t.replace("{env}", e.name()).replace("{Env}", pretty(e));
+    }
+    if let Some(a) = agent {
+        t = t.replace("{agent}", a.name());
+    }
+    t
 }
 
 /// A curve over seeds `1..=n` of the run `base` (whose own seed is ignored).
@@ -182,197 +300,169 @@ fn curve(label: &str, base: &RunSpec, n: usize, measure: Measure) -> CurveSpec {
     }
 }
 
-/// The figures, curves and runs of one experiment (not the suite).
+fn spec_file(name: Name) -> Result<SpecFile, ExperimentError> {
+    let text = SPECS
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, t)| *t)
+        .ok_or(ExperimentError::SuiteIsNoPart)?;
+    parse_spec(name, text)
+}
+
+fn parse_spec(name: Name, text: &str) -> Result<SpecFile, ExperimentError> {
+    toml::from_str(text).map_err(|e| ExperimentError::BadSpec {
+        experiment: name.name(),
+        message: e.to_string(),
+    })
+}
+
+fn bad_spec(name: Name, message: &str) -> ExperimentError {
+    ExperimentError::BadSpec {
+        experiment: name.name(),
+        message: message.into(),
+    }
+}
+
+/// The figures, curves and runs of one experiment (not the suite), from its
+/// experiment file and the plan's robots, agents and seeds.
 ///
 /// # Errors
 /// An env or agent the experiment does not support.
 pub fn plan_experiment(name: Name, plan: &Plan) -> Result<ExperimentSpec, ExperimentError> {
-    let envs = |default: &[EnvId]| plan.envs.clone().unwrap_or_else(|| default.to_vec());
-    let agents = |default: &[Agent]| plan.agents.clone().unwrap_or_else(|| default.to_vec());
+    let spec = spec_file(name)?;
+    let envs = plan.envs.clone().unwrap_or_else(|| spec.envs.clone());
+    let agents = plan.agents.clone().unwrap_or_else(|| spec.agents.clone());
     let n = plan.seeds;
-    let run = |agent, env, features, train, eval, also: Vec<TaskName>| RunSpec {
+    let t = &spec.run;
+    let also = |env: EnvId| t.also.get(env.name()).cloned().unwrap_or_default();
+    let run = |agent, env, features| RunSpec {
         agent,
         env,
         features,
-        train,
-        eval,
-        also,
+        train: t.train,
+        eval: t.eval,
+        also: also(env),
         seed: 1,
     };
+    let first_set = *t
+        .features
+        .first()
+        .ok_or_else(|| bad_spec(name, "[run] features is empty"))?;
+    // Every feature set of the experiment must exist on every robot it runs.
+    let sets_on = |env: EnvId| -> Result<Vec<FeatureSet>, ExperimentError> {
+        let has: Vec<FeatureSet> = t
+            .features
+            .iter()
+            .copied()
+            .filter(|f| sfcomp_core::task::feature_dim(env, *f).is_some())
+            .collect();
+        if has.len() < t.features.len() {
+            return Err(ExperimentError::FeatureSets {
+                experiment: name.name(),
+                wanted: t
+                    .features
+                    .iter()
+                    .map(|f| f.name())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                env,
+                has: has.iter().map(|f| f.name()).collect::<Vec<_>>().join(", "),
+            });
+        }
+        Ok(has)
+    };
     let mut figures = Vec::new();
-    let mut probes = Vec::new();
-    match name {
-        Name::Transfer => {
-            let mut panels = Vec::new();
-            for env in envs(&[EnvId::Pointmass2d, EnvId::Pointer2d]) {
-                // Pointer2D is also scored on position control, w = (1, 0, 0, 0, 10).
-                let also = if env == EnvId::Pointer2d {
-                    vec![TaskName::EvalNav]
-                } else {
-                    Vec::new()
-                };
-                let curves = |measure: Measure| -> Vec<CurveSpec> {
-                    agents(&WITH_SAC)
-                        .into_iter()
-                        .map(|a| {
-                            let base = run(
-                                a,
-                                env,
-                                FeatureSet::Regular,
-                                TaskName::Train,
-                                TaskName::Mixture,
-                                also.clone(),
-                            );
-                            curve(a.name(), &base, n, measure.clone())
-                        })
-                        .collect()
-                };
-                panels.push(PanelSpec {
-                    id: format!("{}-mixture", env.name()),
-                    title: format!("{}: velocity task -> mixture task", pretty(env)),
-                    curves: curves(Measure::Eval),
-                });
-                if env == EnvId::Pointer2d {
-                    panels.push(PanelSpec {
-                        id: format!("{}-position", env.name()),
-                        title: format!("{}: velocity task -> position w=(1,0,0,0,10)", pretty(env)),
-                        curves: curves(Measure::Also(TaskName::EvalNav)),
-                    });
+    for fig in &spec.figure {
+        let per_figure: Vec<Option<EnvId>> = match fig.per {
+            None => vec![None],
+            Some(Axis::Env) => envs.iter().copied().map(Some).collect(),
+            Some(_) => return Err(bad_spec(name, "a figure is per env or one figure")),
+        };
+        for fig_env in per_figure {
+            // (env, agent) of each panel.
+            let owners: Vec<(EnvId, Option<Agent>)> = match (fig.panels, fig_env) {
+                (Axis::Env, None) => envs.iter().map(|e| (*e, None)).collect(),
+                (Axis::Agent, Some(e)) => agents.iter().map(|a| (e, Some(*a))).collect(),
+                _ => {
+                    return Err(bad_spec(
+                        name,
+                        "panels are per env in one figure, or per agent in a figure per env",
+                    ))
                 }
-            }
-            figures.push(FigureSpec {
-                stem: "transfer".into(),
-                title: "Transfer: trained on the velocity task, evaluated on unseen tasks".into(),
-                panels,
-            });
-        }
-        Name::Features => {
-            for env in envs(&[EnvId::Pointmass2d]) {
-                let sets: Vec<FeatureSet> = [FeatureSet::Regular, FeatureSet::Augment]
-                    .into_iter()
-                    .filter(|f| sfcomp_core::task::feature_dim(env, *f).is_some())
-                    .collect();
-                if sets.len() < 2 {
-                    return Err(ExperimentError::FeatureSets {
-                        env,
-                        has: sets.iter().map(|f| f.name()).collect::<Vec<_>>().join(", "),
-                    });
-                }
-                let panels = agents(&COMPOSITION)
-                    .into_iter()
-                    .map(|a| PanelSpec {
-                        id: format!("{}-{}", env.name(), a.name()),
-                        title: format!("{}: {a}, velocity -> mixture", pretty(env)),
-                        curves: sets
-                            .iter()
-                            .map(|f| {
-                                let base =
-                                    run(a, env, *f, TaskName::Train, TaskName::Mixture, Vec::new());
-                                curve(f.name(), &base, n, Measure::Eval)
-                            })
-                            .collect(),
-                    })
-                    .collect();
-                figures.push(FigureSpec {
-                    stem: format!("features-{}", env.name()),
-                    title: format!(
-                        "Feature sets on {}: regular vs augment (transfer to the mixture task)",
-                        pretty(env)
-                    ),
-                    panels,
-                });
-            }
-        }
-        Name::Single => {
-            let panels = envs(&[EnvId::Pointmass2d, EnvId::Pointer2d])
-                .into_iter()
-                .map(|env| PanelSpec {
-                    id: format!("{}-single", env.name()),
-                    title: format!(
-                        "{}: single task w = {}",
-                        pretty(env),
-                        if env == EnvId::Pointer2d {
-                            "(1,0,0,0,1)"
-                        } else {
-                            "p 1, success 1"
-                        }
-                    ),
-                    curves: agents(&WITH_SAC)
-                        .into_iter()
-                        .map(|a| {
-                            let base = run(
-                                a,
-                                env,
-                                FeatureSet::Regular,
-                                TaskName::Single,
-                                TaskName::Single,
-                                Vec::new(),
-                            );
-                            curve(a.name(), &base, n, Measure::Eval)
-                        })
-                        .collect(),
-                })
-                .collect();
-            figures.push(FigureSpec {
-                stem: "single".into(),
-                title: "Single task: composition agents against SAC".into(),
-                panels,
-            });
-        }
-        Name::Primitives => {
-            let agent = agents(&[Agent::Dacgpi]);
-            let agent = *agent.first().ok_or(ExperimentError::NoAgents)?;
-            if agent == Agent::Sac {
-                return Err(ExperimentError::PrimitivesNeedComposition);
-            }
-            for env in envs(&[EnvId::Pointmass2d, EnvId::Pointer2d]) {
-                let source = match &plan.from {
-                    Some(f) => ProbeSource::Folder(f.clone()),
-                    None => ProbeSource::Pool(run(
-                        agent,
-                        env,
-                        FeatureSet::Regular,
-                        TaskName::Train,
-                        TaskName::Mixture,
-                        if env == EnvId::Pointer2d {
-                            vec![TaskName::EvalNav]
-                        } else {
-                            Vec::new()
-                        },
-                    )),
-                };
-                probes.push((probe::Probe::Primitives(env), source));
-            }
-        }
-        Name::Kappa => {
-            let agent = agents(&[Agent::Dac]);
-            let agent = *agent.first().ok_or(ExperimentError::NoAgents)?;
-            if !matches!(agent, Agent::Dac | Agent::Dacgpi) {
-                return Err(ExperimentError::KappaNeedsDac);
-            }
-            if plan
-                .envs
-                .as_ref()
-                .is_some_and(|e| e != &[EnvId::Pointmass2d])
-            {
-                return Err(ExperimentError::KappaEnv);
-            }
-            let source = match &plan.from {
-                Some(f) => ProbeSource::Folder(f.clone()),
-                // The simple set has only the position group: the velocity task would be w = 0,
-                // so the run trains and evaluates on navigation (w = (1, 1)).
-                None => ProbeSource::Pool(run(
-                    agent,
-                    EnvId::Pointmass2d,
-                    FeatureSet::Simple,
-                    TaskName::EvalNav,
-                    TaskName::EvalNav,
-                    Vec::new(),
-                )),
             };
-            probes.push((probe::Probe::Kappa, source));
+            if let Some(e) = fig_env {
+                sets_on(e)?;
+            }
+            let mut panels = Vec::new();
+            for (env, agent) in owners {
+                let sets = sets_on(env)?;
+                for p in &fig.panel {
+                    if p.only.as_ref().is_some_and(|o| !o.contains(&env)) {
+                        continue;
+                    }
+                    let measure = p.measure.map_or(Measure::Eval, Measure::Also);
+                    let curves = match (fig.curves, agent) {
+                        (Axis::Agent, None) => agents
+                            .iter()
+                            .map(|a| curve(a.name(), &run(*a, env, first_set), n, measure.clone()))
+                            .collect(),
+                        (Axis::Features, Some(a)) => sets
+                            .iter()
+                            .map(|f| curve(f.name(), &run(a, env, *f), n, measure.clone()))
+                            .collect(),
+                        _ => {
+                            return Err(bad_spec(
+                                name,
+                                "curves are per agent in panels per env, or per feature set in panels per agent",
+                            ))
+                        }
+                    };
+                    let title = p.titles.get(env.name()).unwrap_or(&p.title);
+                    panels.push(PanelSpec {
+                        id: fill(&p.id, Some(env), agent),
+                        title: fill(title, Some(env), agent),
+                        curves,
+                    });
+                }
+            }
+            figures.push(FigureSpec {
+                stem: fill(&fig.stem, fig_env, None),
+                title: fill(&fig.title, fig_env, None),
+                panels,
+            });
         }
-        Name::Suite => return Err(ExperimentError::SuiteIsNoPart),
+    }
+    let mut probes = Vec::new();
+    if let Some(p) = &spec.probe {
+        let agent = *agents.first().ok_or(ExperimentError::NoAgents)?;
+        let source = |env| match &plan.from {
+            Some(f) => ProbeSource::Folder(f.clone()),
+            None => ProbeSource::Pool(run(agent, env, first_set)),
+        };
+        match p.kind {
+            ProbeKind::Primitives => {
+                if agent == Agent::Sac {
+                    return Err(ExperimentError::PrimitivesNeedComposition);
+                }
+                for env in envs {
+                    probes.push((probe::Probe::Primitives(env), source(env)));
+                }
+            }
+            ProbeKind::Kappa => {
+                if !matches!(agent, Agent::Dac | Agent::Dacgpi) {
+                    return Err(ExperimentError::KappaNeedsDac);
+                }
+                // The probe's grid and model shape are those of the file's one env.
+                if plan.envs.as_ref().is_some_and(|e| e != &spec.envs) {
+                    return Err(ExperimentError::KappaEnv);
+                }
+                let env = *spec
+                    .envs
+                    .first()
+                    .ok_or_else(|| bad_spec(name, "envs is empty"))?;
+                probes.push((probe::Probe::Kappa, source(env)));
+            }
+        }
     }
     Ok(ExperimentSpec {
         name,
@@ -384,6 +474,18 @@ pub fn plan_experiment(name: Name, plan: &Plan) -> Result<ExperimentSpec, Experi
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_experiment_file_parses_and_typos_are_refused() {
+        for (name, text) in SPECS {
+            let spec = parse_spec(name, text).unwrap_or_else(|e| panic!("{e}"));
+            assert!(!spec.figure.is_empty() || spec.probe.is_some(), "{name:?}");
+        }
+        let e = parse_spec(Name::Single, &SPECS[2].1.replace("curves =", "curve ="))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("single.toml") && e.contains("curve"), "{e}");
+    }
     use crate::running::train::Progress;
     use std::sync::atomic::AtomicBool;
     use std::sync::Arc;
