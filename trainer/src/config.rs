@@ -1,8 +1,9 @@
-//! Training configuration: one flat struct, every field documented where it is
-//! declared, resolved from layers:
+//! Training configuration: one flat struct, every field documented in
+//! [`FIELD_DOCS`] (what `--help-config` prints), resolved from layers:
 //!
 //! ```text
-//! Config::default()                     (the published hyper-parameters, see below)
+//! Config::default()                     (the published hyper-parameters, see below;
+//!                                        `target_action` left to the agent's method value)
 //!   <- preset (trainer/presets/NAME.toml, or a TOML file path): its top-level fields,
 //!      then its [envs.<env>] table, then its [agents.<agent>] table
 //!   <- command-line overrides (`--env`, `--robots`, ..., `--set key=value`), in order

@@ -74,10 +74,17 @@ pub(super) fn resolve_job(
         let mut saved = config::load(&saved_path)
             .map_err(|e| ExperimentError::SavedConfig(saved_path.clone(), e))?;
         saved.threads = cfg.threads;
-        if saved != cfg {
+        // Folders written before `target_action` was optional name the agent's
+        // default explicitly; it is the same run.
+        let effective = |c: &Config| Config {
+            target_action: Some(c.target_action()),
+            ..c.clone()
+        };
+        let (saved, now) = (effective(&saved), effective(&cfg));
+        if saved != now {
             return Err(ExperimentError::OtherConfig {
                 dir,
-                diff: config_diff(&saved, &cfg),
+                diff: config_diff(&saved, &now),
             });
         }
         if dir.join("model.sfc").is_file() {

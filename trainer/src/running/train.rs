@@ -215,9 +215,9 @@ impl From<crate::running::vecenv::VecEnvError> for TrainError {
 /// Makes candle run each matrix product on the calling thread (unless the user
 /// set `RAYON_NUM_THREADS`): the learner already runs its chunks in parallel,
 /// and candle otherwise re-reads the CPU topology (`/proc/cpuinfo`) before
-/// every product to size its split. Measured on the 2-core machine: 12.8 -> 13.6
-/// DAC updates/s at mini-batch 4096, 247 -> 282 SAC updates/s at 256.
-/// Call it before starting threads (it sets an environment variable).
+/// every product to size its split (the gain is in docs/benchmarks.md, "Trainer
+/// figures formerly in code comments"). Call it before starting threads (it sets
+/// an environment variable).
 pub fn prefer_sequential_matmul() {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         std::env::set_var("RAYON_NUM_THREADS", "1");

@@ -22,7 +22,7 @@
 //! of that pool (run the whole loop inside `ThreadPool::install`) when N is a
 //! few thousand or less: from an outside thread every step is handed into the
 //! pool and waited for, which at N = 1024 costs about as much as the stepping
-//! (measured: 44 vs 95 million Pointmass2D robot-steps/s, see docs/benchmarks.md).
+//! (docs/benchmarks.md, "Trainer figures formerly in code comments").
 //!
 //! Determinism: robot `i` draws its resets from its own generator seeded with
 //! [`robot_seed`]`(seed, i)`, so every trajectory depends on the seed and the
