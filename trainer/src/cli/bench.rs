@@ -1,4 +1,5 @@
-//! Throughput figures: how many robot-steps per second the vector env delivers.
+//! `sfcomp bench env`: how many robot-steps per second the vector env delivers
+//! (its arguments, the measurement and the printed figure).
 //!
 //! One robot-step is what training needs from the simulator for one robot and
 //! one control step: the physics step (two substeps), the observation after it,
@@ -7,7 +8,8 @@
 //! `[-1, 1]` (drawn once, so that no action generation is timed); robots that
 //! fly off are reset as in training.
 
-use crate::running::vecenv::{AnyVecEnv, VecEnvError};
+use crate::running::vecenv::{AnyVecEnv, VecEnvError, DEFAULT_ROBOTS, MAX_ROBOTS};
+use clap::Args;
 use sfcomp_core::rng::{seeded, uniform};
 use sfcomp_core::task::{EnvId, FeatureSet, Preset, Task};
 use std::time::{Duration, Instant};
@@ -105,4 +107,83 @@ pub fn run_env(cfg: &EnvBenchConfig) -> Result<EnvBenchReport, BenchError> {
         .num_threads(cfg.threads.unwrap_or(0))
         .build()?
         .install(timed)
+}
+
+/// Arguments of `sfcomp bench env`.
+#[derive(Debug, Args)]
+pub struct EnvBenchArgs {
+    /// Robot to simulate.
+    #[arg(long)]
+    pub env: EnvId,
+    /// Number of robots stepped together.
+    #[arg(long, default_value_t = DEFAULT_ROBOTS, value_parser = parse_robots)]
+    pub robots: usize,
+    /// Seconds to measure for.
+    #[arg(long, default_value_t = 3.0, value_parser = parse_seconds, allow_negative_numbers = true)]
+    pub seconds: f64,
+    /// Worker threads (default: one per core).
+    #[arg(long, value_parser = parse_threads)]
+    pub threads: Option<usize>,
+    /// Feature set whose features are computed.
+    #[arg(long, default_value = "regular")]
+    pub features: FeatureSet,
+    /// Seed of the robots and of the fixed random actions.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+fn parse_robots(s: &str) -> Result<usize, String> {
+    let n: usize = s
+        .parse()
+        .map_err(|_| format!("`{s}` is not a whole number of robots"))?;
+    if n == 0 || n > MAX_ROBOTS {
+        return Err(format!("need between 1 and {MAX_ROBOTS} robots, got {n}"));
+    }
+    Ok(n)
+}
+
+fn parse_seconds(s: &str) -> Result<f64, String> {
+    let t: f64 = s
+        .parse()
+        .map_err(|_| format!("`{s}` is not a number of seconds"))?;
+    if !(t > 0.0 && t <= 3600.0) {
+        return Err(format!(
+            "need more than 0 and at most 3600 seconds, got {s}"
+        ));
+    }
+    Ok(t)
+}
+
+fn parse_threads(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if (1..=1024).contains(&n) => Ok(n),
+        _ => Err(format!("need between 1 and 1024 threads, got `{s}`")),
+    }
+}
+
+/// `sfcomp bench env`: measures and prints `robot-steps/s: X`.
+///
+/// # Errors
+/// As [`run_env`].
+pub fn run_env_cli(args: &EnvBenchArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let cfg = EnvBenchConfig {
+        env: args.env,
+        robots: args.robots,
+        seconds: args.seconds,
+        threads: args.threads,
+        features: args.features,
+        seed: args.seed,
+    };
+    let report = run_env(&cfg)?;
+    eprintln!(
+        "env {} features {} robots {} threads {}: {} steps in {:.3} s",
+        cfg.env,
+        cfg.features,
+        cfg.robots,
+        report.threads,
+        report.steps,
+        report.elapsed.as_secs_f64()
+    );
+    println!("robot-steps/s: {:.0}", report.robot_steps_per_sec());
+    Ok(())
 }
