@@ -330,3 +330,63 @@ pub(super) fn train_all(jobs: &[Job], plan: &Plan) -> Vec<RunRecord> {
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::TaskName;
+    use crate::experiments::Name;
+    use sfcomp_core::task::{EnvId, FeatureSet};
+    use std::sync::atomic::AtomicBool;
+
+    #[test]
+    fn folders_naming_the_default_bootstrap_action_are_the_same_run() {
+        let root = std::env::temp_dir().join(format!("sfcomp-pool-{}", std::process::id()));
+        let plan = Plan {
+            name: Name::Single,
+            envs: None,
+            agents: None,
+            seeds: 1,
+            preset: "tiny".into(),
+            sets: Vec::new(),
+            out: root.clone(),
+            runs: root.clone(),
+            jobs: 1,
+            no_train: true,
+            from: None,
+            progress: Progress::Quiet,
+            stop: Arc::new(AtomicBool::new(false)),
+        };
+        let spec = RunSpec {
+            agent: Agent::Sac,
+            env: EnvId::Pointmass2d,
+            features: FeatureSet::Regular,
+            train: TaskName::Single,
+            eval: TaskName::Single,
+            also: Vec::new(),
+            seed: 1,
+        };
+        let job = resolve_job(&spec, &plan, 1).unwrap();
+        assert_eq!(job.cfg.target_action, None);
+        // As written before `target_action` was optional: the agent's value, explicitly.
+        let old = Config {
+            target_action: Some(job.cfg.target_action()),
+            ..job.cfg.clone()
+        };
+        std::fs::create_dir_all(&job.dir).unwrap();
+        std::fs::write(job.dir.join("config.toml"), old.to_toml()).unwrap();
+        assert_eq!(resolve_job(&spec, &plan, 1).unwrap().state, RunState::Fresh);
+        // Another value is another run.
+        let other = Config {
+            target_action: Some(crate::learning::learner::TargetAction::Mean),
+            ..job.cfg.clone()
+        };
+        std::fs::write(job.dir.join("config.toml"), other.to_toml()).unwrap();
+        let e = resolve_job(&spec, &plan, 1).unwrap_err().to_string();
+        assert!(
+            e.contains("another config") && e.contains("target_action"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&root).ok();
+    }
+}
