@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 
 use proptest::prelude::*;
 use proptest::test_runner::{Config, TestRunner};
-use sfcomp_trainer::import::{f16_to_f32, limits, read_tensor_bytes, read_tensor_file};
+use sfcomp_trainer::model_io::import::{f16_to_f32, limits, read_tensor_bytes, read_tensor_file};
 
 // ---------------------------------------------------------------- builders
 
@@ -1009,7 +1009,7 @@ fn fuzz_the_zip_pickle_and_safetensors_readers() {
 #[test]
 fn fuzz_the_whole_import_of_a_mutated_policy() {
     use sfcomp_core::task::{EnvId, FeatureSet};
-    use sfcomp_trainer::import::{import, ImportConfig, Role};
+    use sfcomp_trainer::model_io::import::{import, ImportConfig, Role};
     let golden_dir =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/golden/pm2d_regular/torch");
     let golden = golden_policy();

@@ -19,14 +19,14 @@
 //!
 //! ```
 //! use candle_core::{Device, Tensor};
-//! use sfcomp_trainer::nets::SfNet;
+//! use sfcomp_trainer::learning::nets::SfNet;
 //! let net = SfNet::new(7, 2, 6, 6, 0).unwrap();
 //! let s = Tensor::zeros((3, 7), candle_core::DType::F32, &Device::Cpu).unwrap();
 //! let a = Tensor::zeros((3, 2), candle_core::DType::F32, &Device::Cpu).unwrap();
 //! assert_eq!(net.forward(&s, &a).unwrap().dims(), &[3, 36]);
 //! ```
 
-use crate::kernels::{mix64, tensor, to_vec};
+use crate::learning::kernels::{mix64, tensor, to_vec};
 use candle_core::{Result, Tensor, Var, D};
 use sfcomp_core::arch::{
     Activation, Layer, PolicyArch, SfArch, LAYER_NORM_EPS, LOG_STD_MAX, LOG_STD_MIN,

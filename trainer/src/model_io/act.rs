@@ -20,7 +20,7 @@
 //! use sfcomp_core::blob::ModelKind;
 //! use sfcomp_core::compose::{Mode, Rule};
 //! use sfcomp_core::task::{EnvId, FeatureSet};
-//! use sfcomp_trainer::act::{act, parse_input, ActOptions, RuleChoice};
+//! use sfcomp_trainer::model_io::act::{act, parse_input, ActOptions, RuleChoice};
 //!
 //! let meta = BlobMeta::new(ModelKind::Composition, EnvId::Pointmass2d, FeatureSet::Simple).unwrap();
 //! let blob = random_model(&meta, 1).unwrap();
@@ -41,8 +41,6 @@ use serde_json::Value;
 use sfcomp_core::rng::{seeded, DefaultRng};
 use sfcomp_core::{with_shape, Agent, Blob, BlobError, ComposeConfig, ComposeError, EnvId};
 use sfcomp_core::{FeatureSet, Mode, ModelKind, Policy, PolicyError, Rule, Shape, Stage};
-
-use crate::cli::{EnvArg, FeatureArg};
 
 /// The observations and tasks to act on.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -673,10 +671,10 @@ pub struct ActArgs {
     pub json: bool,
     /// Refuse a model of another env.
     #[arg(long)]
-    pub env: Option<EnvArg>,
+    pub env: Option<EnvId>,
     /// Refuse a model of another feature set.
     #[arg(long)]
-    pub features: Option<FeatureArg>,
+    pub features: Option<FeatureSet>,
 }
 
 /// Runs `sfcomp act`: prints the table or JSON to stdout.
@@ -706,8 +704,8 @@ pub fn run(args: &ActArgs) -> Result<(), Box<dyn std::error::Error>> {
         reference_compat: args.reference_compat,
         seed: args.seed,
         sequence: args.sequence,
-        expect_env: args.env.map(|e| e.0),
-        expect_features: args.features.map(|f| f.0),
+        expect_env: args.env,
+        expect_features: args.features,
     };
     let out = act(&blob, &input, &opts).map_err(|e| match e {
         ActError::Blob(b) => format!("{}: {b}", args.model.display()),

@@ -10,8 +10,8 @@
 //! use sfcomp_core::blob::ModelKind;
 //! use sfcomp_core::nets::Pointmass2dRegular;
 //! use sfcomp_core::task::{EnvId, FeatureSet};
-//! use sfcomp_trainer::export::{export_blob, model_meta};
-//! use sfcomp_trainer::nets::{GaussianPolicy, TwinSf};
+//! use sfcomp_trainer::model_io::export::{export_blob, model_meta};
+//! use sfcomp_trainer::learning::nets::{GaussianPolicy, TwinSf};
 //! let policy = GaussianPolicy::new(7, 2, 6, 0).unwrap();
 //! let sf = TwinSf::new(7, 2, 6, 6, 1).unwrap();
 //! let meta = model_meta(ModelKind::Composition, EnvId::Pointmass2d, FeatureSet::Regular).unwrap();
@@ -19,39 +19,24 @@
 //! assert!(Pointmass2dRegular::from_bytes(&blob).is_ok());
 //! ```
 
-use crate::nets::{GaussianPolicy, TwinSf};
+use crate::learning::nets::{GaussianPolicy, TwinSf};
 use sfcomp_core::blob::writer::{write_model, BlobMeta, WriteError};
 use sfcomp_core::blob::ModelKind;
 use sfcomp_core::task::{EnvId, FeatureSet};
-use std::fmt;
+use thiserror::Error;
 
 /// `(name, PyTorch shape, row-major values)`.
 pub type Named = (String, Vec<usize>, Vec<f32>);
 
 /// Why a model could not be exported.
-#[derive(Debug)]
+#[derive(Debug, Error)]
 pub enum ExportError {
     /// Reading a tensor failed.
-    Candle(candle_core::Error),
+    #[error("export: {0}")]
+    Candle(#[from] candle_core::Error),
     /// The core's writer refused the tensors.
-    Write(WriteError),
-}
-
-impl fmt::Display for ExportError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            ExportError::Candle(e) => write!(f, "export: {e}"),
-            ExportError::Write(e) => write!(f, "export: {e}"),
-        }
-    }
-}
-
-impl std::error::Error for ExportError {}
-
-impl From<candle_core::Error> for ExportError {
-    fn from(e: candle_core::Error) -> Self {
-        ExportError::Candle(e)
-    }
+    #[error("export: {0}")]
+    Write(#[from] WriteError),
 }
 
 /// The header fields of a model for `env` / `features` with the core's task
@@ -86,7 +71,7 @@ pub fn named_tensors(
     }
     named
         .into_iter()
-        .map(|(n, v)| Ok((n, v.dims().to_vec(), crate::nets::values(v)?)))
+        .map(|(n, v)| Ok((n, v.dims().to_vec(), crate::learning::nets::values(v)?)))
         .collect()
 }
 

@@ -24,7 +24,7 @@
 //! indices `0, 1, 3, 4, 6` (dropout has no parameters and is off at inference).
 //!
 //! ```no_run
-//! use sfcomp_trainer::import::{import, ImportConfig, Role};
+//! use sfcomp_trainer::model_io::import::{import, ImportConfig, Role};
 //! use sfcomp_core::task::{EnvId, FeatureSet};
 //! let cfg = ImportConfig {
 //!     env: EnvId::Pointmass2d,
@@ -49,8 +49,6 @@ use sfcomp_core::arch::model_table;
 use sfcomp_core::blob::writer::{write_model, BlobMeta, WriteError};
 use sfcomp_core::blob::{Blob, ModelKind};
 use sfcomp_core::task::{feature_dim, EnvId, FeatureSet};
-
-use crate::cli::{EnvArg, FeatureArg};
 
 /// One network of a model, as the reference saves it (one file each).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, ValueEnum)]
@@ -1660,10 +1658,10 @@ pub struct ImportArgs {
     pub weights: Vec<PathBuf>,
     /// Robot the model was trained for.
     #[arg(long)]
-    pub env: EnvArg,
+    pub env: EnvId,
     /// Feature set it was trained with (SAC: that of its task presets).
     #[arg(long)]
-    pub features: FeatureArg,
+    pub features: FeatureSet,
     /// Model kind (default: SAC if critics are given, else composition).
     #[arg(long)]
     pub kind: Option<KindArg>,
@@ -1687,8 +1685,8 @@ impl ImportArgs {
         .collect();
         sources.extend(self.weights.iter().map(|p| (None, p.clone())));
         ImportConfig {
-            env: self.env.0,
-            features: self.features.0,
+            env: self.env,
+            features: self.features,
             kind: self.kind.map(|k| match k {
                 KindArg::Composition => ModelKind::Composition,
                 KindArg::Sac => ModelKind::Sac,

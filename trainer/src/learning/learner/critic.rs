@@ -9,8 +9,8 @@
 
 use super::passes::{chunks, drops, hidden, hidden_backward, NetView, Obs, H};
 use super::{BatchRef, Learner};
-use crate::kernels::{self, col_sums, tensor, with_f32, Dropout, GradIn};
-use crate::nets::{SfGrads, SfNet};
+use crate::learning::kernels::{self, col_sums, tensor, with_f32, Dropout, GradIn};
+use crate::learning::nets::{SfGrads, SfNet};
 use candle_core::{Result, Tensor};
 use rayon::prelude::*;
 

@@ -29,7 +29,7 @@
 //! gradients), `policy.rs` (step 3), `temperature.rs` (step 4) and `passes.rs`
 //! (the forward and backward passes they are built from). The gradients are
 //! written out by hand and checked against candle's autograd on
-//! [`crate::nets`]' modules (`tests.rs`).
+//! [`crate::learning::nets`]' modules (`tests.rs`).
 
 mod critic;
 mod passes;
@@ -42,9 +42,9 @@ pub use passes::CHUNK_ROWS;
 pub use policy::PolicyLoss;
 pub use temperature::TemperatureLoss;
 
-use crate::adam::{Adam, AdamParams};
-use crate::kernels;
-use crate::nets::{role, stream, GaussianPolicy, PolicyGrads, SfGrads, TwinSf};
+use crate::learning::adam::{Adam, AdamParams};
+use crate::learning::kernels;
+use crate::learning::nets::{role, stream, GaussianPolicy, PolicyGrads, SfGrads, TwinSf};
 use candle_core::{Result, Var};
 
 /// Keeps `log(1 - a^2 + eps)` finite where `tanh` saturates (`spec/method.md` section 5).
@@ -94,7 +94,7 @@ pub struct LearnerConfig {
     /// Dropout after each hidden Linear of the SF nets (0 = off).
     pub dropout: f32,
     /// Seed of the initial weights (one stream per network, see
-    /// [`crate::nets::stream`]) and of the learner's noise.
+    /// [`crate::learning::nets::stream`]) and of the learner's noise.
     pub seed: u64,
 }
 

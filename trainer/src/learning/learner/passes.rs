@@ -6,7 +6,7 @@
 //! every layer while its activations are in cache (no loop over heads, no
 //! `[n B, 128]` arrays in memory). Matrix products are candle's; the elementwise
 //! parts of each layer (bias, dropout, LayerNorm, activation and their
-//! derivatives) are the fused kernels of [`crate::kernels`].
+//! derivatives) are the fused kernels of [`crate::learning::kernels`].
 //!
 //! The passes are written for the layer sequence of the core's description
 //! ([`SfArch::layers`], [`PolicyArch::layers`]) and the widths it gives
@@ -14,11 +14,11 @@
 //! below stop the build if that description changes shape under them.
 
 use super::{HALF_LOG_2PI, LOG_PI_EPS};
-use crate::kernels::{
+use crate::learning::kernels::{
     self, bias_silu_fwd, col_sums, ln_relu_bwd, ln_relu_fwd, row, silu_bwd, tensor, with_f32,
     with_f32_2, Dropout, GradIn, LnCache, LnGrads, LnParams, PreAct, Row,
 };
-use crate::nets::{values, GaussianPolicy, PolicyGrads, SfNet};
+use crate::learning::nets::{values, GaussianPolicy, PolicyGrads, SfNet};
 use candle_core::{Result, Tensor};
 use rayon::prelude::*;
 use sfcomp_core::arch::{

@@ -15,8 +15,8 @@ use super::passes::{
     policy_forward_batch, sample, NetView, Obs, H,
 };
 use super::{BatchRef, Learner, LOG_PI_EPS};
-use crate::kernels::{self, row_dot, tensor, with_f32, GradIn};
-use crate::nets::PolicyGrads;
+use crate::learning::kernels::{self, row_dot, tensor, with_f32, GradIn};
+use crate::learning::nets::PolicyGrads;
 use candle_core::{Result, Tensor};
 use rayon::prelude::*;
 

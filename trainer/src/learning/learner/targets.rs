@@ -12,7 +12,7 @@
 use super::passes::{chunks, drops, head_actions, hidden, policy_forward_batch, sample};
 use super::passes::{NetView, Obs, H};
 use super::{BatchRef, Learner, TargetAction};
-use crate::kernels::{self, row_dot, tensor, with_f32};
+use crate::learning::kernels::{self, row_dot, tensor, with_f32};
 use candle_core::Result;
 use rayon::prelude::*;
 

@@ -1,10 +1,10 @@
-//! The learner's gradients against candle's autograd on `crate::nets`' modules,
+//! The learner's gradients against candle's autograd on `crate::learning::nets`' modules,
 //! its targets on a hand-made batch, and the order of an update's steps.
 
 use super::passes::{drops, H};
 use super::*;
-use crate::kernels::tensor;
-use crate::nets::values;
+use crate::learning::kernels::tensor;
+use crate::learning::nets::values;
 use candle_core::{Device, Tensor, D};
 
 fn cfg(action: TargetAction, bonus: bool) -> LearnerConfig {
