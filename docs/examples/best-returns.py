@@ -12,7 +12,7 @@ evaluation), and flies a hand-written controller that knows the goal:
 - Pointer2D: turn toward the goal (forward or backward, whichever is nearer),
   thrust along the braking curve once the heading is within about 37 degrees.
 
-Rewards are those of core/src/task.rs (docs/robots.md). Within the hover part
+Rewards are those of core/src/task/ (docs/robots.md). Within the hover part
 of the mixture both controllers stop on the goal, forgoing the speed term, so
 those figures are lower bounds of the best return; the upper bounds in
 docs/robots.md are analytic. Plain Python, no dependencies:
