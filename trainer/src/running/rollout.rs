@@ -17,7 +17,7 @@ use sfcomp_core::blob::{BlobError, OwnedBlob};
 use sfcomp_core::compose::{ComposeConfig, ComposeError, Composer, Mode, Rule};
 use sfcomp_core::rng::{seeded, uniform, DefaultRng};
 use sfcomp_core::task::{EnvId, FeatureSet, Task};
-use sfcomp_core::{with_shape, Policy as CorePolicy, PolicyError, Shape};
+use sfcomp_core::{with_shape, ModelKind, Policy as CorePolicy, PolicyError, Shape};
 use std::fmt;
 
 /// Robots per parallel work item of [`Actor::act`].
@@ -191,6 +191,14 @@ impl<const S: usize, const A: usize, const D: usize> Actor for CoreActor<S, A, D
         };
         // Checked (checksum, finiteness, sizes) once per load; `act` views it again for free.
         let owned = OwnedBlob::parse(&blob).map_err(RolloutError::Blob)?;
+        let expected = match rule {
+            Some(_) => ModelKind::Composition,
+            None => ModelKind::Sac,
+        };
+        let found = owned.blob().header().kind;
+        if found != expected {
+            return Err(RolloutError::Blob(BlobError::WrongKind { expected, found }));
+        }
         CorePolicy::<S, A, D>::from_blob(&owned.blob(), rule).map_err(|e| match e {
             PolicyError::Blob(e) => RolloutError::Blob(e),
             other => RolloutError::Policy(other),
