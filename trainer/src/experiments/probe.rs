@@ -5,7 +5,7 @@
 //! A single primitive `i` is the MSF composite under the one-hot task `e_i`
 //! (its gating `w / ||w||_1` is then exactly that primitive).
 
-use super::plot::{self, HeatFigure, HeatMap, PlaneFigure, PlanePanel};
+use super::plot::{self, HeatFigure, HeatMap, HeatRow, PlaneFigure, PlanePanel, Scale};
 use super::{err, write_file, ExperimentError};
 use crate::config::{self, Agent};
 use sfcomp_core::compose::{ComposeConfig, Composer, Mode, Rule};
@@ -384,35 +384,39 @@ fn kappa(run: &Path, dir: &Path) -> Result<(Vec<PathBuf>, String), ExperimentErr
     let path = dir.join("kappa.csv");
     write_file(&path, &csv)?;
     let axis = ["x", "y"];
-    let mut heat = Vec::new();
-    for h in 0..2 {
-        for k in 0..2 {
-            heat.push(HeatMap {
-                title: format!("{}-primitive: action a_{}", axis[h], axis[k]),
-                n,
-                extent: f64::from(EXTENT),
-                values: maps[2 * h + k].clone(),
-            });
+    let row = |first: usize, title: &dyn Fn(&str, &str) -> String| -> Vec<HeatMap> {
+        let mut v = Vec::new();
+        for h in 0..2 {
+            for k in 0..2 {
+                v.push(HeatMap {
+                    title: title(axis[h], axis[k]),
+                    n,
+                    extent: f64::from(EXTENT),
+                    values: maps[first + 2 * h + k].clone(),
+                });
+            }
         }
-    }
-    for h in 0..2 {
-        for k in 0..2 {
-            heat.push(HeatMap {
-                title: format!("kappa: {}-primitive, a_{}", axis[h], axis[k]),
-                n,
-                extent: f64::from(EXTENT),
-                values: maps[4 + 2 * h + k].clone(),
-            });
-        }
-    }
+        v
+    };
     let fig = HeatFigure {
         title: format!(
             "Pointmass2D-simple ({}): primitives' actions and kappa, w = (1, 1), robot at rest",
             cfg.agent
         ),
         axes: ("goal dx (m)".into(), "goal dy (m)".into()),
-        maps: heat,
-        columns: 4,
+        rows: vec![
+            // Actions live in [-1, 1]: one fixed scale, so the panels compare.
+            HeatRow {
+                label: "action component".into(),
+                scale: Scale::Fixed(-1.0, 1.0),
+                maps: row(0, &|h, k| format!("{h}-primitive: action a_{k}")),
+            },
+            HeatRow {
+                label: "kappa".into(),
+                scale: Scale::ZeroToMax,
+                maps: row(4, &|h, k| format!("kappa: {h}-primitive, a_{k}")),
+            },
+        ],
     };
     let mut files =
         plot::save(&fig, &dir.join("kappa")).map_err(|e| err(format!("figure kappa: {e}")))?;
