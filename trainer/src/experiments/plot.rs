@@ -491,20 +491,22 @@ where
         .bold_line_style(BLACK.mix(0.12))
         .light_line_style(WHITE.mix(0.0))
         .draw()?;
-    for c in &p.curves {
+    // Every band first, then the lines: no band dims another curve's line, so
+    // each line has the colour its legend entry shows.
+    for c in p.curves.iter().filter(|c| c.x.len() > 1) {
         let col = colour_of(&c.label);
-        if c.x.len() > 1 {
-            let band: Vec<(f64, f64)> =
-                c.x.iter()
-                    .zip(&c.upper)
-                    .map(|(x, y)| (*x, *y))
-                    .chain(c.x.iter().zip(&c.lower).rev().map(|(x, y)| (*x, *y)))
-                    .collect();
-            chart.draw_series(std::iter::once(Polygon::new(band, col.mix(0.18).filled())))?;
-        }
+        let band: Vec<(f64, f64)> =
+            c.x.iter()
+                .zip(&c.upper)
+                .map(|(x, y)| (*x, *y))
+                .chain(c.x.iter().zip(&c.lower).rev().map(|(x, y)| (*x, *y)))
+                .collect();
+        chart.draw_series(std::iter::once(Polygon::new(band, col.mix(0.18).filled())))?;
+    }
+    for c in &p.curves {
         chart.draw_series(LineSeries::new(
             c.x.iter().zip(&c.mean).map(|(x, y)| (*x, *y)),
-            col.stroke_width(2),
+            colour_of(&c.label).stroke_width(2),
         ))?;
     }
     if let Some((_, y)) = &p.reference {
@@ -788,7 +790,9 @@ pub struct HeatLayout {
     pub bar_labels: Vec<PixelRect>,
 }
 
-const BAR_W: u32 = 150;
+const BAR_W: u32 = 110;
+/// Room right of a colour bar for its ticks, their labels and its label.
+const BAR_LABELS: u32 = 76;
 const MAP_W: u32 = 380;
 const MAP_H: u32 = 400;
 
@@ -838,20 +842,13 @@ impl HeatFigure {
                 .map_or((0, bar_area.dim_in_pixel().1 as i32), |r| (r.1, r.3));
             let base_y = bar_area.get_base_pixel().1;
             let h = bar_area.dim_in_pixel().1 as i32;
+            let ticks = nice_ticks(lo, hi, 6, false);
             let mut bar = ChartBuilder::on(&bar_area)
                 .margin_top((top - base_y).max(0) as u32)
                 .margin_bottom((base_y + h - bottom).max(0) as u32)
                 .margin_left(6)
-                .margin_right(6)
-                .set_label_area_size(LabelAreaPosition::Right, 120)
-                .build_cartesian_2d(0.0..1.0, ticked(lo, hi, nice_ticks(lo, hi, 6, false)))?;
-            bar.configure_mesh()
-                .disable_mesh()
-                .disable_x_axis()
-                .y_desc(&row.label)
-                .label_style((FONT, 13))
-                .axis_desc_style((FONT, 15))
-                .draw()?;
+                .margin_right(BAR_LABELS)
+                .build_cartesian_2d(0.0..1.0, lo..hi)?;
             let k = 64;
             bar.draw_series((0..k).map(|i| {
                 let a = lo + (hi - lo) * f64::from(i) / f64::from(k);
@@ -861,6 +858,33 @@ impl HeatFigure {
                     ViridisRGB::get_color_normalized(0.5 * (a + b), lo, hi).filled(),
                 )
             }))?;
+            // Ticks, their labels and the bar's label, right of the bar (drawn
+            // by hand: plotters' right-axis alignment clips short labels).
+            let r = rect_of(bar.plotting_area());
+            let (ox, oy) = bar_area.get_base_pixel();
+            bar_area.draw(&Rectangle::new(
+                [(r.0 - ox, r.1 - oy), (r.2 - ox - 1, r.3 - oy - 1)],
+                BLACK.stroke_width(1),
+            ))?;
+            let style =
+                TextStyle::from((FONT, 13).into_font()).pos(Pos::new(HPos::Left, VPos::Center));
+            let mut widest = 0i32;
+            for t in &ticks {
+                let y = bar.backend_coord(&(1.0, *t)).1 - oy;
+                let x = r.2 - ox;
+                bar_area.draw(&PathElement::new(
+                    vec![(x, y), (x + 5, y)],
+                    BLACK.stroke_width(1),
+                ))?;
+                let text = tick_label(*t);
+                widest = widest.max(bar_area.estimate_text_size(&text, &style)?.0 as i32);
+                bar_area.draw_text(&text, &style, (x + 8, y))?;
+            }
+            let desc = TextStyle::from((FONT, 15).into_font())
+                .transform(FontTransform::Rotate90)
+                .pos(Pos::new(HPos::Center, VPos::Top));
+            let mid = (r.1 + r.3) / 2 - oy;
+            bar_area.draw_text(&row.label, &desc, (r.2 - ox + 8 + widest + 26, mid))?;
             let bar_rect = rect_of(bar.plotting_area());
             let (bx, by) = bar_area.get_pixel_range();
             layout.maps.push(rects);
@@ -1105,7 +1129,7 @@ mod tests {
                 "{bar:?} far from {last:?}"
             );
             assert_eq!((bar.1, bar.3), (last.1, last.3));
-            assert!(labels.2 <= w as i32 && labels.0 >= bar.2 && labels.2 - labels.0 >= 100);
+            assert!(labels.2 <= w as i32 && labels.0 >= bar.2 && labels.2 - labels.0 >= 60);
             for m in maps {
                 assert!(!overlaps(*m, *bar));
             }
