@@ -187,7 +187,7 @@ pub fn nice_ticks(lo: f64, hi: f64, max: usize, integer: bool) -> Vec<f64> {
             .iter()
             .map(|m| m * mag)
             .filter(|s| !integer || (*s >= 1.0 && s.fract() == 0.0))
-            .find(|s| ((hi / s).floor() - (lo / s).ceil()) as usize + 1 <= max);
+            .find(|s| (((hi / s).floor() - (lo / s).ceil()) as usize) < max);
         if let Some(s) = found {
             break s;
         }
