@@ -649,7 +649,8 @@ fn flipped_bits_are_refused_by_the_loader() {
 
 #[test]
 fn embedded_asset_is_the_golden_blob() {
-    let asset = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/pm2d_regular.sfc");
+    let asset =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/pm2d_regular.sfc");
     let want = golden();
     if std::env::var_os("SFCOMP_REGENERATE_ASSETS").is_some() {
         std::fs::write(&asset, &want).unwrap();
