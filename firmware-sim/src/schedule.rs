@@ -224,18 +224,7 @@ pub fn build_plan<const D: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use sfcomp_core::task::{EnvId, FeatureSet};
-
-    fn info() -> ModelInfo<6> {
-        ModelInfo {
-            env: EnvId::Pointmass2d,
-            features: FeatureSet::Regular,
-            train: [0.0, 0.0, 1.0, 1.0, 0.0, 0.0],
-            eval_nav: [1.0, 1.0, 0.0, 0.0, 0.0, 10.0],
-            eval_hov: [0.0, 0.0, 0.0, 0.0, 1.0, 10.0],
-            switch_distance: 3.0,
-        }
-    }
+    use crate::tasks::test_info as info;
 
     #[test]
     fn parse_and_build() {

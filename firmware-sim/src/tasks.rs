@@ -142,20 +142,23 @@ pub fn check_rule<const D: usize>(
     Ok(())
 }
 
+/// The presets of a Pointmass2D/regular blob, for the host modules' tests.
+#[cfg(test)]
+pub(crate) fn test_info() -> ModelInfo<6> {
+    ModelInfo {
+        env: EnvId::Pointmass2d,
+        features: FeatureSet::Regular,
+        train: [0.0, 0.0, 1.0, 1.0, 0.0, 0.0],
+        eval_nav: [1.0, 1.0, 0.0, 0.0, 0.0, 10.0],
+        eval_hov: [0.0, 0.0, 0.0, 0.0, 1.0, 10.0],
+        switch_distance: 3.0,
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    use super::test_info as info;
     use super::*;
-
-    fn info() -> ModelInfo<6> {
-        ModelInfo {
-            env: EnvId::Pointmass2d,
-            features: FeatureSet::Regular,
-            train: [0.0, 0.0, 1.0, 1.0, 0.0, 0.0],
-            eval_nav: [1.0, 1.0, 0.0, 0.0, 0.0, 10.0],
-            eval_hov: [0.0, 0.0, 0.0, 0.0, 1.0, 10.0],
-            switch_distance: 3.0,
-        }
-    }
 
     #[test]
     fn forms() {
