@@ -213,6 +213,22 @@ where
     }
 }
 
+/// True if `out` names the same file as `input` (both canonicalised; `out` may
+/// not exist yet, then its folder is canonicalised and its name appended).
+fn same_file(out: &std::path::Path, input: &std::path::Path) -> bool {
+    let canon = |p: &std::path::Path| {
+        p.canonicalize().ok().or_else(|| {
+            let name = p.file_name()?;
+            let dir = match p.parent() {
+                Some(d) if !d.as_os_str().is_empty() => d.canonicalize().ok()?,
+                _ => std::env::current_dir().ok()?,
+            };
+            Some(dir.join(name))
+        })
+    };
+    matches!((canon(out), canon(input)), (Some(a), Some(b)) if a == b)
+}
+
 /// Reads the blob file and applies `blob-bitflip`. Held cache-line aligned, as
 /// a firmware's flash image is (`TENSOR_ALIGN`).
 fn read_blob(path: &PathBuf, bitflip: Option<u64>) -> Result<AlignedBytes, CliError> {
@@ -293,6 +309,18 @@ pub fn run(args: &RunArgs) -> Result<Report, CliError> {
             args.rate
         ))
     })?;
+    if let Some(trace) = &args.trace {
+        let inputs = std::iter::once(("--model", &args.model))
+            .chain(args.schedule.iter().map(|s| ("--schedule", s)));
+        for (flag, input) in inputs {
+            if same_file(trace, input) {
+                return Err(CliError::Usage(format!(
+                    "--trace {} is the file given as {flag}: refusing to overwrite an input",
+                    trace.display()
+                )));
+            }
+        }
+    }
     let schedule = match &args.schedule {
         Some(p) => Some(Schedule::load(p).map_err(CliError::Usage)?),
         None => None,

@@ -295,3 +295,39 @@ fn bad_inputs_fail_cleanly() {
         "checksum mismatch",
     );
 }
+
+/// No command writes to a path it also reads: `--trace` naming the model (also
+/// through another spelling of the same path) or the schedule is refused, and
+/// the input is left as it was.
+#[test]
+fn trace_onto_an_input_is_refused() {
+    let model = blob(
+        ModelKind::Composition,
+        EnvId::Pointmass2d,
+        FeatureSet::Regular,
+        "trace-self.sfc",
+    );
+    let before = std::fs::read(&model).unwrap();
+    let m = model.to_str().unwrap();
+    let dir = model.parent().unwrap();
+    let other = dir.join(".").join("trace-self.sfc");
+    fails_with(
+        &["run", "--model", m, "--trace", m],
+        2,
+        "is the file given as --model",
+    );
+    fails_with(
+        &["run", "--model", m, "--trace", other.to_str().unwrap()],
+        2,
+        "--model",
+    );
+    let sched = tmp("trace-self.toml");
+    std::fs::write(&sched, "").unwrap();
+    let s = sched.to_str().unwrap();
+    fails_with(
+        &["run", "--model", m, "--schedule", s, "--trace", s],
+        2,
+        "--schedule",
+    );
+    assert_eq!(std::fs::read(&model).unwrap(), before);
+}
