@@ -45,10 +45,18 @@ fn a_tiny_run_writes_every_artefact() {
         "config.toml",
         "metrics.jsonl",
         "model.sfc",
-        "checkpoint/state.safetensors",
-        "checkpoint/buffer.safetensors",
+        "checkpoint/manifest.json",
+        "best.sfc",
     ] {
         assert!(run.join(f).is_file(), "{f} missing");
+    }
+    let m = sfcomp_trainer::running::checkpoint::read_manifest(&run).unwrap();
+    for f in ["state.safetensors", "buffer.safetensors", "best.sfc"] {
+        assert!(m.file(f).is_some(), "{f} not in the manifest");
+        assert!(
+            run.join("checkpoint").join(&m.dir).join(f).is_file(),
+            "{f} missing"
+        );
     }
     // The resolved config reads back as the same config.
     assert_eq!(

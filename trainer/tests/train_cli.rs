@@ -156,12 +156,12 @@ fn ctrl_c_checkpoints_then_resume_eval_and_export() {
     assert!(killed.success());
     let out = child.wait_with_output().unwrap();
     let (so, se) = (text(&out.stdout), text(&out.stderr));
-    assert!(out.status.success(), "{se}");
+    assert_eq!(out.status.code(), Some(130), "SIGINT exits 130: {se}");
     assert!(
         so.contains("stopped at step") && so.contains("--resume"),
         "{so}\n{se}"
     );
-    assert!(run.join("checkpoint/state.safetensors").is_file());
+    assert!(run.join("checkpoint/manifest.json").is_file());
     assert!(!run.join("model.sfc").exists());
 
     let o = sfcomp(&[

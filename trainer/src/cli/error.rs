@@ -26,6 +26,9 @@ pub enum CliError {
     /// `bench train --seconds` out of range.
     #[error("--seconds must be in (0, 600]")]
     Seconds(f64),
+    /// An output path that is one of the command's inputs.
+    #[error("{} is an input of this command (it reads {}); refusing to write over it", .0.display(), .1)]
+    OutputIsInput(PathBuf, &'static str),
     /// `experiment --jobs` out of range.
     #[error("--jobs must be between 1 and 256, got {0}")]
     Jobs(usize),

@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod error;
+pub mod signals;
 pub mod train;
 
 use crate::running::vecenv::{DEFAULT_ROBOTS, MAX_ROBOTS};
@@ -141,8 +142,10 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     }
 }
 
-/// The binary's entry point: parse, run, turn errors into a message and exit code 1.
+/// The binary's entry point: parse, run, turn errors into a message and exit code 1
+/// (130 after SIGINT, 143 after SIGTERM, see [`signals`]).
 pub fn main() -> ExitCode {
+    signals::install();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -12,8 +12,8 @@ use sfcomp_core::compose::{ComposeConfig, Mode};
 use sfcomp_core::rng::{seeded, uniform};
 use sfcomp_core::task::{EnvId, FeatureSet};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, OnceLock};
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
 use std::time::Instant;
 
 type Res = Result<(), Box<dyn std::error::Error>>;
@@ -68,9 +68,14 @@ pub struct TrainArgs {
     /// Override any config field, e.g. `--set lr_sf=0.003` (repeatable; see --help-config).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
-    /// Continue the run in --out from its checkpoint (options given here override its config).
+    /// Continue the run in --out from its checkpoint (only episodes, eval_every,
+    /// also_eval, threads and save_buffer may differ from the checkpoint's config).
     #[arg(long)]
     pub resume: bool,
+    /// Start a new run in a folder that holds files: the run artefacts there
+    /// (config.toml, metrics.jsonl, checkpoint/, best.sfc, model.sfc) are removed first.
+    #[arg(long, conflicts_with = "resume")]
+    pub force: bool,
     /// List every config field with its documentation, and exit.
     #[arg(long)]
     pub help_config: bool,
@@ -128,27 +133,10 @@ fn default_out(cfg: &Config, preset: &str) -> PathBuf {
     p
 }
 
-/// The process-wide stop flag, set by Ctrl-C (a second Ctrl-C exits at once).
+/// The process-wide stop flag, set by SIGINT (Ctrl-C) or SIGTERM once a
+/// training command listens (see [`crate::cli::signals`]); a second signal exits at once.
 fn stop_flag() -> Arc<AtomicBool> {
-    static FLAG: OnceLock<Arc<AtomicBool>> = OnceLock::new();
-    FLAG.get_or_init(|| {
-        let flag = Arc::new(AtomicBool::new(false));
-        let f = flag.clone();
-        let installed = ctrlc::set_handler(move || {
-            if f.swap(true, Ordering::SeqCst) {
-                eprintln!("\nsecond interrupt: exiting without a checkpoint");
-                std::process::exit(130);
-            }
-            eprintln!(
-                "\ninterrupt: finishing this step and writing a checkpoint (Ctrl-C again to abort)"
-            );
-        });
-        if let Err(e) = installed {
-            eprintln!("warning: Ctrl-C will not checkpoint ({e})");
-        }
-        flag
-    })
-    .clone()
+    crate::cli::signals::listen()
 }
 
 /// `sfcomp train`.
@@ -203,6 +191,7 @@ pub fn run_train(args: &TrainArgs) -> Res {
         stop: stop_flag(),
         stop_after: None,
         steps_done: None,
+        force: args.force,
     };
     let summary = train::train(&cfg, &out, args.resume, &opts)?;
     let ev = summary
@@ -223,6 +212,7 @@ pub fn run_train(args: &TrainArgs) -> Res {
             out.display()
         ),
     }
+    crate::cli::signals::exit_if_signalled();
     Ok(())
 }
 
@@ -354,13 +344,36 @@ pub struct ExportArgs {
 /// # Errors
 /// An unreadable run folder or an unwritable output.
 pub fn run_export(args: &ExportArgs) -> Res {
+    // No command writes to a path it also reads.
+    let canon = |p: &Path| {
+        p.canonicalize().ok().or_else(|| {
+            let dir = match p.parent() {
+                Some(d) if !d.as_os_str().is_empty() => d.canonicalize().ok()?,
+                _ => std::env::current_dir().ok()?,
+            };
+            Some(dir.join(p.file_name()?))
+        })
+    };
+    if let Some(o) = canon(&args.output) {
+        let inputs = [
+            (args.run.join("config.toml"), "the run's config.toml"),
+            (args.run.join("best.sfc"), "the run's best.sfc"),
+        ];
+        for (p, what) in inputs {
+            if canon(&p).as_ref() == Some(&o) {
+                return Err(CliError::OutputIsInput(args.output.clone(), what).into());
+            }
+        }
+        if canon(&checkpoint::dir(&args.run)).is_some_and(|c| o.starts_with(c)) {
+            return Err(
+                CliError::OutputIsInput(args.output.clone(), "the run's checkpoint").into(),
+            );
+        }
+    }
     let cfg = config::load(&args.run.join("config.toml"))?;
     let blob = if args.best {
-        let best = args.run.join("best.sfc");
-        let b = std::fs::read(&best).map_err(|e| CliError::Read(best.clone(), e))?;
-        // Refuse a damaged file here rather than on the robot.
-        sfcomp_core::blob::Blob::parse(&b).map_err(|e| CliError::BadBlob(best.clone(), e))?;
-        b
+        // Refuse a damaged or foreign file here rather than on the robot.
+        train::best_of_run(&cfg, &args.run)?
     } else {
         train::export_run(&cfg, &args.run)?
     };
@@ -702,7 +715,9 @@ pub fn run_experiment(args: &ExperimentArgs) -> Res {
         stop: stop_flag(),
     };
     let t = Instant::now();
-    let reports = experiments::run(&plan)?;
+    let reports = experiments::run(&plan);
+    crate::cli::signals::exit_if_signalled();
+    let reports = reports?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&reports)?);
         return Ok(());

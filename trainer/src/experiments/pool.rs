@@ -238,13 +238,16 @@ pub(super) fn train_all(jobs: &[Job], plan: &Plan) -> Vec<RunRecord> {
                         stop: plan.stop.clone(),
                         stop_after: None,
                         steps_done: Some(counter.clone()),
+                        // A fresh job's folder holds at most the files of an earlier
+                        // try of the same config (checked in `resolve_job`).
+                        force: true,
                     };
                     let resume = matches!(job.state, RunState::Resume(_));
                     let res = train::train(&job.cfg, &job.dir, resume, &opts);
                     if res.as_ref().is_ok_and(|s| s.outcome == Outcome::Finished) {
                         // A finished run is never resumed: its replay buffer (70 MB at
                         // `quick`) is only disk space now.
-                        let _ = std::fs::remove_file(job.dir.join("checkpoint/buffer.safetensors"));
+                        let _ = crate::running::checkpoint::discard_buffer(&job.dir);
                     }
                     let rec = match res {
                         Ok(s) => RunRecord {

@@ -1,13 +1,25 @@
-//! Checkpoints: everything needed to continue a run, in safetensors files.
+//! Checkpoints: everything needed to continue a run, as one verified unit.
 //!
-//! `checkpoint/state.safetensors` holds, as f32 tensors: the online networks
-//! under their blob names (`policy.*`, `sf1.SF.*` / `critic1.Q.*`, ...), the
-//! target twins (`target.` + name), `log_alpha`, and the Adam moments of every
-//! parameter (`adam.<sf|policy|alpha>.<m|v>.` + name); its metadata holds the
-//! counters ([`TrainState`], JSON under `state`) and the Adam step counts.
-//! `checkpoint/buffer.safetensors` (optional) holds the replay buffer's arrays.
-//! Files are written to a temporary name and renamed, so a checkpoint on disk
-//! is always complete (an interrupted save leaves the previous one).
+//! Layout of `run/checkpoint/`: one folder per checkpoint, `g<generation>/`,
+//! holding `state.safetensors`, `buffer.safetensors` (optional) and `best.sfc`
+//! (optional: the networks of the best evaluation so far), and `manifest.json`,
+//! which names the current folder and records, for every file, its size and
+//! CRC-64 (`CRC_64_XZ`), plus the step, the counters ([`TrainState`]), the
+//! agent, the full resolved config (TOML) and its CRC-64; its last line is the
+//! CRC-64 of the rest (`#crc64 <hex>`).
+//!
+//! `state.safetensors` holds, as f32 tensors: the online networks under their
+//! blob names (`policy.*`, `sf1.SF.*` / `critic1.Q.*`, ...), the target twins
+//! (`target.` + name), `log_alpha`, and the Adam moments of every parameter
+//! (`adam.<sf|policy|alpha>.<m|v>.` + name); its metadata holds the counters
+//! and the Adam step counts. `buffer.safetensors` holds the replay buffer's arrays.
+//!
+//! Commit protocol (SQLite's): every file of the new folder is written and
+//! fsynced, the folder is fsynced, then the manifest is written to a temporary
+//! name, fsynced, renamed over `manifest.json`, and `checkpoint/` is fsynced.
+//! Only then are older folders removed. A crash at any point leaves the previous
+//! manifest and the folder it names intact; a reader verifies every checksum
+//! before using any byte ([`verify`]) and names the file that does not match.
 
 use crate::learning::adam::Adam;
 use crate::learning::learner::Learner;
@@ -25,7 +37,86 @@ pub type Named = (String, Vec<usize>, Vec<f32>);
 use std::path::{Path, PathBuf};
 
 /// Identifies the file layout.
-pub const FORMAT: &str = "sfcomp-checkpoint-1";
+pub const FORMAT: &str = "sfcomp-checkpoint-2";
+
+/// The manifest's file name in `run/checkpoint/`.
+pub const MANIFEST: &str = "manifest.json";
+
+const CRC64: crc::Crc<u64> = crc::Crc::<u64>::new(&crc::CRC_64_XZ);
+
+/// CRC-64/XZ of `bytes`, as 16 hex digits.
+pub fn crc64(bytes: &[u8]) -> String {
+    format!("{:016x}", CRC64.checksum(bytes))
+}
+
+/// One file of a checkpoint, as the manifest records it.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FileSum {
+    /// Its name inside the checkpoint folder.
+    pub name: String,
+    /// Its size.
+    pub bytes: u64,
+    /// Its CRC-64/XZ (16 hex digits).
+    pub crc64: String,
+}
+
+/// `run/checkpoint/manifest.json`: the commit record of a checkpoint.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// [`FORMAT`].
+    pub format: String,
+    /// Counts checkpoints of the run; the folder is `g<generation>` (12 digits).
+    pub generation: u64,
+    /// The checkpoint's folder inside `run/checkpoint/`.
+    pub dir: String,
+    /// Vector steps of the checkpoint (`state.steps`).
+    pub step: u64,
+    /// The counters.
+    pub state: TrainState,
+    /// The agent (name), e.g. `dacgpi`.
+    pub agent: String,
+    /// The full resolved config of the run, as TOML.
+    pub config: String,
+    /// CRC-64/XZ of `config`.
+    pub config_crc64: String,
+    /// Every file of the folder with its size and checksum.
+    pub files: Vec<FileSum>,
+}
+
+impl Manifest {
+    /// The run's config as the checkpoint recorded it.
+    ///
+    /// # Errors
+    /// [`CheckpointError::Config`] if it does not parse.
+    pub fn config(&self, path: &Path) -> Result<crate::config::Config, CheckpointError> {
+        let table: toml::Table = toml::from_str(&self.config).map_err(|e| {
+            CheckpointError::Config(
+                path.to_path_buf(),
+                crate::config::ConfigError::BadToml {
+                    origin: path.display().to_string(),
+                    message: e.to_string(),
+                },
+            )
+        })?;
+        crate::config::from_table(table).map_err(|e| CheckpointError::Config(path.to_path_buf(), e))
+    }
+
+    /// The entry of file `name`.
+    pub fn file(&self, name: &str) -> Option<&FileSum> {
+        self.files.iter().find(|f| f.name == name)
+    }
+}
+
+/// A checkpoint whose manifest and files were read and all checksums matched.
+#[derive(Clone, Debug)]
+pub struct Verified {
+    /// The manifest.
+    pub manifest: Manifest,
+    /// The checkpoint folder.
+    pub dir: PathBuf,
+    /// Every file's bytes, by name.
+    pub files: HashMap<String, Vec<u8>>,
+}
 
 /// The run's counters at the time of a checkpoint.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -86,9 +177,27 @@ pub enum CheckpointError {
     /// candle.
     #[error("checkpoint: {0}")]
     Candle(#[from] candle_core::Error),
+    /// The manifest does not parse or is not of this format.
+    #[error("checkpoint manifest {}: {}", .0.display(), .1)]
+    Manifest(PathBuf, String),
+    /// A file whose size or checksum differs from the manifest's.
+    #[error("checkpoint file {} is damaged: {what}; refusing to use the checkpoint", .path.display())]
+    Damaged {
+        /// The file.
+        path: PathBuf,
+        /// What differs.
+        what: String,
+    },
+    /// A checkpoint of the format before manifests and checksums.
+    #[error("{} is a checkpoint of an older format (sfcomp-checkpoint-1, no checksums) that cannot be verified; train the run again", .0.display())]
+    Legacy(PathBuf),
+    /// The config recorded in the manifest does not parse.
+    #[error("checkpoint manifest {}: config: {}", .0.display(), .1)]
+    Config(PathBuf, #[source] crate::config::ConfigError),
 }
 
-/// Writes `bytes` to `path` atomically (temporary file, then rename).
+/// Writes `bytes` to `path` atomically: a temporary file in the same folder,
+/// fsynced, renamed over `path`, then the folder fsynced.
 ///
 /// # Errors
 /// [`CheckpointError::Io`].
@@ -98,11 +207,39 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
         path.extension().and_then(|e| e.to_str()).unwrap_or("")
     ));
     let io = |e| CheckpointError::Io(path.to_path_buf(), e);
-    if let Some(dir) = path.parent() {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(io)?;
     }
-    std::fs::write(&tmp, bytes).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(io)
+    write_synced(&tmp, bytes)?;
+    std::fs::rename(&tmp, path).map_err(io)?;
+    sync_dir(path.parent().unwrap_or(Path::new(".")))
+}
+
+/// Writes `bytes` to `path` (created or truncated) and fsyncs it.
+fn write_synced(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+    use std::io::Write;
+    let io = |e| CheckpointError::Io(path.to_path_buf(), e);
+    let mut f = std::fs::File::create(path).map_err(io)?;
+    f.write_all(bytes).map_err(io)?;
+    f.sync_all().map_err(io)
+}
+
+/// Fsyncs a folder (its entries: new names and renames). Only where the
+/// platform allows opening a folder (Unix); elsewhere a no-op.
+pub fn sync_dir(dir: &Path) -> Result<(), CheckpointError> {
+    let dir = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    if cfg!(unix) {
+        let io = |e| CheckpointError::Io(dir.to_path_buf(), e);
+        std::fs::File::open(dir)
+            .map_err(io)?
+            .sync_all()
+            .map_err(io)?;
+    }
+    Ok(())
 }
 
 fn to_bytes(v: &[f32]) -> Vec<u8> {
@@ -120,9 +257,121 @@ pub fn dir(run: &Path) -> PathBuf {
     run.join("checkpoint")
 }
 
-/// True if the run folder holds a checkpoint.
+/// True if the run folder holds a checkpoint (a manifest, or a checkpoint of
+/// the older format, which [`verify`] refuses by name).
 pub fn exists(run: &Path) -> bool {
-    dir(run).join("state.safetensors").is_file()
+    dir(run).join(MANIFEST).is_file() || dir(run).join("state.safetensors").is_file()
+}
+
+/// Reads and checks the manifest only (no file is read).
+///
+/// # Errors
+/// [`CheckpointError`]: missing, unreadable or damaged manifest, or one of the older format.
+pub fn read_manifest(run: &Path) -> Result<Manifest, CheckpointError> {
+    let d = dir(run);
+    let path = d.join(MANIFEST);
+    if !path.is_file() && d.join("state.safetensors").is_file() {
+        return Err(CheckpointError::Legacy(d));
+    }
+    let text = read(&path)?;
+    let bad = |what: String| Err(CheckpointError::Manifest(path.clone(), what));
+    // The manifest's own checksum is its last line: `#crc64 <16 hex digits>`.
+    let text = String::from_utf8_lossy(&text);
+    let Some((json, sum)) = text.trim_end().rsplit_once("\n#crc64 ") else {
+        return bad("no checksum line".into());
+    };
+    if crc64(json.as_bytes()) != sum {
+        return Err(CheckpointError::Damaged {
+            path,
+            what: format!(
+                "crc64 {}, its checksum line says {sum}",
+                crc64(json.as_bytes())
+            ),
+        });
+    }
+    let m: Manifest = serde_json::from_str(json)
+        .map_err(|e| CheckpointError::Manifest(path.clone(), e.to_string()))?;
+    if m.format != FORMAT {
+        return bad(format!("format `{}`, expected `{FORMAT}`", m.format));
+    }
+    if crc64(m.config.as_bytes()) != m.config_crc64 {
+        return bad("the config's checksum does not match".into());
+    }
+    if m.dir != gen_name(m.generation) || m.step != m.state.steps {
+        return bad("folder or step inconsistent".into());
+    }
+    if !m.files.iter().any(|f| f.name == "state.safetensors")
+        || m.files
+            .iter()
+            .any(|f| !KNOWN_FILES.contains(&f.name.as_str()))
+    {
+        return bad("file list".into());
+    }
+    Ok(m)
+}
+
+const KNOWN_FILES: [&str; 3] = ["state.safetensors", "buffer.safetensors", "best.sfc"];
+
+fn gen_name(generation: u64) -> String {
+    format!("g{generation:012}")
+}
+
+/// Reads the manifest and every file it lists, and checks each file's size and
+/// checksum; nothing of a checkpoint is used before this passed.
+///
+/// # Errors
+/// [`CheckpointError::Damaged`] naming the file, or as [`read_manifest`].
+pub fn verify(run: &Path) -> Result<Verified, CheckpointError> {
+    let manifest = read_manifest(run)?;
+    let d = dir(run).join(&manifest.dir);
+    let mut files = HashMap::new();
+    for f in &manifest.files {
+        let path = d.join(&f.name);
+        let bytes = read(&path)?;
+        let what = if bytes.len() as u64 != f.bytes {
+            Some(format!(
+                "{} bytes, the manifest says {}",
+                bytes.len(),
+                f.bytes
+            ))
+        } else {
+            let c = crc64(&bytes);
+            (c != f.crc64).then(|| format!("crc64 {c}, the manifest says {}", f.crc64))
+        };
+        if let Some(what) = what {
+            return Err(CheckpointError::Damaged { path, what });
+        }
+        files.insert(f.name.clone(), bytes);
+    }
+    Ok(Verified {
+        manifest,
+        dir: d,
+        files,
+    })
+}
+
+/// Drops the replay buffer from the run's checkpoint (a finished run's buffer is
+/// only disk space): a new manifest without it is committed, then the file removed.
+///
+/// # Errors
+/// [`CheckpointError`].
+pub fn discard_buffer(run: &Path) -> Result<(), CheckpointError> {
+    let mut m = read_manifest(run)?;
+    if m.file("buffer.safetensors").is_none() {
+        return Ok(());
+    }
+    m.files.retain(|f| f.name != "buffer.safetensors");
+    commit_manifest(run, &m)?;
+    let p = dir(run).join(&m.dir).join("buffer.safetensors");
+    std::fs::remove_file(&p).map_err(|e| CheckpointError::Io(p, e))
+}
+
+fn commit_manifest(run: &Path, m: &Manifest) -> Result<(), CheckpointError> {
+    let path = dir(run).join(MANIFEST);
+    let json = serde_json::to_string_pretty(m)
+        .map_err(|e| CheckpointError::Manifest(path.clone(), e.to_string()))?;
+    let text = format!("{json}\n#crc64 {}\n", crc64(json.as_bytes()));
+    write_atomic(&path, text.as_bytes())
 }
 
 fn sf_names(kind: ModelKind, learner: &Learner) -> Vec<String> {
@@ -196,20 +445,33 @@ fn serialize(
         .map_err(|e| CheckpointError::Safetensors(path.to_path_buf(), e))
 }
 
-/// Saves the learner (networks, targets, temperatures, optimisers), the counters
-/// and, if given, the replay buffer into `run/checkpoint/`.
+/// Saves the learner (networks, targets, temperatures, optimisers), the counters,
+/// if given the replay buffer and the best networks' blob, as a new checkpoint
+/// of `run` (see the module's commit protocol); returns its manifest.
 ///
 /// # Errors
-/// [`CheckpointError`].
+/// [`CheckpointError`]; the previous checkpoint is then still the current one.
+#[allow(clippy::too_many_arguments)]
 pub fn save(
     run: &Path,
+    cfg: &crate::config::Config,
     kind: ModelKind,
     learner: &Learner,
     state: &TrainState,
     buffer: Option<&ReplayBuffer>,
-) -> Result<(), CheckpointError> {
+    best: Option<&[u8]>,
+) -> Result<Manifest, CheckpointError> {
     let d = dir(run);
-    let path = d.join("state.safetensors");
+    std::fs::create_dir_all(&d).map_err(|e| CheckpointError::Io(d.clone(), e))?;
+    let generation = read_manifest(run).map_or(0, |m| m.generation) + 1;
+    let name = gen_name(generation);
+    let g = d.join(&name);
+    if g.exists() {
+        // Left by a save that crashed before its manifest: never current.
+        std::fs::remove_dir_all(&g).map_err(|e| CheckpointError::Io(g.clone(), e))?;
+    }
+    std::fs::create_dir_all(&g).map_err(|e| CheckpointError::Io(g.clone(), e))?;
+    let path = g.join("state.safetensors");
     let ts: Vec<(String, Vec<usize>, Vec<u8>)> = tensors(kind, learner)?
         .into_iter()
         .map(|(n, s, v)| (n, s, to_bytes(&v)))
@@ -228,9 +490,19 @@ pub fn save(
         ),
     );
     meta.insert("learner_updates".into(), learner.updates.to_string());
-    let bytes = serialize(&ts, meta.clone(), &path)?;
+    let mut files = Vec::new();
+    let mut put = |file: &str, bytes: &[u8]| -> Result<(), CheckpointError> {
+        write_synced(&g.join(file), bytes)?;
+        files.push(FileSum {
+            name: file.into(),
+            bytes: bytes.len() as u64,
+            crc64: crc64(bytes),
+        });
+        Ok(())
+    };
+    put("state.safetensors", &serialize(&ts, meta, &path)?)?;
     if let Some(b) = buffer {
-        let bpath = d.join("buffer.safetensors");
+        let bpath = g.join("buffer.safetensors");
         let arrays = b.arrays();
         let ts: Vec<(String, Vec<usize>, Vec<u8>)> = arrays
             .iter()
@@ -240,9 +512,36 @@ pub fn save(
         bm.insert("format".into(), FORMAT.into());
         bm.insert("position".into(), b.position().to_string());
         bm.insert("steps".into(), state.steps.to_string());
-        write_atomic(&bpath, &serialize(&ts, bm, &bpath)?)?;
+        put("buffer.safetensors", &serialize(&ts, bm, &bpath)?)?;
     }
-    write_atomic(&path, &bytes)
+    if let Some(blob) = best {
+        put("best.sfc", blob)?;
+    }
+    sync_dir(&g)?;
+    let config = cfg.to_toml();
+    let m = Manifest {
+        format: FORMAT.into(),
+        generation,
+        dir: name.clone(),
+        step: state.steps,
+        state: state.clone(),
+        agent: cfg.agent.name().to_string(),
+        config_crc64: crc64(config.as_bytes()),
+        config,
+        files,
+    };
+    commit_manifest(run, &m)?;
+    // Committed: older folders (and leftovers of crashed saves) are garbage now.
+    if let Ok(entries) = std::fs::read_dir(&d) {
+        for e in entries.flatten() {
+            let n = e.file_name();
+            let n = n.to_string_lossy();
+            if n.starts_with('g') && n != name.as_str() && e.path().is_dir() {
+                let _ = std::fs::remove_dir_all(e.path());
+            }
+        }
+    }
+    Ok(m)
 }
 
 fn read(path: &Path) -> Result<Vec<u8>, CheckpointError> {
@@ -274,22 +573,24 @@ fn tensor(st: &SafeTensors<'_>, name: &str, numel: usize) -> Result<Vec<f32>, Ch
     Ok(v)
 }
 
-/// Restores what [`save`] wrote into `learner` (same architecture) and, if
+/// Restores a verified checkpoint into `learner` (same architecture) and, if
 /// given, `buffer`; returns the counters.
 ///
 /// # Errors
 /// [`CheckpointError`], e.g. for a checkpoint of another env or agent.
 pub fn load(
-    run: &Path,
+    v: &Verified,
     kind: ModelKind,
     learner: &mut Learner,
     buffer: Option<&mut ReplayBuffer>,
 ) -> Result<TrainState, CheckpointError> {
-    let d = dir(run);
-    let path = d.join("state.safetensors");
-    let bytes = read(&path)?;
-    let meta = metadata(&path, &bytes)?;
-    let st = SafeTensors::deserialize(&bytes)
+    let path = v.dir.join("state.safetensors");
+    let bytes = v
+        .files
+        .get("state.safetensors")
+        .ok_or_else(|| CheckpointError::NotACheckpoint(path.clone()))?;
+    let meta = metadata(&path, bytes)?;
+    let st = SafeTensors::deserialize(bytes)
         .map_err(|e| CheckpointError::Safetensors(path.clone(), e))?;
     let state: TrainState =
         serde_json::from_str(meta.get("state").map(String::as_str).unwrap_or(""))
@@ -331,29 +632,26 @@ pub fn load(
         .get("learner_updates")
         .and_then(|s| s.parse().ok())
         .unwrap_or(state.updates);
-    if let Some(b) = buffer {
-        let bpath = d.join("buffer.safetensors");
-        if bpath.is_file() {
-            let bytes = read(&bpath)?;
-            let bm = metadata(&bpath, &bytes)?;
-            let bst = SafeTensors::deserialize(&bytes)
-                .map_err(|e| CheckpointError::Safetensors(bpath.clone(), e))?;
-            let get = |n: &str| -> Result<Vec<f32>, CheckpointError> {
-                let t = bst
-                    .tensor(n)
-                    .map_err(|_| CheckpointError::BufferArrayMissing(n.to_string()))?;
-                Ok(from_bytes(t.data()))
-            };
-            let pos = bm.get("position").and_then(|s| s.parse().ok()).unwrap_or(0);
-            b.restore(
-                &get("obs")?,
-                &get("phi")?,
-                &get("act")?,
-                &get("next_obs")?,
-                &get("terminal")?,
-                pos,
-            )?;
-        }
+    if let (Some(b), Some(bytes)) = (buffer, v.files.get("buffer.safetensors")) {
+        let bpath = v.dir.join("buffer.safetensors");
+        let bm = metadata(&bpath, bytes)?;
+        let bst = SafeTensors::deserialize(bytes)
+            .map_err(|e| CheckpointError::Safetensors(bpath.clone(), e))?;
+        let get = |n: &str| -> Result<Vec<f32>, CheckpointError> {
+            let t = bst
+                .tensor(n)
+                .map_err(|_| CheckpointError::BufferArrayMissing(n.to_string()))?;
+            Ok(from_bytes(t.data()))
+        };
+        let pos = bm.get("position").and_then(|s| s.parse().ok()).unwrap_or(0);
+        b.restore(
+            &get("obs")?,
+            &get("phi")?,
+            &get("act")?,
+            &get("next_obs")?,
+            &get("terminal")?,
+            pos,
+        )?;
     }
     Ok(state)
 }

@@ -65,6 +65,9 @@ pub struct TrainOptions {
     pub stop_after: Option<u64>,
     /// Incremented once per vector step (an experiment's overall progress over many runs).
     pub steps_done: Option<Arc<AtomicU64>>,
+    /// A fresh run may start in a folder that holds other files (`--force`): the
+    /// run's own artefacts there are removed first, other files are left alone.
+    pub force: bool,
 }
 
 impl Default for TrainOptions {
@@ -74,6 +77,7 @@ impl Default for TrainOptions {
             stop: Arc::new(AtomicBool::new(false)),
             stop_after: None,
             steps_done: None,
+            force: false,
         }
     }
 }
@@ -162,6 +166,48 @@ pub enum TrainError {
     /// A new run asked for in a folder that already holds one.
     #[error("{} already holds a run; use --resume to continue it or another --out", .0.display())]
     RunExists(PathBuf),
+    /// A new run asked for in a folder that holds files (of another run or not).
+    #[error("{} is not empty (it holds {}); a new run needs an empty or new folder: choose another --out, --resume a run, or --force to start over there", .dir.display(), .file.display())]
+    NotEmpty {
+        /// The run folder.
+        dir: PathBuf,
+        /// One of its files.
+        file: PathBuf,
+    },
+    /// Another process trains in the folder.
+    #[error("{} is in use by another sfcomp process{}; one process per run folder", .dir.display(), .pid.map(|p| format!(" (pid {p})")).unwrap_or_default())]
+    Locked {
+        /// The run folder.
+        dir: PathBuf,
+        /// The holder's pid, as it wrote it into the lock file.
+        pid: Option<u32>,
+    },
+    /// A config that disagrees with the checkpoint's in fields that cannot change on resume.
+    #[error("{} disagrees with the checkpoint's config in {}: {}; only {} may change on resume", .what, if .fields.len() == 1 { "field" } else { "fields" }, .fields.join(", "), CHANGEABLE_ON_RESUME.join(", "))]
+    ConfigMismatch {
+        /// What disagrees: `<run>/config.toml` or `the command line`.
+        what: String,
+        /// `field: value here, value in the checkpoint`.
+        fields: Vec<String>,
+    },
+    /// Buffers that would not fit in memory.
+    #[error("the run would need about {} of memory ({detail}) but only {} is available (MemAvailable); lower buffer_size, robots, eval_robots or batch_size", bytes(*.need), bytes(*.available))]
+    TooMuchMemory {
+        /// Estimated bytes.
+        need: u64,
+        /// Bytes available.
+        available: u64,
+        /// The estimate's parts.
+        detail: String,
+    },
+    /// `export --best` of a best.sfc that is not this run's.
+    #[error("{}: {reason}", .path.display())]
+    NotThisRunsBest {
+        /// The file.
+        path: PathBuf,
+        /// What does not match.
+        reason: String,
+    },
     /// A run folder without the checkpoint the command needs.
     #[error("{} holds no checkpoint", .0.display())]
     NoCheckpoint(PathBuf),
@@ -343,6 +389,217 @@ fn io(p: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
     move |e| TrainError::Io(p.to_path_buf(), e)
 }
 
+/// Config fields that may differ from the checkpoint's on `--resume` (set in
+/// config.toml or on the command line): the run's length, how often it is
+/// evaluated, what else is evaluated, threads, and whether the buffer is saved.
+/// Every other field shapes the networks, the buffer or the learning and is fixed.
+pub const CHANGEABLE_ON_RESUME: &[&str] = &[
+    "episodes",
+    "eval_every",
+    "also_eval",
+    "threads",
+    "save_buffer",
+];
+
+/// The fields, other than [`CHANGEABLE_ON_RESUME`], in which `now` differs from
+/// `ck` (the checkpoint's), as `field: now, ck`.
+pub fn fixed_diff(ck: &Config, now: &Config) -> Vec<String> {
+    let effective = |c: &Config| Config {
+        target_action: Some(c.target_action()),
+        ..c.clone()
+    };
+    let (Ok(a), Ok(b)) = (
+        toml::Table::try_from(effective(ck)),
+        toml::Table::try_from(effective(now)),
+    ) else {
+        return vec!["config".into()];
+    };
+    let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
+    keys.sort();
+    keys.dedup();
+    keys.into_iter()
+        .filter(|k| !CHANGEABLE_ON_RESUME.contains(&k.as_str()) && a.get(*k) != b.get(*k))
+        .map(|k| {
+            let v = |t: &toml::Table| t.get(k).map_or("-".into(), ToString::to_string);
+            format!("{k} = {} (checkpoint: {})", v(&b), v(&a))
+        })
+        .collect()
+}
+
+/// The lock file of a run folder (holds the pid of the process training there).
+pub const LOCK_FILE: &str = ".sfcomp.lock";
+
+/// An advisory lock on a run folder, held while a process trains there
+/// (released by the OS when the process ends, however it ends).
+#[derive(Debug)]
+pub struct RunLock {
+    _file: std::fs::File,
+}
+
+impl RunLock {
+    /// Takes the lock of `run` (creating the folder), or says who holds it.
+    ///
+    /// # Errors
+    /// [`TrainError::Locked`] with the holder's pid, or [`TrainError::Io`].
+    pub fn acquire(run: &Path) -> Result<Self, TrainError> {
+        use std::io::{Read, Seek};
+        std::fs::create_dir_all(run).map_err(io(run))?;
+        let path = run.join(LOCK_FILE);
+        let mut f = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(io(&path))?;
+        match f.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let mut s = String::new();
+                let _ = f.read_to_string(&mut s);
+                return Err(TrainError::Locked {
+                    dir: run.to_path_buf(),
+                    pid: s.trim().parse().ok(),
+                });
+            }
+            Err(std::fs::TryLockError::Error(e)) => return Err(io(&path)(e)),
+        }
+        f.set_len(0).map_err(io(&path))?;
+        f.rewind().map_err(io(&path))?;
+        writeln!(f, "{}", std::process::id()).map_err(io(&path))?;
+        Ok(Self { _file: f })
+    }
+}
+
+/// The first file of `run` other than the lock file, if any.
+fn some_file(run: &Path) -> Result<Option<PathBuf>, TrainError> {
+    match std::fs::read_dir(run) {
+        Ok(entries) => {
+            for e in entries {
+                let e = e.map_err(io(run))?;
+                if e.file_name() != LOCK_FILE {
+                    return Ok(Some(e.path()));
+                }
+            }
+            Ok(None)
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(io(run)(e)),
+    }
+}
+
+/// Bytes for people: `1.5 GiB`.
+pub fn bytes(n: u64) -> String {
+    let units = ["bytes", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"];
+    let mut x = n as f64;
+    let mut u = 0;
+    while x >= 1024.0 && u + 1 < units.len() {
+        x /= 1024.0;
+        u += 1;
+    }
+    if u == 0 {
+        format!("{n} bytes")
+    } else {
+        format!("{x:.1} {} ({n} bytes)", units[u])
+    }
+}
+
+/// The memory a run's buffers take, estimated before anything is allocated.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MemoryEstimate {
+    /// The replay buffer: `buffer_size` transitions.
+    pub buffer: u64,
+    /// The training robots' state, observations, actions and composers.
+    pub robots: u64,
+    /// The evaluation robots'.
+    pub eval_robots: u64,
+    /// One mini-batch and the learner's activations on it.
+    pub batch: u64,
+}
+
+impl MemoryEstimate {
+    /// All of it.
+    pub fn total(&self) -> u64 {
+        self.buffer
+            .saturating_add(self.robots)
+            .saturating_add(self.eval_robots)
+            .saturating_add(self.batch)
+    }
+}
+
+/// Estimates the memory of `cfg`'s buffers (an over- rather than an under-estimate).
+pub fn memory_estimate(cfg: &Config) -> MemoryEstimate {
+    let env = cfg.env;
+    let (s, a, d) = (env.obs_dim(), env.action_dim(), cfg.feature_dim());
+    let row = (2 * s + a + d + 1) as u64 * 4;
+    // Per robot: simulator state, obs / next obs / phi / actions / weights, composer.
+    let per_robot = 4096 + 4 * row;
+    let heads = if cfg.agent == Agent::Sac { 1 } else { d } as u64;
+    // Per batch row: the sampled transition, and forward + backward activations of
+    // both SF nets, their targets and the policy.
+    let hidden = (sfcomp_core::nets::SF_HIDDEN + sfcomp_core::nets::POLICY_HIDDEN) as u64;
+    let per_batch_row = row + heads * hidden * 4 * 16;
+    let m = |n: usize, per: u64| (n as u64).saturating_mul(per);
+    MemoryEstimate {
+        buffer: m(cfg.buffer_size, row),
+        robots: m(cfg.robots, per_robot),
+        eval_robots: m(cfg.eval_robots, per_robot),
+        batch: m(cfg.batch_size, per_batch_row),
+    }
+}
+
+/// `MemAvailable` of /proc/meminfo in bytes (Linux; `None` elsewhere).
+pub fn mem_available() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    kb.checked_mul(1024)
+}
+
+/// Refuses `cfg` if its estimated memory exceeds `available` bytes.
+///
+/// # Errors
+/// [`TrainError::TooMuchMemory`] with the estimate.
+pub fn check_memory(cfg: &Config, available: Option<u64>) -> Result<MemoryEstimate, TrainError> {
+    let e = memory_estimate(cfg);
+    if let Some(available) = available {
+        if e.total() > available {
+            return Err(TrainError::TooMuchMemory {
+                need: e.total(),
+                available,
+                detail: format!(
+                    "buffer_size {}: {}, robots {}: {}, eval_robots {}: {}, batch_size {}: {}",
+                    cfg.buffer_size,
+                    bytes(e.buffer),
+                    cfg.robots,
+                    bytes(e.robots),
+                    cfg.eval_robots,
+                    bytes(e.eval_robots),
+                    cfg.batch_size,
+                    bytes(e.batch)
+                ),
+            });
+        }
+    }
+    Ok(e)
+}
+
+/// The worker threads of `cfg` on a machine with `cores`: 0 means one per core,
+/// more than the cores is clamped to them (with a warning on stderr).
+pub fn worker_threads(cfg: &Config, cores: usize) -> usize {
+    if cfg.threads == 0 {
+        cores
+    } else if cfg.threads > cores {
+        eprintln!(
+            "warning: threads = {} but this machine has {cores} cores; using {cores}",
+            cfg.threads
+        );
+        cores
+    } else {
+        cfg.threads
+    }
+}
+
 /// Keeps the metrics lines up to `step` (a resumed run rewinds to its checkpoint).
 fn truncate_metrics(path: &Path, step: u64) -> Result<(), TrainError> {
     let Ok(text) = std::fs::read_to_string(path) else {
@@ -469,19 +726,80 @@ pub fn train(
     resume: bool,
     opts: &TrainOptions,
 ) -> Result<Summary, TrainError> {
+    // Everything that can be refused is refused before anything is written.
     cfg.validate()?;
-    let threads = if cfg.threads == 0 {
-        std::thread::available_parallelism().map_or(1, usize::from)
-    } else {
-        cfg.threads
-    };
+    check_memory(cfg, mem_available())?;
+    if resume {
+        if !checkpoint::exists(run) {
+            return Err(TrainError::NoCheckpoint(run.to_path_buf()));
+        }
+    } else if let (Some(file), false) = (some_file(run)?, opts.force) {
+        return Err(TrainError::NotEmpty {
+            dir: run.to_path_buf(),
+            file,
+        });
+    }
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let threads = worker_threads(cfg, cores);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .map_err(|source| TrainError::Threads { threads, source })?;
+    let _lock = RunLock::acquire(run)?;
+    if !resume {
+        match some_file(run)? {
+            Some(file) if !opts.force => {
+                return Err(TrainError::NotEmpty {
+                    dir: run.to_path_buf(),
+                    file,
+                })
+            }
+            Some(_) => {
+                // --force: the run's own artefacts go; other files stay.
+                for f in ["metrics.jsonl", "best.sfc", "model.sfc", "config.toml"] {
+                    let p = run.join(f);
+                    if p.is_file() {
+                        std::fs::remove_file(&p).map_err(io(&p))?;
+                    }
+                }
+                let c = checkpoint::dir(run);
+                if c.is_dir() {
+                    std::fs::remove_dir_all(&c).map_err(io(&c))?;
+                }
+            }
+            None => {}
+        }
+    }
     // The whole loop runs on the pool's threads: the vector env, the composers and
     // the learner's chunks then never hand work across to the pool and back.
     pool.install(|| train_loop(cfg, run, resume, opts))
+}
+
+/// Refuses a resume whose config.toml or command line disagree with the
+/// checkpoint's config outside [`CHANGEABLE_ON_RESUME`].
+fn check_resume_config(
+    cfg: &Config,
+    run: &Path,
+    m: &checkpoint::Manifest,
+) -> Result<(), TrainError> {
+    let ck = m.config(&checkpoint::dir(run).join(checkpoint::MANIFEST))?;
+    let path = run.join("config.toml");
+    let saved = crate::config::load(&path)?;
+    let d = fixed_diff(&ck, &saved);
+    if !d.is_empty() {
+        return Err(TrainError::ConfigMismatch {
+            what: path.display().to_string(),
+            fields: d,
+        });
+    }
+    let d = fixed_diff(&ck, cfg);
+    if !d.is_empty() {
+        return Err(TrainError::ConfigMismatch {
+            what: "the command line".into(),
+            fields: d,
+        });
+    }
+    Ok(())
 }
 
 #[allow(clippy::too_many_lines)]
@@ -495,28 +813,41 @@ fn train_loop(
     let (env_id, features) = (cfg.env, cfg.features);
     let (s_dim, a_dim, d) = (env_id.obs_dim(), env_id.action_dim(), cfg.feature_dim());
     let kind = model_kind(cfg.agent);
-    std::fs::create_dir_all(run).map_err(io(run))?;
-    if !resume && checkpoint::exists(run) {
-        return Err(TrainError::RunExists(run.to_path_buf()));
-    }
     let cfg_path = run.join("config.toml");
-    checkpoint::write_atomic(&cfg_path, cfg.to_toml().as_bytes())?;
     let metrics_path = run.join("metrics.jsonl");
+    let best_path = run.join("best.sfc");
 
     let mut learner = Learner::new(learner_config(cfg))?;
     let mut buffer = ReplayBuffer::new(cfg.buffer_size, s_dim, a_dim, d)?;
     let mut state = TrainState::default();
+    // The networks of the best evaluation so far, as a blob (kept in every checkpoint).
+    let mut best_blob: Option<Vec<u8>> = None;
     if resume {
+        let verified = checkpoint::verify(run)?;
+        check_resume_config(cfg, run, &verified.manifest)?;
         let buf = if cfg.save_buffer {
             Some(&mut buffer)
         } else {
             None
         };
-        state = checkpoint::load(run, kind, &mut learner, buf)?;
+        state = checkpoint::load(&verified, kind, &mut learner, buf)?;
+        best_blob = verified.files.get("best.sfc").cloned();
+        drop(verified);
         state.resumes += 1;
+        // Every check passed: now the folder may change.
+        checkpoint::write_atomic(&cfg_path, cfg.to_toml().as_bytes())?;
+        if let Some(b) = &best_blob {
+            // best.sfc is the checkpoint's best (a crash may have left an older or newer one).
+            if std::fs::read(&best_path).ok().as_ref() != Some(b) {
+                checkpoint::write_atomic(&best_path, b)?;
+            }
+        }
         truncate_metrics(&metrics_path, state.steps)?;
-    } else if metrics_path.exists() {
-        std::fs::remove_file(&metrics_path).map_err(io(&metrics_path))?;
+    } else {
+        checkpoint::write_atomic(&cfg_path, cfg.to_toml().as_bytes())?;
+        if metrics_path.exists() {
+            std::fs::remove_file(&metrics_path).map_err(io(&metrics_path))?;
+        }
     }
     let total = cfg.total_steps();
     let eval_period = cfg.eval_every as u64 * u64::from(EPISODE_STEPS);
@@ -584,7 +915,8 @@ fn train_loop(
                   buffer: &ReplayBuffer,
                   state: &mut TrainState,
                   window: &mut Window,
-                  display: &mut Display|
+                  display: &mut Display,
+                  best_blob: &mut Option<Vec<u8>>|
      -> Result<EvalResult, TrainError> {
         let t = Instant::now();
         let blob = export_blob(&meta, &learner.policy, &learner.sf)?;
@@ -594,8 +926,9 @@ fn train_loop(
             eval_also.insert(name.clone(), r.mean_return);
         }
         let ev = evaluate_blob(cfg, &setup, blob.clone(), policy)?;
-        if state.best_eval.is_none_or(|b| ev.mean_return > b) {
-            checkpoint::write_atomic(&run.join("best.sfc"), &blob)?;
+        let improved = state.best_eval.is_none_or(|b| ev.mean_return > b);
+        if improved {
+            *best_blob = Some(blob.clone());
         }
         let eval_s = t.elapsed().as_secs_f64();
         state.evals += 1;
@@ -656,7 +989,20 @@ fn train_loop(
             m.robot_steps_per_s,
             m.updates_per_s,
         ));
-        checkpoint::save(run, kind, learner, state, cfg.save_buffer.then_some(buffer))?;
+        // The checkpoint (which holds the best networks) first, then best.sfc: a
+        // crash between the two is repaired by the resume.
+        checkpoint::save(
+            run,
+            cfg,
+            kind,
+            learner,
+            state,
+            cfg.save_buffer.then_some(buffer),
+            best_blob.as_deref(),
+        )?;
+        if improved {
+            checkpoint::write_atomic(&best_path, &blob)?;
+        }
         *window = Window {
             started: Some(Instant::now()),
             ..Window::default()
@@ -672,6 +1018,7 @@ fn train_loop(
             &mut state,
             &mut window,
             &mut display,
+            &mut best_blob,
         )?);
     }
     window.started = Some(Instant::now());
@@ -774,15 +1121,18 @@ fn train_loop(
                 &mut state,
                 &mut window,
                 &mut display,
+                &mut best_blob,
             )?);
         } else if stop {
             state.wall_secs = wall_before + session_start.elapsed().as_secs_f64();
             checkpoint::save(
                 run,
+                cfg,
                 kind,
                 &learner,
                 &state,
                 cfg.save_buffer.then_some(&buffer),
+                best_blob.as_deref(),
             )?;
         }
         if stop && state.steps < total {
@@ -798,10 +1148,12 @@ fn train_loop(
         if !checkpoint::exists(run) {
             checkpoint::save(
                 run,
+                cfg,
                 kind,
                 &learner,
                 &state,
                 cfg.save_buffer.then_some(&buffer),
+                best_blob.as_deref(),
             )?;
         }
     }
@@ -837,9 +1189,67 @@ pub fn load_learner(cfg: &Config, run: &Path) -> Result<(Learner, TrainState), T
     if !checkpoint::exists(run) {
         return Err(TrainError::NoCheckpoint(run.to_path_buf()));
     }
+    let verified = checkpoint::verify(run)?;
+    let ck = verified
+        .manifest
+        .config(&checkpoint::dir(run).join(checkpoint::MANIFEST))?;
+    let d = fixed_diff(&ck, cfg);
+    if !d.is_empty() {
+        return Err(TrainError::ConfigMismatch {
+            what: run.join("config.toml").display().to_string(),
+            fields: d,
+        });
+    }
     let mut learner = Learner::new(learner_config(cfg))?;
-    let state = checkpoint::load(run, model_kind(cfg.agent), &mut learner, None)?;
+    let state = checkpoint::load(&verified, model_kind(cfg.agent), &mut learner, None)?;
     Ok((learner, state))
+}
+
+/// The run's best.sfc, checked to be the best model its checkpoint recorded
+/// (same bytes as the checkpoint's copy, same agent and blob kind).
+///
+/// # Errors
+/// [`TrainError::NotThisRunsBest`], or an unverifiable checkpoint.
+pub fn best_of_run(cfg: &Config, run: &Path) -> Result<Vec<u8>, TrainError> {
+    let path = run.join("best.sfc");
+    let b = std::fs::read(&path).map_err(io(&path))?;
+    let not = |reason: String| TrainError::NotThisRunsBest {
+        path: path.clone(),
+        reason,
+    };
+    let blob = sfcomp_core::blob::Blob::parse(&b).map_err(|e| not(e.to_string()))?;
+    let (kind, want) = (blob.header().kind, model_kind(cfg.agent));
+    if kind != want {
+        return Err(not(format!(
+            "a {} model, but the run's agent {} makes {} models",
+            kind.name(),
+            cfg.agent,
+            want.name()
+        )));
+    }
+    let h = blob.header();
+    if (h.env, h.features) != (cfg.env, cfg.features) {
+        return Err(not(format!(
+            "a model of {}/{}, but the run is on {}/{}",
+            h.env, h.features, cfg.env, cfg.features
+        )));
+    }
+    let m = checkpoint::read_manifest(run)?;
+    if m.agent != cfg.agent.name() {
+        return Err(not(format!(
+            "the checkpoint is of agent {}, config.toml says {}",
+            m.agent, cfg.agent
+        )));
+    }
+    match m.file("best.sfc") {
+        Some(f) if f.crc64 == checkpoint::crc64(&b) && f.bytes == b.len() as u64 => Ok(b),
+        Some(_) => Err(not(format!(
+            "not the best model this run's checkpoint recorded (agent {}, best eval {})",
+            m.agent,
+            m.state.best_eval.map_or("-".into(), |e| format!("{e:.1}"))
+        ))),
+        None => Err(not("the run's checkpoint records no best model".into())),
+    }
 }
 
 /// The blob of a run: its checkpoint's networks, exported.

@@ -1,0 +1,546 @@
+//! Run folders survive crashes, tampering and bad input (issue 17; docs/runs.md):
+//! checkpoints are one verified unit, a failed command writes nothing, one
+//! process per folder, SIGTERM / SIGINT checkpoint and exit 143 / 130, best.sfc
+//! is never lost nor replaced by another run's, oversized configs are refused
+//! before allocating.
+
+use sfcomp_trainer::config::{resolve, Config};
+use sfcomp_trainer::running::checkpoint;
+use sfcomp_trainer::running::train::{self, Outcome, Progress, TrainError, TrainOptions};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn tmp(name: &str) -> PathBuf {
+    let p = std::env::temp_dir().join(format!("sfcomp-runs-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&p);
+    p
+}
+
+fn cfg(extra: &[(&str, &str)]) -> Config {
+    let mut o: Vec<(String, String)> = vec![("eval_robots".into(), "4".into())];
+    o.extend(extra.iter().map(|(k, v)| (k.to_string(), v.to_string())));
+    resolve("tiny", &o).unwrap()
+}
+
+fn stopped_after(steps: u64) -> TrainOptions {
+    TrainOptions {
+        progress: Progress::Quiet,
+        stop_after: Some(steps),
+        ..TrainOptions::default()
+    }
+}
+
+/// A run stopped (with a checkpoint) after `steps` vector steps.
+fn stopped_run(name: &str, extra: &[(&str, &str)], steps: u64) -> (PathBuf, Config) {
+    let run = tmp(name);
+    let c = cfg(extra);
+    let s = train::train(&c, &run, false, &stopped_after(steps)).unwrap();
+    assert_eq!(s.outcome, Outcome::Stopped);
+    (run, c)
+}
+
+fn sfcomp(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_sfcomp"))
+        .args(args)
+        .output()
+        .expect("run sfcomp")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// Exit 1, no panic, every needle in stderr; returns stderr.
+#[track_caller]
+fn refused(args: &[&str], needles: &[&str]) -> String {
+    let out = sfcomp(args);
+    let err = text(&out.stderr);
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{args:?} should be refused: {err}"
+    );
+    assert!(!err.contains("panicked"), "{args:?}: {err}");
+    for n in needles {
+        assert!(err.contains(n), "{args:?}: `{n}` not in: {err}");
+    }
+    err
+}
+
+/// Every file under `dir` (but the lock file) with its bytes.
+fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut todo = vec![dir.to_path_buf()];
+    while let Some(d) = todo.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                todo.push(p);
+            } else if e.file_name() != train::LOCK_FILE {
+                out.insert(p.clone(), std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+#[track_caller]
+fn unchanged(run: &Path, before: &BTreeMap<PathBuf, Vec<u8>>, what: &str) {
+    let after = snapshot(run);
+    assert_eq!(
+        after.keys().collect::<Vec<_>>(),
+        before.keys().collect::<Vec<_>>(),
+        "{what}: files added or removed"
+    );
+    for (p, b) in before {
+        assert!(after[p] == *b, "{what}: {} changed", p.display());
+    }
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap().flatten() {
+        let t = to.join(e.file_name());
+        if e.path().is_dir() {
+            copy_dir(&e.path(), &t);
+        } else {
+            std::fs::copy(e.path(), t).unwrap();
+        }
+    }
+}
+
+fn ckpt_file(run: &Path, name: &str) -> PathBuf {
+    let m = checkpoint::read_manifest(run).unwrap();
+    checkpoint::dir(run).join(m.dir).join(name)
+}
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+#[test]
+fn a_flipped_byte_in_any_checkpoint_file_is_refused_by_export_and_resume_naming_the_file() {
+    let (run, _) = stopped_run("flip", &[("agent", "dacgpi")], 30);
+    let m = checkpoint::read_manifest(&run).unwrap();
+    let names: Vec<String> = m.files.iter().map(|f| f.name.clone()).collect();
+    assert_eq!(
+        names,
+        ["state.safetensors", "buffer.safetensors", "best.sfc"],
+        "every file is in the manifest"
+    );
+    let mut tried = 0;
+    for (k, name) in names
+        .iter()
+        .chain(["manifest".to_string()].iter())
+        .enumerate()
+    {
+        let copy = tmp(&format!("flip-{k}"));
+        copy_dir(&run, &copy);
+        let path = if name == "manifest" {
+            checkpoint::dir(&copy).join(checkpoint::MANIFEST)
+        } else {
+            ckpt_file(&copy, name)
+        };
+        let mut b = std::fs::read(&path).unwrap();
+        // Byte 3 of the data (the issue's flip), the middle, and the last byte.
+        for at in [3.min(b.len() - 1), b.len() / 2, b.len() - 2] {
+            b[at] ^= 0x10;
+            std::fs::write(&path, &b).unwrap();
+            let before = snapshot(&copy);
+            let c = s(&copy);
+            let fname = path.file_name().unwrap().to_str().unwrap();
+            refused(
+                &["export", "--run", &c, "-o", &s(&copy.join("x.sfc"))],
+                &[fname],
+            );
+            refused(
+                &["train", "--resume", "--out", &c, "--progress", "quiet"],
+                &[fname],
+            );
+            unchanged(&copy, &before, "refused export / resume");
+            b[at] ^= 0x10;
+            std::fs::write(&path, &b).unwrap();
+            tried += 2;
+        }
+        std::fs::remove_dir_all(&copy).ok();
+    }
+    assert_eq!(tried, 24);
+    std::fs::remove_dir_all(&run).ok();
+}
+
+/// The states a kill -9 can leave mid-save: files of the next checkpoint folder
+/// written but no manifest naming them, or a manifest temp file. The previous
+/// complete checkpoint is resumed, never a mix.
+#[test]
+fn an_interrupted_save_leaves_the_previous_checkpoint_current() {
+    let (run, c) = stopped_run("torn", &[("agent", "sac")], 40);
+    let m = checkpoint::read_manifest(&run).unwrap();
+    let next = checkpoint::dir(&run).join(format!("g{:012}", m.generation + 1));
+    std::fs::create_dir_all(&next).unwrap();
+    // A newer buffer without its state (the issue's torn pair), and a torn manifest.
+    std::fs::copy(
+        ckpt_file(&run, "buffer.safetensors"),
+        next.join("buffer.safetensors"),
+    )
+    .unwrap();
+    std::fs::write(next.join("state.safetensors"), b"half").unwrap();
+    std::fs::write(
+        checkpoint::dir(&run).join("manifest.json.tmp"),
+        b"{\"format\": \"sfc",
+    )
+    .unwrap();
+    let v = checkpoint::verify(&run).unwrap();
+    assert_eq!(v.manifest.step, 40);
+    let s = train::train(&c, &run, true, &stopped_after(10)).unwrap();
+    assert_eq!(s.state.steps, 50, "resumed from step 40");
+    let m2 = checkpoint::read_manifest(&run).unwrap();
+    assert_eq!(m2.step, 50);
+    // The new save replaced the leftovers; exactly one checkpoint folder remains.
+    let dirs: Vec<_> = std::fs::read_dir(checkpoint::dir(&run))
+        .unwrap()
+        .flatten()
+        .filter(|e| e.path().is_dir())
+        .collect();
+    assert_eq!(dirs.len(), 1);
+    checkpoint::verify(&run).unwrap();
+    std::fs::remove_dir_all(&run).ok();
+}
+
+fn spawn_train(run: &Path, extra: &[&str]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_sfcomp"))
+        .args([
+            "train",
+            "--preset",
+            "tiny",
+            "--out",
+            &s(run),
+            "--progress",
+            "lines",
+        ])
+        .args(["--set", "eval_robots=4"])
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+fn wait_for(p: &Path, secs: u64) {
+    let t = Instant::now();
+    while !p.exists() {
+        assert!(
+            t.elapsed() < Duration::from_secs(secs),
+            "{} never appeared",
+            p.display()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// kill -9 at many points of a run that checkpoints often: every time, the
+/// checkpoint on disk verifies, its state and buffer are of the same step, and
+/// the run resumes.
+#[test]
+fn kill_9_at_any_point_leaves_a_verified_checkpoint_that_resumes() {
+    let run = tmp("kill9");
+    let mut child = spawn_train(
+        &run,
+        &[
+            "--agent",
+            "sac",
+            "--episodes",
+            "40",
+            "--eval-every",
+            "1",
+            "--set",
+            "eval_robots=1",
+        ],
+    );
+    wait_for(&run.join("checkpoint").join(checkpoint::MANIFEST), 60);
+    let mut kills = 0;
+    let mut steps = Vec::new();
+    for k in 0..6u64 {
+        std::thread::sleep(Duration::from_millis(150 + 97 * k));
+        child.kill().unwrap(); // SIGKILL
+        child.wait().unwrap();
+        kills += 1;
+        let v = checkpoint::verify(&run).unwrap_or_else(|e| panic!("after kill {k}: {e}"));
+        let buf = safetensors::SafeTensors::read_metadata(&v.files["buffer.safetensors"])
+            .unwrap()
+            .1
+            .metadata()
+            .clone()
+            .unwrap();
+        assert_eq!(buf["steps"], v.manifest.step.to_string(), "torn pair");
+        steps.push(v.manifest.step);
+        child = spawn_train(&run, &["--resume", "--episodes", "40"]);
+    }
+    child.kill().ok();
+    child.wait().ok();
+    assert_eq!(kills, 6);
+    assert!(steps.windows(2).all(|w| w[0] <= w[1]), "{steps:?}");
+    std::fs::remove_dir_all(&run).ok();
+}
+
+#[test]
+fn a_second_process_on_a_run_folder_is_refused_naming_the_folder_and_pid() {
+    let run = tmp("lock");
+    let lock = train::RunLock::acquire(&run).unwrap();
+    match train::RunLock::acquire(&run) {
+        Err(TrainError::Locked { dir, pid }) => {
+            assert_eq!(dir, run);
+            assert_eq!(pid, Some(std::process::id()));
+        }
+        other => panic!("{other:?}"),
+    }
+    drop(lock);
+    std::fs::remove_dir_all(&run).ok();
+
+    // Two processes: the second one's train and resume are refused.
+    let run = tmp("lock2");
+    let mut child = spawn_train(&run, &["--episodes", "200"]);
+    wait_for(&run.join("checkpoint").join(checkpoint::MANIFEST), 60);
+    let pid = child.id().to_string();
+    let r = s(&run);
+    let e = refused(
+        &["train", "--resume", "--out", &r, "--progress", "quiet"],
+        &["is in use by another sfcomp process", &r, &pid],
+    );
+    assert!(e.contains("one process per run folder"), "{e}");
+    refused(
+        &["train", "--preset", "tiny", "--force", "--out", &r],
+        &["in use", &pid],
+    );
+    child.kill().unwrap();
+    child.wait().unwrap();
+    std::fs::remove_dir_all(&run).ok();
+}
+
+fn signal_stops_with_a_checkpoint(sig: &str, code: i32) {
+    let run = tmp(&format!("sig{code}"));
+    let child = spawn_train(&run, &["--episodes", "200"]);
+    wait_for(&run.join("checkpoint").join(checkpoint::MANIFEST), 60);
+    std::thread::sleep(Duration::from_millis(200));
+    let before = checkpoint::read_manifest(&run).unwrap().generation;
+    let ok = Command::new("kill")
+        .args([sig, &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(ok.success());
+    let t = Instant::now();
+    let out = child.wait_with_output().unwrap();
+    assert!(t.elapsed() < Duration::from_secs(30));
+    let (so, se) = (text(&out.stdout), text(&out.stderr));
+    assert_eq!(out.status.code(), Some(code), "{sig}: {se}");
+    assert!(so.contains("stopped at step"), "{so}\n{se}");
+    let v = checkpoint::verify(&run).unwrap();
+    assert!(
+        v.manifest.generation > before,
+        "a new checkpoint at the stop"
+    );
+    assert!(!run.join("model.sfc").exists());
+    std::fs::remove_dir_all(&run).ok();
+}
+
+#[test]
+fn sigterm_checkpoints_and_exits_143() {
+    signal_stops_with_a_checkpoint("-TERM", 143);
+}
+
+#[test]
+fn sigint_checkpoints_and_exits_130() {
+    signal_stops_with_a_checkpoint("-INT", 130);
+}
+
+#[test]
+fn a_new_run_refuses_a_non_empty_folder_unless_forced() {
+    let run = tmp("nonempty");
+    std::fs::create_dir_all(&run).unwrap();
+    std::fs::write(run.join("metrics.jsonl"), b"{\"mine\": 1}\n").unwrap();
+    std::fs::write(run.join("notes.txt"), b"keep me").unwrap();
+    let before = snapshot(&run);
+    let r = s(&run);
+    refused(
+        &["train", "--preset", "tiny", "--out", &r],
+        &["is not empty", "--force"],
+    );
+    unchanged(&run, &before, "refused new run");
+    assert!(!run.join(train::LOCK_FILE).exists(), "not even a lock file");
+    // In-process, the same refusal as a value.
+    let e = train::train(&cfg(&[]), &run, false, &stopped_after(1)).unwrap_err();
+    assert!(matches!(e, TrainError::NotEmpty { .. }), "{e}");
+    // --force: the run's artefacts are replaced, other files stay.
+    let o = sfcomp(&[
+        "train",
+        "--preset",
+        "tiny",
+        "--out",
+        &r,
+        "--force",
+        "--episodes",
+        "1",
+        "--set",
+        "eval_robots=2",
+        "--progress",
+        "quiet",
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert_eq!(std::fs::read(run.join("notes.txt")).unwrap(), b"keep me");
+    assert!(!std::fs::read_to_string(run.join("metrics.jsonl"))
+        .unwrap()
+        .contains("mine"));
+    // A finished run: a new one there is refused too.
+    refused(
+        &["train", "--preset", "tiny", "--out", &r],
+        &["is not empty"],
+    );
+    std::fs::remove_dir_all(&run).ok();
+}
+
+#[test]
+fn a_failed_resume_leaves_every_file_as_it_was() {
+    let (run, _) = stopped_run("failresume", &[("agent", "dac")], 30);
+    let r = s(&run);
+    let before = snapshot(&run);
+    let resume = |extra: &[&str], needles: &[&str]| {
+        let mut a = vec!["train", "--resume", "--out", &r, "--progress", "quiet"];
+        a.extend_from_slice(extra);
+        refused(&a, needles);
+        unchanged(&run, &before, &format!("{extra:?}"));
+    };
+    resume(
+        &["--set", "lr_sf=0.5"],
+        &["the command line", "lr_sf = 0.5", "may change on resume"],
+    );
+    resume(&["--set", "buffer_size=2147483648"], &["buffer_size"]);
+    resume(&["--robots", "8"], &["robots"]);
+    resume(&["--set", "lr_sff=1"], &["unknown field `lr_sff`"]);
+    // A damaged checkpoint with a changeable override: nothing written either.
+    let state = ckpt_file(&run, "state.safetensors");
+    let mut b = std::fs::read(&state).unwrap();
+    b[100] ^= 1;
+    std::fs::write(&state, &b).unwrap();
+    let before_damaged = snapshot(&run);
+    let mut a = vec!["train", "--resume", "--out", &r, "--set", "episodes=3"];
+    a.push("--progress");
+    a.push("quiet");
+    refused(&a, &["state.safetensors", "damaged"]);
+    unchanged(&run, &before_damaged, "damaged checkpoint");
+    b[100] ^= 1;
+    std::fs::write(&state, &b).unwrap();
+    // A config.toml that is not the checkpoint's (empty: all defaults) is refused, naming fields.
+    let cfg_path = run.join("config.toml");
+    let good = std::fs::read(&cfg_path).unwrap();
+    std::fs::write(&cfg_path, b"").unwrap();
+    let before_empty = snapshot(&run);
+    let e = refused(
+        &["train", "--resume", "--out", &r, "--progress", "quiet"],
+        &["config.toml disagrees with the checkpoint", "robots"],
+    );
+    assert!(e.contains("buffer_size"), "{e}");
+    refused(
+        &["export", "--run", &r, "-o", &s(&run.join("x.sfc"))],
+        &["config.toml disagrees"],
+    );
+    unchanged(&run, &before_empty, "empty config.toml");
+    std::fs::write(&cfg_path, &good).unwrap();
+    // A changeable field differs: the resume goes on.
+    let o = sfcomp(&[
+        "train",
+        "--resume",
+        "--out",
+        &r,
+        "--episodes",
+        "1",
+        "--set",
+        "threads=1",
+        "--progress",
+        "quiet",
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    std::fs::remove_dir_all(&run).ok();
+}
+
+#[test]
+fn oversized_buffers_are_refused_before_allocating_with_the_estimate() {
+    let out = tmp("huge");
+    let o = s(&out);
+    for (set, field) in [
+        ("buffer_size=2147483648", "buffer_size 2147483648"),
+        ("robots=16777216", "robots 16777216"),
+        ("eval_robots=16777216", "eval_robots 16777216"),
+        ("batch_size=4194304", "batch_size 4194304"),
+    ] {
+        let t = Instant::now();
+        refused(
+            &["train", "--preset", "tiny", "--out", &o, "--set", set],
+            &["would need about", "MemAvailable", field, "bytes"],
+        );
+        assert!(t.elapsed() < Duration::from_secs(10), "{set}: refused late");
+        assert!(!out.exists(), "{set}: nothing may be written");
+    }
+    // Deterministic: against a given amount of memory.
+    let c = cfg(&[("buffer_size", "100000")]);
+    let e = train::memory_estimate(&c);
+    assert_eq!(e.buffer, 100_000 * (2 * 7 + 2 + 6 + 1) * 4);
+    assert!(train::check_memory(&c, Some(e.total())).is_ok());
+    let err = train::check_memory(&c, Some(e.total() - 1)).unwrap_err();
+    assert!(err.to_string().contains("buffer_size 100000"), "{err}");
+    assert!(train::check_memory(&c, None).is_ok(), "no figure: no check");
+}
+
+#[test]
+fn threads_above_the_cores_are_clamped() {
+    let c = cfg(&[("threads", "1024")]);
+    assert_eq!(train::worker_threads(&c, 2), 2);
+    assert_eq!(train::worker_threads(&cfg(&[("threads", "0")]), 3), 3);
+    assert_eq!(train::worker_threads(&cfg(&[("threads", "1")]), 3), 1);
+}
+
+#[test]
+fn best_sfc_follows_the_checkpoint_and_export_best_refuses_another_runs() {
+    let (dacgpi, _) = stopped_run("best-dacgpi", &[("agent", "dacgpi")], 20);
+    let (sac, _) = stopped_run("best-sac", &[("agent", "sac")], 20);
+    let (dac, _) = stopped_run("best-dac", &[("agent", "dac"), ("seed", "2")], 20);
+    let r = s(&dacgpi);
+    let out = dacgpi.join("exported.sfc");
+    let o = sfcomp(&["export", "--run", &r, "--best", "-o", &s(&out)]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert_eq!(
+        std::fs::read(&out).unwrap(),
+        std::fs::read(dacgpi.join("best.sfc")).unwrap()
+    );
+    let own = std::fs::read(dacgpi.join("best.sfc")).unwrap();
+    assert_eq!(own, std::fs::read(ckpt_file(&dacgpi, "best.sfc")).unwrap());
+    std::fs::remove_file(&out).unwrap();
+    // A SAC best.sfc in a DAC-GPI run, and another composition run's.
+    std::fs::copy(sac.join("best.sfc"), dacgpi.join("best.sfc")).unwrap();
+    refused(
+        &["export", "--run", &r, "--best", "-o", &s(&out)],
+        &["best.sfc", "sac model", "dacgpi"],
+    );
+    std::fs::copy(dac.join("best.sfc"), dacgpi.join("best.sfc")).unwrap();
+    refused(
+        &["export", "--run", &r, "--best", "-o", &s(&out)],
+        &[
+            "best.sfc",
+            "not the best model this run's checkpoint recorded",
+        ],
+    );
+    assert!(!out.exists());
+    // As after a crash between best.sfc and the checkpoint: resume puts the
+    // checkpoint's best back, never another (or worse) one.
+    let c = sfcomp_trainer::config::load(&dacgpi.join("config.toml")).unwrap();
+    train::train(&c, &dacgpi, true, &stopped_after(5)).unwrap();
+    assert_eq!(std::fs::read(dacgpi.join("best.sfc")).unwrap(), own);
+    // No command writes to a path it also reads.
+    refused(
+        &["export", "--run", &r, "-o", &s(&dacgpi.join("config.toml"))],
+        &["reads"],
+    );
+    for d in [dacgpi, sac, dac] {
+        std::fs::remove_dir_all(&d).ok();
+    }
+}
