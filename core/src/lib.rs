@@ -41,6 +41,7 @@ pub mod math;
 pub mod mlp;
 pub mod nets;
 mod policy;
+pub mod returns;
 pub mod rng;
 pub mod shape;
 pub mod task;

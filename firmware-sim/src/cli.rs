@@ -8,10 +8,11 @@
 //! sfcomp-firmware-sim info --model model.sfc [--json]
 //! ```
 //!
-//! Exit status: 0 success; 1 an output file could not be written; 2 bad
-//! arguments or input files (unknown flag, bad `--task`, schedule or fault spec,
-//! NaN, unreadable file); 3 the blob was refused by the loader (its typed
-//! `BlobError` is printed), `blob-bitflip=N` included.
+//! Exit status ([`EXIT_TABLE`], the same as `sfcomp`'s): 0 success; 1 an
+//! output file could not be written; 2 bad arguments or input files (unknown
+//! flag, bad `--task`, schedule or fault spec, NaN, missing or unreadable
+//! file); 3 the blob was refused by the loader (its typed `BlobError` is
+//! printed), `blob-bitflip=N` included.
 
 use std::convert::Infallible;
 use std::ffi::OsString;
@@ -35,12 +36,45 @@ use crate::sim::{fly_sampled, hold_for_rate, onboard_rng, SimConfig, PLANT_HZ};
 use crate::tasks::check_rule;
 use crate::trace::TraceWriter;
 
+/// The exit-status table, the same for `sfcomp` and `sfcomp-firmware-sim`.
+pub const EXIT_TABLE: &str = "\
+Exit status (the same for sfcomp and sfcomp-firmware-sim):
+  0    success
+  1    failure while running, or an output that could not be written
+  2    bad command line or input, including a missing or unreadable input file
+  3    blob refused by the loader
+  130  interrupted (SIGINT, Ctrl-C)
+  143  terminated (SIGTERM)";
+
+/// What `--help` ends with: examples, the other binary, the exit statuses.
+const AFTER_HELP: &str = concat!(
+    "\
+Examples (from the repository's root):
+  sfcomp-firmware-sim run --model firmware-sim/assets/pm2d_regular.sfc --task mixture --episodes 2
+  sfcomp-firmware-sim info --model firmware-sim/assets/pm2d_regular.sfc
+  sfcomp-firmware-sim run --model firmware-sim/assets/pm2d_regular.sfc --fault sensor-nan@0.05
+
+Blobs come from the trainer, the other binary: sfcomp --help (train, export, import-torch).
+Every subcommand has --help. Documentation: README.md, docs/firmware-sim.md, and
+docs/robots.md for what a return means.
+
+",
+    "Exit status (the same for sfcomp and sfcomp-firmware-sim):
+  0    success
+  1    failure while running, or an output that could not be written
+  2    bad command line or input, including a missing or unreadable input file
+  3    blob refused by the loader
+  130  interrupted (SIGINT, Ctrl-C)
+  143  terminated (SIGTERM)"
+);
+
 /// Command line.
 #[derive(Debug, Parser)]
 #[command(
     name = "sfcomp-firmware-sim",
     version,
-    about = "Fly an sfcomp blob in a fixed-rate control loop: on-board composition, task switching, timing and fault injection"
+    about = "Fly an sfcomp blob in a fixed-rate control loop: on-board composition, task switching, timing and fault injection",
+    after_help = AFTER_HELP
 )]
 pub struct Cli {
     /// What to do.

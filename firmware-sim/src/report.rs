@@ -5,6 +5,8 @@ use std::fmt::Write as _;
 
 use serde::Serialize;
 use sfcomp_core::env::StepOutcome;
+use sfcomp_core::returns::{return_scale, ScaleText, ScoredTask};
+use sfcomp_core::task::{EnvId, FeatureSet};
 
 use crate::schedule::SegmentInfo;
 use crate::sim::{deadline_misses, FlightLog, TimingStats};
@@ -203,6 +205,28 @@ pub struct Report {
     pub faults: FaultReport,
 }
 
+/// `1 episode`, `2 episodes`: `n` and the noun in the number it needs.
+fn count(n: impl Into<u64>, one: &str, many: &str) -> String {
+    let n = n.into();
+    format!("{n} {}", if n == 1 { one } else { many })
+}
+
+/// The scale of this report's returns (docs/robots.md), from the blob's robot
+/// and feature set and the `--task` (none for `w=...` or a schedule).
+fn scale_text(m: &ModelSummary, c: &RunConfig) -> String {
+    let scale = match (
+        EnvId::from_name(&m.env),
+        FeatureSet::from_name(&m.features),
+        ScoredTask::from_name(&c.task),
+    ) {
+        (Some(env), Some(features), Some(task)) if c.schedule.is_none() => {
+            return_scale(env, features, task)
+        }
+        _ => None,
+    };
+    ScaleText(scale, false).to_string()
+}
+
 fn outcome_name(o: StepOutcome) -> &'static str {
     match o {
         StepOutcome::Running => "running",
@@ -356,13 +380,28 @@ impl Report {
         );
         let _ = writeln!(
             s,
-            "loop     {} Hz control ({} plant step(s) of 1/{} s per tick), seed {}, budget {:.1} us{}",
+            "loop     {} Hz control ({} of 1/{} s per tick), seed {}, budget {:.1} us{}",
             c.rate_hz,
-            c.hold_steps,
+            count(c.hold_steps, "plant step", "plant steps"),
             c.plant_hz,
             c.seed,
             c.budget_us,
-            if c.faults.is_empty() { String::new() } else { format!(", faults {}", c.faults.join(" ")) }
+            if c.faults.is_empty() {
+                String::new()
+            } else {
+                format!(", faults {}", c.faults.join(" "))
+            }
+        );
+        let _ = writeln!(
+            s,
+            "returns  one robot, {} of up to 500 plant steps from seed {}; an episode ends at its first",
+            count(c.episodes, "episode", "episodes"),
+            c.seed
+        );
+        let _ = writeln!(
+            s,
+            "         failure (no respawn, unlike sfcomp eval); scale: {}",
+            scale_text(m, c)
         );
         let _ = writeln!(s);
         let _ = writeln!(
@@ -386,13 +425,13 @@ impl Report {
         let u = &self.summary;
         let _ = writeln!(
             s,
-            "{:>7}  {:>11.2}  {:>8.3}  {:>8.2} m  (return std {:.2}, {} failure(s))",
+            "{:>7}  {:>11.2}  {:>8.3}  {:>8.2} m  (return std {:.2}, {})",
             "mean",
             u.mean_return,
             u.mean_success_fraction,
             u.mean_final_distance,
             u.std_return,
-            u.failures
+            count(u.failures as u64, "failure", "failures")
         );
         if self.segments.len() > 1 {
             let _ = writeln!(s);
@@ -401,10 +440,12 @@ impl Report {
                 "segments (return per schedule segment, mean over the episodes that reached it)"
             );
             for g in &self.segments {
-                let _ = writeln!(
+                let _ =
+                    writeln!(
                     s,
-                    "  {:>2}  from {:>6.3} s (tick {:>3})  {:<12}  mean return {:>10.2}  ({} episode(s))  {}",
-                    g.index, g.start_s, g.start_tick, g.task, g.mean_return, g.episodes_reached, g.weights
+                    "  {:>2}  from {:>6.3} s (tick {:>3})  {:<12}  mean return {:>10.2}  ({})  {}",
+                    g.index, g.start_s, g.start_tick, g.task, g.mean_return,
+                    count(g.episodes_reached as u64, "episode", "episodes"), g.weights
                 );
             }
         }
@@ -418,14 +459,18 @@ impl Report {
         );
         let _ = writeln!(
             s,
-            "deadline {} miss(es) against a budget of {:.1} us",
-            l.deadline_misses, l.budget_us
+            "deadline {} against a budget of {:.1} us",
+            count(l.deadline_misses, "miss", "misses"),
+            l.budget_us
         );
         let f = &self.faults;
         let _ = writeln!(
             s,
-            "faults   sensor-nan {}, sensor-dropout {}, sensor-stuck {}, noise {}, saturate {}; on board: {} non-finite reading(s), {} composition error(s), {} safe action(s)",
-            f.sensor_nan, f.sensor_dropout, f.sensor_stuck, f.noise, f.saturate, f.nonfinite_readings, f.compose_errors, f.safe_actions
+            "faults   sensor-nan {}, sensor-dropout {}, sensor-stuck {}, noise {}, saturate {}; on board: {}, {}, {}",
+            f.sensor_nan, f.sensor_dropout, f.sensor_stuck, f.noise, f.saturate,
+            count(f.nonfinite_readings, "non-finite reading", "non-finite readings"),
+            count(f.compose_errors, "composition error", "composition errors"),
+            count(f.safe_actions, "safe action", "safe actions")
         );
         s
     }

@@ -121,7 +121,7 @@ pub struct EnvBenchArgs {
     /// Seconds to measure for.
     #[arg(long, default_value_t = 3.0, value_parser = parse_seconds, allow_negative_numbers = true)]
     pub seconds: f64,
-    /// Worker threads (default: one per core).
+    /// Worker threads (0: one per core) [default: 0].
     #[arg(long, value_parser = parse_threads)]
     pub threads: Option<usize>,
     /// Feature set whose features are computed.
@@ -142,7 +142,8 @@ fn parse_robots(s: &str) -> Result<usize, String> {
     Ok(n)
 }
 
-fn parse_seconds(s: &str) -> Result<f64, String> {
+/// `--seconds` of both benchmarks: more than 0 and at most 3600.
+pub(crate) fn parse_seconds(s: &str) -> Result<f64, String> {
     let t: f64 = s
         .parse()
         .map_err(|_| format!("`{s}` is not a number of seconds"))?;
@@ -154,10 +155,13 @@ fn parse_seconds(s: &str) -> Result<f64, String> {
     Ok(t)
 }
 
-fn parse_threads(s: &str) -> Result<usize, String> {
+/// `--threads`: 0 (one per core, as everywhere in sfcomp) up to 1024.
+pub(crate) fn parse_threads(s: &str) -> Result<usize, String> {
     match s.parse::<usize>() {
-        Ok(n) if (1..=1024).contains(&n) => Ok(n),
-        _ => Err(format!("need between 1 and 1024 threads, got `{s}`")),
+        Ok(n) if n <= 1024 => Ok(n),
+        _ => Err(format!(
+            "need between 0 (one per core) and 1024 threads, got `{s}`"
+        )),
     }
 }
 
@@ -170,7 +174,7 @@ pub fn run_env_cli(args: &EnvBenchArgs) -> Result<(), Box<dyn std::error::Error>
         env: args.env,
         robots: args.robots,
         seconds: args.seconds,
-        threads: args.threads,
+        threads: args.threads.filter(|&n| n > 0),
         features: args.features,
         seed: args.seed,
     };

@@ -24,9 +24,111 @@ pub enum CliError {
     #[error("{}: {}", .0.display(), .1)]
     BadBlob(PathBuf, #[source] BlobError),
     /// `bench train --seconds` out of range.
-    #[error("--seconds must be in (0, 600]")]
+    #[error("--seconds must be in (0, 3600]")]
     Seconds(f64),
     /// `experiment --jobs` out of range.
     #[error("--jobs must be between 1 and 256, got {0}")]
     Jobs(usize),
+}
+
+/// A failure of a command that says which exit status it stands for, where
+/// its type alone would not (a file read as input, or a blob).
+#[derive(Debug, Error)]
+pub enum Failure {
+    /// Bad input: a missing or unreadable input file, or its content (exit 2).
+    #[error("{0}")]
+    Input(String),
+    /// The blob loader refused the model (exit 3).
+    #[error("{0}")]
+    Refused(String),
+}
+
+/// Exit status of success.
+pub const EXIT_OK: u8 = 0;
+/// Exit status of a failure while running, or an output that could not be written.
+pub const EXIT_FAILURE: u8 = 1;
+/// Exit status of a bad command line or input (including a missing or unreadable input file).
+pub const EXIT_USAGE: u8 = 2;
+/// Exit status of a blob refused by the loader.
+pub const EXIT_REFUSED: u8 = 3;
+
+/// The exit-status table of both binaries, as printed at the end of `--help`.
+pub const EXIT_TABLE: &str = "\
+Exit status (the same for sfcomp and sfcomp-firmware-sim):
+  0    success
+  1    failure while running, or an output that could not be written
+  2    bad command line or input, including a missing or unreadable input file
+  3    blob refused by the loader
+  130  interrupted (SIGINT, Ctrl-C)
+  143  terminated (SIGTERM)";
+
+/// The exit status of a command's error: [`EXIT_USAGE`] for bad input,
+/// [`EXIT_REFUSED`] for a refused blob, [`EXIT_FAILURE`] otherwise.
+pub fn exit_code(e: &(dyn std::error::Error + 'static)) -> u8 {
+    use crate::config::ConfigError;
+    use crate::experiments::ExperimentError as X;
+    use crate::model_io::act::ActError;
+    use crate::model_io::import::ImportError;
+    use crate::running::train::TrainError as T;
+    if let Some(f) = e.downcast_ref::<Failure>() {
+        return match f {
+            Failure::Input(_) => EXIT_USAGE,
+            Failure::Refused(_) => EXIT_REFUSED,
+        };
+    }
+    if e.is::<BlobError>() {
+        return EXIT_REFUSED;
+    }
+    if e.is::<ConfigError>() {
+        return EXIT_USAGE;
+    }
+    if let Some(c) = e.downcast_ref::<CliError>() {
+        return match c {
+            CliError::BadBlob(..) => EXIT_REFUSED,
+            _ => EXIT_USAGE,
+        };
+    }
+    if let Some(a) = e.downcast_ref::<ActError>() {
+        return match a {
+            ActError::Blob(_) => EXIT_REFUSED,
+            _ => EXIT_USAGE,
+        };
+    }
+    if let Some(i) = e.downcast_ref::<ImportError>() {
+        return match i {
+            ImportError::Internal { .. } => EXIT_FAILURE,
+            _ => EXIT_USAGE,
+        };
+    }
+    if let Some(t) = e.downcast_ref::<T>() {
+        return match t {
+            T::Config(_) | T::RunExists(_) | T::NoCheckpoint(_) | T::Task(_) => EXIT_USAGE,
+            _ => EXIT_FAILURE,
+        };
+    }
+    if let Some(x) = e.downcast_ref::<X>() {
+        return match x {
+            X::Seeds(_)
+            | X::NoAgents
+            | X::FeatureSets { .. }
+            | X::PrimitivesNeedComposition
+            | X::KappaNeedsDac
+            | X::KappaEnv
+            | X::RunConfig { .. }
+            | X::SavedConfig(..)
+            | X::OtherConfig { .. }
+            | X::ProbeRun { .. }
+            | X::NoProbe(_) => EXIT_USAGE,
+            X::Blob(..) => EXIT_REFUSED,
+            X::Train(t) => exit_code(t),
+            _ => EXIT_FAILURE,
+        };
+    }
+    if let Some(b) = e.downcast_ref::<crate::cli::bench::BenchError>() {
+        return match b {
+            crate::cli::bench::BenchError::Threads(_) => EXIT_FAILURE,
+            _ => EXIT_USAGE,
+        };
+    }
+    EXIT_FAILURE
 }

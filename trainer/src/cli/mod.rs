@@ -8,9 +8,32 @@ pub mod train;
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+/// What `sfcomp --help` ends with: examples, the other binary, the exit statuses.
+const AFTER_HELP: &str = concat!(
+    "\
+Examples (from the repository's root):
+  sfcomp train --env pointmass2d --agent dacgpi --preset tiny --seed 1 --out runs/tiny
+  sfcomp eval --run runs/tiny --random
+  sfcomp act --model runs/tiny.sfc --rule dac --input docs/examples/act-input.json
+    (after `sfcomp export --run runs/tiny -o runs/tiny.sfc`)
+
+The blob flies in the firmware simulator, the second binary: sfcomp-firmware-sim --help.
+Every subcommand has --help. Documentation: README.md and docs/ (docs/training.md,
+docs/robots.md for what a return means, docs/import-act.md).
+
+",
+    "Exit status (the same for sfcomp and sfcomp-firmware-sim):
+  0    success
+  1    failure while running, or an output that could not be written
+  2    bad command line or input, including a missing or unreadable input file
+  3    blob refused by the loader
+  130  interrupted (SIGINT, Ctrl-C)
+  143  terminated (SIGTERM)"
+);
+
 /// sfcomp: multi-task RL by successor-feature composition.
 #[derive(Debug, Parser)]
-#[command(name = "sfcomp", version, about)]
+#[command(name = "sfcomp", version, about, after_help = AFTER_HELP)]
 pub struct Cli {
     /// What to do.
     #[command(subcommand)]
@@ -65,13 +88,14 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     }
 }
 
-/// The binary's entry point: parse, run, turn errors into a message and exit code 1.
+/// The binary's entry point: parse, run, turn errors into a message and the
+/// exit status of [`error::EXIT_TABLE`] ([`error::exit_code`]).
 pub fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
-            ExitCode::FAILURE
+            ExitCode::from(error::exit_code(e.as_ref()))
         }
     }
 }

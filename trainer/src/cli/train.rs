@@ -4,7 +4,8 @@
 use crate::cli::error::CliError;
 use crate::config::{self, Agent, Config, TaskName};
 use crate::running::checkpoint;
-use crate::running::rollout::{make_actor, Policy};
+use crate::running::progress::{self, count};
+use crate::running::rollout::{make_actor, EvalResult, Policy};
 use crate::running::train::{self, Outcome, Progress, TrainOptions};
 use crate::running::vecenv::AnyVecEnv;
 use clap::{Args, ValueEnum};
@@ -62,8 +63,8 @@ pub struct TrainArgs {
     /// Evaluate and checkpoint every this many episodes.
     #[arg(long)]
     pub eval_every: Option<usize>,
-    /// Worker threads (0: one per core).
-    #[arg(long)]
+    /// Worker threads (0: one per core) [default: the preset's, 0].
+    #[arg(long, value_parser = crate::cli::bench::parse_threads)]
     pub threads: Option<usize>,
     /// Override any config field, e.g. `--set lr_sf=0.003` (repeatable; see --help-config).
     #[arg(long = "set", value_name = "KEY=VALUE")]
@@ -151,6 +152,16 @@ fn stop_flag() -> Arc<AtomicBool> {
     .clone()
 }
 
+/// The last metrics line of a run folder whose run is complete under `cfg`
+/// (its model.sfc written, its last evaluation at or past `cfg`'s last step).
+fn finished_run(cfg: &Config, out: &Path) -> Option<train::Metrics> {
+    if !out.join("model.sfc").is_file() {
+        return None;
+    }
+    let last = train::read_metrics(out).ok()?.pop()?;
+    (last.step >= cfg.total_steps()).then_some(last)
+}
+
 /// `sfcomp train`.
 ///
 /// # Errors
@@ -204,19 +215,60 @@ pub fn run_train(args: &TrainArgs) -> Res {
         stop_after: None,
         steps_done: None,
     };
+    if args.resume {
+        if let Some(m) = finished_run(&cfg, &out) {
+            println!(
+                "already finished: {} has trained all {} ({}); nothing to resume",
+                out.display(),
+                count(cfg.episodes as u64, "episode", "episodes"),
+                count(m.step, "step", "steps"),
+            );
+            println!(
+                "(train longer with --resume --episodes N, N > {})",
+                cfg.episodes
+            );
+            println!(
+                "last eval return {:.1} (std {:.1} over robots; {:.0}% of robots failed), model {}",
+                m.eval_return,
+                m.eval_return_std,
+                100.0 * m.eval_failure_rate,
+                out.join("model.sfc").display()
+            );
+            println!(
+                "{}",
+                progress::eval_over(cfg.eval_robots, cfg.eval_seed, cfg.eval_task)
+            );
+            println!(
+                "{}",
+                progress::eval_scale(cfg.env, cfg.features, cfg.eval_task)
+            );
+            return Ok(());
+        }
+    }
     let summary = train::train(&cfg, &out, args.resume, &opts)?;
-    let ev = summary
-        .last_eval
-        .map_or("-".into(), |e| format!("{:.1}", e.mean_return));
-    match summary.outcome {
-        Outcome::Finished => println!(
-            "finished: {} steps ({} robot-steps, {} updates) in {:.0} s, last eval return {ev}; model {}",
-            summary.state.steps,
-            summary.state.robot_steps,
-            summary.state.updates,
-            summary.state.wall_secs,
-            out.join("model.sfc").display()
+    let eval_lines = |e: Option<EvalResult>| match e {
+        Some(e) => println!(
+            "last eval return {:.1} (std {:.1} over robots; {:.0}% of robots failed)\n{}\n{}",
+            e.mean_return,
+            e.std_return,
+            100.0 * e.failure_rate,
+            progress::eval_over(e.robots, cfg.eval_seed, cfg.eval_task),
+            progress::eval_scale(cfg.env, cfg.features, cfg.eval_task)
         ),
+        None => println!("no evaluation this session"),
+    };
+    match summary.outcome {
+        Outcome::Finished => {
+            println!(
+                "finished: {} ({} robot-steps, {}) in {:.0} s; model {}",
+                count(summary.state.steps, "step", "steps"),
+                summary.state.robot_steps,
+                count(summary.state.updates, "update", "updates"),
+                summary.state.wall_secs,
+                out.join("model.sfc").display()
+            );
+            eval_lines(summary.last_eval);
+        }
         Outcome::Stopped => println!(
             "stopped at step {} (checkpoint written); continue with: sfcomp train --resume --out {}",
             summary.state.steps,
@@ -314,23 +366,28 @@ pub fn run_eval(args: &EvalArgs) -> Res {
         println!("{v}");
     } else {
         println!(
-            "{} ({source}) on {} task, {} robots, seed {}: eval return {:.1} (std {:.1}, failures {:.0}%)",
+            "{} ({source}): eval return {:.1} (std {:.1} over robots; {:.0}% of robots failed)",
             cfg.agent,
-            cfg.eval_task.name(),
-            res.robots,
-            cfg.eval_seed,
             res.mean_return,
             res.std_return,
             100.0 * res.failure_rate
         );
         if let Some(r) = random {
             println!(
-                "uniform random actions, same robots: eval return {:.1} (std {:.1}, failures {:.0}%)",
+                "uniform random actions, same robots: eval return {:.1} (std {:.1}; {:.0}% failed)",
                 r.mean_return,
                 r.std_return,
                 100.0 * r.failure_rate
             );
         }
+        println!(
+            "{}",
+            progress::eval_over(res.robots, cfg.eval_seed, cfg.eval_task)
+        );
+        println!(
+            "{}",
+            progress::eval_scale(cfg.env, cfg.features, cfg.eval_task)
+        );
     }
     Ok(())
 }
@@ -399,10 +456,10 @@ pub struct BenchTrainArgs {
     #[arg(long, default_value_t = 4096)]
     pub loop_batch: usize,
     /// Seconds per measurement.
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = 5.0, value_parser = crate::cli::bench::parse_seconds, allow_negative_numbers = true)]
     pub seconds: f64,
     /// Worker threads (0: one per core).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = crate::cli::bench::parse_threads)]
     pub threads: usize,
 }
 
@@ -446,7 +503,7 @@ pub fn bench_train(args: &BenchTrainArgs) -> Result<TrainBenchReport, Box<dyn st
         ("threads".to_string(), args.threads.to_string()),
     ];
     let cfg = config::resolve("paper", &o)?;
-    if !(args.seconds > 0.0 && args.seconds <= 600.0) {
+    if !(args.seconds > 0.0 && args.seconds <= 3600.0) {
         return Err(CliError::Seconds(args.seconds).into());
     }
     let threads = if args.threads == 0 {
@@ -709,16 +766,37 @@ pub fn run_experiment(args: &ExperimentArgs) -> Res {
     }
     for r in &reports {
         println!("== {} -> {}", r.experiment.name(), r.out.display());
+        if !r.finals.is_empty() {
+            println!("  final / best: each run's last / best eval return, mean +- 2 sd over seeds");
+        }
+        for p in &r.scales {
+            println!("  {}: {}", p.panel, p.over);
+            println!("  {:w$}  {}", "", p.scale, w = p.panel.len());
+        }
         for f in &r.finals {
             println!(
-                "  {:<24} {:<8} final {:>8.1} +- {:<7.1} best {:>8.1} +- {:<7.1} ({} seeds, {:.0} s/run)",
-                f.panel, f.curve, f.final_mean, f.final_two_sd, f.best_mean, f.best_two_sd, f.seeds, f.wall_s
+                "  {:<24} {:<8} final {:>8.1} +- {:<7.1} best {:>8.1} +- {:<7.1} ({}, {:.0} s/run)",
+                f.panel,
+                f.curve,
+                f.final_mean,
+                f.final_two_sd,
+                f.best_mean,
+                f.best_two_sd,
+                count(f.seeds as u64, "seed", "seeds"),
+                f.wall_s
             );
         }
         for p in &r.probes {
             println!("  {p}");
         }
-        println!("  files: {}", r.files.len());
+        // experiment.json is written next to them, after the report is made.
+        let names: Vec<String> = r
+            .files
+            .iter()
+            .map(|f| f.strip_prefix(&r.out).unwrap_or(f).display().to_string())
+            .chain(std::iter::once("experiment.json".to_string()))
+            .collect();
+        println!("  files: {}", names.join(", "));
     }
     println!(
         "experiment took {:.1} min",

@@ -27,7 +27,7 @@ pub mod pool;
 pub mod probe;
 
 pub use aggregate::{mean_sd, CurvePoint, FinalRow};
-pub use output::ExperimentReport;
+pub use output::{ExperimentReport, PanelScale};
 pub use plan::{
     plan_experiment, CurveSpec, ExperimentSpec, FigureSpec, Measure, PanelSpec, ProbeSource,
     RunSpec,
@@ -336,7 +336,7 @@ pub fn run(plan: &Plan) -> Result<Vec<ExperimentReport>, ExperimentError> {
             plan.out.clone()
         };
         std::fs::create_dir_all(&dir).map_err(|e| ExperimentError::Io(dir.clone(), e))?;
-        let (mut files, finals) = write_curves(part, plan, &dir, robots)?;
+        let (mut files, finals, scales) = write_curves(part, plan, &dir, robots)?;
         let mut probes = Vec::new();
         for (p, source) in &part.probes {
             let run_dir = match source {
@@ -367,6 +367,7 @@ pub fn run(plan: &Plan) -> Result<Vec<ExperimentReport>, ExperimentError> {
             finals,
             runs: part_records,
             probes,
+            scales,
         };
         let json = serde_json::json!({
             "experiment": part.name.name(),

@@ -7,6 +7,7 @@ use super::plot::{self, Curve, CurveFigure, CurvePanel};
 use super::pool::RunRecord;
 use super::{ExperimentError, Name, Plan};
 use crate::config;
+use crate::running::progress;
 use crate::running::train::{self, Metrics};
 use serde::Serialize;
 use sfcomp_core::env::EPISODE_STEPS;
@@ -28,6 +29,38 @@ pub struct ExperimentReport {
     pub runs: Vec<RunRecord>,
     /// Probe summaries.
     pub probes: Vec<String>,
+    /// Per panel, what its returns are over and their scale.
+    pub scales: Vec<PanelScale>,
+}
+
+/// What the returns of one panel are over, and the random and best figures.
+#[derive(Clone, Debug, Serialize)]
+pub struct PanelScale {
+    /// Panel id.
+    pub panel: String,
+    /// `eval: mean of 128 robots (seed 1000000), one 500-step episode, ...`.
+    pub over: String,
+    /// `scale: random -5183, best about +2900 (at most 5000) (docs/robots.md)`.
+    pub scale: String,
+}
+
+/// The [`PanelScale`] of a panel, from the config of its first run that exists.
+fn panel_scale(p: &PanelSpec, runs: &Path) -> Option<PanelScale> {
+    let (c, dir) = p
+        .curves
+        .iter()
+        .flat_map(|c| c.runs.iter().map(move |r| (c, runs.join(r.dir_name()))))
+        .find(|(_, d)| d.join("config.toml").is_file())?;
+    let cfg = config::load(&dir.join("config.toml")).ok()?;
+    let task = match c.measure {
+        Measure::Also(t) => t,
+        Measure::Eval => cfg.eval_task,
+    };
+    Some(PanelScale {
+        panel: p.id.clone(),
+        over: progress::eval_over(cfg.eval_robots, cfg.eval_seed, task),
+        scale: progress::eval_scale(cfg.env, cfg.features, task),
+    })
 }
 
 fn csv_field(s: &str) -> String {
@@ -88,9 +121,10 @@ pub(super) fn write_curves(
     plan: &Plan,
     dir: &Path,
     robots: Option<usize>,
-) -> Result<(Vec<PathBuf>, Vec<FinalRow>), ExperimentError> {
+) -> Result<(Vec<PathBuf>, Vec<FinalRow>, Vec<PanelScale>), ExperimentError> {
     let mut files = Vec::new();
     let mut finals = Vec::new();
+    let mut scales = Vec::new();
     let mut csv = String::from(
         "experiment,figure,panel,curve,measure,episode,robot_steps,seeds,mean,sd,two_sd,lower,upper,wall_s\n",
     );
@@ -162,6 +196,7 @@ pub(super) fn write_curves(
                     });
                 }
             }
+            scales.extend(panel_scale(p, &plan.runs));
             let random = random_return(p, &plan.runs)?;
             if let Some(r) = random {
                 let _ = writeln!(
@@ -236,5 +271,5 @@ pub(super) fn write_curves(
         write_file(&path, &t)?;
         files.push(path);
     }
-    Ok((files, finals))
+    Ok((files, finals, scales))
 }

@@ -150,8 +150,10 @@ impl Display {
     fn new(p: Progress, total: u64) -> Self {
         let terminal = std::io::stderr().is_terminal();
         let bar = (p == Progress::Auto && terminal).then(|| {
+            // No indicatif `{eta}`: it extrapolates from the first, fastest
+            // steps (warm-up); the message carries the pool's own estimate.
             let style = ProgressStyle::with_template(
-                "{elapsed_precise} [{bar:30}] {percent:>3}% | {msg} | eta {eta}",
+                "{elapsed_precise} [{bar:24}] {percent:>3}% of all steps | {msg}",
             )
             .unwrap_or_else(|_| ProgressStyle::default_bar())
             .progress_chars("=> ");
@@ -170,6 +172,14 @@ impl Display {
             eprintln!("{s}");
         }
     }
+}
+
+/// The time left of a pool that did `done` steps in `secs` seconds and has
+/// `left` to go, once that means something (30 s and 1 % of the steps in; every
+/// run's warm-up is much faster than its training, so earlier figures mislead).
+fn pool_eta(done: u64, left: u64, secs: f64) -> Option<String> {
+    (secs >= 30.0 && done > 0 && done * 100 >= done + left)
+        .then(|| crate::running::progress::duration(left as f64 * secs / done as f64))
 }
 
 /// Trains every job not done, `jobs` at a time; returns one record per job.
@@ -255,7 +265,11 @@ pub(super) fn train_all(jobs: &[Job], plan: &Plan) -> Vec<RunRecord> {
                                 (Outcome::Finished, false) => "trained".into(),
                             },
                             wall_s: s.state.wall_secs,
-                            last_eval: s.last_eval.map(|e| e.mean_return),
+                            last_eval: s.last_eval.map(|e| e.mean_return).or_else(|| {
+                                train::read_metrics(&job.dir)
+                                    .ok()
+                                    .and_then(|m| m.last().map(|m| m.eval_return))
+                            }),
                         },
                         Err(e) => RunRecord {
                             run: name.clone(),
@@ -288,25 +302,23 @@ pub(super) fn train_all(jobs: &[Job], plan: &Plan) -> Vec<RunRecord> {
         while !handles.iter().all(|h| h.is_finished()) {
             std::thread::sleep(Duration::from_millis(250));
             let done = counter.load(Ordering::Relaxed);
+            let in_flight = running.lock().map_or(0, |r| r.len());
+            let secs = started.elapsed().as_secs_f64();
             let status = format!(
-                "runs {}/{} | running {}",
+                "runs {}/{} done, {} running{}",
                 finished.load(Ordering::Relaxed) + jobs.len() - todo.len(),
                 jobs.len(),
-                running.lock().map(|r| r.join(", ")).unwrap_or_default()
+                in_flight,
+                pool_eta(done - already, total - done, secs)
+                    .map(|e| format!(" | eta {e}"))
+                    .unwrap_or_default()
             );
             if let Some(b) = &display.bar {
                 b.set_position(done);
                 b.set_message(status);
             } else if display.lines && last_line.elapsed() > Duration::from_secs(60) {
-                let secs = started.elapsed().as_secs_f64();
-                let rate = (done - already) as f64 / secs.max(1e-9);
-                let eta = if rate > 0.0 {
-                    format!("{:.0} min", (total - done) as f64 / rate / 60.0)
-                } else {
-                    "-".into()
-                };
                 eprintln!(
-                    "[{:.0} min] {:.1}% of all steps | {status} | eta {eta}",
+                    "[{:.0} min] {:.1}% of all steps | {status}",
                     secs / 60.0,
                     100.0 * done as f64 / total.max(1) as f64
                 );

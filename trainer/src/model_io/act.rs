@@ -682,19 +682,21 @@ pub struct ActArgs {
 /// # Errors
 /// Unreadable files and everything [`act`] or [`parse_input`] refuses.
 pub fn run(args: &ActArgs) -> Result<(), Box<dyn std::error::Error>> {
-    let blob =
-        std::fs::read(&args.model).map_err(|e| format!("model {}: {e}", args.model.display()))?;
+    use crate::cli::error::Failure;
+    let blob = std::fs::read(&args.model)
+        .map_err(|e| Failure::Input(format!("model {}: {e}", args.model.display())))?;
     let text = if args.input.as_os_str() == "-" {
         let mut s = String::new();
         std::io::stdin()
             .read_to_string(&mut s)
-            .map_err(|e| format!("standard input: {e}"))?;
+            .map_err(|e| Failure::Input(format!("standard input: {e}")))?;
         s
     } else {
         std::fs::read_to_string(&args.input)
-            .map_err(|e| format!("input {}: {e}", args.input.display()))?
+            .map_err(|e| Failure::Input(format!("input {}: {e}", args.input.display())))?
     };
-    let input = parse_input(&text).map_err(|e| format!("{}: {e}", args.input.display()))?;
+    let input =
+        parse_input(&text).map_err(|e| Failure::Input(format!("{}: {e}", args.input.display())))?;
     let opts = ActOptions {
         rule: args.rule.map(RuleChoice::from),
         mode: match args.mode {
@@ -708,8 +710,8 @@ pub fn run(args: &ActArgs) -> Result<(), Box<dyn std::error::Error>> {
         expect_features: args.features,
     };
     let out = act(&blob, &input, &opts).map_err(|e| match e {
-        ActError::Blob(b) => format!("{}: {b}", args.model.display()),
-        other => other.to_string(),
+        ActError::Blob(b) => Failure::Refused(format!("{}: {b}", args.model.display())),
+        other => Failure::Input(other.to_string()),
     })?;
     if out.kind == "sac" && input.w.is_some() {
         eprintln!("note: SAC models act without a task; \"w\" was checked and not used");

@@ -1703,10 +1703,9 @@ impl ImportArgs {
 pub fn run(args: &ImportArgs) -> Result<(), Box<dyn std::error::Error>> {
     let cfg = args.config();
     let imported = import(&cfg)?;
-    std::fs::write(&args.output, &imported.blob).map_err(|error| ImportError::Io {
-        path: args.output.clone(),
-        error,
-    })?;
+    // An output that cannot be written is no bad input: a plain error (exit 1).
+    std::fs::write(&args.output, &imported.blob)
+        .map_err(|error| format!("{}: {error}", args.output.display()))?;
     eprintln!(
         "wrote {}: {} model, {}/{}, {} tensors, {} bytes",
         args.output.display(),

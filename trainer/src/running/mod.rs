@@ -3,6 +3,7 @@
 
 pub mod buffer;
 pub mod checkpoint;
+pub mod progress;
 pub mod rollout;
 pub mod train;
 pub mod vecenv;

@@ -25,6 +25,7 @@ use crate::learning::learner::{BatchRef, Learner, LearnerConfig, UpdateStats};
 use crate::model_io::export::{export_blob, model_meta};
 use crate::running::buffer::{Batch, ReplayBuffer};
 use crate::running::checkpoint::{self, TrainState};
+use crate::running::progress::{count, eval_line, eval_over, eval_scale, Pace};
 use crate::running::rollout::{evaluate, make_actor, Actor, EvalResult, EvalSetup, Policy};
 use crate::running::vecenv::AnyVecEnv;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -414,10 +415,11 @@ impl Display {
     fn new(p: Progress, total: u64, done: u64) -> Self {
         let terminal = std::io::stderr().is_terminal();
         let bar = (p == Progress::Auto && terminal).then(|| {
-            let style =
-                ProgressStyle::with_template("{elapsed_precise} [{bar:30}] ep {msg} | eta {eta}")
-                    .unwrap_or_else(|_| ProgressStyle::default_bar())
-                    .progress_chars("=> ");
+            // No `{eta}`: indicatif's extrapolates from the warm-up steps; the
+            // message carries [`Pace`]'s.
+            let style = ProgressStyle::with_template("{elapsed_precise} [{bar:20}] ep {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> ");
             let b =
                 ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr_with_hz(4))
                     .with_style(style);
@@ -562,14 +564,15 @@ fn train_loop(
     let wall_before = state.wall_secs;
     let mut session_steps = 0u64;
     let mut blob_step: Option<u64> = None;
+    let mut pace = Pace::default();
     display.line(&format!(
-        "{} {} on {} ({}), {} robots, {} episodes, mini-batch {}, run folder {}{}",
+        "{} {} on {} ({}), {}, {}, mini-batch {}, run folder {}{}",
         if resume { "resuming" } else { "training" },
         cfg.agent,
         env_id,
         features,
-        n,
-        cfg.episodes,
+        count(n as u64, "robot", "robots"),
+        count(cfg.episodes as u64, "episode", "episodes"),
         cfg.batch_size,
         run.display(),
         if resume {
@@ -577,6 +580,12 @@ fn train_loop(
         } else {
             String::new()
         }
+    ));
+    display.line(&eval_over(cfg.eval_robots, cfg.eval_seed, cfg.eval_task));
+    display.line(&eval_scale(env_id, features, cfg.eval_task));
+    display.line(&format!(
+        "train: mean return of the training episodes ended since the last line ({} task)",
+        cfg.train_task.name()
     ));
 
     // Evaluate, log a metrics line and checkpoint.
@@ -642,20 +651,7 @@ fn train_loop(
             .map_err(io(&metrics_path))?;
         let line = serde_json::to_string(&m)?;
         writeln!(f, "{line}").map_err(io(&metrics_path))?;
-        display.line(&format!(
-            "ep {:>6.1} step {:>7} | eval {:>9.1} (+-{:.0}, fail {:.0}%) | train {} | loss sf {} pi {} | alpha {} | {:.0} robot-steps/s, {:.1} updates/s",
-            m.episode,
-            m.step,
-            m.eval_return,
-            m.eval_return_std,
-            100.0 * m.eval_failure_rate,
-            m.train_return.map_or("-".into(), |r| format!("{r:.1}")),
-            m.loss_sf.map_or("-".into(), |r| format!("{r:.4}")),
-            m.loss_policy.map_or("-".into(), |r| format!("{r:.3}")),
-            m.alpha.map_or("-".into(), |r| format!("{r:.4}")),
-            m.robot_steps_per_s,
-            m.updates_per_s,
-        ));
+        display.line(&eval_line(&m));
         checkpoint::save(run, kind, learner, state, cfg.save_buffer.then_some(buffer))?;
         *window = Window {
             started: Some(Instant::now()),
@@ -749,18 +745,15 @@ fn train_loop(
         }
         window.learn += t.elapsed();
 
-        let secs = window
-            .started
-            .map_or(1e-9, |s| s.elapsed().as_secs_f64())
-            .max(1e-9);
+        let learning = state.robot_steps >= cfg.warmup as u64;
         display.update(
             state.steps,
             format!(
-                "{:.1}/{} | {:.0} robot-steps/s | eval {}",
+                "{:.1}/{} | eval {} | {}",
                 state.steps as f64 / f64::from(EPISODE_STEPS),
                 cfg.episodes,
-                window.robot_steps as f64 / secs,
-                last_eval.map_or("-".into(), |e| format!("{:.1}", e.mean_return))
+                last_eval.map_or("-".into(), |e| format!("{:.1}", e.mean_return)),
+                pace.text(state.steps, total, n, learning)
             ),
         );
         // 5. Evaluate and checkpoint every `eval_every` episodes, and at the end.
