@@ -84,7 +84,7 @@ pub const fn return_scale(
     }
 }
 
-/// The scale as one short text: `random -5183, best about 2900 (at most 5000)`.
+/// The scale as one short text: `random about -5183, best about +2900 (at most 5000)`.
 /// `respawn`: whether the printed returns respawn failed robots, as
 /// `sfcomp eval` does (the random figure is only comparable then).
 #[derive(Clone, Copy, Debug)]
@@ -96,7 +96,7 @@ impl fmt::Display for ScaleText {
             return write!(f, "random and best returns not known (docs/robots.md)");
         };
         match (s.random, self.1) {
-            (Some(r), true) => write!(f, "random {r:.0}")?,
+            (Some(r), true) => write!(f, "random about {r:.0}")?,
             (Some(_), false) => write!(f, "random not known without respawns")?,
             (None, _) => write!(f, "random not known")?,
         }

@@ -113,8 +113,23 @@ fn text_report_and_trace() {
         String::from_utf8_lossy(&out.stderr)
     );
     let text = String::from_utf8(out.stdout).unwrap();
-    for want in ["episode", "timing", "deadline", "faults", "safe action"] {
+    for want in [
+        "episode",
+        "timing",
+        "deadline",
+        "faults",
+        "safe action",
+        // What the returns are over, and their scale (docs/robots.md).
+        "returns  one robot, 1 episode of up to 500 plant steps from seed 0",
+        "ends at its first",
+        "failure (no respawn",
+        "best about +3800 (at most 5000)",
+        "1 plant step of 1/60 s",
+    ] {
         assert!(text.contains(want), "{want}: {text}");
+    }
+    for plural in ["(s)", "(es)", "1 episodes", "1 failures"] {
+        assert!(!text.contains(plural), "{plural}: {text}");
     }
     let csv = std::fs::read_to_string(&trace).unwrap();
     let mut lines = csv.lines();
@@ -211,6 +226,46 @@ fn every_model_shape_flies() {
         assert_eq!(v["config"]["policy"], policy);
         let info = sim(&["info", "--model", model.to_str().unwrap()]);
         assert!(info.status.success());
+    }
+}
+
+#[test]
+fn help_has_examples_the_other_binary_and_the_exit_table() {
+    let out = sim(&["--help"]);
+    assert!(out.status.success());
+    let help = String::from_utf8(out.stdout).unwrap();
+    for want in [
+        "run --model firmware-sim/assets/pm2d_regular.sfc",
+        "info --model firmware-sim/assets/pm2d_regular.sfc",
+        "--fault sensor-nan",
+        "sfcomp --help",
+        "README.md",
+    ] {
+        assert!(help.contains(want), "`{want}` not in:\n{help}");
+    }
+    assert!(
+        help.contains(sfcomp_firmware_sim::cli::EXIT_TABLE),
+        "the help's table is EXIT_TABLE:\n{help}"
+    );
+    // The examples run as printed (from the workspace root).
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+    for line in help
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix("sfcomp-firmware-sim "))
+    {
+        let args: Vec<&str> = line.split_whitespace().collect();
+        if args.first().is_some_and(|a| *a == "run" || *a == "info") {
+            let out = Command::new(env!("CARGO_BIN_EXE_sfcomp-firmware-sim"))
+                .args(&args)
+                .current_dir(root)
+                .output()
+                .unwrap();
+            assert!(
+                out.status.success(),
+                "{line}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
     }
 }
 

@@ -35,21 +35,126 @@ fn bench_env_prints_robot_steps_per_second() {
         let rate: f64 = line["robot-steps/s: ".len()..].parse().expect(line);
         assert!(rate > 0.0, "{line}");
     }
-    let out = sfcomp(&[
-        "bench",
-        "env",
-        "--env",
-        "pointmass2d",
-        "--robots",
-        "1",
-        "--seconds",
-        "0.02",
-        "--threads",
-        "1",
-        "--features",
-        "augment",
-    ]);
-    assert!(out.status.success(), "{}", text(&out.stderr));
+    for threads in ["1", "0"] {
+        // 0: one per core, as in `train` and `bench train`.
+        let out = sfcomp(&[
+            "bench",
+            "env",
+            "--env",
+            "pointmass2d",
+            "--robots",
+            "1",
+            "--seconds",
+            "0.02",
+            "--threads",
+            threads,
+            "--features",
+            "augment",
+        ]);
+        assert!(out.status.success(), "{}", text(&out.stderr));
+    }
+}
+
+fn scratch(name: &str) -> std::path::PathBuf {
+    let p = std::env::temp_dir().join(format!("sfcomp-cli-exit-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&p);
+    std::fs::create_dir_all(&p).unwrap();
+    p
+}
+
+/// The exit-status table of `--help`: 2 for bad input (a missing or unreadable
+/// file included, as in sfcomp-firmware-sim), 3 for a blob the loader refuses.
+#[test]
+fn exit_statuses_follow_the_table() {
+    let dir = scratch("codes");
+    let input = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../docs/examples/act-input.json"
+    );
+    let missing = dir.join("nope.sfc");
+    let missing = missing.to_str().unwrap();
+    let junk = dir.join("junk.sfc");
+    std::fs::write(&junk, b"not a blob at all, just some bytes").unwrap();
+    let junk = junk.to_str().unwrap();
+    let bad_json = dir.join("bad.json");
+    std::fs::write(&bad_json, b"{\"obs\": [[1, 2").unwrap();
+    let bad_json = bad_json.to_str().unwrap();
+    let no_input = dir.join("none.json");
+    let no_input = no_input.to_str().unwrap();
+    let no_run = dir.join("no-run");
+    let no_run = no_run.to_str().unwrap();
+    let cases: &[(&[&str], i32, &str)] = &[
+        (
+            &["act", "--model", missing, "--rule", "dac", "--input", input],
+            2,
+            "nope.sfc",
+        ),
+        (
+            &["act", "--model", junk, "--rule", "dac", "--input", input],
+            3,
+            "junk.sfc",
+        ),
+        (
+            &["act", "--model", junk, "--rule", "dac", "--input", no_input],
+            2,
+            "none.json",
+        ),
+        (
+            &["act", "--model", junk, "--rule", "dac", "--input", bad_json],
+            2,
+            "not valid JSON",
+        ),
+        (&["eval", "--run", no_run], 2, "config.toml"),
+        (
+            &["export", "--run", no_run, "-o", missing],
+            2,
+            "config.toml",
+        ),
+        (
+            &["train", "--preset", "nope", "--dry-run"],
+            2,
+            "unknown preset",
+        ),
+        (&["bench", "train", "--seconds", "0"], 2, "seconds"),
+        (
+            &["bench", "env", "--env", "pointer2d", "--threads", "many"],
+            2,
+            "threads",
+        ),
+    ];
+    for (args, code, hint) in cases {
+        let out = sfcomp(args);
+        let stderr = text(&out.stderr);
+        assert_eq!(out.status.code(), Some(*code), "{args:?}: {stderr}");
+        assert!(stderr.contains(hint), "{args:?}: `{hint}` not in {stderr}");
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn top_level_help_has_examples_the_other_binary_and_the_exit_table() {
+    let out = sfcomp(&["--help"]);
+    assert!(out.status.success());
+    let help = text(&out.stdout);
+    for want in [
+        "sfcomp train --env pointmass2d --agent dacgpi --preset tiny",
+        "sfcomp eval --run runs/tiny --random",
+        "--input docs/examples/act-input.json",
+        "sfcomp-firmware-sim --help",
+        "README.md",
+        "Exit status (the same for sfcomp and sfcomp-firmware-sim):",
+        "  2    bad command line or input, including a missing or unreadable input file",
+        "  3    blob refused by the loader",
+        "  130  interrupted (SIGINT, Ctrl-C)",
+        "  143  terminated (SIGTERM)",
+    ] {
+        assert!(help.contains(want), "`{want}` not in:\n{help}");
+    }
+    assert!(
+        help.contains(sfcomp_trainer::cli::error::EXIT_TABLE),
+        "the help's table is EXIT_TABLE:\n{help}"
+    );
 }
 
 #[test]
@@ -73,7 +178,7 @@ fn bad_arguments_are_explained() {
             "seconds",
         ),
         (
-            &["bench", "env", "--env", "pointer2d", "--threads", "0"],
+            &["bench", "env", "--env", "pointer2d", "--threads", "2000"],
             "threads",
         ),
         (
@@ -91,7 +196,7 @@ fn bad_arguments_are_explained() {
         assert!(stderr.contains(hint), "{args:?}: `{hint}` not in {stderr}");
         assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
     }
-    // Parsed fine, refused by the library: exit 1 with the reason.
+    // Parsed fine, refused by the library as bad input: exit 2 with the reason.
     let out = sfcomp(&[
         "bench",
         "env",
@@ -102,7 +207,7 @@ fn bad_arguments_are_explained() {
         "--seconds",
         "0.01",
     ]);
-    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(out.status.code(), Some(2));
     assert_eq!(
         text(&out.stderr).trim(),
         "error: env pointer2d has no feature set simple (it has: regular)"

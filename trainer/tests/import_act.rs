@@ -62,12 +62,18 @@ fn ok(o: Output) -> Output {
     o
 }
 
-/// Runs a command that must fail cleanly; returns its stderr.
+/// Runs a command that must fail cleanly on bad input (exit 2); returns its stderr.
 #[track_caller]
 fn fails(o: Output) -> String {
+    fails_with_code(o, 2)
+}
+
+/// Runs a command that must fail cleanly with exit status `code`; returns its stderr.
+#[track_caller]
+fn fails_with_code(o: Output, code: i32) -> String {
     let err = stderr(&o);
     assert!(!o.status.success(), "expected a failure, got success");
-    assert_eq!(o.status.code(), Some(1), "exit code; stderr: {err}");
+    assert_eq!(o.status.code(), Some(code), "exit code; stderr: {err}");
     assert!(!err.contains("panicked"), "panicked: {err}");
     assert!(err.starts_with("error: "), "message: {err}");
     err
@@ -894,19 +900,22 @@ fn act_refuses_bad_input_with_a_clear_message() {
     let neg = format!(r#"{{"obs": [{obs7}, {obs7}], "w": [{w6}, [1, -1, 0, 0, 0, 0]]}}"#);
     let e = run("neg.json", &neg, &["--rule", "msf"]);
     assert!(e.contains("row 1: MSF gating"), "{e}");
-    // A file that is no blob.
+    // A file that is no blob: refused by the loader (exit 3).
     let torch = golden_dir("pm2d_regular").join("torch/policy");
     let input = dir.join("good.json");
     std::fs::write(&input, &good).unwrap();
-    let e = fails(sfcomp([
-        "act".as_ref(),
-        "--model".as_ref(),
-        torch.as_os_str(),
-        "--rule".as_ref(),
-        "dac".as_ref(),
-        "--input".as_ref(),
-        input.as_os_str(),
-    ]));
+    let e = fails_with_code(
+        sfcomp([
+            "act".as_ref(),
+            "--model".as_ref(),
+            torch.as_os_str(),
+            "--rule".as_ref(),
+            "dac".as_ref(),
+            "--input".as_ref(),
+            input.as_os_str(),
+        ]),
+        3,
+    );
     assert!(e.contains("not an sfcomp blob"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -756,7 +756,7 @@ fn the_binary_exits_1_with_a_message_and_writes_nothing() {
         let t = Instant::now();
         let o = sfcomp_import(&f, &out);
         let err = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(o.status.code(), Some(1), "{tag}: {err}");
+        assert_eq!(o.status.code(), Some(2), "{tag}: {err}");
         assert!(err.contains(want), "{tag}: {err}");
         assert!(!err.contains("panicked"), "{tag}: {err}");
         assert!(t.elapsed() < Duration::from_secs(10));

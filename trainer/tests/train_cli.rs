@@ -25,9 +25,10 @@ fn tmp(name: &str) -> PathBuf {
 fn fails_with(args: &[&str], needles: &[&str]) {
     let out = sfcomp(args);
     let err = text(&out.stderr);
+    // Bad config or input: exit 2 (the table in `sfcomp --help`).
     assert_eq!(
         out.status.code(),
-        Some(1),
+        Some(2),
         "{args:?} should fail cleanly: {err}"
     );
     assert!(!err.contains("panicked"), "{args:?}: {err}");
@@ -192,5 +193,82 @@ fn ctrl_c_checkpoints_then_resume_eval_and_export() {
     assert!(o.status.success(), "{}", text(&o.stderr));
     let bytes = std::fs::read(&blob).unwrap();
     assert!(sfcomp_core::nets::Pointmass2dRegular::from_bytes(&bytes).is_ok());
+    std::fs::remove_dir_all(&run).ok();
+}
+
+/// A finished run resumed again is reported as finished, with its last
+/// evaluation from metrics.jsonl; every printed return says what it is over
+/// and gives the scale; no line is wider than 100 columns.
+#[test]
+fn a_finished_run_is_reported_as_finished_with_its_last_evaluation() {
+    let run = tmp("finished");
+    let r = run.display().to_string();
+    let args = [
+        "train",
+        "--preset",
+        "tiny",
+        "--episodes",
+        "1",
+        "--out",
+        &r,
+        "--progress",
+        "lines",
+    ];
+    let o = sfcomp(&args);
+    let (so, se) = (text(&o.stdout), text(&o.stderr));
+    assert!(o.status.success(), "{se}");
+    assert!(so.contains("finished: 500 steps"), "{so}");
+    assert!(
+        !so.contains("1 episodes") && !se.contains("1 episodes"),
+        "{so}\n{se}"
+    );
+    for want in [
+        "eval: mean of 8 robots",
+        "one 500-step episode",
+        "failures respawn",
+        "scale:",
+    ] {
+        assert!(
+            so.contains(want) && se.contains(want),
+            "`{want}` not in\n{so}\n{se}"
+        );
+    }
+    assert!(se.contains("1 episode,"), "{se}");
+    // (A line that names the run folder is as wide as its path.)
+    for l in so.lines().chain(se.lines()).filter(|l| !l.contains(&r)) {
+        assert!(
+            l.chars().count() <= 100,
+            "{} columns: {l}",
+            l.chars().count()
+        );
+    }
+    let o = sfcomp(&["train", "--resume", "--out", &r]);
+    let so = text(&o.stdout);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(so.starts_with("already finished"), "{so}");
+    assert!(
+        !so.contains("resum") || so.contains("nothing to resume"),
+        "{so}"
+    );
+    let line = so
+        .lines()
+        .find(|l| l.starts_with("last eval return "))
+        .expect(&so);
+    let v: f64 = line["last eval return ".len()..]
+        .split_whitespace()
+        .next()
+        .and_then(|x| x.parse().ok())
+        .expect(line);
+    assert!(v.is_finite(), "{line}");
+    assert!(
+        so.contains("scale: random about -5183, best about +2900 (at most 5000)"),
+        "{so}"
+    );
+
+    let o = sfcomp(&["eval", "--run", &r, "--random", "--robots", "4"]);
+    let so = text(&o.stdout);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(so.contains("eval: mean of 4 robots (seed 1000000)"), "{so}");
+    assert!(so.contains("scale: random about -5183"), "{so}");
     std::fs::remove_dir_all(&run).ok();
 }

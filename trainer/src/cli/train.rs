@@ -218,7 +218,7 @@ pub fn run_train(args: &TrainArgs) -> Res {
     if args.resume {
         if let Some(m) = finished_run(&cfg, &out) {
             println!(
-                "already finished: {} has trained all {} ({}); nothing to resume",
+                "already finished: {} has trained its {} ({}); nothing to resume",
                 out.display(),
                 count(cfg.episodes as u64, "episode", "episodes"),
                 count(m.step, "step", "steps"),
@@ -260,7 +260,7 @@ pub fn run_train(args: &TrainArgs) -> Res {
     match summary.outcome {
         Outcome::Finished => {
             println!(
-                "finished: {} ({} robot-steps, {}) in {:.0} s; model {}",
+                "finished: {} ({} robot-steps, {}) in {:.0} s\nmodel: {}",
                 count(summary.state.steps, "step", "steps"),
                 summary.state.robot_steps,
                 count(summary.state.updates, "update", "updates"),

@@ -40,7 +40,7 @@ pub struct PanelScale {
     pub panel: String,
     /// `eval: mean of 128 robots (seed 1000000), one 500-step episode, ...`.
     pub over: String,
-    /// `scale: random -5183, best about +2900 (at most 5000) (docs/robots.md)`.
+    /// `scale: random about -5183, best about +2900 (at most 5000) (docs/robots.md)`.
     pub scale: String,
 }
 

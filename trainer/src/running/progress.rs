@@ -50,7 +50,7 @@ pub fn eval_over(robots: usize, seed: u64, task: TaskName) -> String {
 }
 
 /// The random-policy and best-possible returns of `env`/`features` on `task`
-/// where docs/robots.md gives them: `scale: random -5183, best about +2900 (at most 5000)`.
+/// where docs/robots.md gives them: `scale: random about -5183, best about +2900 (at most 5000)`.
 pub fn eval_scale(env: EnvId, features: FeatureSet, task: TaskName) -> String {
     let scale = ScoredTask::from_name(task.name()).and_then(|t| return_scale(env, features, t));
     format!("scale: {} (docs/robots.md)", ScaleText(scale, true))
@@ -145,7 +145,10 @@ mod tests {
             }
         }
         let s = eval_scale(EnvId::Pointmass2d, FeatureSet::Regular, TaskName::Mixture);
-        assert!(s.contains("random -5183") && s.contains("+2900"), "{s}");
+        assert!(
+            s.contains("random about -5183") && s.contains("+2900"),
+            "{s}"
+        );
         assert!(
             eval_scale(EnvId::Pointmass2d, FeatureSet::Simple, TaskName::Mixture)
                 .contains("not known")
