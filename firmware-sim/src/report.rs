@@ -394,15 +394,15 @@ impl Report {
         );
         let _ = writeln!(
             s,
-            "returns  one robot, {} of up to 500 plant steps from seed {}; an episode ends at its first",
+            "returns  one robot, {} of up to 500 plant steps from seed {}; an episode ends",
             count(c.episodes, "episode", "episodes"),
             c.seed
         );
         let _ = writeln!(
             s,
-            "         failure (no respawn, unlike sfcomp eval); scale: {}",
-            scale_text(m, c)
+            "         at its first failure: no respawn, unlike sfcomp eval (docs/robots.md)"
         );
+        let _ = writeln!(s, "scale    {}", scale_text(m, c));
         let _ = writeln!(s);
         let _ = writeln!(
             s,

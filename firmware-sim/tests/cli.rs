@@ -121,8 +121,7 @@ fn text_report_and_trace() {
         "safe action",
         // What the returns are over, and their scale (docs/robots.md).
         "returns  one robot, 1 episode of up to 500 plant steps from seed 0",
-        "ends at its first",
-        "failure (no respawn",
+        "at its first failure: no respawn",
         "best about +3800 (at most 5000)",
         "1 plant step of 1/60 s",
     ] {

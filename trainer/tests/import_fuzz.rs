@@ -711,7 +711,7 @@ fn scratch(tag: &str) -> PathBuf {
 }
 
 #[test]
-fn the_binary_exits_1_with_a_message_and_writes_nothing() {
+fn the_binary_exits_2_with_a_message_and_writes_nothing() {
     let dir = scratch("bin");
     let out = dir.join("m.sfc");
     let huge = Entry {
