@@ -115,13 +115,16 @@ fn random_return(p: &PanelSpec, runs: &Path) -> Result<Option<f32>, ExperimentEr
     Ok(Some(r.mean_return))
 }
 
+/// What [`write_curves`] wrote: the files, the final rows, each panel's scale.
+pub(super) type Written = (Vec<PathBuf>, Vec<FinalRow>, Vec<PanelScale>);
+
 /// Aggregates and draws the curve figures of `exp` into `dir`.
 pub(super) fn write_curves(
     exp: &ExperimentSpec,
     plan: &Plan,
     dir: &Path,
     robots: Option<usize>,
-) -> Result<(Vec<PathBuf>, Vec<FinalRow>, Vec<PanelScale>), ExperimentError> {
+) -> Result<Written, ExperimentError> {
     let mut files = Vec::new();
     let mut finals = Vec::new();
     let mut scales = Vec::new();

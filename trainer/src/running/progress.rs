@@ -25,7 +25,7 @@ pub fn short(x: f32) -> String {
     let a = x.abs();
     if a == 0.0 || !x.is_finite() {
         format!("{x}")
-    } else if a >= 1e6 || a < 1e-3 {
+    } else if !(1e-3..1e6).contains(&a) {
         format!("{x:.2e}")
     } else if a >= 1000.0 {
         format!("{x:.0}")
