@@ -26,7 +26,7 @@ pub fn short(x: f32) -> String {
     if a == 0.0 || !x.is_finite() {
         format!("{x}")
     } else if !(1e-3..1e6).contains(&a) {
-        format!("{x:.2e}")
+        format!("{x:.1e}")
     } else if a >= 1000.0 {
         format!("{x:.0}")
     } else if a >= 100.0 {
@@ -111,7 +111,7 @@ pub fn duration(secs: f64) -> String {
 pub fn eval_line(m: &Metrics) -> String {
     let opt = |x: Option<f32>| x.map_or("-".into(), short);
     format!(
-        "ep {:>6.1} | eval {:>8.1} (sd {}, fail {:.0}%) | train {} | loss sf {} pi {} | alpha {}",
+        "ep {:>6.1} | eval {:>8.1} sd {} fail {:.0}% | train {} | loss sf {} pi {} | alpha {}",
         m.episode,
         m.eval_return,
         short(m.eval_return_std),
@@ -166,9 +166,10 @@ mod tests {
             episode: 10_000.0,
             updates: 1 << 30,
             wall_s: 1e6,
-            train_return: Some(-123_456.7),
+            // Returns are above -12000 (500 steps of at least -20, a failing step a little lower).
+            train_return: Some(-12_345.6),
             train_episodes: 100_000,
-            eval_return: -123_456.7,
+            eval_return: -12_345.6,
             eval_return_std: 12_345.6,
             eval_failure_rate: 1.0,
             eval_also: Default::default(),

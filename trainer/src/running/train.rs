@@ -417,7 +417,7 @@ impl Display {
         let bar = (p == Progress::Auto && terminal).then(|| {
             // No `{eta}`: indicatif's extrapolates from the warm-up steps; the
             // message carries [`Pace`]'s.
-            let style = ProgressStyle::with_template("{elapsed_precise} [{bar:20}] ep {msg}")
+            let style = ProgressStyle::with_template("{elapsed_precise} [{bar:16}] ep {msg}")
                 .unwrap_or_else(|_| ProgressStyle::default_bar())
                 .progress_chars("=> ");
             let b =
