@@ -770,8 +770,7 @@ pub fn run_experiment(args: &ExperimentArgs) -> Res {
             println!("  final / best: each run's last / best eval return, mean +- 2 sd over seeds");
         }
         for p in &r.scales {
-            println!("  {}: {}", p.panel, p.over);
-            println!("  {:w$}  {}", "", p.scale, w = p.panel.len());
+            println!("  {}:\n    {}\n    {}", p.panel, p.over, p.scale);
         }
         for f in &r.finals {
             println!(
