@@ -697,7 +697,7 @@ pub struct ExperimentArgs {
     /// Run pool shared by experiments [default: <out>/runs].
     #[arg(long)]
     pub runs: Option<PathBuf>,
-    /// Runs trained at the same time [default: one per core].
+    /// Runs trained at the same time (0: one per core, as `--threads 0`) [default: 0].
     #[arg(long)]
     pub jobs: Option<usize>,
     /// Override a config field of every run, e.g. `--set episodes=4` (repeatable).
@@ -730,7 +730,7 @@ pub fn run_experiment(args: &ExperimentArgs) -> Res {
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("results/{}-{stem}", args.name.name())));
     let cores = std::thread::available_parallelism().map_or(1, usize::from);
-    let jobs = args.jobs.unwrap_or(cores);
+    let jobs = args.jobs.filter(|&j| j > 0).unwrap_or(cores);
     if jobs == 0 || jobs > 256 {
         return Err(CliError::Jobs(jobs).into());
     }
