@@ -749,11 +749,14 @@ fn train_loop(
         display.update(
             state.steps,
             format!(
-                "{:.1}/{} | eval {} | {}",
+                "{:.1}/{} | eval {}{}",
                 state.steps as f64 / f64::from(EPISODE_STEPS),
                 cfg.episodes,
                 last_eval.map_or("-".into(), |e| format!("{:.1}", e.mean_return)),
-                pace.text(state.steps, total, n, learning)
+                Some(pace.text(state.steps, total, n, learning))
+                    .filter(|t| !t.is_empty())
+                    .map(|t| format!(" | {t}"))
+                    .unwrap_or_default()
             ),
         );
         // 5. Evaluate and checkpoint every `eval_every` episodes, and at the end.
