@@ -850,8 +850,10 @@ impl Config {
             return Err(field_err(
                 "eval_every",
                 format!(
-                    "is {} but the run has only {} episodes",
-                    self.eval_every, self.episodes
+                    "is {} but the run has only {} episode{}",
+                    self.eval_every,
+                    self.episodes,
+                    if self.episodes == 1 { "" } else { "s" }
                 ),
             ));
         }

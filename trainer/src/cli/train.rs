@@ -655,8 +655,12 @@ pub fn run_bench_train(args: &BenchTrainArgs) -> Res {
     train::prefer_sequential_matmul();
     let r = bench_train(args)?;
     eprintln!(
-        "agent {} on {} ({}), {} threads, {} robots",
-        args.agent, args.env, args.features, r.threads, args.robots
+        "agent {} on {} ({}), {}, {}",
+        args.agent,
+        args.env,
+        args.features,
+        count(r.threads as u64, "thread", "threads"),
+        count(args.robots as u64, "robot", "robots")
     );
     for (bs, u) in &r.updates_per_s {
         println!("updates/s at mini-batch {bs}: {u:.1}");

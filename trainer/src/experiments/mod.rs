@@ -173,7 +173,7 @@ pub enum ExperimentError {
         total: usize,
     },
     /// Runs that failed (after the others finished and the outputs were written).
-    #[error("{} run(s) failed:{}", .0.len(), .0.iter().map(|(r, s)| format!("\n  {r}: {s}")).collect::<String>())]
+    #[error("{} failed:{}", crate::running::progress::count(.0.len() as u64, "run", "runs"), .0.iter().map(|(r, s)| format!("\n  {r}: {s}")).collect::<String>())]
     RunsFailed(Vec<(String, String)>),
 }
 

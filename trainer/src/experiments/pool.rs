@@ -217,8 +217,8 @@ pub(super) fn train_all(jobs: &[Job], plan: &Plan) -> Vec<RunRecord> {
     }
     let display = Display::new(plan.progress, total);
     display.line(&format!(
-        "{} runs: {} already done, {} to train, {} at a time; run pool {}",
-        jobs.len(),
+        "{}: {} already done, {} to train, {} at a time; run pool {}",
+        crate::running::progress::count(jobs.len() as u64, "run", "runs"),
         jobs.len() - todo.len(),
         todo.len(),
         plan.jobs,
