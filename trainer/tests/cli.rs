@@ -83,7 +83,17 @@ fn exit_statuses_follow_the_table() {
     let no_input = no_input.to_str().unwrap();
     let no_run = dir.join("no-run");
     let no_run = no_run.to_str().unwrap();
+    // A run folder whose model.sfc is damaged: eval refuses it as the loader does.
+    let bad_run = dir.join("bad-run");
+    std::fs::create_dir_all(&bad_run).unwrap();
+    let cfg = sfcomp(&["train", "--preset", "tiny", "--dry-run"]);
+    assert!(cfg.status.success());
+    std::fs::write(bad_run.join("config.toml"), &cfg.stdout).unwrap();
+    std::fs::write(bad_run.join("model.sfc"), b"SFCB but not really").unwrap();
+    let bad_run = bad_run.to_str().unwrap();
     let cases: &[(&[&str], i32, &str)] = &[
+        (&["eval", "--run", bad_run], 3, "model.sfc"),
+        (&["eval", "--run", bad_run, "--best"], 2, "best.sfc"),
         (
             &["act", "--model", missing, "--rule", "dac", "--input", input],
             2,

@@ -340,6 +340,11 @@ pub fn run_eval(args: &EvalArgs) -> Res {
             "model.sfc",
         )
     };
+    if source != "checkpoint" {
+        // A damaged file is the loader's refusal (exit 3), not a failed evaluation.
+        let path = args.run.join(source);
+        sfcomp_core::blob::Blob::parse(&blob).map_err(|e| CliError::BadBlob(path, e))?;
+    }
     let setup = train::eval_setup(&cfg)?;
     let res = train::evaluate_blob(&cfg, &setup, blob, train::actor_policy(cfg.agent))?;
     let random = if args.random {
