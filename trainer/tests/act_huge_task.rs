@@ -10,7 +10,11 @@ use sfcomp_trainer::model_io::act::{act, ActError, ActInput, ActOptions, RuleCho
 fn input(w: [f32; 6]) -> ActInput {
     ActInput {
         obs: (0..6)
-            .map(|k| (0..7).map(|i| ((i * 5 + k) as f32 * 0.41).sin() * 4.0).collect())
+            .map(|k| {
+                (0..7)
+                    .map(|i| ((i * 5 + k) as f32 * 0.41).sin() * 4.0)
+                    .collect()
+            })
             .collect(),
         w: Some(vec![w.to_vec()]),
     }
@@ -18,8 +22,12 @@ fn input(w: [f32; 6]) -> ActInput {
 
 #[test]
 fn a_huge_task_is_the_scaled_down_choice_or_a_named_error() {
-    let meta = BlobMeta::new(ModelKind::Composition, EnvId::Pointmass2d, FeatureSet::Regular)
-        .unwrap();
+    let meta = BlobMeta::new(
+        ModelKind::Composition,
+        EnvId::Pointmass2d,
+        FeatureSet::Regular,
+    )
+    .unwrap();
     let blob = random_model(&meta, 3).unwrap();
     let dir = [1.0f32, 0.0, 0.0, 0.5, 0.25, 1.0];
     let mut errors = 0;
@@ -49,10 +57,16 @@ fn a_huge_task_is_the_scaled_down_choice_or_a_named_error() {
                     error: ComposeError::NonFinite { stage },
                 }
                 .to_string();
-                assert!(msg.contains(stage.name()) && msg.contains("scale w down"), "{msg}");
+                assert!(
+                    msg.contains(stage.name()) && msg.contains("scale w down"),
+                    "{msg}"
+                );
             }
             Err(e) => panic!("{rule:?}: unexpected error {e}"),
         }
     }
-    assert!(errors > 0, "3e38 overflowed in no rule: the test does not test");
+    assert!(
+        errors > 0,
+        "3e38 overflowed in no rule: the test does not test"
+    );
 }
