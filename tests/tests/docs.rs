@@ -88,6 +88,8 @@ const WRITTEN_NAMES: &[&str] = &[
     "buffer.safetensors",
     "best.sfc",
     "model.sfc",
+    "manifest.json",
+    ".sfcomp.lock",
     // experiments (docs/results.md)
     "curves.csv",
     "final.csv",
