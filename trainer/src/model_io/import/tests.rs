@@ -12,7 +12,7 @@ fn named(shape: &[usize]) -> Named {
 fn a_panic_while_reading_becomes_an_error_with_its_message() {
     let e = without_panics(|| -> u32 { panic!("boom {}", 7) }).unwrap_err();
     assert!(e.starts_with("boom 7 at "), "{e}");
-    assert!(e.contains("import.rs"), "{e}");
+    assert!(e.contains("import/tests.rs"), "{e}");
     assert_eq!(without_panics(|| 5), Ok(5));
     // Outside the guard, panics still unwind as before.
     assert!(std::panic::catch_unwind(|| panic!("after")).is_err());
