@@ -52,14 +52,15 @@ fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
 }
 
-/// Exit 1, no panic, every needle in stderr; returns stderr.
+/// A refusal (exit 1, 2 or 3), no panic, every needle in stderr; returns stderr.
 #[track_caller]
 fn refused(args: &[&str], needles: &[&str]) -> String {
     let out = sfcomp(args);
     let err = text(&out.stderr);
-    assert_eq!(
-        out.status.code(),
-        Some(1),
+    // A refusal of the exit-status table (README): 1, 2 or 3, never success,
+    // an abort or a signal.
+    assert!(
+        matches!(out.status.code(), Some(1..=3)),
         "{args:?} should be refused: {err}"
     );
     assert!(!err.contains("panicked"), "{args:?}: {err}");
