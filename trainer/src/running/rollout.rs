@@ -34,6 +34,16 @@ pub enum Policy {
     Random,
 }
 
+impl Policy {
+    /// The composition rule (`None` for SAC and random actions).
+    pub const fn rule(self) -> Option<Rule> {
+        match self {
+            Policy::Compose(rule) => Some(rule),
+            Policy::Sac | Policy::Random => None,
+        }
+    }
+}
+
 /// Why no actions were produced.
 #[derive(Debug)]
 pub enum RolloutError {
@@ -93,6 +103,15 @@ impl fmt::Display for RolloutError {
 }
 
 impl std::error::Error for RolloutError {}
+
+impl From<PolicyError> for RolloutError {
+    fn from(e: PolicyError) -> Self {
+        match e {
+            PolicyError::Blob(e) => RolloutError::Blob(e),
+            other => RolloutError::Policy(other),
+        }
+    }
+}
 
 impl From<VecEnvError> for RolloutError {
     fn from(e: VecEnvError) -> Self {
@@ -184,25 +203,22 @@ fn arr<const N: usize>(s: &[f32]) -> [f32; N] {
 
 impl<const S: usize, const A: usize, const D: usize> Actor for CoreActor<S, A, D> {
     fn load(&mut self, blob: Vec<u8>) -> Result<(), RolloutError> {
-        let rule = match self.policy {
-            Policy::Compose(rule) => Some(rule),
-            Policy::Sac => None,
-            Policy::Random => return Ok(()),
-        };
+        if self.policy == Policy::Random {
+            return Ok(());
+        }
+        let rule = self.policy.rule();
         // Checked (checksum, finiteness, sizes) once per load; `act` views it again for free.
         let owned = OwnedBlob::parse(&blob).map_err(RolloutError::Blob)?;
+        let view = owned.blob();
         let expected = match rule {
             Some(_) => ModelKind::Composition,
             None => ModelKind::Sac,
         };
-        let found = owned.blob().header().kind;
+        let found = view.header().kind;
         if found != expected {
             return Err(RolloutError::Blob(BlobError::WrongKind { expected, found }));
         }
-        CorePolicy::<S, A, D>::from_blob(&owned.blob(), rule).map_err(|e| match e {
-            PolicyError::Blob(e) => RolloutError::Blob(e),
-            other => RolloutError::Policy(other),
-        })?;
+        CorePolicy::<S, A, D>::from_blob(&view, rule)?;
         self.blob = Some(owned);
         Ok(())
     }
@@ -220,19 +236,11 @@ impl<const S: usize, const A: usize, const D: usize> Actor for CoreActor<S, A, D
             (_, Some(owned)) => Some(owned.blob()),
             (_, None) => return Err(RolloutError::NotLoaded),
         };
-        let rule = match self.policy {
-            Policy::Compose(rule) => Some(rule),
-            _ => None,
-        };
         // One view of the model per call, shared read-only by all robots.
         let policy = blob
             .as_ref()
-            .map(|b| CorePolicy::<S, A, D>::from_blob(b, rule))
-            .transpose()
-            .map_err(|e| match e {
-                PolicyError::Blob(e) => RolloutError::Blob(e),
-                other => RolloutError::Policy(other),
-            })?;
+            .map(|b| CorePolicy::<S, A, D>::from_blob(b, self.policy.rule()))
+            .transpose()?;
         let policy = policy.as_ref();
         self.composers
             .par_chunks_mut(CHUNK)
