@@ -2,7 +2,8 @@
 //! 2000 calls: on a shared machine the minimum is far steadier than criterion's
 //! median, so two builds can be compared by running them alternately.
 //! `cargo run --release -p sfcomp-core --example compose_times`
-//! (prints `shape rule mode microseconds`; see docs/benchmarks.md).
+//! (prints `shape rule mode microseconds`; see docs/benchmarks.md). Rule names
+//! as arguments time only those rules, e.g. `-- msf dac`.
 use sfcomp_core::blob::writer::{random_model, BlobMeta};
 use sfcomp_core::blob::{AlignedBytes, ModelKind};
 use sfcomp_core::compose::{ComposeConfig, Composer, Mode, Rule};
@@ -22,7 +23,11 @@ fn shape<const S: usize, const D: usize>(env: EnvId, label: &str) {
     let model = CompositionModel::<S, 2, D>::from_bytes(&blob).unwrap();
     let obs: [f32; S] = core::array::from_fn(|i| ((i as f32) * 0.7).sin() * 2.0);
     let w = model.info.eval_nav;
+    let only: Vec<String> = std::env::args().skip(1).collect();
     for rule in Rule::ALL {
+        if !only.is_empty() && !only.iter().any(|r| r == rule.name()) {
+            continue;
+        }
         for mode in [Mode::Exploit, Mode::Explore] {
             let mut c = Composer::<S, 2, D>::new(ComposeConfig::default());
             let mut rng = sfcomp_core::rng::seeded(3);

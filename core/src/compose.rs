@@ -376,7 +376,13 @@ impl<const S: usize, const A: usize, const D: usize> Composer<S, A, D> {
         rng: &mut R,
         diag: &mut Diagnostics<A, D>,
     ) -> [f32; A] {
-        let (m, s) = mcp(mean, log_std, gating, self.config.reference_compat);
+        // The product's exp/log per head and component vectorise: compiled
+        // for the matrix kernel's instruction set.
+        let compat = self.config.reference_compat;
+        let (m, s) = crate::mlp::with_active_kernel(
+            #[inline(always)]
+            || mcp(mean, log_std, gating, compat),
+        );
         diag.gating = *gating;
         diag.composed_std = s;
         match mode {
@@ -539,6 +545,7 @@ pub fn softmax_scaled<const N: usize>(x: &[f32; N], t: f32) -> [f32; N] {
 /// Paper: precision `P = sum_i g_i / sigma_i^2`, mean `sum_i g_i mu_i / sigma_i^2 / P`,
 /// std `P^-1/2`. Reference: `r_i = g_i / sigma_i`, std `1 / (sum r + 1e-6)`,
 /// mean `std sum_i mu_i r_i`.
+#[inline(always)]
 pub fn mcp<const A: usize, const H: usize>(
     mean: &[[f32; A]; H],
     log_std: &[[f32; A]; H],

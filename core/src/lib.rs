@@ -2,7 +2,8 @@
 //!
 //! The onboard half of sfcomp: everything a robot needs to act on a task it was
 //! never trained on, by composing primitive policies through their successor
-//! features (SFs). `#![no_std]`, no heap, no `unsafe`, no panics on data.
+//! features (SFs). `#![no_std]`, no heap, no panics on data, and no `unsafe`
+//! outside the one module that picks the matrix kernel for the host's CPU.
 //!
 //! Vocabulary (used throughout, explained once here):
 //! - `phi(s')` in R^d: the reward *features* of the observation after a step.
@@ -24,12 +25,15 @@
 //!
 //! The root re-exports what a user needs; the modules hold the rest.
 #![no_std]
-#![forbid(unsafe_code)]
+// `deny`, not `forbid`: the matrix kernel's run-time dispatch (mlp/dispatch.rs)
+// is the one module allowed `unsafe`, to call code compiled for AVX2/AVX-512.
+#![deny(unsafe_code)]
 #![warn(missing_docs)]
 
 #[cfg(feature = "alloc")]
 extern crate alloc;
-// Only for `f32::mul_add` (the `fma` feature) and the one-instruction sqrt.
+// For `f32::mul_add` (the `fma` feature), the one-instruction sqrt, and CPU
+// detection (`mlp::Kernel`).
 #[cfg(feature = "std")]
 extern crate std;
 
@@ -52,7 +56,7 @@ pub use blob::AlignedBytes;
 pub use blob::{Blob, BlobError};
 pub use compose::{ComposeConfig, ComposeError, Composer, Diagnostics, Mode, Rule, Stage};
 pub use env::{Pointer2d, Pointmass2d, Pointmass3d, Robot, StepOutcome};
-pub use mlp::{Arithmetic, ARITHMETIC};
+pub use mlp::{arithmetic, Arithmetic, Kernel};
 pub use nets::{CompositionModel, ModelInfo, SacModel};
 pub use policy::{Agent, Policy, PolicyError};
 pub use shape::Shape;

@@ -10,7 +10,7 @@
 #[cfg(not(feature = "fast-math"))]
 #[allow(missing_docs)]
 mod imp {
-    #[inline]
+    #[inline(always)]
     pub fn sqrt(x: f32) -> f32 {
         // Both are IEEE correctly rounded, so host and MCU results agree bit for
         // bit; std's compiles to `vsqrtss`, libm's x86 path is a legacy-SSE
@@ -24,19 +24,19 @@ mod imp {
             libm::sqrtf(x)
         }
     }
-    #[inline]
+    #[inline(always)]
     pub fn ln(x: f32) -> f32 {
         libm::logf(x)
     }
-    #[inline]
+    #[inline(always)]
     pub fn sin(x: f32) -> f32 {
         libm::sinf(x)
     }
-    #[inline]
+    #[inline(always)]
     pub fn cos(x: f32) -> f32 {
         libm::cosf(x)
     }
-    #[inline]
+    #[inline(always)]
     pub fn atan2(y: f32, x: f32) -> f32 {
         libm::atan2f(y, x)
     }
@@ -46,23 +46,23 @@ mod imp {
 #[allow(missing_docs)]
 mod imp {
     use micromath::F32Ext;
-    #[inline]
+    #[inline(always)]
     pub fn sqrt(x: f32) -> f32 {
         x.sqrt()
     }
-    #[inline]
+    #[inline(always)]
     pub fn ln(x: f32) -> f32 {
         x.ln()
     }
-    #[inline]
+    #[inline(always)]
     pub fn sin(x: f32) -> f32 {
         x.sin()
     }
-    #[inline]
+    #[inline(always)]
     pub fn cos(x: f32) -> f32 {
         x.cos()
     }
-    #[inline]
+    #[inline(always)]
     pub fn atan2(y: f32, x: f32) -> f32 {
         y.atan2(x)
     }
@@ -73,7 +73,7 @@ pub use imp::{atan2, cos, ln, sin, sqrt};
 /// `e^x`, branch-free: `x = n ln2 + r`, `|r| <= ln2 / 2`, degree-6 polynomial in
 /// `r` (Cephes `expf`), times `2^n` built from the exponent bits. Inputs are
 /// clamped to `[-87.3, 88.3]` (results stay normal and finite); NaN stays NaN.
-#[inline]
+#[inline(always)]
 pub fn exp(x: f32) -> f32 {
     const LOG2E: f32 = core::f32::consts::LOG2_E;
     const LN2_HI: f32 = 0.693_359_4;
@@ -102,7 +102,7 @@ pub fn exp(x: f32) -> f32 {
 }
 
 /// `tanh(x) = 1 - 2 / (e^{2x} + 1)`, branch-free, odd by construction.
-#[inline]
+#[inline(always)]
 pub fn tanh(x: f32) -> f32 {
     let a = x.abs();
     let t = 1.0 - 2.0 / (exp(2.0 * a) + 1.0);
@@ -113,7 +113,7 @@ pub fn tanh(x: f32) -> f32 {
 /// Newton steps (relative error ~1e-7). Pure arithmetic: no libm call, which
 /// on x86 would mix legacy-SSE `sqrtss` into AVX code and stall, and on an MCU
 /// without a hardware square root would be a software routine.
-#[inline]
+#[inline(always)]
 pub fn rsqrt(x: f32) -> f32 {
     let mut y = f32::from_bits(0x5f37_5a86u32.wrapping_sub(x.to_bits() >> 1));
     let h = 0.5 * x;
@@ -124,13 +124,13 @@ pub fn rsqrt(x: f32) -> f32 {
 }
 
 /// Logistic sigmoid `1 / (1 + e^-x)`; saturates cleanly (exp is clamped).
-#[inline]
+#[inline(always)]
 pub fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + exp(-x))
 }
 
 /// True when every element is finite (no NaN, no infinity).
-#[inline]
+#[inline(always)]
 pub fn all_finite(xs: &[f32]) -> bool {
     xs.iter().all(|x| x.is_finite())
 }

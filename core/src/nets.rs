@@ -18,7 +18,9 @@
 use crate::arch::{model_table, ModelKind, POLICY_TENSORS, SEQUENTIAL_SUFFIXES};
 pub use crate::arch::{LOG_STD_MAX, LOG_STD_MIN, POLICY_HIDDEN, SF_HIDDEN};
 use crate::blob::{Blob, BlobError};
-use crate::mlp::{decode_le, Activation, HeadLinear, LayerNorm, Linear, Matrix, Vector};
+use crate::mlp::{
+    decode_le, with_active_kernel, Activation, HeadLinear, LayerNorm, Linear, Matrix, Vector,
+};
 use crate::shape::Shape;
 use crate::task::{EnvId, FeatureSet, Mixture, TaskError};
 
@@ -95,6 +97,14 @@ impl<'a, const S: usize, const A: usize, const H: usize> GaussianPolicy<'a, S, A
     /// [`forward`](Self::forward), without the log-std half of the output layer
     /// (deterministic candidates need only the means).
     pub fn means(&self, obs: &[f32; S]) -> [[f32; A]; H] {
+        with_active_kernel(
+            #[inline(always)]
+            || self.means_here(obs),
+        )
+    }
+
+    #[inline(always)]
+    fn means_here(&self, obs: &[f32; S]) -> [[f32; A]; H] {
         let h2 = self.hidden(obs);
         let mut mean = [[0.0f32; A]; H];
         decode_le(self.fc3_bias, mean.as_flattened_mut());
@@ -108,6 +118,14 @@ impl<'a, const S: usize, const A: usize, const H: usize> GaussianPolicy<'a, S, A
 
     /// Means and log-stds of every head at `obs`.
     pub fn forward(&self, obs: &[f32; S]) -> Gaussians<H, A> {
+        with_active_kernel(
+            #[inline(always)]
+            || self.forward_here(obs),
+        )
+    }
+
+    #[inline(always)]
+    fn forward_here(&self, obs: &[f32; S]) -> Gaussians<H, A> {
         let h2 = self.hidden(obs);
         // [means, log-stds], each [H][A], filled with the bias, then += W h2.
         let mut y = [[[0.0f32; A]; H]; 2];

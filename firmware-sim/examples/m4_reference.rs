@@ -40,7 +40,7 @@ fn read(path: &str) -> Result<Vec<u8>, String> {
 }
 
 fn main() -> ExitCode {
-    if sfcomp_core::ARITHMETIC != sfcomp_core::Arithmetic::Separate {
+    if sfcomp_core::arithmetic() != sfcomp_core::Arithmetic::Separate {
         eprintln!(
             "m4_reference: this build's core fuses multiply-adds (cargo unified the trainer's \
              `fma` feature into it), so it cannot reproduce the M4's bits; build it alone: \

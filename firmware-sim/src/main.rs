@@ -1,4 +1,5 @@
 //! `sfcomp-firmware-sim`: see `docs/firmware-sim.md` and [`sfcomp_firmware_sim::cli`].
+#![forbid(unsafe_code)]
 fn main() {
     let code = sfcomp_firmware_sim::cli::run_cli(
         std::env::args_os(),

@@ -33,7 +33,7 @@ type Rec = StepRecord<7, 2, 6>;
 #[test]
 fn firmware_arithmetic_is_separate_multiply_add() {
     assert_eq!(
-        sfcomp_core::ARITHMETIC,
+        sfcomp_core::arithmetic(),
         sfcomp_core::Arithmetic::Separate,
         "the firmware parity tests ran on a core with fused multiply-add (cargo unified \
          the trainer's `fma` feature into it); run them on their own: \

@@ -3,6 +3,7 @@
 //!
 //! `tests/data/golden/` is a read-only copy of the project lead's
 //! `shared/golden/` (see its README for how every number was produced).
+#![forbid(unsafe_code)]
 
 use std::collections::HashMap;
 use std::path::PathBuf;

@@ -9,6 +9,7 @@
 //!   buffer and checkpoints.
 //! - [`model_io`]: blob export, PyTorch import, `sfcomp act`.
 //! - [`experiments`]: multi-seed suites, aggregation and figures.
+#![forbid(unsafe_code)]
 
 pub mod cli;
 pub mod config;

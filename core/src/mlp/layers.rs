@@ -2,6 +2,7 @@
 //! [`LayerNorm`] and the activations, each with its forward-mode JVP, all
 //! built on the matrix kernel.
 
+use super::dispatch::with_active_kernel;
 use super::kernel::{decode_le, dot, le_f32, sum, tree_sum, Matrix};
 use crate::arch::LAYER_NORM_EPS;
 use crate::math;
@@ -25,7 +26,7 @@ impl<'a, const N: usize> Vector<'a, N> {
     }
 
     /// All elements, decoded.
-    #[inline]
+    #[inline(always)]
     pub fn to_array(&self) -> [f32; N] {
         let mut out = [0.0; N];
         decode_le(self.bytes, &mut out);
@@ -39,10 +40,23 @@ impl<'a, const N: usize> Vector<'a, N> {
 /// overlap. The squares live in one row's buffer at a time: a `[K][N]` buffer
 /// of them cost a `memset` call and a store and reload of every value
 /// (docs/benchmarks.md). Every row gets exactly the operations it would
-/// get alone. Not inlined: inlined into its callers (when they looped over
-/// rows), LLVM vectorised across the rows with gathers instead of along the row.
+/// get alone. Compiled for the active kernel's instruction set, and inlined
+/// only into that copy: inlined into its callers (when they looped over rows),
+/// LLVM vectorised across the rows with gathers instead of along the row.
 #[inline(never)]
 fn layer_norm_relu_rows<const K: usize, const N: usize>(
+    x: &mut [[f32; N]; K],
+    g: &[f32; N],
+    b: &[f32; N],
+) {
+    with_active_kernel(
+        #[inline(always)]
+        || layer_norm_relu_rows_here(x, g, b),
+    )
+}
+
+#[inline(always)]
+fn layer_norm_relu_rows_here<const K: usize, const N: usize>(
     x: &mut [[f32; N]; K],
     g: &[f32; N],
     b: &[f32; N],
@@ -170,7 +184,7 @@ impl<'a, const N: usize> LayerNorm<'a, N> {
     }
 
     /// Normalises `x` in place and returns `(xhat, 1/sigma)` for the JVP.
-    #[inline]
+    #[inline(always)]
     fn normalise(x: &[f32; N]) -> ([f32; N], f32) {
         let n = N as f32;
         let mean = tree_sum(x) / n;
@@ -233,6 +247,18 @@ impl<'a, const N: usize> LayerNorm<'a, N> {
         x: &mut [[f32; N]],
         dx: &mut [[[f32; N]; T]],
     ) {
+        with_active_kernel(
+            #[inline(always)]
+            || self.forward_relu_jvp_rows_here(x, dx),
+        )
+    }
+
+    #[inline(always)]
+    fn forward_relu_jvp_rows_here<const T: usize>(
+        &self,
+        x: &mut [[f32; N]],
+        dx: &mut [[[f32; N]; T]],
+    ) {
         let (g, b) = (self.weight.to_array(), self.bias.to_array());
         let n = N as f32;
         for (row, tr) in x.iter_mut().zip(dx.iter_mut()) {
@@ -258,7 +284,7 @@ pub use crate::arch::Activation;
 
 impl Activation {
     /// `f(x)`.
-    #[inline]
+    #[inline(always)]
     pub fn apply(self, x: f32) -> f32 {
         match self {
             Activation::Relu => x.max(0.0),
@@ -268,7 +294,7 @@ impl Activation {
     }
 
     /// `f'(x)` at the pre-activation `x`.
-    #[inline]
+    #[inline(always)]
     pub fn derivative(self, x: f32) -> f32 {
         match self {
             Activation::Relu => {
@@ -289,17 +315,31 @@ impl Activation {
         }
     }
 
-    /// Applies `f` to every element in place.
+    /// Applies `f` to every element in place (vectorised for the active
+    /// kernel's instruction set).
     #[inline]
     pub fn forward<const N: usize>(self, x: &mut [f32; N]) {
-        for v in x.iter_mut() {
-            *v = self.apply(*v);
-        }
+        with_active_kernel(
+            #[inline(always)]
+            || {
+                for v in x.iter_mut() {
+                    *v = self.apply(*v);
+                }
+            },
+        )
     }
 
     /// Applies `f` to `x` and `f'(x)` to each tangent row, in place.
     #[inline]
     pub fn forward_jvp<const N: usize>(self, x: &mut [f32; N], dx: &mut [[f32; N]]) {
+        with_active_kernel(
+            #[inline(always)]
+            || self.forward_jvp_here(x, dx),
+        )
+    }
+
+    #[inline(always)]
+    fn forward_jvp_here<const N: usize>(self, x: &mut [f32; N], dx: &mut [[f32; N]]) {
         if self == Activation::Relu {
             // Cheaper than the generic path: a mask, no transcendental.
             for t in dx.iter_mut() {

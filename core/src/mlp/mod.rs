@@ -26,13 +26,15 @@
 //! assert_eq!(layer.forward(&[1.0, 1.0]), [3.5, 6.5]);
 //! ```
 
+mod dispatch;
 mod kernel;
 mod layers;
+mod tiles;
 
 pub use crate::arch::LAYER_NORM_EPS;
-#[cfg(test)]
-use kernel::AVX_FMA;
-pub use kernel::{decode_le, dot, sum, Arithmetic, Matrix, ARITHMETIC};
+pub(crate) use dispatch::with_active_kernel;
+pub use dispatch::{arithmetic, Kernel, KernelError};
+pub use kernel::{decode_le, dot, sum, Arithmetic, Matrix};
 pub use layers::{Activation, HeadLinear, LayerNorm, Linear, Vector};
 
 #[cfg(test)]
@@ -88,11 +90,20 @@ mod tests {
         assert_eq!(layer.weight.get(4, 2), w[4 * IN + 2]);
     }
 
-    /// Every output width around the tile sizes, every row count up to 7: the
-    /// product matches the plain sum; one row alone gives the batch's bits
-    /// wherever one-row tiles keep the plain order (no fused multiply-add, the
-    /// Cortex-M4F's host reference), and its own split-sum order otherwise.
+    /// Every output width around the tile sizes, every row count up to 13, for
+    /// every kernel this CPU runs: the product matches the f64 sum; one row
+    /// alone gives the batch's bits wherever one-row tiles keep the plain order
+    /// (no fused multiply-add, the Cortex-M4F's host reference), and its own
+    /// split-sum order otherwise. Kernels that do not fuse all give the same
+    /// bits.
     fn tiles_match_the_plain_sum<const IN: usize>() {
+        for kernel in Kernel::ALL.into_iter().filter(|k| k.is_supported()) {
+            tiles_match_the_plain_sum_with::<IN>(kernel);
+        }
+    }
+
+    fn tiles_match_the_plain_sum_with<const IN: usize>(kernel: Kernel) {
+        let separate = kernel.arithmetic() == Arithmetic::Separate;
         // Widths around every tile size (a padded remainder reads past the last
         // live column, and past the end of the matrix on its last input rows).
         for out in [1, 3, 5, 8, 9, 20, 25, 31, 33, 36, 47, 63, 65, 100, 128, 130] {
@@ -106,15 +117,20 @@ mod tests {
             for rows in 1..=13 {
                 let init: Vec<f32> = (0..rows * out).map(|k| k as f32 * 0.01).collect();
                 let mut y = init.clone();
-                m.matmul_acc(&xs[..rows], &mut y);
+                m.matmul_acc_with(kernel, &xs[..rows], &mut y);
+                if separate {
+                    let mut plain = init.clone();
+                    m.matmul_acc_with(Kernel::Portable, &xs[..rows], &mut plain);
+                    assert_eq!(y, plain, "{kernel}: out {out}, {rows} rows");
+                }
                 for r in 0..rows {
                     let mut one = init[r * out..(r + 1) * out].to_vec();
-                    m.matmul_acc(core::slice::from_ref(&xs[r]), &mut one);
-                    if !AVX_FMA {
+                    m.matmul_acc_with(kernel, core::slice::from_ref(&xs[r]), &mut one);
+                    if separate {
                         assert_eq!(
                             one,
                             y[r * out..(r + 1) * out],
-                            "out {out}: row {r} of {rows}"
+                            "{kernel} out {out}: row {r} of {rows}"
                         );
                     }
                     for o in 0..out {
@@ -129,7 +145,7 @@ mod tests {
                         for (what, got) in [("batched", y[r * out + o]), ("one row", one[o])] {
                             assert!(
                                 (got as f64 - want).abs() < 1e-6 * scale,
-                                "IN {IN} out {out} row {r} of {rows} col {o} {what}: {got} vs {want}"
+                                "{kernel} IN {IN} out {out} row {r} of {rows} col {o} {what}: {got} vs {want}"
                             );
                         }
                     }
