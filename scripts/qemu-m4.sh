@@ -1,6 +1,10 @@
 #!/usr/bin/env bash
 # sfcomp on an emulated Cortex-M4F (QEMU mps2-an386), end to end:
-#   1. installs what it needs from Debian (idempotent; silent when all present),
+#   1. checks for the Debian packages it needs and, where some are missing,
+#      names them and the apt-get command, then installs them only with your
+#      consent: asked interactively (y/N), or given up front with --install
+#      or SFCOMP_INSTALL=yes (what .ci/run does); without a terminal to ask on
+#      and without that opt-in it stops and prints the command to run yourself,
 #   2. writes the golden blobs and runs the host reference (firmware-sim/examples/m4_reference.rs),
 #   3. cross-builds firmware-sim/cortex-m4 (sfcomp-core, default features) and
 #      the instruction-count TCG plugin (firmware-sim/cortex-m4/plugin/insn_count.c),
@@ -10,7 +14,27 @@
 #   5. flashes a damaged blob into the image and checks that it fails with the
 #      loader's error and a non-zero exit.
 # Build outputs go to target/cortex-m4/. docs/embedded.md explains the figures.
+#
+# Usage: bash scripts/qemu-m4.sh [--install]
 set -euo pipefail
+INSTALL=${SFCOMP_INSTALL:-}
+for arg in "$@"; do
+  case $arg in
+    --install) INSTALL=yes ;;
+    -h | --help)
+      sed -n '2,/^# Usage/p' "$0" | sed 's/^# \{0,1\}//'
+      exit 0
+      ;;
+    *)
+      echo "qemu-m4.sh: unknown argument \`$arg' (usage: bash scripts/qemu-m4.sh [--install])" >&2
+      exit 2
+      ;;
+  esac
+done
+if [[ -n $INSTALL && $INSTALL != yes ]]; then
+  echo "qemu-m4.sh: SFCOMP_INSTALL must be \`yes' or unset, not \`$INSTALL'" >&2
+  exit 2
+fi
 cd "$(dirname "$0")/.."
 ROOT=$PWD
 OUT=$ROOT/target/cortex-m4
@@ -37,9 +61,30 @@ for p in "${PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'ok installed' || missing+=("$p")
 done
 if ((${#missing[@]})); then
-  step "installing ${missing[*]}"
   sudo=()
   [[ $(id -u) == 0 ]] || sudo=(sudo)
+  as=${sudo[*]:+sudo }
+  cmd="${as}apt-get update && ${as}apt-get install --no-install-recommends ${missing[*]}"
+  step "missing Debian packages: ${missing[*]}"
+  echo "To install them this script runs: $cmd"
+  case $INSTALL in
+    yes) ;;
+    "")
+      if [[ -t 0 ]]; then
+        read -r -p "Install them now? [y/N] " answer || answer=
+        if [[ ! $answer =~ ^[yY]([eE][sS])?$ ]]; then
+          echo "Nothing installed. Run the command above yourself, then this script again." >&2
+          exit 1
+        fi
+      else
+        echo "FAIL: missing packages, no terminal to ask on and no opt-in to install them." >&2
+        echo "Install them yourself:  $cmd" >&2
+        echo "or let this script install them:  bash scripts/qemu-m4.sh --install  (or SFCOMP_INSTALL=yes)" >&2
+        exit 1
+      fi
+      ;;
+  esac
+  step "installing ${missing[*]}"
   log=$(mktemp)
   if ! { "${sudo[@]}" apt-get update -qq &&
     DEBIAN_FRONTEND=noninteractive "${sudo[@]}" apt-get install -y -qq --no-install-recommends \
