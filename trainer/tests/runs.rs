@@ -4,6 +4,7 @@
 //! is never lost nor replaced by another run's, oversized configs are refused
 //! before allocating.
 
+use sfcomp_trainer::cli::error::{EXIT_FAILURE, EXIT_REFUSED, EXIT_USAGE};
 use sfcomp_trainer::config::{resolve, Config};
 use sfcomp_trainer::running::checkpoint;
 use sfcomp_trainer::running::train::{self, Outcome, Progress, TrainError, TrainOptions};
@@ -52,16 +53,19 @@ fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
 }
 
-/// A refusal (exit 1, 2 or 3), no panic, every needle in stderr; returns stderr.
+/// A refusal with exactly `status` of the exit-status table (README, `sfcomp
+/// --help`): [`EXIT_USAGE`] for bad input (a run folder that is not empty,
+/// locked, damaged, of another config or run), [`EXIT_REFUSED`] for a blob the
+/// loader refuses, [`EXIT_FAILURE`] for an output that cannot be written. No
+/// panic, every needle in stderr; returns stderr.
 #[track_caller]
-fn refused(args: &[&str], needles: &[&str]) -> String {
+fn refused(status: u8, args: &[&str], needles: &[&str]) -> String {
     let out = sfcomp(args);
     let err = text(&out.stderr);
-    // A refusal of the exit-status table (README): 1, 2 or 3, never success,
-    // an abort or a signal.
-    assert!(
-        matches!(out.status.code(), Some(1..=3)),
-        "{args:?} should be refused: {err}"
+    assert_eq!(
+        out.status.code(),
+        Some(i32::from(status)),
+        "{args:?} should exit {status}: {err}"
     );
     assert!(!err.contains("panicked"), "{args:?}: {err}");
     for n in needles {
@@ -153,10 +157,12 @@ fn a_flipped_byte_in_any_checkpoint_file_is_refused_by_export_and_resume_naming_
             let c = s(&copy);
             let fname = path.file_name().unwrap().to_str().unwrap();
             refused(
+                EXIT_USAGE,
                 &["export", "--run", &c, "-o", &s(&copy.join("x.sfc"))],
                 &[fname],
             );
             refused(
+                EXIT_USAGE,
                 &["train", "--resume", "--out", &c, "--progress", "quiet"],
                 &[fname],
             );
@@ -306,11 +312,13 @@ fn a_second_process_on_a_run_folder_is_refused_naming_the_folder_and_pid() {
     let pid = child.id().to_string();
     let r = s(&run);
     let e = refused(
+        EXIT_USAGE,
         &["train", "--resume", "--out", &r, "--progress", "quiet"],
         &["is in use by another sfcomp process", &r, &pid],
     );
     assert!(e.contains("one process per run folder"), "{e}");
     refused(
+        EXIT_USAGE,
         &["train", "--preset", "tiny", "--force", "--out", &r],
         &["in use", &pid],
     );
@@ -364,6 +372,7 @@ fn a_new_run_refuses_a_non_empty_folder_unless_forced() {
     let before = snapshot(&run);
     let r = s(&run);
     refused(
+        EXIT_USAGE,
         &["train", "--preset", "tiny", "--out", &r],
         &["is not empty", "--force"],
     );
@@ -394,6 +403,7 @@ fn a_new_run_refuses_a_non_empty_folder_unless_forced() {
         .contains("mine"));
     // A finished run: a new one there is refused too.
     refused(
+        EXIT_USAGE,
         &["train", "--preset", "tiny", "--out", &r],
         &["is not empty"],
     );
@@ -408,7 +418,7 @@ fn a_failed_resume_leaves_every_file_as_it_was() {
     let resume = |extra: &[&str], needles: &[&str]| {
         let mut a = vec!["train", "--resume", "--out", &r, "--progress", "quiet"];
         a.extend_from_slice(extra);
-        refused(&a, needles);
+        refused(EXIT_USAGE, &a, needles);
         unchanged(&run, &before, &format!("{extra:?}"));
     };
     resume(
@@ -427,7 +437,7 @@ fn a_failed_resume_leaves_every_file_as_it_was() {
     let mut a = vec!["train", "--resume", "--out", &r, "--set", "episodes=3"];
     a.push("--progress");
     a.push("quiet");
-    refused(&a, &["state.safetensors", "damaged"]);
+    refused(EXIT_USAGE, &a, &["state.safetensors", "damaged"]);
     unchanged(&run, &before_damaged, "damaged checkpoint");
     b[100] ^= 1;
     std::fs::write(&state, &b).unwrap();
@@ -437,11 +447,13 @@ fn a_failed_resume_leaves_every_file_as_it_was() {
     std::fs::write(&cfg_path, b"").unwrap();
     let before_empty = snapshot(&run);
     let e = refused(
+        EXIT_USAGE,
         &["train", "--resume", "--out", &r, "--progress", "quiet"],
         &["config.toml disagrees with the checkpoint", "robots"],
     );
     assert!(e.contains("buffer_size"), "{e}");
     refused(
+        EXIT_USAGE,
         &["export", "--run", &r, "-o", &s(&run.join("x.sfc"))],
         &["config.toml disagrees"],
     );
@@ -476,6 +488,7 @@ fn oversized_buffers_are_refused_before_allocating_with_the_estimate() {
     ] {
         let t = Instant::now();
         refused(
+            EXIT_USAGE,
             &["train", "--preset", "tiny", "--out", &o, "--set", set],
             &["would need about", "MemAvailable", field, "bytes"],
         );
@@ -519,11 +532,13 @@ fn best_sfc_follows_the_checkpoint_and_export_best_refuses_another_runs() {
     // A SAC best.sfc in a DAC-GPI run, and another composition run's.
     std::fs::copy(sac.join("best.sfc"), dacgpi.join("best.sfc")).unwrap();
     refused(
+        EXIT_USAGE,
         &["export", "--run", &r, "--best", "-o", &s(&out)],
         &["best.sfc", "sac model", "dacgpi"],
     );
     std::fs::copy(dac.join("best.sfc"), dacgpi.join("best.sfc")).unwrap();
     refused(
+        EXIT_USAGE,
         &["export", "--run", &r, "--best", "-o", &s(&out)],
         &[
             "best.sfc",
@@ -538,8 +553,35 @@ fn best_sfc_follows_the_checkpoint_and_export_best_refuses_another_runs() {
     assert_eq!(std::fs::read(dacgpi.join("best.sfc")).unwrap(), own);
     // No command writes to a path it also reads.
     refused(
+        EXIT_USAGE,
         &["export", "--run", &r, "-o", &s(&dacgpi.join("config.toml"))],
         &["reads"],
+    );
+    // A best.sfc that is no blob: the loader's refusal, for export and eval.
+    std::fs::write(dacgpi.join("best.sfc"), b"not a blob").unwrap();
+    refused(
+        EXIT_REFUSED,
+        &["export", "--run", &r, "--best", "-o", &s(&out)],
+        &["best.sfc"],
+    );
+    refused(
+        EXIT_REFUSED,
+        &["eval", "--run", &r, "--best"],
+        &["best.sfc"],
+    );
+    assert!(!out.exists());
+    std::fs::write(dacgpi.join("best.sfc"), &own).unwrap();
+    // An output that cannot be written (its folder is a file): a failure, not bad input.
+    refused(
+        EXIT_FAILURE,
+        &[
+            "export",
+            "--run",
+            &r,
+            "-o",
+            &s(&sac.join("config.toml").join("x.sfc")),
+        ],
+        &["config.toml"],
     );
     for d in [dacgpi, sac, dac] {
         std::fs::remove_dir_all(&d).ok();

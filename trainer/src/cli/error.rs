@@ -72,6 +72,7 @@ pub fn exit_code(e: &(dyn std::error::Error + 'static)) -> u8 {
     use crate::experiments::ExperimentError as X;
     use crate::model_io::act::ActError;
     use crate::model_io::import::ImportError;
+    use crate::running::checkpoint::CheckpointError;
     use crate::running::train::TrainError as T;
     if let Some(f) = e.downcast_ref::<Failure>() {
         return match f {
@@ -104,10 +105,10 @@ pub fn exit_code(e: &(dyn std::error::Error + 'static)) -> u8 {
         };
     }
     if let Some(t) = e.downcast_ref::<T>() {
-        return match t {
-            T::Config(_) | T::RunExists(_) | T::NoCheckpoint(_) | T::Task(_) => EXIT_USAGE,
-            _ => EXIT_FAILURE,
-        };
+        return train_exit_code(t);
+    }
+    if let Some(c) = e.downcast_ref::<CheckpointError>() {
+        return checkpoint_exit_code(c);
     }
     if let Some(x) = e.downcast_ref::<X>() {
         return match x {
@@ -134,4 +135,64 @@ pub fn exit_code(e: &(dyn std::error::Error + 'static)) -> u8 {
         };
     }
     EXIT_FAILURE
+}
+
+/// The exit status of a training error: [`EXIT_USAGE`] where the command's
+/// input is at fault (the config, the run folder: one that holds another run,
+/// is not empty, is locked by another process, has no or a damaged
+/// checkpoint, a resume that would change fixed fields, a best.sfc of another
+/// run, buffers larger than the memory), [`EXIT_REFUSED`] for a best.sfc the
+/// loader refuses, [`EXIT_FAILURE`] for what fails while running (writing,
+/// threads, the learner, a diverged run).
+///
+/// Every variant is named, so that a new one has to be placed in the table.
+pub fn train_exit_code(t: &crate::running::train::TrainError) -> u8 {
+    use crate::running::train::TrainError as T;
+    match t {
+        T::Config(_)
+        | T::Read(..)
+        | T::RunExists(_)
+        | T::NotEmpty { .. }
+        | T::Locked { .. }
+        | T::ConfigMismatch { .. }
+        | T::TooMuchMemory { .. }
+        | T::NotThisRunsBest { .. }
+        | T::NoCheckpoint(_)
+        | T::Task(_) => EXIT_USAGE,
+        T::BestRefused(..) => EXIT_REFUSED,
+        T::Checkpoint(c) => checkpoint_exit_code(c),
+        T::Io(..)
+        | T::Threads { .. }
+        | T::Metrics(_)
+        | T::Candle(_)
+        | T::Export(_)
+        | T::Rollout(_)
+        | T::Buffer(_)
+        | T::Diverged { .. } => EXIT_FAILURE,
+    }
+}
+
+/// The exit status of a checkpoint error: [`EXIT_USAGE`] for a checkpoint
+/// that cannot be used (unreadable, damaged, of another format or run, not
+/// decodable), [`EXIT_FAILURE`] for one that could not be written.
+///
+/// Every variant is named, so that a new one has to be placed in the table.
+pub fn checkpoint_exit_code(c: &crate::running::checkpoint::CheckpointError) -> u8 {
+    use crate::running::checkpoint::CheckpointError as C;
+    match c {
+        C::Read(..)
+        | C::Decode(..)
+        | C::NotACheckpoint(_)
+        | C::StateDecode(..)
+        | C::AdamStepsMissing(_)
+        | C::TensorMissing(_)
+        | C::TensorSize { .. }
+        | C::BufferArrayMissing(_)
+        | C::Buffer(_)
+        | C::Manifest(..)
+        | C::Damaged { .. }
+        | C::Legacy(_)
+        | C::Config(..) => EXIT_USAGE,
+        C::Io(..) | C::Safetensors(..) | C::State(..) | C::Candle(_) => EXIT_FAILURE,
+    }
 }

@@ -140,18 +140,27 @@ pub struct TrainState {
 /// Why a checkpoint could not be written or read.
 #[derive(Debug, Error)]
 pub enum CheckpointError {
-    /// File system.
+    /// File system, writing a checkpoint (or any file through [`write_atomic`]).
     #[error("checkpoint {}: {}", .0.display(), .1)]
     Io(PathBuf, #[source] std::io::Error),
-    /// safetensors encoding or decoding.
+    /// A file of the checkpoint (its manifest or a file it lists) could not be read.
+    #[error("checkpoint {}: {}", .0.display(), .1)]
+    Read(PathBuf, #[source] std::io::Error),
+    /// safetensors encoding.
     #[error("checkpoint {}: {}", .0.display(), .1)]
     Safetensors(PathBuf, #[source] safetensors::SafeTensorError),
+    /// safetensors decoding: a file that passed its checksum but does not decode.
+    #[error("checkpoint {}: {}", .0.display(), .1)]
+    Decode(PathBuf, #[source] safetensors::SafeTensorError),
     /// A safetensors file that is not one of this trainer's checkpoints.
     #[error("checkpoint {}: not an {FORMAT} file", .0.display())]
     NotACheckpoint(PathBuf),
-    /// The training state in the metadata could not be encoded or decoded.
+    /// The training state could not be encoded into the metadata.
     #[error("checkpoint {}: state: {}", .0.display(), .1)]
     State(PathBuf, #[source] serde_json::Error),
+    /// The training state in the metadata could not be decoded.
+    #[error("checkpoint {}: state: {}", .0.display(), .1)]
+    StateDecode(PathBuf, #[source] serde_json::Error),
     /// The optimisers' step counts are missing from the metadata.
     #[error("checkpoint {}: adam_steps missing", .0.display())]
     AdamStepsMissing(PathBuf),
@@ -545,12 +554,12 @@ pub fn save(
 }
 
 fn read(path: &Path) -> Result<Vec<u8>, CheckpointError> {
-    std::fs::read(path).map_err(|e| CheckpointError::Io(path.to_path_buf(), e))
+    std::fs::read(path).map_err(|e| CheckpointError::Read(path.to_path_buf(), e))
 }
 
 fn metadata(path: &Path, bytes: &[u8]) -> Result<HashMap<String, String>, CheckpointError> {
     let (_, m) = SafeTensors::read_metadata(bytes)
-        .map_err(|e| CheckpointError::Safetensors(path.to_path_buf(), e))?;
+        .map_err(|e| CheckpointError::Decode(path.to_path_buf(), e))?;
     let meta = m.metadata().clone().unwrap_or_default();
     if meta.get("format").map(String::as_str) != Some(FORMAT) {
         return Err(CheckpointError::NotACheckpoint(path.to_path_buf()));
@@ -590,11 +599,11 @@ pub fn load(
         .get("state.safetensors")
         .ok_or_else(|| CheckpointError::NotACheckpoint(path.clone()))?;
     let meta = metadata(&path, bytes)?;
-    let st = SafeTensors::deserialize(bytes)
-        .map_err(|e| CheckpointError::Safetensors(path.clone(), e))?;
+    let st =
+        SafeTensors::deserialize(bytes).map_err(|e| CheckpointError::Decode(path.clone(), e))?;
     let state: TrainState =
         serde_json::from_str(meta.get("state").map(String::as_str).unwrap_or(""))
-            .map_err(|e| CheckpointError::State(path.clone(), e))?;
+            .map_err(|e| CheckpointError::StateDecode(path.clone(), e))?;
     let pn = policy_names(learner);
     let sn = sf_names(kind, learner);
     let set = |names: &[String], vars: &[&Var], prefix: &str| -> Result<(), CheckpointError> {
@@ -636,7 +645,7 @@ pub fn load(
         let bpath = v.dir.join("buffer.safetensors");
         let bm = metadata(&bpath, bytes)?;
         let bst = SafeTensors::deserialize(bytes)
-            .map_err(|e| CheckpointError::Safetensors(bpath.clone(), e))?;
+            .map_err(|e| CheckpointError::Decode(bpath.clone(), e))?;
         let get = |n: &str| -> Result<Vec<f32>, CheckpointError> {
             let t = bst
                 .tensor(n)

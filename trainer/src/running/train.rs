@@ -161,9 +161,12 @@ pub enum TrainError {
     /// Configuration.
     #[error(transparent)]
     Config(#[from] crate::config::ConfigError),
-    /// File system.
+    /// File system: a file the run writes (its folder, lock, metrics).
     #[error("{}: {}", .0.display(), .1)]
     Io(PathBuf, #[source] std::io::Error),
+    /// A file of the run folder that the command reads (metrics, best.sfc) could not be read.
+    #[error("{}: {}", .0.display(), .1)]
+    Read(PathBuf, #[source] std::io::Error),
     /// A new run asked for in a folder that already holds one.
     #[error("{} already holds a run; use --resume to continue it or another --out", .0.display())]
     RunExists(PathBuf),
@@ -209,6 +212,9 @@ pub enum TrainError {
         /// What does not match.
         reason: String,
     },
+    /// `export --best` of a best.sfc that the blob loader refuses (damaged or no blob).
+    #[error("{}: {}", .0.display(), .1)]
+    BestRefused(PathBuf, #[source] sfcomp_core::blob::BlobError),
     /// A run folder without the checkpoint the command needs.
     #[error("{} holds no checkpoint", .0.display())]
     NoCheckpoint(PathBuf),
@@ -621,10 +627,10 @@ fn truncate_metrics(path: &Path, step: u64) -> Result<(), TrainError> {
 /// Reads every line of a run's `metrics.jsonl`.
 ///
 /// # Errors
-/// [`TrainError::Io`] if the file cannot be read.
+/// [`TrainError::Read`] if the file cannot be read.
 pub fn read_metrics(run: &Path) -> Result<Vec<Metrics>, TrainError> {
     let path = run.join("metrics.jsonl");
-    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+    let text = std::fs::read_to_string(&path).map_err(|e| TrainError::Read(path.clone(), e))?;
     Ok(text
         .lines()
         .filter_map(|l| serde_json::from_str(l).ok())
@@ -1205,15 +1211,17 @@ pub fn load_learner(cfg: &Config, run: &Path) -> Result<(Learner, TrainState), T
 /// (same bytes as the checkpoint's copy, same agent and blob kind).
 ///
 /// # Errors
-/// [`TrainError::NotThisRunsBest`], or an unverifiable checkpoint.
+/// [`TrainError::NotThisRunsBest`], [`TrainError::BestRefused`] for a file the
+/// loader refuses, or an unverifiable checkpoint.
 pub fn best_of_run(cfg: &Config, run: &Path) -> Result<Vec<u8>, TrainError> {
     let path = run.join("best.sfc");
-    let b = std::fs::read(&path).map_err(io(&path))?;
+    let b = std::fs::read(&path).map_err(|e| TrainError::Read(path.clone(), e))?;
     let not = |reason: String| TrainError::NotThisRunsBest {
         path: path.clone(),
         reason,
     };
-    let blob = sfcomp_core::blob::Blob::parse(&b).map_err(|e| not(e.to_string()))?;
+    let blob =
+        sfcomp_core::blob::Blob::parse(&b).map_err(|e| TrainError::BestRefused(path.clone(), e))?;
     let (kind, want) = (blob.header().kind, model_kind(cfg.agent));
     if kind != want {
         return Err(not(format!(
