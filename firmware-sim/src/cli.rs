@@ -36,15 +36,10 @@ use crate::sim::{fly_sampled, hold_for_rate, onboard_rng, SimConfig, PLANT_HZ};
 use crate::tasks::check_rule;
 use crate::trace::TraceWriter;
 
-/// The exit-status table, the same for `sfcomp` and `sfcomp-firmware-sim`.
-pub const EXIT_TABLE: &str = "\
-Exit status (the same for sfcomp and sfcomp-firmware-sim):
-  0    success
-  1    failure while running, or an output that could not be written
-  2    bad command line or input, including a missing or unreadable input file
-  3    blob refused by the loader
-  130  interrupted (SIGINT, Ctrl-C)
-  143  terminated (SIGTERM)";
+/// The exit-status table, the same for `sfcomp` and `sfcomp-firmware-sim`:
+/// `docs/exit-status.txt`, the one text both binaries include (and the README's
+/// table states; `tests/tests/docs.rs` checks all three).
+pub const EXIT_TABLE: &str = include_str!("../../docs/exit-status.txt").trim_ascii_end();
 
 /// What `--help` ends with: examples, the other binary, the exit statuses.
 const AFTER_HELP: &str = concat!(
@@ -59,13 +54,8 @@ Every subcommand has --help. Documentation: README.md, docs/firmware-sim.md, and
 docs/robots.md for what a return means.
 
 ",
-    "Exit status (the same for sfcomp and sfcomp-firmware-sim):
-  0    success
-  1    failure while running, or an output that could not be written
-  2    bad command line or input, including a missing or unreadable input file
-  3    blob refused by the loader
-  130  interrupted (SIGINT, Ctrl-C)
-  143  terminated (SIGTERM)"
+    // EXIT_TABLE, the same file.
+    include_str!("../../docs/exit-status.txt")
 );
 
 /// Command line.

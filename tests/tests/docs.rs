@@ -491,6 +491,66 @@ fn readme_runnable_commands_run() {
     );
 }
 
+/// `(status, meaning)` of the rows of an exit-status table: `docs/exit-status.txt`'s
+/// `  2    meaning` lines, or the first two cells of a Markdown table's rows.
+fn exit_rows(lines: impl Iterator<Item = String>) -> Vec<(String, String)> {
+    lines
+        .map(|l| {
+            let l = l.trim();
+            let (status, meaning) = match l.strip_prefix('|') {
+                Some(cells) => {
+                    let mut c = cells.split('|');
+                    (c.next().unwrap_or(""), c.next().unwrap_or(""))
+                }
+                None => l.split_once(char::is_whitespace).unwrap_or((l, "")),
+            };
+            (status.trim().to_owned(), meaning.trim().to_owned())
+        })
+        .collect()
+}
+
+/// One exit-status table: `docs/exit-status.txt` is what `sfcomp --help` and
+/// `sfcomp-firmware-sim --help` print, and the README's table gives the same
+/// meaning to the same status.
+#[test]
+fn one_exit_table_in_the_readme_and_both_helps() {
+    let file = read(Path::new("docs/exit-status.txt"));
+    let table = file.trim_end();
+    let rows = exit_rows(table.lines().skip(1).map(str::to_owned));
+    let statuses: Vec<&str> = rows.iter().map(|(s, _)| s.as_str()).collect();
+    assert_eq!(statuses, ["0", "1", "2", "3", "130", "143"], "{table}");
+    let readme = read(Path::new("README.md"));
+    let section = readme
+        .split("### Exit status")
+        .nth(1)
+        .expect("the README has a section `### Exit status`");
+    let readme_rows = exit_rows(
+        section
+            .lines()
+            .skip_while(|l| !l.starts_with('|'))
+            .take_while(|l| l.starts_with('|'))
+            .skip(2)
+            .map(str::to_owned),
+    );
+    assert_eq!(
+        readme_rows, rows,
+        "the README's exit-status table (status, meaning) differs from docs/exit-status.txt"
+    );
+    let bins = bin_dir();
+    for bin in ["sfcomp", "sfcomp-firmware-sim"] {
+        let out = Command::new(bins.join(bin))
+            .arg("--help")
+            .output()
+            .expect("run --help");
+        assert!(out.status.success(), "{bin} --help");
+        let help = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            help.contains(table),
+            "`{bin} --help` does not end with docs/exit-status.txt's table:\n{help}"
+        );
+    }
+}
+
 #[test]
 fn runnable_block_parsing() {
     let md = "```sh\nnot me\n```\n```sh runnable\n# comment\n\na --b \\\n  c\nd\n```\ne\n";

@@ -55,15 +55,10 @@ pub const EXIT_USAGE: u8 = 2;
 /// Exit status of a blob refused by the loader.
 pub const EXIT_REFUSED: u8 = 3;
 
-/// The exit-status table of both binaries, as printed at the end of `--help`.
-pub const EXIT_TABLE: &str = "\
-Exit status (the same for sfcomp and sfcomp-firmware-sim):
-  0    success
-  1    failure while running, or an output that could not be written
-  2    bad command line or input, including a missing or unreadable input file
-  3    blob refused by the loader
-  130  interrupted (SIGINT, Ctrl-C)
-  143  terminated (SIGTERM)";
+/// The exit-status table of both binaries, as printed at the end of `--help`:
+/// `docs/exit-status.txt`, the one text `sfcomp-firmware-sim` includes too (and
+/// the README's table states; `tests/tests/docs.rs` checks all three).
+pub const EXIT_TABLE: &str = include_str!("../../../docs/exit-status.txt").trim_ascii_end();
 
 /// The exit status of a command's error: [`EXIT_USAGE`] for bad input,
 /// [`EXIT_REFUSED`] for a refused blob, [`EXIT_FAILURE`] otherwise.

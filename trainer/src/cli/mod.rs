@@ -23,13 +23,8 @@ Every subcommand has --help. Documentation: README.md and docs/ (docs/training.m
 docs/robots.md for what a return means, docs/import-act.md).
 
 ",
-    "Exit status (the same for sfcomp and sfcomp-firmware-sim):
-  0    success
-  1    failure while running, or an output that could not be written
-  2    bad command line or input, including a missing or unreadable input file
-  3    blob refused by the loader
-  130  interrupted (SIGINT, Ctrl-C)
-  143  terminated (SIGTERM)"
+    // error::EXIT_TABLE, the same file.
+    include_str!("../../../docs/exit-status.txt")
 );
 
 /// sfcomp: multi-task RL by successor-feature composition.
