@@ -1,0 +1,59 @@
+//! Why a config could not be built.
+
+use super::PRESETS;
+use thiserror::Error;
+
+/// A config that could not be built.
+#[derive(Clone, Debug, PartialEq, Error)]
+pub enum ConfigError {
+    /// Neither a built-in preset nor a readable file.
+    #[error(
+        "unknown preset `{name}`: not one of {} and not a readable TOML file ({reason})",
+        PRESETS.map(|p| p.0).join(", ")
+    )]
+    UnknownPreset {
+        /// What was asked for.
+        name: String,
+        /// Why the file could not be read, if it looked like a path.
+        reason: String,
+    },
+    /// The preset (or config file) is not valid TOML, or not a table of fields.
+    #[error("cannot read config `{origin}`: {}", message.trim_end())]
+    BadToml {
+        /// Which preset / file.
+        origin: String,
+        /// The parser's message.
+        message: String,
+    },
+    /// A field that does not exist.
+    #[error(
+        "unknown field `{field}` (in {origin}){} (`sfcomp train --help-config` lists the fields)",
+        suggestion.as_ref().map(|s| format!("; did you mean `{s}`?")).unwrap_or_default()
+    )]
+    UnknownField {
+        /// The field.
+        field: String,
+        /// Where it came from (`--set`, a preset, a table).
+        origin: String,
+        /// The closest known field, if any.
+        suggestion: Option<String>,
+    },
+    /// A `--set` argument without `=`.
+    #[error("override `{0}` is not of the form key=value")]
+    BadOverride(String),
+    /// A field of the wrong type or with an unusable value.
+    #[error("field `{field}`: {message}")]
+    Field {
+        /// The field.
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+pub(super) fn field_err(field: &str, message: impl Into<String>) -> ConfigError {
+    ConfigError::Field {
+        field: field.into(),
+        message: message.into(),
+    }
+}
