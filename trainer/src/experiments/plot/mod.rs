@@ -25,9 +25,9 @@ pub use curve::{Curve, CurveFigure, CurveLayout, CurvePanel};
 pub use heat::{HeatFigure, HeatLayout, HeatMap, HeatRow, Scale};
 pub use plane::{PlaneFigure, PlanePanel, Points};
 
-pub(super) type Res = Result<(), Box<dyn Error>>;
+type Res = Result<(), Box<dyn Error>>;
 
-pub(super) const FONT: &str = "sans-serif";
+const FONT: &str = "sans-serif";
 
 /// Registers the bundled font once (plotters' ab_glyph text needs it).
 fn font() -> Result<(), String> {
