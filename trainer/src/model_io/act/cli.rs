@@ -1,0 +1,130 @@
+//! The command line of `sfcomp act`.
+
+use std::io::Read;
+use std::path::PathBuf;
+
+use super::{act, parse_input, table, ActError, ActOptions, RuleChoice};
+use clap::{Args, ValueEnum};
+use sfcomp_core::EnvId;
+use sfcomp_core::{FeatureSet, Mode, Rule};
+
+/// A rule on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum RuleArg {
+    /// SF-GPI.
+    Sfgpi,
+    /// Multiplicative composition gated by w.
+    Msf,
+    /// Multiplicative composition gated by Q.
+    Sfcpi,
+    /// DAC.
+    Dac,
+    /// DAC-GPI.
+    Dacgpi,
+    /// The SAC policy (SAC blobs only; the default for them).
+    Sac,
+}
+
+impl From<RuleArg> for RuleChoice {
+    fn from(r: RuleArg) -> Self {
+        match r {
+            RuleArg::Sfgpi => RuleChoice::Compose(Rule::SfGpi),
+            RuleArg::Msf => RuleChoice::Compose(Rule::Msf),
+            RuleArg::Sfcpi => RuleChoice::Compose(Rule::Sfcpi),
+            RuleArg::Dac => RuleChoice::Compose(Rule::Dac),
+            RuleArg::Dacgpi => RuleChoice::Compose(Rule::DacGpi),
+            RuleArg::Sac => RuleChoice::Sac,
+        }
+    }
+}
+
+/// A mode on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ModeArg {
+    /// Deterministic: candidates are the means.
+    Exploit,
+    /// Sampled.
+    Explore,
+}
+
+/// Arguments of `sfcomp act`.
+#[derive(Debug, Args)]
+pub struct ActArgs {
+    /// Blob to evaluate.
+    #[arg(long, value_name = "PATH")]
+    pub model: PathBuf,
+    /// Composition rule (required for composition models; SAC models: leave out or `sac`).
+    #[arg(long)]
+    pub rule: Option<RuleArg>,
+    /// Deterministic means or samples.
+    #[arg(long, default_value = "exploit")]
+    pub mode: ModeArg,
+    /// The published code's gating (softmax(g / n)) and 1/sigma weighting.
+    #[arg(long)]
+    pub reference_compat: bool,
+    /// Seed of the random streams (explore mode).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Rows are consecutive steps of one robot (impact state carries over).
+    #[arg(long)]
+    pub sequence: bool,
+    /// Input JSON file (`-`: standard input).
+    #[arg(long, value_name = "PATH")]
+    pub input: PathBuf,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Refuse a model of another env.
+    #[arg(long)]
+    pub env: Option<EnvId>,
+    /// Refuse a model of another feature set.
+    #[arg(long)]
+    pub features: Option<FeatureSet>,
+}
+
+/// Runs `sfcomp act`: prints the table or JSON to stdout.
+///
+/// # Errors
+/// Unreadable files and everything [`act`] or [`parse_input`] refuses.
+pub fn run(args: &ActArgs) -> Result<(), Box<dyn std::error::Error>> {
+    use crate::cli::error::Failure;
+    let blob = std::fs::read(&args.model)
+        .map_err(|e| Failure::Input(format!("model {}: {e}", args.model.display())))?;
+    let text = if args.input.as_os_str() == "-" {
+        let mut s = String::new();
+        std::io::stdin()
+            .read_to_string(&mut s)
+            .map_err(|e| Failure::Input(format!("standard input: {e}")))?;
+        s
+    } else {
+        std::fs::read_to_string(&args.input)
+            .map_err(|e| Failure::Input(format!("input {}: {e}", args.input.display())))?
+    };
+    let input =
+        parse_input(&text).map_err(|e| Failure::Input(format!("{}: {e}", args.input.display())))?;
+    let opts = ActOptions {
+        rule: args.rule.map(RuleChoice::from),
+        mode: match args.mode {
+            ModeArg::Exploit => Mode::Exploit,
+            ModeArg::Explore => Mode::Explore,
+        },
+        reference_compat: args.reference_compat,
+        seed: args.seed,
+        sequence: args.sequence,
+        expect_env: args.env,
+        expect_features: args.features,
+    };
+    let out = act(&blob, &input, &opts).map_err(|e| match e {
+        ActError::Blob(b) => Failure::Refused(format!("{}: {b}", args.model.display())),
+        other => Failure::Input(other.to_string()),
+    })?;
+    if out.kind == "sac" && input.w.is_some() {
+        eprintln!("note: SAC models act without a task; \"w\" was checked and not used");
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&out)?);
+    } else {
+        print!("{}", table(&out));
+    }
+    Ok(())
+}

@@ -1,0 +1,85 @@
+//! The output of `sfcomp act` as a table for people.
+
+use super::{ActOutput, Q};
+
+/// Prints an [`ActOutput`] as a table for people.
+pub fn table(out: &ActOutput) -> String {
+    use std::fmt::Write;
+    let vec = |v: &[f32]| {
+        let parts: Vec<String> = v.iter().map(|x| format!("{x:+.5}")).collect();
+        format!("[{}]", parts.join(", "))
+    };
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{} model {}/{}, rule {}, {}{}, {}",
+        out.kind,
+        out.env,
+        out.features,
+        out.rule,
+        out.mode,
+        if out.reference_compat {
+            ", reference-compatible"
+        } else {
+            ""
+        },
+        if out.sequence {
+            "rows are consecutive steps of one robot"
+        } else {
+            "each row a fresh robot"
+        }
+    );
+    let extra = match out.rule {
+        "sfgpi" => "candidate  max q",
+        "dacgpi" => "heads      max kappa",
+        "msf" | "sfcpi" => "composed std",
+        "dac" => "composed std           max kappa",
+        _ => "q",
+    };
+    let _ = writeln!(s, "{:>4}  {:<28}  {extra}", "row", "action");
+    for (i, a) in out.actions.iter().enumerate() {
+        let mut line = format!("{i:>4}  {:<28}", vec(a));
+        let max = |m: &[Vec<f32>]| {
+            m.iter()
+                .flatten()
+                .fold(f32::NEG_INFINITY, |acc, x| acc.max(*x))
+        };
+        let q = out.q.as_ref().and_then(|q| q.get(i));
+        let kappa = out.kappa.as_ref().and_then(|k| k.get(i)).map(|k| max(k));
+        let chosen = out.chosen.as_ref().and_then(|c| c.get(i));
+        let std = out.composed_std.as_ref().and_then(|c| c.get(i));
+        match out.rule {
+            "sfgpi" => {
+                if let (Some(c), Some(Q::Matrix(q))) = (chosen, q) {
+                    let _ = write!(line, "  {:<9}  {:+.5}", c[0], max(q));
+                }
+            }
+            "dacgpi" => {
+                if let (Some(c), Some(k)) = (chosen, kappa) {
+                    let _ = write!(line, "  {:<9}  {k:+.5}", format!("{c:?}"));
+                }
+            }
+            "msf" | "sfcpi" | "dac" => {
+                if let Some(sd) = std {
+                    let _ = write!(line, "  {:<21}", vec(sd));
+                }
+                if let Some(k) = kappa {
+                    let _ = write!(line, "  {k:+.5}");
+                }
+            }
+            _ => {
+                if let Some(Q::Scalar(v)) = q {
+                    let _ = write!(line, "  {v:+.5}");
+                }
+            }
+        }
+        let _ = writeln!(s, "{}", line.trim_end());
+    }
+    if out.kind == "composition" {
+        let _ = writeln!(
+            s,
+            "(all diagnostics: q, impact, advantage, kappa, gating, composed_std, chosen: --json)"
+        );
+    }
+    s
+}

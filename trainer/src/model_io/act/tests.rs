@@ -1,0 +1,137 @@
+use super::*;
+use sfcomp_core::blob::writer::{random_model, BlobMeta};
+
+fn blob(kind: ModelKind, env: EnvId, features: FeatureSet) -> Vec<u8> {
+    random_model(&BlobMeta::new(kind, env, features).unwrap(), 3).unwrap()
+}
+
+fn opts(rule: Option<RuleChoice>) -> ActOptions {
+    ActOptions {
+        rule,
+        ..ActOptions::default()
+    }
+}
+
+#[test]
+fn parse_accepts_nested_and_flat() {
+    let a = parse_input(r#"{"obs": [[1, 2], [3, 4.5]], "w": [1, -2]}"#).unwrap();
+    assert_eq!(a.obs, vec![vec![1.0, 2.0], vec![3.0, 4.5]]);
+    assert_eq!(a.w, Some(vec![vec![1.0, -2.0]]));
+    let b = parse_input(r#"{"obs": [1, 2]}"#).unwrap();
+    assert_eq!(b.obs, vec![vec![1.0, 2.0]]);
+    assert_eq!(b.w, None);
+}
+
+#[test]
+fn parse_errors_name_the_problem() {
+    let msg = |t: &str| parse_input(t).unwrap_err().to_string();
+    assert!(msg(r#"{"obs": [[1, NaN]]}"#).contains("NaN"));
+    assert!(msg("{\"obs\": [[1,\n -Infinity]]}").contains("line 2"));
+    assert!(msg(r#"{"obs": [[1, null]]}"#).contains("obs[0][1] is null"));
+    assert!(msg(r#"{"obs": [[1, 1e39]]}"#).contains("not a finite f32"));
+    assert!(msg(r#"{"obs": [[1], 2]}"#).contains("obs[1] is a number"));
+    assert!(msg(r#"{"obs": []}"#).contains("empty"));
+    assert!(msg(r#"{"ob": [[1]]}"#).contains("unknown key \"ob\""));
+    assert!(msg(r#"{"w": [[1]]}"#).contains("no \"obs\""));
+    assert!(msg(r#"[1]"#).contains("expected an object"));
+    assert!(msg(r#"{"obs": [[1]"#).contains("not valid JSON"));
+}
+
+#[test]
+fn lengths_and_rules_are_checked() {
+    let b = blob(
+        ModelKind::Composition,
+        EnvId::Pointmass2d,
+        FeatureSet::Simple,
+    );
+    let dac = Some(RuleChoice::Compose(Rule::Dac));
+    let run = |t: &str, o: ActOptions| {
+        act(&b, &parse_input(t).unwrap(), &o)
+            .unwrap_err()
+            .to_string()
+    };
+    let ok_obs = "[0, 0, 0, 0, 0, 0, 0]";
+    assert!(run(r#"{"obs": [[1, 2]], "w": [1, 1]}"#, opts(dac)).contains("observes 7"));
+    assert!(run(&format!(r#"{{"obs": {ok_obs}, "w": [1]}}"#), opts(dac)).contains("2 features"));
+    assert!(run(&format!(r#"{{"obs": {ok_obs}}}"#), opts(dac)).contains("no \"w\""));
+    assert!(run(
+        &format!(r#"{{"obs": [{ok_obs}, {ok_obs}, {ok_obs}], "w": [[1, 1], [1, 1]]}}"#),
+        opts(dac)
+    )
+    .contains("2 rows"));
+    let input = format!(r#"{{"obs": {ok_obs}, "w": [1, 1]}}"#);
+    assert!(run(&input, opts(None)).contains("needs --rule"));
+    assert!(run(&input, opts(Some(RuleChoice::Sac))).contains("needs --rule"));
+    let wrong_env = ActOptions {
+        expect_env: Some(EnvId::Pointer2d),
+        ..opts(dac)
+    };
+    assert!(run(&input, wrong_env).contains("for pointmass2d, not pointer2d"));
+    // Paper-mode MSF refuses a negative task, naming the row.
+    let neg = format!(r#"{{"obs": [{ok_obs}, {ok_obs}], "w": [[1, 1], [1, -1]]}}"#);
+    assert!(run(&neg, opts(Some(RuleChoice::Compose(Rule::Msf)))).starts_with("row 1:"));
+}
+
+#[test]
+fn sac_blobs_act_with_their_policy() {
+    let b = blob(ModelKind::Sac, EnvId::Pointer2d, FeatureSet::Regular);
+    let input = parse_input(r#"{"obs": [[0, 0, 0, 0, 0, 0, 0, 0, 1, 2]]}"#).unwrap();
+    let out = act(&b, &input, &opts(None)).unwrap();
+    assert_eq!(out.rule, "sac");
+    assert_eq!(out.actions.len(), 1);
+    assert!(matches!(out.q.as_deref(), Some([Q::Scalar(_)])));
+    let err = act(&b, &input, &opts(Some(RuleChoice::Compose(Rule::SfGpi)))).unwrap_err();
+    assert!(err.to_string().contains("SAC model"));
+    let sampled = ActOptions {
+        mode: Mode::Explore,
+        ..opts(Some(RuleChoice::Sac))
+    };
+    let a = act(&b, &input, &sampled).unwrap();
+    let b2 = act(&b, &input, &sampled).unwrap();
+    assert_eq!(a, b2, "same seed, same samples");
+}
+
+#[test]
+fn fresh_rows_do_not_depend_on_their_neighbours() {
+    let b = blob(
+        ModelKind::Composition,
+        EnvId::Pointmass3d,
+        FeatureSet::Regular,
+    );
+    let o = "[0.5, -1, 0.2, 0, 0, 0, 0.1, 0, 0, 0]";
+    let w = "[1, 0, 0, 0, 0, 1, 0, 10]";
+    let explore = ActOptions {
+        mode: Mode::Explore,
+        seed: 9,
+        ..opts(Some(RuleChoice::Compose(Rule::DacGpi)))
+    };
+    let two = parse_input(&format!(r#"{{"obs": [{o}, {o}], "w": {w}}}"#)).unwrap();
+    let one = parse_input(&format!(r#"{{"obs": [{o}], "w": {w}}}"#)).unwrap();
+    let det = opts(Some(RuleChoice::Compose(Rule::DacGpi)));
+    let d2 = act(&b, &two, &det).unwrap();
+    assert_eq!(
+        d2.impact.as_ref().unwrap()[0],
+        d2.impact.as_ref().unwrap()[1]
+    );
+    let seq = act(
+        &b,
+        &two,
+        &ActOptions {
+            sequence: true,
+            ..det
+        },
+    )
+    .unwrap();
+    assert_ne!(
+        seq.impact.as_ref().unwrap()[0],
+        seq.impact.as_ref().unwrap()[1],
+        "the smoothed impact carries over in a sequence"
+    );
+    let e2 = act(&b, &two, &explore).unwrap();
+    let e1 = act(&b, &one, &explore).unwrap();
+    assert_eq!(e2.actions[0], e1.actions[0]);
+    assert_ne!(
+        e2.actions[0], e2.actions[1],
+        "rows draw from their own streams"
+    );
+}
