@@ -1,0 +1,225 @@
+//! The run folder: what may change on resume, the one-process lock, the
+//! metrics file, and the learner, export and best.sfc of a run's checkpoint.
+
+use super::{blob_meta, learner_config, model_kind, Metrics, TrainError};
+use crate::config::Config;
+use crate::learning::learner::Learner;
+use crate::model_io::export::export_blob;
+use crate::running::checkpoint::{self, TrainState};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+pub(super) fn io(p: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
+    move |e| TrainError::Io(p.to_path_buf(), e)
+}
+
+/// Config fields that may differ from the checkpoint's on `--resume` (set in
+/// config.toml or on the command line): the run's length, how often it is
+/// evaluated, what else is evaluated, threads, and whether the buffer is saved.
+/// Every other field shapes the networks, the buffer or the learning and is fixed.
+pub const CHANGEABLE_ON_RESUME: &[&str] = &[
+    "episodes",
+    "eval_every",
+    "also_eval",
+    "threads",
+    "save_buffer",
+];
+
+/// The fields, other than [`CHANGEABLE_ON_RESUME`], in which `now` differs from
+/// `ck` (the checkpoint's), as `field: now, ck`.
+pub fn fixed_diff(ck: &Config, now: &Config) -> Vec<String> {
+    let effective = |c: &Config| Config {
+        target_action: Some(c.target_action()),
+        ..c.clone()
+    };
+    let (Ok(a), Ok(b)) = (
+        toml::Table::try_from(effective(ck)),
+        toml::Table::try_from(effective(now)),
+    ) else {
+        return vec!["config".into()];
+    };
+    let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
+    keys.sort();
+    keys.dedup();
+    keys.into_iter()
+        .filter(|k| !CHANGEABLE_ON_RESUME.contains(&k.as_str()) && a.get(*k) != b.get(*k))
+        .map(|k| {
+            let v = |t: &toml::Table| t.get(k).map_or("-".into(), ToString::to_string);
+            format!("{k} = {} (checkpoint: {})", v(&b), v(&a))
+        })
+        .collect()
+}
+
+/// The lock file of a run folder (holds the pid of the process training there).
+pub const LOCK_FILE: &str = ".sfcomp.lock";
+
+/// An advisory lock on a run folder, held while a process trains there
+/// (released by the OS when the process ends, however it ends).
+#[derive(Debug)]
+pub struct RunLock {
+    _file: std::fs::File,
+}
+
+impl RunLock {
+    /// Takes the lock of `run` (creating the folder), or says who holds it.
+    ///
+    /// # Errors
+    /// [`TrainError::Locked`] with the holder's pid, or [`TrainError::Io`].
+    pub fn acquire(run: &Path) -> Result<Self, TrainError> {
+        use std::io::{Read, Seek};
+        std::fs::create_dir_all(run).map_err(io(run))?;
+        let path = run.join(LOCK_FILE);
+        let mut f = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(io(&path))?;
+        match f.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let mut s = String::new();
+                let _ = f.read_to_string(&mut s);
+                return Err(TrainError::Locked {
+                    dir: run.to_path_buf(),
+                    pid: s.trim().parse().ok(),
+                });
+            }
+            Err(std::fs::TryLockError::Error(e)) => return Err(io(&path)(e)),
+        }
+        f.set_len(0).map_err(io(&path))?;
+        f.rewind().map_err(io(&path))?;
+        writeln!(f, "{}", std::process::id()).map_err(io(&path))?;
+        Ok(Self { _file: f })
+    }
+}
+
+/// The first file of `run` other than the lock file, if any.
+pub(super) fn some_file(run: &Path) -> Result<Option<PathBuf>, TrainError> {
+    match std::fs::read_dir(run) {
+        Ok(entries) => {
+            for e in entries {
+                let e = e.map_err(io(run))?;
+                if e.file_name() != LOCK_FILE {
+                    return Ok(Some(e.path()));
+                }
+            }
+            Ok(None)
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(io(run)(e)),
+    }
+}
+
+/// Keeps the metrics lines up to `step` (a resumed run rewinds to its checkpoint).
+pub(super) fn truncate_metrics(path: &Path, step: u64) -> Result<(), TrainError> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(());
+    };
+    let kept: Vec<&str> = text
+        .lines()
+        .filter(|l| serde_json::from_str::<Metrics>(l).is_ok_and(|m| m.step <= step))
+        .collect();
+    let mut out = kept.join("\n");
+    if !out.is_empty() {
+        out.push('\n');
+    }
+    checkpoint::write_atomic(path, out.as_bytes())?;
+    Ok(())
+}
+
+/// Reads every line of a run's `metrics.jsonl`.
+///
+/// # Errors
+/// [`TrainError::Read`] if the file cannot be read.
+pub fn read_metrics(run: &Path) -> Result<Vec<Metrics>, TrainError> {
+    let path = run.join("metrics.jsonl");
+    let text = std::fs::read_to_string(&path).map_err(|e| TrainError::Read(path.clone(), e))?;
+    Ok(text
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect())
+}
+
+/// The learner of a run folder, restored from its checkpoint.
+///
+/// # Errors
+/// [`TrainError`] if the folder has no usable checkpoint.
+pub fn load_learner(cfg: &Config, run: &Path) -> Result<(Learner, TrainState), TrainError> {
+    if !checkpoint::exists(run) {
+        return Err(TrainError::NoCheckpoint(run.to_path_buf()));
+    }
+    let verified = checkpoint::verify(run)?;
+    let ck = verified
+        .manifest
+        .config(&checkpoint::dir(run).join(checkpoint::MANIFEST))?;
+    let d = fixed_diff(&ck, cfg);
+    if !d.is_empty() {
+        return Err(TrainError::ConfigMismatch {
+            what: run.join("config.toml").display().to_string(),
+            fields: d,
+        });
+    }
+    let mut learner = Learner::new(learner_config(cfg))?;
+    let state = checkpoint::load(&verified, model_kind(cfg.agent), &mut learner, None)?;
+    Ok((learner, state))
+}
+
+/// The run's best.sfc, checked to be the best model its checkpoint recorded
+/// (same bytes as the checkpoint's copy, same agent and blob kind).
+///
+/// # Errors
+/// [`TrainError::NotThisRunsBest`], [`TrainError::BestRefused`] for a file the
+/// loader refuses, or an unverifiable checkpoint.
+pub fn best_of_run(cfg: &Config, run: &Path) -> Result<Vec<u8>, TrainError> {
+    let path = run.join("best.sfc");
+    let b = std::fs::read(&path).map_err(|e| TrainError::Read(path.clone(), e))?;
+    let not = |reason: String| TrainError::NotThisRunsBest {
+        path: path.clone(),
+        reason,
+    };
+    let blob =
+        sfcomp_core::blob::Blob::parse(&b).map_err(|e| TrainError::BestRefused(path.clone(), e))?;
+    let (kind, want) = (blob.header().kind, model_kind(cfg.agent));
+    if kind != want {
+        return Err(not(format!(
+            "a {} model, but the run's agent {} makes {} models",
+            kind.name(),
+            cfg.agent,
+            want.name()
+        )));
+    }
+    let h = blob.header();
+    if (h.env, h.features) != (cfg.env, cfg.features) {
+        return Err(not(format!(
+            "a model of {}/{}, but the run is on {}/{}",
+            h.env, h.features, cfg.env, cfg.features
+        )));
+    }
+    let m = checkpoint::read_manifest(run)?;
+    if m.agent != cfg.agent.name() {
+        return Err(not(format!(
+            "the checkpoint is of agent {}, config.toml says {}",
+            m.agent, cfg.agent
+        )));
+    }
+    match m.file("best.sfc") {
+        Some(f) if f.crc64 == checkpoint::crc64(&b) && f.bytes == b.len() as u64 => Ok(b),
+        Some(_) => Err(not(format!(
+            "not the best model this run's checkpoint recorded (agent {}, best eval {})",
+            m.agent,
+            m.state.best_eval.map_or("-".into(), |e| format!("{e:.1}"))
+        ))),
+        None => Err(not("the run's checkpoint records no best model".into())),
+    }
+}
+
+/// The blob of a run: its checkpoint's networks, exported.
+///
+/// # Errors
+/// [`TrainError`] if the folder has no usable checkpoint.
+pub fn export_run(cfg: &Config, run: &Path) -> Result<Vec<u8>, TrainError> {
+    let (learner, _) = load_learner(cfg, run)?;
+    Ok(export_blob(&blob_meta(cfg)?, &learner.policy, &learner.sf)?)
+}
