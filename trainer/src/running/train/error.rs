@@ -1,7 +1,7 @@
 //! Why training failed.
 
 use super::{bytes, CHANGEABLE_ON_RESUME};
-use crate::running::checkpoint::{self};
+use crate::running::checkpoint;
 use std::path::PathBuf;
 use thiserror::Error;
 

@@ -1,0 +1,258 @@
+//! `sfcomp bench train`: learner updates/s, action selection time and
+//! whole-loop robot-steps/s.
+
+use super::Res;
+use crate::cli::error::CliError;
+use crate::config::{self, Agent, Config};
+use crate::running::progress::count;
+use crate::running::rollout::make_actor;
+use crate::running::train;
+use crate::running::vecenv::AnyVecEnv;
+use clap::Args;
+use sfcomp_core::compose::{ComposeConfig, Mode};
+use sfcomp_core::rng::{seeded, uniform};
+use sfcomp_core::task::{EnvId, FeatureSet};
+use std::time::Instant;
+
+/// Arguments of `sfcomp bench train`.
+#[derive(Debug, Args)]
+pub struct BenchTrainArgs {
+    /// Robot.
+    #[arg(long, default_value = "pointmass2d")]
+    pub env: EnvId,
+    /// Agent.
+    #[arg(long, default_value = "dac")]
+    pub agent: Agent,
+    /// Feature set.
+    #[arg(long, default_value = "regular")]
+    pub features: FeatureSet,
+    /// Mini-batch sizes whose update rate is measured (comma-separated).
+    #[arg(long, default_value = "4096,256", value_delimiter = ',')]
+    pub batch_sizes: Vec<usize>,
+    /// Robots of the action-selection and whole-loop measurements.
+    #[arg(long, default_value_t = 1024)]
+    pub robots: usize,
+    /// Mini-batch of the whole-loop measurement.
+    #[arg(long, default_value_t = 4096)]
+    pub loop_batch: usize,
+    /// Seconds per measurement.
+    #[arg(long, default_value_t = 5.0, value_parser = crate::cli::bench::parse_seconds, allow_negative_numbers = true)]
+    pub seconds: f64,
+    /// Worker threads (0: one per core).
+    #[arg(long, default_value_t = 0, value_parser = crate::cli::bench::parse_threads)]
+    pub threads: usize,
+}
+
+/// What `sfcomp bench train` measured.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct TrainBenchReport {
+    /// `(mini-batch, updates/s)`.
+    pub updates_per_s: Vec<(usize, f64)>,
+    /// Milliseconds to compose the actions of all robots once (explore mode), weight sync excluded.
+    pub act_ms: f64,
+    /// Milliseconds to export the learner's weights into a blob and load it.
+    pub sync_ms: f64,
+    /// Robot-steps per second of the whole loop (act, step, store, one update).
+    pub loop_robot_steps_per_s: f64,
+    /// Worker threads.
+    pub threads: usize,
+}
+
+/// Runs `sfcomp bench train`'s measurements.
+///
+/// # Errors
+/// Bad arguments, or a failure of the learner or robots.
+pub fn bench_train(args: &BenchTrainArgs) -> Result<TrainBenchReport, Box<dyn std::error::Error>> {
+    let batch = args
+        .batch_sizes
+        .iter()
+        .copied()
+        .max()
+        .unwrap_or(256)
+        .max(args.loop_batch);
+    let o = vec![
+        ("env".to_string(), args.env.name().to_string()),
+        ("agent".to_string(), args.agent.name().to_string()),
+        ("features".to_string(), args.features.name().to_string()),
+        ("robots".to_string(), args.robots.to_string()),
+        ("batch_size".to_string(), args.loop_batch.to_string()),
+        (
+            "buffer_size".to_string(),
+            (4 * batch).max(args.robots * 8).to_string(),
+        ),
+        ("threads".to_string(), args.threads.to_string()),
+    ];
+    let cfg = config::resolve("paper", &o)?;
+    if !(args.seconds > 0.0 && args.seconds <= 3600.0) {
+        return Err(CliError::Seconds(args.seconds).into());
+    }
+    let threads = if args.threads == 0 {
+        std::thread::available_parallelism().map_or(1, usize::from)
+    } else {
+        args.threads
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()?;
+    pool.install(|| bench_inner(&cfg, args, batch))
+        .map_err(|e| e as Box<dyn std::error::Error>)
+}
+
+type SendErr = Box<dyn std::error::Error + Send + Sync>;
+
+fn bench_inner(
+    cfg: &Config,
+    args: &BenchTrainArgs,
+    batch: usize,
+) -> Result<TrainBenchReport, SendErr> {
+    use crate::learning::learner::{BatchRef, Learner};
+    use crate::running::buffer::{Batch, ReplayBuffer};
+    let (env_id, features) = (cfg.env, cfg.features);
+    let (s, a, d) = (env_id.obs_dim(), env_id.action_dim(), cfg.feature_dim());
+    let task = cfg.train_task.task(env_id, features)?;
+    let mut env = AnyVecEnv::new(env_id, cfg.robots, cfg.seed, features, task)?;
+    let mut buffer = ReplayBuffer::new(cfg.buffer_size, s, a, d)?;
+    let mut rng = seeded(7);
+    let n = cfg.robots;
+    let mut actions = vec![0.0; n * a];
+    // Fill the buffer with uniform-action transitions.
+    while buffer.len() < (2 * batch).min(cfg.buffer_size) {
+        let obs = env.obs().to_vec();
+        for x in actions.iter_mut() {
+            *x = uniform(&mut rng, -1.0, 1.0);
+        }
+        env.step(&actions)?;
+        buffer.push_many(&obs, env.phi(), &actions, env.next_obs(), env.outcomes())?;
+    }
+    let mut learner = Learner::new(train::learner_config(cfg))?;
+    let mut b = Batch::default();
+    let sac = cfg.agent == Agent::Sac;
+    let update = |buffer: &ReplayBuffer,
+                  b: &mut Batch,
+                  learner: &mut Learner,
+                  bs: usize,
+                  rng: &mut sfcomp_core::rng::DefaultRng|
+     -> Result<(), SendErr> {
+        buffer.sample(bs, rng, b)?;
+        let r: Vec<f32>;
+        let feat = if sac {
+            r = b.phi.chunks_exact(d).map(|p| p.iter().sum()).collect();
+            &r[..]
+        } else {
+            &b.phi[..]
+        };
+        learner.update(&BatchRef {
+            obs: &b.obs,
+            act: &b.act,
+            feat,
+            next_obs: &b.next_obs,
+            terminal: &b.terminal,
+        })?;
+        Ok(())
+    };
+    let mut rates = Vec::new();
+    for &bs in &args.batch_sizes {
+        for _ in 0..2 {
+            update(&buffer, &mut b, &mut learner, bs, &mut rng)?;
+        }
+        let t = Instant::now();
+        let mut k = 0u64;
+        while t.elapsed().as_secs_f64() < args.seconds {
+            update(&buffer, &mut b, &mut learner, bs, &mut rng)?;
+            k += 1;
+        }
+        rates.push((bs, k as f64 / t.elapsed().as_secs_f64()));
+    }
+    // Action selection of all robots, and the weight sync before it.
+    let meta = train::blob_meta(cfg)?;
+    let compose = ComposeConfig {
+        reference_compat: cfg.reference_compat,
+    };
+    let mut actor = make_actor(
+        train::actor_policy(cfg.agent),
+        env_id,
+        features,
+        n,
+        3,
+        compose,
+    )?;
+    let t = Instant::now();
+    let mut k = 0u32;
+    while k < 3 || t.elapsed().as_secs_f64() < args.seconds.min(2.0) {
+        actor.load(crate::model_io::export::export_blob(
+            &meta,
+            &learner.policy,
+            &learner.sf,
+        )?)?;
+        k += 1;
+    }
+    let sync_ms = 1e3 * t.elapsed().as_secs_f64() / f64::from(k);
+    let mut w = vec![0.0; n * d];
+    env.task_weights(&mut w)?;
+    let obs = env.obs().to_vec();
+    actor.act(&obs, &w, Mode::Explore, &mut actions)?;
+    let t = Instant::now();
+    let mut k = 0u32;
+    while k < 3 || t.elapsed().as_secs_f64() < args.seconds {
+        actor.act(&obs, &w, Mode::Explore, &mut actions)?;
+        k += 1;
+    }
+    let act_ms = 1e3 * t.elapsed().as_secs_f64() / f64::from(k);
+    // The whole loop: sync, act, step, store, one update at the loop's mini-batch.
+    let t = Instant::now();
+    let mut steps = 0u64;
+    while t.elapsed().as_secs_f64() < args.seconds {
+        actor.load(crate::model_io::export::export_blob(
+            &meta,
+            &learner.policy,
+            &learner.sf,
+        )?)?;
+        let obs = env.obs().to_vec();
+        env.task_weights(&mut w)?;
+        actor.act(&obs, &w, Mode::Explore, &mut actions)?;
+        env.step(&actions)?;
+        buffer.push_many(&obs, env.phi(), &actions, env.next_obs(), env.outcomes())?;
+        for e in env.finished() {
+            actor.reset(e.robot);
+        }
+        update(&buffer, &mut b, &mut learner, cfg.batch_size, &mut rng)?;
+        steps += 1;
+    }
+    Ok(TrainBenchReport {
+        updates_per_s: rates,
+        act_ms,
+        sync_ms,
+        loop_robot_steps_per_s: (steps * n as u64) as f64 / t.elapsed().as_secs_f64(),
+        threads: rayon::current_num_threads(),
+    })
+}
+
+/// `sfcomp bench train`.
+///
+/// # Errors
+/// As [`bench_train`].
+pub fn run_bench_train(args: &BenchTrainArgs) -> Res {
+    train::prefer_sequential_matmul();
+    let r = bench_train(args)?;
+    eprintln!(
+        "agent {} on {} ({}), {}, {}",
+        args.agent,
+        args.env,
+        args.features,
+        count(r.threads as u64, "thread", "threads"),
+        count(args.robots as u64, "robot", "robots")
+    );
+    for (bs, u) in &r.updates_per_s {
+        println!("updates/s at mini-batch {bs}: {u:.1}");
+    }
+    println!(
+        "action selection for {} robots: {:.2} ms per vector step",
+        args.robots, r.act_ms
+    );
+    println!("weight sync (export + load): {:.2} ms", r.sync_ms);
+    println!(
+        "whole loop (sync, act, step, store, 1 update at mini-batch {}): {:.0} robot-steps/s",
+        args.loop_batch, r.loop_robot_steps_per_s
+    );
+    Ok(())
+}

@@ -1,0 +1,130 @@
+//! `sfcomp eval`: a run's model (model.sfc, best.sfc or its checkpoint) on
+//! freshly reset robots, beside random actions if asked.
+
+use super::Res;
+use crate::cli::error::CliError;
+use crate::config::{self, TaskName};
+use crate::running::progress;
+use crate::running::rollout::Policy;
+use crate::running::train;
+use clap::Args;
+use std::path::PathBuf;
+
+/// Arguments of `sfcomp eval`.
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Run folder (as written by `sfcomp train`).
+    #[arg(long)]
+    pub run: PathBuf,
+    /// Evaluate the latest checkpoint instead of model.sfc.
+    #[arg(long, conflicts_with = "best")]
+    pub checkpoint: bool,
+    /// Evaluate best.sfc (the networks of the run's best evaluation) instead of model.sfc.
+    #[arg(long)]
+    pub best: bool,
+    /// Freshly reset robots [default: the run's eval_robots].
+    #[arg(long)]
+    pub robots: Option<usize>,
+    /// Seed of the robots [default: the run's eval_seed].
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Task [default: the run's eval_task].
+    #[arg(long, value_enum)]
+    pub task: Option<TaskName>,
+    /// Also evaluate uniform random actions on the same robots (a baseline).
+    #[arg(long)]
+    pub random: bool,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `sfcomp eval`.
+///
+/// # Errors
+/// An unreadable run folder or model.
+pub fn run_eval(args: &EvalArgs) -> Res {
+    train::prefer_sequential_matmul();
+    let cfg = config::load(&args.run.join("config.toml"))?;
+    let mut o = Vec::new();
+    if let Some(r) = args.robots {
+        o.push(("eval_robots".to_string(), r.to_string()));
+    }
+    if let Some(s) = args.seed {
+        o.push(("eval_seed".to_string(), s.to_string()));
+    }
+    if let Some(t) = args.task {
+        o.push(("eval_task".to_string(), format!("\"{}\"", t.name())));
+    }
+    let cfg = config::with_overrides(&cfg, &o)?;
+    let model = args.run.join("model.sfc");
+    let best = args.run.join("best.sfc");
+    let (blob, source) = if args.best {
+        (
+            std::fs::read(&best).map_err(|e| CliError::Read(best.clone(), e))?,
+            "best.sfc",
+        )
+    } else if args.checkpoint || !model.is_file() {
+        (train::export_run(&cfg, &args.run)?, "checkpoint")
+    } else {
+        (
+            std::fs::read(&model).map_err(|e| CliError::Read(model.clone(), e))?,
+            "model.sfc",
+        )
+    };
+    if source != "checkpoint" {
+        // A damaged file is the loader's refusal (exit 3), not a failed evaluation.
+        let path = args.run.join(source);
+        sfcomp_core::blob::Blob::parse(&blob).map_err(|e| CliError::BadBlob(path, e))?;
+    }
+    let setup = train::eval_setup(&cfg)?;
+    let res = train::evaluate_blob(&cfg, &setup, blob, train::actor_policy(cfg.agent))?;
+    let random = if args.random {
+        Some(train::evaluate_blob(
+            &cfg,
+            &setup,
+            Vec::new(),
+            Policy::Random,
+        )?)
+    } else {
+        None
+    };
+    if args.json {
+        let v = serde_json::json!({
+            "run": args.run.display().to_string(),
+            "source": source,
+            "agent": cfg.agent.name(),
+            "task": cfg.eval_task.name(),
+            "robots": res.robots,
+            "seed": cfg.eval_seed,
+            "eval": res,
+            "random": random,
+        });
+        println!("{v}");
+    } else {
+        println!(
+            "{} ({source}): eval return {:.1} (std {:.1} over robots; {:.0}% of robots failed)",
+            cfg.agent,
+            res.mean_return,
+            res.std_return,
+            100.0 * res.failure_rate
+        );
+        if let Some(r) = random {
+            println!(
+                "uniform random actions, same robots: eval return {:.1} (std {:.1}; {:.0}% failed)",
+                r.mean_return,
+                r.std_return,
+                100.0 * r.failure_rate
+            );
+        }
+        println!(
+            "{}",
+            progress::eval_over(res.robots, cfg.eval_seed, cfg.eval_task)
+        );
+        println!(
+            "{}",
+            progress::eval_scale(cfg.env, cfg.features, cfg.eval_task)
+        );
+    }
+    Ok(())
+}

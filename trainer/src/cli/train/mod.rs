@@ -1,0 +1,275 @@
+//! The training commands of `sfcomp`: `train`, `eval`, `export` and `bench train`
+//! (argument structs and their thin `run` functions; the work is in [`crate::running::train`]).
+
+use crate::cli::error::CliError;
+use crate::config::{self, Agent, Config};
+use crate::running::checkpoint;
+use crate::running::progress::{self, count};
+use crate::running::rollout::EvalResult;
+use crate::running::train::{self, Outcome, Progress, TrainOptions};
+use clap::{Args, ValueEnum};
+use sfcomp_core::task::{EnvId, FeatureSet};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+mod bench;
+mod eval;
+mod experiment;
+mod export;
+
+pub use bench::{bench_train, run_bench_train, BenchTrainArgs, TrainBenchReport};
+pub use eval::{run_eval, EvalArgs};
+pub use experiment::{run_experiment, ExperimentArgs};
+pub use export::{run_export, ExportArgs};
+
+type Res = Result<(), Box<dyn std::error::Error>>;
+
+/// Progress display on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ProgressArg {
+    /// A progress bar on a terminal, plain log lines otherwise.
+    Auto,
+    /// Plain log lines.
+    Lines,
+    /// Nothing but errors and the final summary.
+    Quiet,
+}
+
+/// Arguments of `sfcomp train`.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Robot [default: the preset's, pointmass2d].
+    #[arg(long)]
+    pub env: Option<EnvId>,
+    /// Agent [default: the preset's, dacgpi].
+    #[arg(long)]
+    pub agent: Option<Agent>,
+    /// Feature set [default: the preset's, regular].
+    #[arg(long)]
+    pub features: Option<FeatureSet>,
+    /// Preset: tiny, quick, paper, or the path of a TOML file.
+    #[arg(long, default_value = "quick")]
+    pub preset: String,
+    /// Seed of networks, robots and noise [default: 1].
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Run folder [default: runs/<agent>-<env>-<preset>-s<seed>, numbered if it exists].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Robots stepped together.
+    #[arg(long)]
+    pub robots: Option<usize>,
+    /// Training length in episodes of 500 steps.
+    #[arg(long)]
+    pub episodes: Option<usize>,
+    /// Mini-batch size.
+    #[arg(long)]
+    pub batch_size: Option<usize>,
+    /// Evaluate and checkpoint every this many episodes.
+    #[arg(long)]
+    pub eval_every: Option<usize>,
+    /// Worker threads (0: one per core) [default: the preset's, 0].
+    #[arg(long, value_parser = crate::cli::bench::parse_threads)]
+    pub threads: Option<usize>,
+    /// Override any config field, e.g. `--set lr_sf=0.003` (repeatable; see --help-config).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Continue the run in --out from its checkpoint (only episodes, eval_every,
+    /// also_eval, threads and save_buffer may differ from the checkpoint's config).
+    #[arg(long)]
+    pub resume: bool,
+    /// Start a new run in a folder that holds files: the run artefacts there
+    /// (config.toml, metrics.jsonl, checkpoint/, best.sfc, model.sfc) are removed first.
+    #[arg(long, conflicts_with = "resume")]
+    pub force: bool,
+    /// List every config field with its documentation, and exit.
+    #[arg(long)]
+    pub help_config: bool,
+    /// Print the resolved config and exit without training.
+    #[arg(long)]
+    pub dry_run: bool,
+    /// Progress display.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub progress: ProgressArg,
+}
+
+impl TrainArgs {
+    /// The overrides the flags stand for, then `--set`, in order.
+    fn overrides(&self) -> Result<Vec<(String, String)>, config::ConfigError> {
+        let mut o: Vec<(String, String)> = Vec::new();
+        let mut put = |k: &str, v: Option<String>| {
+            if let Some(v) = v {
+                o.push((k.into(), v));
+            }
+        };
+        put("env", self.env.map(|e| e.name().to_string()));
+        put("agent", self.agent.map(|a| a.name().to_string()));
+        put("features", self.features.map(|f| f.name().to_string()));
+        put("seed", self.seed.map(|s| s.to_string()));
+        put("robots", self.robots.map(|s| s.to_string()));
+        put("episodes", self.episodes.map(|s| s.to_string()));
+        put("batch_size", self.batch_size.map(|s| s.to_string()));
+        put("eval_every", self.eval_every.map(|s| s.to_string()));
+        put("threads", self.threads.map(|s| s.to_string()));
+        for s in &self.set {
+            o.push(config::parse_override(s)?);
+        }
+        Ok(o)
+    }
+}
+
+/// The default run folder of a config, numbered (`-2`, `-3`, ...) past existing runs.
+/// A preset's short name for folder names: `quick`, or a TOML file's stem.
+fn preset_stem(preset: &str) -> &str {
+    Path::new(preset)
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("run")
+}
+
+fn default_out(cfg: &Config, preset: &str) -> PathBuf {
+    let stem = preset_stem(preset);
+    let base = format!("runs/{}-{}-{}-s{}", cfg.agent, cfg.env, stem, cfg.seed);
+    let mut p = PathBuf::from(&base);
+    let mut k = 2;
+    while p.exists() {
+        p = PathBuf::from(format!("{base}-{k}"));
+        k += 1;
+    }
+    p
+}
+
+/// The process-wide stop flag, set by SIGINT (Ctrl-C) or SIGTERM once a
+/// training command listens (see [`crate::cli::signals`]); a second signal exits at once.
+fn stop_flag() -> Arc<AtomicBool> {
+    crate::cli::signals::listen()
+}
+
+/// The last metrics line of a run folder whose run is complete under `cfg`
+/// (its model.sfc written, its last evaluation at or past `cfg`'s last step).
+fn finished_run(cfg: &Config, out: &Path) -> Option<train::Metrics> {
+    if !out.join("model.sfc").is_file() {
+        return None;
+    }
+    let last = train::read_metrics(out).ok()?.pop()?;
+    (last.step >= cfg.total_steps()).then_some(last)
+}
+
+/// `sfcomp train`.
+///
+/// # Errors
+/// Bad arguments or config, an unusable run folder, or a failure while training.
+pub fn run_train(args: &TrainArgs) -> Res {
+    train::prefer_sequential_matmul();
+    if args.help_config {
+        println!("Config fields (set with --set key=value, or in a preset TOML file):\n");
+        print!("{}", config::field_docs());
+        return Ok(());
+    }
+    let overrides = args.overrides()?;
+    let (cfg, out) = if args.resume {
+        let out = args.out.clone().ok_or(CliError::ResumeNeedsOut)?;
+        let path = out.join("config.toml");
+        if !checkpoint::exists(&out) {
+            return Err(CliError::NoCheckpointToResume(out).into());
+        }
+        let saved = config::load(&path)?;
+        let cfg = config::with_overrides(&saved, &overrides)?;
+        for (field, same) in [
+            ("env", cfg.env == saved.env),
+            ("agent", cfg.agent == saved.agent),
+            ("features", cfg.features == saved.features),
+            ("buffer_size", cfg.buffer_size == saved.buffer_size),
+        ] {
+            if !same {
+                return Err(CliError::FixedOnResume(field).into());
+            }
+        }
+        (cfg, out)
+    } else {
+        let cfg = config::resolve(&args.preset, &overrides)?;
+        let out = args
+            .out
+            .clone()
+            .unwrap_or_else(|| default_out(&cfg, &args.preset));
+        (cfg, out)
+    };
+    if args.dry_run {
+        print!("{}", cfg.to_toml());
+        return Ok(());
+    }
+    let opts = TrainOptions {
+        progress: match args.progress {
+            ProgressArg::Auto => Progress::Auto,
+            ProgressArg::Lines => Progress::Lines,
+            ProgressArg::Quiet => Progress::Quiet,
+        },
+        stop: stop_flag(),
+        stop_after: None,
+        steps_done: None,
+        force: args.force,
+    };
+    if args.resume {
+        if let Some(m) = finished_run(&cfg, &out) {
+            println!(
+                "already finished: {} has trained its {} ({}); nothing to resume",
+                out.display(),
+                count(cfg.episodes as u64, "episode", "episodes"),
+                count(m.step, "step", "steps"),
+            );
+            println!(
+                "(train longer with --resume --episodes N, N > {})",
+                cfg.episodes
+            );
+            println!(
+                "last eval return {:.1} (std {:.1} over robots; {:.0}% of robots failed), model {}",
+                m.eval_return,
+                m.eval_return_std,
+                100.0 * m.eval_failure_rate,
+                out.join("model.sfc").display()
+            );
+            println!(
+                "{}",
+                progress::eval_over(cfg.eval_robots, cfg.eval_seed, cfg.eval_task)
+            );
+            println!(
+                "{}",
+                progress::eval_scale(cfg.env, cfg.features, cfg.eval_task)
+            );
+            return Ok(());
+        }
+    }
+    let summary = train::train(&cfg, &out, args.resume, &opts)?;
+    let eval_lines = |e: Option<EvalResult>| match e {
+        Some(e) => println!(
+            "last eval return {:.1} (std {:.1} over robots; {:.0}% of robots failed)\n{}\n{}",
+            e.mean_return,
+            e.std_return,
+            100.0 * e.failure_rate,
+            progress::eval_over(e.robots, cfg.eval_seed, cfg.eval_task),
+            progress::eval_scale(cfg.env, cfg.features, cfg.eval_task)
+        ),
+        None => println!("no evaluation this session"),
+    };
+    match summary.outcome {
+        Outcome::Finished => {
+            println!(
+                "finished: {} ({} robot-steps, {}) in {:.0} s\nmodel: {}",
+                count(summary.state.steps, "step", "steps"),
+                summary.state.robot_steps,
+                count(summary.state.updates, "update", "updates"),
+                summary.state.wall_secs,
+                out.join("model.sfc").display()
+            );
+            eval_lines(summary.last_eval);
+        }
+        Outcome::Stopped => println!(
+            "stopped at step {} (checkpoint written); continue with: sfcomp train --resume --out {}",
+            summary.state.steps,
+            out.display()
+        ),
+    }
+    crate::cli::signals::exit_if_signalled();
+    Ok(())
+}
