@@ -1,17 +1,7 @@
 //! The `sfcomp` binary: the bench prints its figure, bad arguments give clear errors.
 
-use std::process::{Command, Output};
-
-fn sfcomp(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_sfcomp"))
-        .args(args)
-        .output()
-        .expect("run sfcomp")
-}
-
-fn text(bytes: &[u8]) -> String {
-    String::from_utf8_lossy(bytes).into_owned()
-}
+mod support;
+use support::{sfcomp, text};
 
 #[test]
 fn bench_env_prints_robot_steps_per_second() {

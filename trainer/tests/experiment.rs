@@ -6,16 +6,13 @@ use sfcomp_core::task::EnvId;
 use sfcomp_trainer::config::Agent;
 use sfcomp_trainer::experiments::{self, mean_sd, Name, Plan};
 use sfcomp_trainer::running::train::{read_metrics, Progress};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("sfcomp-exp-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
+mod support;
+use support::tmp;
 
 fn plan(name: Name, out: &Path, envs: &[EnvId], agents: &[Agent], seeds: usize) -> Plan {
     let set = |k: &str, v: &str| (k.to_string(), v.to_string());

@@ -9,13 +9,15 @@
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
+
+mod support;
+use support::sfcomp;
 
 use safetensors::{Dtype, SafeTensors};
 use serde_json::{json, Value};
 use sfcomp_core::blob::Blob;
 
-const BIN: &str = env!("CARGO_BIN_EXE_sfcomp");
 const TOL: f32 = 1e-5;
 
 /// The three golden sets: name, `--env`, `--features`.
@@ -42,14 +44,6 @@ fn scratch(tag: &str) -> PathBuf {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("scratch dir");
     dir
-}
-
-fn sfcomp<I, S>(args: I) -> Output
-where
-    I: IntoIterator<Item = S>,
-    S: AsRef<std::ffi::OsStr>,
-{
-    Command::new(BIN).args(args).output().expect("run sfcomp")
 }
 
 fn stderr(o: &Output) -> String {
@@ -81,7 +75,7 @@ fn fails_with_code(o: Output, code: i32) -> String {
 
 fn import_torch(set: &str, env: &str, features: &str, out: &Path) -> Output {
     let t = golden_dir(set).join("torch");
-    sfcomp([
+    sfcomp(&[
         "import-torch".as_ref(),
         "--policy".as_ref(),
         t.join("policy").as_os_str(),
@@ -108,7 +102,7 @@ fn act_json(model: &Path, input: &Path, extra: &[&str]) -> Value {
         "--json".as_ref(),
     ];
     args.extend(extra.iter().map(std::ffi::OsStr::new));
-    let o = ok(sfcomp(args));
+    let o = ok(sfcomp(&args));
     serde_json::from_slice(&o.stdout).expect("act prints JSON")
 }
 
@@ -204,7 +198,7 @@ fn torch_files_import_to_the_safetensors_weights() {
         let b = dir.join(format!("{set}-st.sfc"));
         ok(import_torch(set, env, features, &a));
         let st_path = golden_dir(set).join("weights.safetensors");
-        ok(sfcomp([
+        ok(sfcomp(&[
             "import-torch".as_ref(),
             "--weights".as_ref(),
             st_path.as_os_str(),
@@ -269,7 +263,7 @@ fn torch_files_import_to_the_safetensors_weights() {
             })
             .collect();
         let c = dir.join(format!("{set}-per.sfc"));
-        ok(sfcomp([
+        ok(sfcomp(&[
             "import-torch".as_ref(),
             "--policy".as_ref(),
             per[0].as_os_str(),
@@ -484,7 +478,7 @@ fn act_prints_a_table_and_explores_reproducibly() {
         r#"{"obs": [[1, 2, 0, 0, 0, 0, 0], [0, 0, 1, 1, 0, 0, 0]], "w": [1, 1]}"#,
     )
     .unwrap();
-    let o = ok(sfcomp([
+    let o = ok(sfcomp(&[
         "act".as_ref(),
         "--model".as_ref(),
         model.as_os_str(),
@@ -583,7 +577,7 @@ fn sac_files(dir: &Path, s: usize, a: usize, dropout: bool) -> [PathBuf; 3] {
 }
 
 fn import_sac(files: &[PathBuf; 3], env: &str, out: &Path) -> Output {
-    sfcomp([
+    sfcomp(&[
         "import-torch".as_ref(),
         "--policy".as_ref(),
         files[0].as_os_str(),
@@ -634,7 +628,7 @@ fn sac_models_import_and_act() {
         act_json(&a, &input, &["--rule", "sac"])["actions"],
         out["actions"]
     );
-    let e = fails(sfcomp([
+    let e = fails(sfcomp(&[
         "act".as_ref(),
         "--model".as_ref(),
         a.as_os_str(),
@@ -676,7 +670,7 @@ fn import_lists_missing_unexpected_and_misshaped_tensors() {
     write_safetensors(&p, &policy);
     let t = golden_dir(set).join("torch");
     let out = dir.join("bad.sfc");
-    let e = fails(sfcomp([
+    let e = fails(sfcomp(&[
         "import-torch".as_ref(),
         "--policy".as_ref(),
         p.as_os_str(),
@@ -709,7 +703,7 @@ fn import_lists_missing_unexpected_and_misshaped_tensors() {
 
     // A combined file passed as one network: told to use --weights.
     let st = golden_dir(set).join("weights.safetensors");
-    let e = fails(sfcomp([
+    let e = fails(sfcomp(&[
         "import-torch".as_ref(),
         "--policy".as_ref(),
         st.as_os_str(),
@@ -732,7 +726,7 @@ fn import_lists_missing_unexpected_and_misshaped_tensors() {
     }
     let p = dir.join("nan.safetensors");
     write_safetensors(&p, &nan);
-    let e = fails(sfcomp([
+    let e = fails(sfcomp(&[
         "import-torch".as_ref(),
         "--weights".as_ref(),
         p.as_os_str(),
@@ -780,7 +774,7 @@ fn import_refuses_another_env_and_bad_files() {
     // Not a state dict at all.
     let junk = dir.join("junk");
     std::fs::write(&junk, b"hello, world").unwrap();
-    let e = fails(sfcomp([
+    let e = fails(sfcomp(&[
         "import-torch".as_ref(),
         "--weights".as_ref(),
         junk.as_os_str(),
@@ -796,7 +790,7 @@ fn import_refuses_another_env_and_bad_files() {
         "{e}"
     );
     let missing = dir.join("nope");
-    let e = fails(sfcomp([
+    let e = fails(sfcomp(&[
         "import-torch".as_ref(),
         "--policy".as_ref(),
         missing.as_os_str(),
@@ -833,7 +827,7 @@ fn act_refuses_bad_input_with_a_clear_message() {
             p.as_os_str(),
         ];
         args.extend(extra.iter().map(std::ffi::OsStr::new));
-        fails(sfcomp(args))
+        fails(sfcomp(&args))
     };
     let dac = ["--rule", "dac"];
     let obs7 = "[0.1, 0.2, 0.3, 0, 0, 0, 0]";
@@ -905,7 +899,7 @@ fn act_refuses_bad_input_with_a_clear_message() {
     let input = dir.join("good.json");
     std::fs::write(&input, &good).unwrap();
     let e = fails_with_code(
-        sfcomp([
+        sfcomp(&[
             "act".as_ref(),
             "--model".as_ref(),
             torch.as_os_str(),

@@ -10,14 +10,11 @@ use sfcomp_trainer::running::checkpoint;
 use sfcomp_trainer::running::train::{self, Outcome, Progress, TrainError, TrainOptions};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn tmp(name: &str) -> PathBuf {
-    let p = std::env::temp_dir().join(format!("sfcomp-runs-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&p);
-    p
-}
+mod support;
+use support::{sfcomp, text, tmp};
 
 fn cfg(extra: &[(&str, &str)]) -> Config {
     let mut o: Vec<(String, String)> = vec![("eval_robots".into(), "4".into())];
@@ -40,17 +37,6 @@ fn stopped_run(name: &str, extra: &[(&str, &str)], steps: u64) -> (PathBuf, Conf
     let s = train::train(&c, &run, false, &stopped_after(steps)).unwrap();
     assert_eq!(s.outcome, Outcome::Stopped);
     (run, c)
-}
-
-fn sfcomp(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_sfcomp"))
-        .args(args)
-        .output()
-        .expect("run sfcomp")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
 }
 
 /// A refusal with exactly `status` of the exit-status table (README, `sfcomp

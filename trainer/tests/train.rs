@@ -7,13 +7,9 @@ use sfcomp_core::blob::ModelKind;
 use sfcomp_core::nets::{CompositionModel, SacModel};
 use sfcomp_trainer::config::{resolve, Config};
 use sfcomp_trainer::running::train::{self, Outcome, Progress, TrainOptions};
-use std::path::PathBuf;
 
-fn tmp(name: &str) -> PathBuf {
-    let p = std::env::temp_dir().join(format!("sfcomp-train-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&p);
-    p
-}
+mod support;
+use support::tmp;
 
 fn cfg(extra: &[(&str, &str)]) -> Config {
     let o: Vec<(String, String)> = extra

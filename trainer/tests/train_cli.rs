@@ -1,26 +1,12 @@
 //! `sfcomp train`, `eval`, `export` as a user runs them: artefacts, Ctrl-C with
 //! a checkpoint and `--resume`, and clear errors for bad input.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::path::Path;
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn sfcomp(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_sfcomp"))
-        .args(args)
-        .output()
-        .expect("run sfcomp")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let p = std::env::temp_dir().join(format!("sfcomp-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&p);
-    p
-}
+mod support;
+use support::{sfcomp, text, tmp};
 
 fn fails_with(args: &[&str], needles: &[&str]) {
     let out = sfcomp(args);

@@ -1,0 +1,29 @@
+//! What the trainer's integration tests share: running the `sfcomp` binary
+//! built for them, its output as text, a fresh scratch folder. Each test file
+//! uses a part (`mod support;`), hence the `dead_code` allowance.
+#![allow(dead_code)]
+
+use std::ffi::OsStr;
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+/// Runs the `sfcomp` binary of this build with `args` and waits for it.
+pub fn sfcomp<S: AsRef<OsStr>>(args: &[S]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_sfcomp"))
+        .args(args)
+        .output()
+        .expect("run sfcomp")
+}
+
+/// Bytes of stdout or stderr as text (lossy).
+pub fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+/// A path in the temp folder, unique to this test process and `name`; whatever
+/// a former run left there is removed (the folder itself is not created).
+pub fn tmp(name: &str) -> PathBuf {
+    let p = std::env::temp_dir().join(format!("sfcomp-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&p);
+    p
+}
