@@ -16,17 +16,20 @@
 # Build outputs go to target/cortex-m4/. docs/embedded.md explains the figures.
 #
 # Usage: bash scripts/qemu-m4.sh [--install]
+#        bash scripts/qemu-m4.sh --packages   (prints the Debian packages it needs)
 set -euo pipefail
 INSTALL=${SFCOMP_INSTALL:-}
+PRINT_PACKAGES=
 for arg in "$@"; do
   case $arg in
     --install) INSTALL=yes ;;
+    --packages) PRINT_PACKAGES=yes ;;
     -h | --help)
       sed -n '2,/^# Usage/p' "$0" | sed 's/^# \{0,1\}//'
       exit 0
       ;;
     *)
-      echo "qemu-m4.sh: unknown argument \`$arg' (usage: bash scripts/qemu-m4.sh [--install])" >&2
+      echo "qemu-m4.sh: unknown argument \`$arg' (usage: bash scripts/qemu-m4.sh [--install | --packages])" >&2
       exit 2
       ;;
   esac
@@ -56,6 +59,10 @@ step() { printf '\n== m4: %s\n' "$*"; }
 # The Rust toolchain that can build `core` for thumbv7em from source (rustup
 # has no thumb target here), Debian's lld, QEMU, a C compiler for the plugin.
 PACKAGES=(rustc-web cargo-web rust-web-src rust-web-llvm lld-22 qemu-system-arm gcc libc6-dev python3)
+if [[ -n $PRINT_PACKAGES ]]; then
+  echo "${PACKAGES[*]}"
+  exit 0
+fi
 missing=()
 for p in "${PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'ok installed' || missing+=("$p")

@@ -3,7 +3,8 @@
 //! median, so two builds can be compared by running them alternately.
 //! `cargo run --release -p sfcomp-core --example compose_times`
 //! (prints `shape rule mode microseconds`; see docs/benchmarks.md). Rule names
-//! as arguments time only those rules, e.g. `-- msf dac`.
+//! as arguments time only those rules, e.g. `-- msf dac`. Lines starting with
+//! `#` name the kernel and the FMA peak measured before and after (`fma_loop`).
 use sfcomp_core::blob::writer::{random_model, BlobMeta};
 use sfcomp_core::blob::{AlignedBytes, ModelKind};
 use sfcomp_core::compose::{ComposeConfig, Composer, Mode, Rule};
@@ -47,7 +48,23 @@ fn shape<const S: usize, const D: usize>(env: EnvId, label: &str) {
         }
     }
 }
+/// Best of 20 blocks of the FMA loop, in multiply-adds per second.
+fn fma_peak() -> f64 {
+    let mut best = 0.0f64;
+    for _ in 0..20 {
+        let s = Instant::now();
+        let (v, macs) = sfcomp_core::mlp::fma_loop(black_box(200_000), black_box(0.5));
+        black_box(v);
+        best = best.max(macs as f64 / s.elapsed().as_secs_f64());
+    }
+    best
+}
+
 fn main() {
+    let k = sfcomp_core::Kernel::active();
+    println!("# kernel {k} ({:?} multiply-add)", k.arithmetic());
+    println!("# fma-peak GMAC/s {:.1}", fma_peak() / 1e9);
     shape::<7, 6>(EnvId::Pointmass2d, "pointmass2d");
     shape::<10, 5>(EnvId::Pointer2d, "pointer2d");
+    println!("# fma-peak GMAC/s {:.1}", fma_peak() / 1e9);
 }

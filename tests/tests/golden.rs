@@ -7,6 +7,7 @@ use serde_json::Value;
 use sfcomp_core::compose::{ComposeConfig, Composer, Mode, Rule};
 use sfcomp_core::nets::CompositionModel;
 use sfcomp_core::rng::seeded;
+use sfcomp_core::Kernel;
 use sfcomp_tests::{assert_close, flat, load_golden};
 
 const TOL: f32 = 1e-5;
@@ -164,6 +165,28 @@ fn ptr2d_regular_matches_reference() {
 #[test]
 fn pm2d_simple_matches_reference() {
     check_cases::<7, 2, 2>("pm2d_simple");
+}
+
+/// Every copy of the matrix kernel this CPU runs (portable, AVX2, AVX-512; see
+/// `sfcomp_core::Kernel`) reproduces the reference, not only the one picked by
+/// default. The kernel is process-wide; the other tests of this file may run
+/// on any of them meanwhile, and each must pass on all.
+#[test]
+fn every_kernel_matches_reference() {
+    let kernels: Vec<Kernel> = Kernel::ALL
+        .into_iter()
+        .filter(|k| k.is_supported())
+        .collect();
+    let default = Kernel::active();
+    for &k in &kernels {
+        k.select().expect("a supported kernel can be selected");
+        assert_eq!(Kernel::active(), k);
+        eprintln!("golden cases on the {k} kernel ({:?})", k.arithmetic());
+        check_cases::<7, 2, 6>("pm2d_regular");
+        check_cases::<10, 2, 5>("ptr2d_regular");
+        check_cases::<7, 2, 2>("pm2d_simple");
+    }
+    default.select().unwrap();
 }
 
 /// Six consecutive DAC / DAC-GPI steps of one robot: the smoothed impact state

@@ -93,6 +93,37 @@ fn import_torch(set: &str, env: &str, features: &str, out: &Path) -> Output {
 }
 
 fn act_json(model: &Path, input: &Path, extra: &[&str]) -> Value {
+    act_json_on(&Cpu::Host, model, input, extra)
+}
+
+/// Where `sfcomp act` runs: this machine, or the same binary under Debian's
+/// user-mode `qemu-x86_64` emulating an older CPU (its instruction set only:
+/// `Nehalem` has SSE4.2 and no AVX, `Haswell` AVX2 and FMA), so that each of the
+/// core's matrix kernels is the one picked at run time.
+enum Cpu {
+    Host,
+    Qemu(&'static str),
+}
+
+impl Cpu {
+    /// The kernel `sfcomp` must pick there.
+    fn kernel(&self) -> Option<&'static str> {
+        match self {
+            Cpu::Host => None,
+            Cpu::Qemu("Nehalem") => Some("portable"),
+            Cpu::Qemu(_) => Some("avx2"),
+        }
+    }
+
+    fn name(&self) -> &'static str {
+        match self {
+            Cpu::Host => "this CPU",
+            Cpu::Qemu(model) => model,
+        }
+    }
+}
+
+fn act_json_on(cpu: &Cpu, model: &Path, input: &Path, extra: &[&str]) -> Value {
     let mut args: Vec<&std::ffi::OsStr> = vec![
         "act".as_ref(),
         "--model".as_ref(),
@@ -102,7 +133,15 @@ fn act_json(model: &Path, input: &Path, extra: &[&str]) -> Value {
         "--json".as_ref(),
     ];
     args.extend(extra.iter().map(std::ffi::OsStr::new));
-    let o = ok(sfcomp(&args));
+    let o = match cpu {
+        Cpu::Host => sfcomp(&args),
+        Cpu::Qemu(model) => std::process::Command::new("qemu-x86_64")
+            .args(["-cpu", model, env!("CARGO_BIN_EXE_sfcomp")])
+            .args(&args)
+            .output()
+            .expect("run qemu-x86_64"),
+    };
+    let o = ok(o);
     serde_json::from_slice(&o.stdout).expect("act prints JSON")
 }
 
@@ -288,7 +327,35 @@ fn torch_files_import_to_the_safetensors_weights() {
 
 #[test]
 fn act_reproduces_every_rule_of_the_reference() {
-    let dir = scratch("rules");
+    every_rule_reproduces_the_reference(&Cpu::Host);
+}
+
+/// The same release of `sfcomp` on CPUs older than this one: the portable
+/// kernel (SSE only) and the AVX2 one are what the binary picks there, and each
+/// reproduces the reference. Needs `qemu-x86_64` (Debian's `qemu-user`, which
+/// `.ci/run` installs); elsewhere the test says it did not run, and fails
+/// under CI.
+#[test]
+fn act_reproduces_the_reference_on_older_cpus() {
+    let have_qemu = std::process::Command::new("qemu-x86_64")
+        .arg("-version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !have_qemu {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "qemu-x86_64 is missing (apt-get install qemu-user); CI must run this test"
+        );
+        eprintln!("NOT RUN: qemu-x86_64 is missing (apt-get install qemu-user)");
+        return;
+    }
+    for cpu in [Cpu::Qemu("Nehalem"), Cpu::Qemu("Haswell")] {
+        every_rule_reproduces_the_reference(&cpu);
+    }
+}
+
+fn every_rule_reproduces_the_reference(cpu: &Cpu) {
+    let dir = scratch(&format!("rules-{}", cpu.name().replace(' ', "-")));
     let mut err = MaxErr::default();
     for (set, env, features) in SETS {
         let g = golden(set);
@@ -300,8 +367,11 @@ fn act_reproduces_every_rule_of_the_reference() {
         let w: Vec<&Value> = cases.iter().map(|c| &c["w"]).collect();
         std::fs::write(&input, json!({"obs": obs, "w": w}).to_string()).unwrap();
         for rule in ["sfgpi", "msf", "sfcpi", "dac", "dacgpi"] {
-            let out = act_json(&model, &input, &["--rule", rule, "--reference-compat"]);
+            let out = act_json_on(cpu, &model, &input, &["--rule", rule, "--reference-compat"]);
             assert_eq!(out["rule"], rule);
+            if let Some(kernel) = cpu.kernel() {
+                assert_eq!(out["kernel"], kernel, "{set} {rule} on {}", cpu.name());
+            }
             assert_eq!(out["actions"].as_array().unwrap().len(), cases.len());
             for (i, case) in cases.iter().enumerate() {
                 let tag = |what: &str| format!("{set} {rule} case {i} {what}");
@@ -385,7 +455,10 @@ fn act_reproduces_every_rule_of_the_reference() {
             }
         }
     }
-    err.print("golden cases, 3 sets x 32 cases");
+    err.print(&format!(
+        "golden cases, 3 sets x 32 cases, on {}",
+        cpu.name()
+    ));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -52,6 +52,8 @@ impl fmt::Display for KernelError {
     }
 }
 
+impl core::error::Error for KernelError {}
+
 /// Bit `1 << k as u8` per supported kernel, plus [`DETECTED`].
 static SUPPORTED: AtomicU8 = AtomicU8::new(0);
 const DETECTED: u8 = 0x80;
@@ -300,6 +302,47 @@ pub(crate) fn with_active_kernel<R>(f: impl FnOnce() -> R) -> R {
         // SAFETY: as in `matmul_acc_code`, for `avx2::run`.
         AVX2 => unsafe { tiles::avx2::run(f) },
         _ => f(),
+    }
+}
+
+/// Runs `f` compiled for the active kernel's instruction set (AVX2 or AVX-512
+/// on CPUs that have them), for host code outside the core with loops worth
+/// vectorising (the trainer's row kernels). What `f` calls gets it only where
+/// inlined: mark such helpers `#[inline(always)]`. Safe: `f` runs in a copy
+/// compiled for instructions the CPU was checked to have.
+#[inline(always)]
+pub fn vectorised<R>(f: impl FnOnce() -> R) -> R {
+    with_active_kernel(f)
+}
+
+/// A benchmark's yardstick: `rounds` rounds of independent fused multiply-add
+/// chains (10 vector registers' worth, enough to keep two FMA units busy at
+/// their latency), compiled for the active kernel like the products. Returns
+/// the result (to keep it from being optimised away) and the multiply-adds
+/// done; multiply-adds per second of this loop are the CPU's peak against
+/// which `examples/compose_times` states each rule's share.
+#[cfg(feature = "fma")]
+pub fn fma_loop(rounds: u64, x: f32) -> (f32, u64) {
+    #[inline(always)]
+    fn chains<const L: usize>(rounds: u64, x: f32) -> (f32, u64) {
+        let mut acc = [x; L];
+        for _ in 0..rounds {
+            for v in acc.iter_mut() {
+                *v = v.mul_add(0.999, 1e-3);
+            }
+        }
+        (acc.iter().sum(), rounds * L as u64)
+    }
+    match Kernel::active() {
+        Kernel::Avx512 => with_active_kernel(
+            #[inline(always)]
+            || chains::<160>(rounds, x),
+        ),
+        Kernel::Avx2 => with_active_kernel(
+            #[inline(always)]
+            || chains::<80>(rounds, x),
+        ),
+        Kernel::Portable => chains::<40>(rounds, x),
     }
 }
 

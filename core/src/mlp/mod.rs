@@ -32,8 +32,10 @@ mod layers;
 mod tiles;
 
 pub use crate::arch::LAYER_NORM_EPS;
+#[cfg(feature = "fma")]
+pub use dispatch::fma_loop;
 pub(crate) use dispatch::with_active_kernel;
-pub use dispatch::{arithmetic, Kernel, KernelError};
+pub use dispatch::{arithmetic, vectorised, Kernel, KernelError};
 pub use kernel::{decode_le, dot, sum, Arithmetic, Matrix};
 pub use layers::{Activation, HeadLinear, LayerNorm, Linear, Vector};
 

@@ -89,7 +89,14 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
 /// SIGINT, 143 after SIGTERM, see [`signals`]).
 pub fn main() -> ExitCode {
     signals::install();
-    match run(Cli::parse()) {
+    let cli = Cli::parse();
+    // A bad kernel choice is refused before any work, not silently ignored.
+    if let Err(e) = sfcomp_core::Kernel::from_env() {
+        let value = std::env::var(sfcomp_core::Kernel::ENV).unwrap_or_default();
+        eprintln!("error: {}={value}: {e}", sfcomp_core::Kernel::ENV);
+        return ExitCode::from(error::EXIT_USAGE);
+    }
+    match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");

@@ -181,11 +181,16 @@ fn update(
     let step = (h.lr / c1) as f32;
     let sc2 = c2.sqrt() as f32;
     let eps = h.eps as f32;
-    for (((p, g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-        *m = b1 * *m + (1.0 - b1) * g;
-        *v = b2 * *v + (1.0 - b2) * g * g;
-        *p -= step * *m / (v.sqrt() / sc2 + eps);
-    }
+    sfcomp_core::mlp::vectorised(
+        #[inline(always)]
+        || {
+            for (((p, g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                *m = b1 * *m + (1.0 - b1) * g;
+                *v = b2 * *v + (1.0 - b2) * g * g;
+                *p -= step * *m / (v.sqrt() / sc2 + eps);
+            }
+        },
+    )
 }
 
 #[cfg(test)]

@@ -234,13 +234,15 @@ fn bench_inner(
 pub fn run_bench_train(args: &BenchTrainArgs) -> Res {
     train::prefer_sequential_matmul();
     let r = bench_train(args)?;
+    let kernel = sfcomp_core::Kernel::active();
     eprintln!(
-        "agent {} on {} ({}), {}, {}",
+        "agent {} on {} ({}), {}, {}, core kernel {kernel} ({:?} multiply-add)",
         args.agent,
         args.env,
         args.features,
         count(r.threads as u64, "thread", "threads"),
-        count(args.robots as u64, "robot", "robots")
+        count(args.robots as u64, "robot", "robots"),
+        kernel.arithmetic(),
     );
     for (bs, u) in &r.updates_per_s {
         println!("updates/s at mini-batch {bs}: {u:.1}");

@@ -137,6 +137,9 @@ pub struct ActOutput {
     pub reference_compat: bool,
     /// Rows were one robot's consecutive steps.
     pub sequence: bool,
+    /// The core's matrix kernel that computed the rows (`portable`, `avx2`,
+    /// `avx512`: chosen for this CPU at run time, see `sfcomp_core::Kernel`).
+    pub kernel: &'static str,
     /// `actions[row][action]`.
     pub actions: Vec<Vec<f32>>,
     /// `q[row][candidate][head]` (SF-GPI, SFCPI, DAC, DAC-GPI) or `q[row]` (SAC).
@@ -401,6 +404,7 @@ pub fn act(blob_bytes: &[u8], input: &ActInput, opts: &ActOptions) -> Result<Act
         },
         reference_compat: opts.reference_compat,
         sequence: opts.sequence,
+        kernel: sfcomp_core::Kernel::active().name(),
         ..ActOutput::default()
     };
     let shape = Shape::of(env, features).ok_or(BlobError::BadEnv { env, features })?;

@@ -33,6 +33,7 @@
 use candle_core::{Device, Storage, Tensor};
 use rayon::prelude::*;
 use sfcomp_core::arch::LAYER_NORM_EPS;
+use sfcomp_core::mlp::vectorised;
 
 /// Rows per rayon task: enough work (8 K values at H = 128) to amortise a task.
 const ROWS: usize = 64;
@@ -101,13 +102,13 @@ pub struct Dropout {
 
 impl Dropout {
     /// Scale of the kept elements, `1 / (1 - p)`.
-    #[inline]
+    #[inline(always)]
     fn scale(&self) -> f32 {
         1.0 / (1.0 - self.p)
     }
 
     /// Multiplier of element `(row, col)`: 0 (dropped) or `1 / (1 - p)`.
-    #[inline]
+    #[inline(always)]
     fn factor(&self, row: usize, col: usize) -> f32 {
         let h = mix64(self.seed ^ mix64(((row as u64) << 20) ^ col as u64));
         let u = (h >> 40) as f32 * (1.0 / 16_777_216.0);
@@ -170,7 +171,7 @@ pub fn dot(x: &[f32], y: &[f32]) -> f32 {
 }
 
 /// SplitMix64's finaliser.
-#[inline]
+#[inline(always)]
 pub fn mix64(mut z: u64) -> u64 {
     z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
@@ -187,13 +188,13 @@ pub const H: usize = sfcomp_core::arch::SF_HIDDEN;
 pub type Row = [f32; H];
 
 /// Row `r` of a `[R, H]` array (`None` past the end).
-#[inline]
+#[inline(always)]
 fn row_at(x: &[f32], r: usize) -> Option<&Row> {
     x.get(r * H..(r + 1) * H).and_then(|s| s.try_into().ok())
 }
 
 /// The rows of a `[R, H]` array.
-#[inline]
+#[inline(always)]
 fn rows_of(x: &[f32]) -> impl Iterator<Item = &Row> {
     x.chunks_exact(H).filter_map(|s| s.try_into().ok())
 }
@@ -234,7 +235,7 @@ const L: usize = 8;
 /// Independent accumulators per reduction.
 const U: usize = 4;
 
-#[inline]
+#[inline(always)]
 fn lanes_sum(s: &[[f32; L]; U]) -> f32 {
     let mut t = [0.0f32; L];
     for su in s {
@@ -248,7 +249,7 @@ fn lanes_sum(s: &[[f32; L]; U]) -> f32 {
 /// One row: `v = z + bias` (in place), dropout, LayerNorm (`v` becomes `xhat`),
 /// ReLU into `y`; returns `rstd`. Index loops over fixed-size arrays, so that
 /// LLVM vectorises every one of them without bounds checks.
-#[inline]
+#[inline(always)]
 fn ln_relu_row(
     v: &mut Row,
     row: usize,
@@ -330,7 +331,7 @@ pub enum PreAct<'a> {
 }
 
 impl PreAct<'_> {
-    #[inline]
+    #[inline(always)]
     fn fill(&self, r: usize, v: &mut Row) {
         match *self {
             PreAct::Rows(z) => {
@@ -380,25 +381,30 @@ pub fn ln_relu_fwd(
     drop: Option<Dropout>,
     cache: bool,
 ) -> (Vec<f32>, Option<LnCache>) {
-    // Rows are computed in place in the outputs (whole-array moves, no memcpy calls).
-    let mut y = vec![[0.0f32; H]; rows];
-    if cache {
-        let mut xhat = vec![[0.0f32; H]; rows];
-        let mut rstd = Vec::with_capacity(rows);
-        for (r, (yr, v)) in y.iter_mut().zip(xhat.iter_mut()).enumerate() {
-            z.fill(r, v);
-            rstd.push(ln_relu_row(v, r, &p, drop.as_ref(), yr));
-        }
-        let xhat = xhat.into_flattened();
-        (y.into_flattened(), Some(LnCache { xhat, rstd }))
-    } else {
-        let mut v = [0.0f32; H];
-        for (r, yr) in y.iter_mut().enumerate() {
-            z.fill(r, &mut v);
-            ln_relu_row(&mut v, r, &p, drop.as_ref(), yr);
-        }
-        (y.into_flattened(), None)
-    }
+    vectorised(
+        #[inline(always)]
+        || {
+            // Rows are computed in place in the outputs (whole-array moves, no memcpy calls).
+            let mut y = vec![[0.0f32; H]; rows];
+            if cache {
+                let mut xhat = vec![[0.0f32; H]; rows];
+                let mut rstd = Vec::with_capacity(rows);
+                for (r, (yr, v)) in y.iter_mut().zip(xhat.iter_mut()).enumerate() {
+                    z.fill(r, v);
+                    rstd.push(ln_relu_row(v, r, &p, drop.as_ref(), yr));
+                }
+                let xhat = xhat.into_flattened();
+                (y.into_flattened(), Some(LnCache { xhat, rstd }))
+            } else {
+                let mut v = [0.0f32; H];
+                for (r, yr) in y.iter_mut().enumerate() {
+                    z.fill(r, &mut v);
+                    ln_relu_row(&mut v, r, &p, drop.as_ref(), yr);
+                }
+                (y.into_flattened(), None)
+            }
+        },
+    )
 }
 
 /// Where a layer's output gradient rows come from.
@@ -416,7 +422,7 @@ pub enum GradIn<'a> {
 }
 
 impl GradIn<'_> {
-    #[inline]
+    #[inline(always)]
     fn fill(&self, r: usize, g: &mut Row) {
         match *self {
             GradIn::Rows(d) => {
@@ -458,87 +464,100 @@ pub fn ln_relu_bwd(
     drop: Option<Dropout>,
     param_grads: bool,
 ) -> (Vec<f32>, LnGrads) {
-    let mut dz = vec![[0.0f32; H]; rows];
-    let (mut dbias, mut dgamma, mut dbeta) = ([0.0f32; H], [0.0f32; H], [0.0f32; H]);
-    let mut g = [0.0f32; H];
-    let ys = rows_of(y);
-    let xs = rows_of(&cache.xhat);
-    for (((r, yr), xr), d) in ys.enumerate().zip(xs).zip(dz.iter_mut()) {
-        dy.fill(r, &mut g);
-        for c in 0..H {
-            if yr[c] <= 0.0 {
-                g[c] = 0.0;
-            }
-        }
-        if param_grads {
-            for c in 0..H {
-                dgamma[c] += g[c] * xr[c];
-                dbeta[c] += g[c];
-            }
-        }
-        // dxhat = g gamma (in place) and its two means.
-        let (mut s1, mut s2) = ([[0.0f32; L]; U], [[0.0f32; L]; U]);
-        for k in 0..H / (U * L) {
-            for u in 0..U {
-                for j in 0..L {
-                    let c = (k * U + u) * L + j;
-                    let dx = g[c] * gamma[c];
-                    g[c] = dx;
-                    s1[u][j] += dx;
-                    s2[u][j] += dx * xr[c];
+    vectorised(
+        #[inline(always)]
+        || {
+            let mut dz = vec![[0.0f32; H]; rows];
+            let (mut dbias, mut dgamma, mut dbeta) = ([0.0f32; H], [0.0f32; H], [0.0f32; H]);
+            let mut g = [0.0f32; H];
+            let ys = rows_of(y);
+            let xs = rows_of(&cache.xhat);
+            for (((r, yr), xr), d) in ys.enumerate().zip(xs).zip(dz.iter_mut()) {
+                dy.fill(r, &mut g);
+                for c in 0..H {
+                    if yr[c] <= 0.0 {
+                        g[c] = 0.0;
+                    }
+                }
+                if param_grads {
+                    for c in 0..H {
+                        dgamma[c] += g[c] * xr[c];
+                        dbeta[c] += g[c];
+                    }
+                }
+                // dxhat = g gamma (in place) and its two means.
+                let (mut s1, mut s2) = ([[0.0f32; L]; U], [[0.0f32; L]; U]);
+                for k in 0..H / (U * L) {
+                    for u in 0..U {
+                        for j in 0..L {
+                            let c = (k * U + u) * L + j;
+                            let dx = g[c] * gamma[c];
+                            g[c] = dx;
+                            s1[u][j] += dx;
+                            s2[u][j] += dx * xr[c];
+                        }
+                    }
+                }
+                let m1 = lanes_sum(&s1) / H as f32;
+                let m2 = lanes_sum(&s2) / H as f32;
+                let rstd = cache.rstd[r];
+                for c in 0..H {
+                    d[c] = rstd * (g[c] - m1 - xr[c] * m2);
+                }
+                if let Some(dp) = drop.as_ref() {
+                    for (c, dv) in d.iter_mut().enumerate() {
+                        *dv *= dp.factor(r, c);
+                    }
+                }
+                if param_grads {
+                    for c in 0..H {
+                        dbias[c] += d[c];
+                    }
                 }
             }
-        }
-        let m1 = lanes_sum(&s1) / H as f32;
-        let m2 = lanes_sum(&s2) / H as f32;
-        let rstd = cache.rstd[r];
-        for c in 0..H {
-            d[c] = rstd * (g[c] - m1 - xr[c] * m2);
-        }
-        if let Some(dp) = drop.as_ref() {
-            for (c, dv) in d.iter_mut().enumerate() {
-                *dv *= dp.factor(r, c);
-            }
-        }
-        if param_grads {
-            for c in 0..H {
-                dbias[c] += d[c];
-            }
-        }
-    }
-    let dz = dz.into_flattened();
-    let grads = if param_grads {
-        LnGrads {
-            bias: dbias.to_vec(),
-            gamma: dgamma.to_vec(),
-            beta: dbeta.to_vec(),
-        }
-    } else {
-        LnGrads {
-            bias: Vec::new(),
-            gamma: Vec::new(),
-            beta: Vec::new(),
-        }
-    };
-    (dz, grads)
+            let dz = dz.into_flattened();
+            let grads = if param_grads {
+                LnGrads {
+                    bias: dbias.to_vec(),
+                    gamma: dgamma.to_vec(),
+                    beta: dbeta.to_vec(),
+                }
+            } else {
+                LnGrads {
+                    bias: Vec::new(),
+                    gamma: Vec::new(),
+                    beta: Vec::new(),
+                }
+            };
+            (dz, grads)
+        },
+    )
 }
 
 /// `q[r] = y[r] . w + b` for every row of `y` `[R, H]`.
 pub fn row_dot(y: &[f32], w: &Row, b: f32) -> Vec<f32> {
-    y.chunks_exact(H).map(|yr| dot(yr, w) + b).collect()
+    vectorised(
+        #[inline(always)]
+        || y.chunks_exact(H).map(|yr| dot(yr, w) + b).collect(),
+    )
 }
 
 /// `out[r, k] += x[r] . w[k]` for `x` `[R, H]`, `w` `[K, H]`, `out` `[R, K]`.
 pub fn add_row_dots(x: &[f32], w: &[f32], out: &mut [f32]) {
-    let k = w.len() / H;
-    if k == 0 {
-        return;
-    }
-    for (xr, o) in rows_of(x).zip(out.chunks_exact_mut(k)) {
-        for (ov, wk) in o.iter_mut().zip(rows_of(w)) {
-            *ov += dot(xr, wk);
-        }
-    }
+    vectorised(
+        #[inline(always)]
+        || {
+            let k = w.len() / H;
+            if k == 0 {
+                return;
+            }
+            for (xr, o) in rows_of(x).zip(out.chunks_exact_mut(k)) {
+                for (ov, wk) in o.iter_mut().zip(rows_of(w)) {
+                    *ov += dot(xr, wk);
+                }
+            }
+        },
+    )
 }
 
 /// The squared error of one output per row, `psi[r] = y[r] . w + b` against
@@ -552,18 +571,23 @@ pub fn mse_row_dot(
     scale: f32,
     loss: &mut f64,
 ) -> (Vec<f32>, Vec<f32>) {
-    let mut dw = [0.0f32; H];
-    let mut dpsi = Vec::with_capacity(target.len());
-    for (yr, t) in rows_of(y).zip(target) {
-        let e = dot(yr, w) + b - t;
-        *loss += f64::from(e * e);
-        let d = scale * e;
-        for c in 0..H {
-            dw[c] += d * yr[c];
-        }
-        dpsi.push(d);
-    }
-    (dpsi, dw.to_vec())
+    vectorised(
+        #[inline(always)]
+        || {
+            let mut dw = [0.0f32; H];
+            let mut dpsi = Vec::with_capacity(target.len());
+            for (yr, t) in rows_of(y).zip(target) {
+                let e = dot(yr, w) + b - t;
+                *loss += f64::from(e * e);
+                let d = scale * e;
+                for c in 0..H {
+                    dw[c] += d * yr[c];
+                }
+                dpsi.push(d);
+            }
+            (dpsi, dw.to_vec())
+        },
+    )
 }
 
 /// Bias and SiLU of `rows` rows of width `h`: returns `(silu(z + b), z + b)`.
@@ -573,13 +597,18 @@ pub fn bias_silu_fwd(z: &[f32], bias: &[f32], h: usize) -> (Vec<f32>, Vec<f32>) 
     pre.par_chunks_mut(ROWS * h)
         .zip(out.par_chunks_mut(ROWS * h))
         .for_each(|(pc, oc)| {
-            for (pr, or) in pc.chunks_exact_mut(h).zip(oc.chunks_exact_mut(h)) {
-                for ((p, o), b) in pr.iter_mut().zip(or.iter_mut()).zip(bias) {
-                    *p += b;
-                    // The core's branch-free sigmoid vectorises; libm's expf does not.
-                    *o = *p * sfcomp_core::math::sigmoid(*p);
-                }
-            }
+            vectorised(
+                #[inline(always)]
+                || {
+                    for (pr, or) in pc.chunks_exact_mut(h).zip(oc.chunks_exact_mut(h)) {
+                        for ((p, o), b) in pr.iter_mut().zip(or.iter_mut()).zip(bias) {
+                            *p += b;
+                            // The core's branch-free sigmoid vectorises; libm's expf does not.
+                            *o = *p * sfcomp_core::math::sigmoid(*p);
+                        }
+                    }
+                },
+            )
         });
     (out, pre)
 }
@@ -591,19 +620,10 @@ pub fn silu_bwd(dy: &[f32], pre: &[f32], h: usize) -> (Vec<f32>, Vec<f32>) {
         .par_chunks_mut(ROWS * h)
         .zip(dy.par_chunks(ROWS * h).zip(pre.par_chunks(ROWS * h)))
         .map(|(dc, (gc, pc))| {
-            let mut db = vec![0.0f32; h];
-            for ((dr, gr), pr) in dc
-                .chunks_exact_mut(h)
-                .zip(gc.chunks_exact(h))
-                .zip(pc.chunks_exact(h))
-            {
-                for (((d, g), p), b) in dr.iter_mut().zip(gr).zip(pr).zip(db.iter_mut()) {
-                    let s = sfcomp_core::math::sigmoid(*p);
-                    *d = g * s * (1.0 + p * (1.0 - s));
-                    *b += *d;
-                }
-            }
-            db
+            vectorised(
+                #[inline(always)]
+                || silu_bwd_chunk(dc, gc, pc, h),
+            )
         })
         .collect();
     let mut db = vec![0.0f32; h];
@@ -615,15 +635,38 @@ pub fn silu_bwd(dy: &[f32], pre: &[f32], h: usize) -> (Vec<f32>, Vec<f32>) {
     (dz, db)
 }
 
-/// Column sums of a `[rows, h]` matrix.
-pub fn col_sums(x: &[f32], h: usize) -> Vec<f32> {
-    let mut s = vec![0.0f32; h];
-    for r in x.chunks_exact(h) {
-        for (a, b) in s.iter_mut().zip(r) {
-            *a += b;
+/// One chunk of [`silu_bwd`]: fills `dc` and returns its bias gradient.
+#[inline(always)]
+fn silu_bwd_chunk(dc: &mut [f32], gc: &[f32], pc: &[f32], h: usize) -> Vec<f32> {
+    let mut db = vec![0.0f32; h];
+    for ((dr, gr), pr) in dc
+        .chunks_exact_mut(h)
+        .zip(gc.chunks_exact(h))
+        .zip(pc.chunks_exact(h))
+    {
+        for (((d, g), p), b) in dr.iter_mut().zip(gr).zip(pr).zip(db.iter_mut()) {
+            let s = sfcomp_core::math::sigmoid(*p);
+            *d = g * s * (1.0 + p * (1.0 - s));
+            *b += *d;
         }
     }
-    s
+    db
+}
+
+/// Column sums of a `[rows, h]` matrix.
+pub fn col_sums(x: &[f32], h: usize) -> Vec<f32> {
+    vectorised(
+        #[inline(always)]
+        || {
+            let mut s = vec![0.0f32; h];
+            for r in x.chunks_exact(h) {
+                for (a, b) in s.iter_mut().zip(r) {
+                    *a += b;
+                }
+            }
+            s
+        },
+    )
 }
 
 /// Makes the system allocator keep the learner's working memory between passes.
@@ -665,55 +708,4 @@ pub fn normals(n: usize, seed: u64) -> Vec<f32> {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn dropout_mask_is_reproducible_and_has_the_right_rate() {
-        let d = Dropout { p: 0.25, seed: 9 };
-        let mut kept = 0;
-        for r in 0..200 {
-            for c in 0..128 {
-                let f = d.factor(r, c);
-                assert_eq!(f, d.factor(r, c));
-                assert!(f == 0.0 || (f - 1.0 / 0.75).abs() < 1e-6);
-                kept += usize::from(f > 0.0);
-            }
-        }
-        let rate = kept as f64 / (200.0 * 128.0);
-        assert!((rate - 0.75).abs() < 0.01, "kept {rate}");
-    }
-
-    #[test]
-    fn layer_norm_rows_are_normalised() {
-        let h = H;
-        let z: Vec<f32> = (0..3 * h).map(|i| (i as f32 * 0.37).sin() * 3.0).collect();
-        let zero = [0.0; H];
-        let one = [1.0; H];
-        let p = LnParams {
-            bias: &zero,
-            gamma: &one,
-            beta: &zero,
-        };
-        let (_, cache) = ln_relu_fwd(PreAct::Rows(&z), 3, p, None, true);
-        let c = cache.unwrap();
-        for r in c.xhat.chunks(h) {
-            let m: f32 = r.iter().sum::<f32>() / h as f32;
-            let v: f32 = r.iter().map(|x| (x - m) * (x - m)).sum::<f32>() / h as f32;
-            assert!(m.abs() < 1e-5 && (v - 1.0).abs() < 1e-3, "{m} {v}");
-        }
-    }
-
-    #[test]
-    fn normals_do_not_depend_on_threads() {
-        let a = normals(10_000, 3);
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .unwrap();
-        let b = pool.install(|| normals(10_000, 3));
-        assert_eq!(a, b);
-        let mean: f32 = a.iter().sum::<f32>() / a.len() as f32;
-        assert!(mean.abs() < 0.05);
-    }
-}
+mod tests;
