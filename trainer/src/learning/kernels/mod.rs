@@ -30,66 +30,15 @@
 // which the iterator chains clippy prefers did not get (measured, see the docs).
 #![allow(clippy::needless_range_loop)]
 
-use candle_core::{Device, Storage, Tensor};
 use rayon::prelude::*;
 use sfcomp_core::arch::LAYER_NORM_EPS;
 use sfcomp_core::mlp::vectorised;
 
+mod tensors;
+pub use tensors::{not_cpu, tensor, to_vec, with_f32, with_f32_2};
+
 /// Rows per rayon task: enough work (8 K values at H = 128) to amortise a task.
 const ROWS: usize = 64;
-
-/// Error of a kernel: a tensor that is not a contiguous f32 CPU tensor.
-pub fn not_cpu(what: &str) -> candle_core::Error {
-    candle_core::Error::Msg(format!(
-        "learner kernel: `{what}` must be a contiguous f32 tensor on the CPU"
-    ))
-}
-
-/// Runs `f` on the values of a contiguous f32 CPU tensor (no copy).
-///
-/// # Errors
-/// If the tensor is not contiguous, not f32, or not on the CPU.
-pub fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_core::Result<R> {
-    let (storage, layout) = t.storage_and_layout();
-    let (a, b) = layout
-        .contiguous_offsets()
-        .ok_or_else(|| not_cpu("input"))?;
-    match &*storage {
-        Storage::Cpu(cpu) => {
-            let s = cpu.as_slice::<f32>()?;
-            Ok(f(&s[a..b]))
-        }
-        _ => Err(not_cpu("input")),
-    }
-}
-
-/// Runs `f` on the values of two contiguous f32 CPU tensors (no copy).
-///
-/// # Errors
-/// As [`with_f32`].
-pub fn with_f32_2<R>(
-    a: &Tensor,
-    b: &Tensor,
-    f: impl FnOnce(&[f32], &[f32]) -> R,
-) -> candle_core::Result<R> {
-    with_f32(a, |x| with_f32(b, |y| f(x, y)))?
-}
-
-/// The values of a tensor as a `Vec` (copy; any layout, any device).
-///
-/// # Errors
-/// candle's, for a non-f32 tensor.
-pub fn to_vec(t: &Tensor) -> candle_core::Result<Vec<f32>> {
-    t.flatten_all()?.to_vec1::<f32>()
-}
-
-/// A CPU tensor that takes ownership of `v` (no copy).
-///
-/// # Errors
-/// If `v` does not have `dims`' number of elements.
-pub fn tensor(v: Vec<f32>, dims: &[usize]) -> candle_core::Result<Tensor> {
-    Tensor::from_vec(v, dims, &Device::Cpu)
-}
 
 /// Dropout of one pass: drop probability `p`, and the pass's seed.
 #[derive(Clone, Copy, Debug, PartialEq)]
