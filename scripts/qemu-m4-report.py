@@ -2,13 +2,17 @@
 """Report of scripts/qemu-m4.sh (standard library only).
 
   qemu-m4-report.py report ELF FIRMWARE_OUT COUNTS HOST_OUT
-      instructions per control step, blob validation cost, section sizes, peak
-      stack, and the comparison of the actions computed in QEMU with the host
-      core's; exits 1 on any mismatch or missing measurement.
-  qemu-m4-report.py corrupt ELF BLOB KIND OUT_ELF OUT_BLOB
-      writes a copy of the image whose embedded BLOB is damaged (KIND: payload
-      = one flipped bit in the tensor data, magic = first byte changed), and the
-      damaged blob itself for the host to compute the loader's error from.
+      instructions per control step, boot cost (both slots validated), section
+      sizes and margins on the board, peak stack, and the comparison of the
+      actions computed in QEMU with the host core's; exits 1 on any mismatch or
+      missing measurement. FIRMWARE_OUT, COUNTS and HOST_OUT may hold several
+      runs one after the other (one per model flown).
+  qemu-m4-report.py corrupt SLOT_IMAGE KIND OUT
+      writes a damaged copy of a slot image (`sfcomp export --format bin`):
+      KIND payload = one flipped bit in the blob's tensor data, header = one
+      flipped bit of the slot header's generation.
+  qemu-m4-report.py erased LEN OUT
+      writes LEN bytes of erased flash (0xff).
 """
 import struct
 import sys
@@ -87,22 +91,28 @@ def report(elf, fw_out, counts_path, host_out):
             hz = [CLOCK_HZ / (mean * c) for c in CPI]
             print(f"  {shape_name:<12} {rule_name:<8} {len(xs):>5} {min(xs):>9} {mean:>11.1f} {max(xs):>9}"
                   f"   {ms:>7.2f}  {hz[1]:>8.1f}  {hz[2]:>6.1f} .. {hz[0]:.1f}")
-    for shape, shape_name in SHAPES:
-        n = regions.get(f"load {shape}")
-        if n is None:
-            fail(f"blob validation of {shape_name} not measured")
-        print(f"  blob validation, CompositionModel::from_bytes ({shape_name}): {n - overhead} instructions")
+    boots = [n - overhead for label, n in zip(labels, counts) if label == "boot"]
+    flown = [r[2].rstrip(":") for r in records(fw_out, "I") if r[1] == "blob"]
+    if len(boots) != len(flown) or not boots:
+        fail(f"{len(boots)} boots measured, {len(flown)} models flown")
+    for n, shape in zip(boots, flown):
+        name = dict(SHAPES).get(shape, shape)
+        print(f"  boot, both slots validated and one chosen (flying {name}): {n} instructions")
 
     secs, _ = sections(elf)
-    blob_bytes = sum(int(r[3]) for r in records(fw_out, "I") if r[1] == "blob")
-    print("image sections (bytes):")
+    print("image sections (bytes; the models are in the flash slots, not in the image):")
     for name in (".vector_table", ".text", ".rodata", ".data", ".bss"):
         size = secs[name][2] if name in secs else 0
-        extra = f"  (embedded blobs: {blob_bytes}; code constants: {size - blob_bytes})" if name == ".rodata" else ""
-        print(f"  {name:<14} {size:>8}{extra}")
+        print(f"  {name:<14} {size:>8}")
     flash = sum(secs[n][2] for n in (".vector_table", ".text", ".rodata", ".data") if n in secs)
     ram = sum(secs[n][2] for n in (".data", ".bss", ".uninit") if n in secs)
-    print(f"  flash {flash} bytes ({flash - blob_bytes} without the blobs), static RAM {ram} bytes")
+    board = next((r for r in records(fw_out, "I") if r[1] == "board"), None)
+    if board is None:
+        fail("the firmware did not name its board")
+    # I board NAME: firmware region START LEN bytes, RAM START LEN bytes
+    region, ram_len = int(board[6]), int(board[10])
+    print(f"  flash {flash} bytes of the {region}-byte firmware region of {board[2].rstrip(':')}"
+          f" ({region - flash} free, {100 * (region - flash) / region:.0f} %), static RAM {ram} bytes")
 
     print("peak stack use (painted RAM, deepest word written, from the top of the stack):")
     stack = {(r[1], r[2]): int(r[3]) for r in records(fw_out, "S")}
@@ -113,7 +123,9 @@ def report(elf, fw_out, counts_path, host_out):
                 fail(f"no stack measurement for {shape_name} {rule_name}")
             cells.append(f"{rule_name} {stack[(shape, rule)]}")
         print(f"  {shape_name:<12} " + ", ".join(cells))
-    print(f"  peak over all: {max(stack.values())} bytes")
+    peak = max(stack.values())
+    print(f"  peak over all: {peak} bytes; with the static RAM {ram + peak} of the board's {ram_len} bytes of RAM"
+          f" ({ram_len - ram - peak} free, {100 * (ram_len - ram - peak) / ram_len:.0f} %)")
 
     fw = records(fw_out, "R")
     host = records(host_out, "R")
@@ -145,28 +157,29 @@ def report(elf, fw_out, counts_path, host_out):
         fail(f"only {exact_act} of {len(fw)} actions and {exact_obs} observations are bit-for-bit equal")
 
 
-def corrupt(elf, blob_path, kind, out_elf, out_blob):
-    data = bytearray(open(elf, "rb").read())
-    blob = open(blob_path, "rb").read()
-    at = data.find(blob)
-    if at < 0 or data.find(blob, at + 1) >= 0:
-        sys.exit(f"{blob_path} is not embedded exactly once in {elf}")
-    bad = bytearray(blob)
+def corrupt(image_path, kind, out):
+    bad = bytearray(open(image_path, "rb").read())
+    if bad[:4] != b"SFSL":
+        sys.exit(f"{image_path} is not a slot image")
     if kind == "payload":
         bad[len(bad) - 7] ^= 0x40
-    elif kind == "magic":
-        bad[0] ^= 0x20
+    elif kind == "header":
+        bad[8] ^= 0x01
     else:
         sys.exit(f"unknown corruption {kind}")
-    data[at: at + len(blob)] = bad
-    open(out_elf, "wb").write(data)
-    open(out_blob, "wb").write(bad)
+    open(out, "wb").write(bad)
+
+
+def erased(length, out):
+    open(out, "wb").write(b"\xff" * int(length))
 
 
 if __name__ == "__main__":
     if len(sys.argv) == 6 and sys.argv[1] == "report":
         report(*sys.argv[2:])
-    elif len(sys.argv) == 7 and sys.argv[1] == "corrupt":
+    elif len(sys.argv) == 5 and sys.argv[1] == "corrupt":
         corrupt(*sys.argv[2:])
+    elif len(sys.argv) == 4 and sys.argv[1] == "erased":
+        erased(*sys.argv[2:])
     else:
         sys.exit(__doc__)

@@ -48,6 +48,7 @@ mod policy;
 pub mod returns;
 pub mod rng;
 pub mod shape;
+pub mod slot;
 pub mod task;
 
 pub use arch::ModelKind;

@@ -1,8 +1,9 @@
 //! Host side of `scripts/qemu-m4.sh`: runs the Cortex-M4F firmware's scenario
 //! (`firmware-sim/cortex-m4/src/scenario.rs`, the same file the image is built
-//! from) with the host build of sfcomp-core and prints the same `R` lines
-//! (observation and action bits per control step), for the script to compare
-//! with what QEMU printed.
+//! from) with the host build of sfcomp-core on the same two slot images the
+//! image reads from flash, and prints the same lines: the boot decision (`B`)
+//! and the observation and action bits of every control step (`R`), for the
+//! script to compare with what QEMU printed.
 //!
 //! It lives in sfcomp-firmware-sim, whose build of sfcomp-core has no `fma`
 //! feature, so its products are unfused multiply-adds like the M4's (a build
@@ -10,18 +11,20 @@
 //! results then differ in the last bits). It refuses to run on such a build.
 //!
 //! ```text
-//! cargo run -p sfcomp-firmware-sim --example m4_reference -- PM2D.sfc PTR2D.sfc [STEPS]
-//! cargo run -p sfcomp-firmware-sim --example m4_reference -- --blob-error BAD_PM2D.sfc
+//! cargo run -p sfcomp-firmware-sim --example m4_reference -- SLOT_A.bin SLOT_B.bin [STEPS]
+//! cargo run -p sfcomp-firmware-sim --example m4_reference -- --random-blob ENV FEATURES SEED OUT.sfc
 //! ```
-//! The second form prints the line the firmware prints for a Pointmass2D blob
-//! the loader refuses (exit 0 only if the loader did refuse it).
-use std::fmt::Write as _;
+//! A slot image is what `sfcomp export --format bin` writes (slot header and
+//! blob), or any bytes (a file of `0xff` is erased flash). The second form
+//! writes a composition blob with random weights (the core's `random_model`),
+//! e.g. a model of a robot the firmware does not fly.
 use std::process::ExitCode;
 
 #[path = "../cortex-m4/src/scenario.rs"]
 mod scenario;
 
-use sfcomp_core::nets::Pointmass2dRegular;
+use sfcomp_core::blob::writer::{random_model, BlobMeta};
+use sfcomp_core::{EnvId, FeatureSet, ModelKind};
 
 /// No instruction counter and no stack paint on the host.
 struct HostProbe;
@@ -39,6 +42,9 @@ fn read(path: &str) -> Result<Vec<u8>, String> {
     std::fs::read(path).map_err(|e| format!("cannot read {path}: {e}"))
 }
 
+const USAGE: &str =
+    "usage: m4_reference SLOT_A.bin SLOT_B.bin [STEPS] | --random-blob ENV FEATURES SEED OUT.sfc";
+
 fn main() -> ExitCode {
     if sfcomp_core::arithmetic() != sfcomp_core::Arithmetic::Separate {
         eprintln!(
@@ -50,15 +56,15 @@ fn main() -> ExitCode {
     }
     let args: Vec<String> = std::env::args().skip(1).collect();
     let result = match args.as_slice() {
-        [flag, bad] if flag == "--blob-error" => blob_error(bad),
-        [pm2d, ptr2d] => reference(pm2d, ptr2d, scenario::DEFAULT_STEPS),
-        [pm2d, ptr2d, steps] => match steps.parse() {
-            Ok(n) => reference(pm2d, ptr2d, n),
+        [flag, env, features, seed, out] if flag == "--random-blob" => {
+            random_blob(env, features, seed, out)
+        }
+        [a, b] => reference(a, b, scenario::DEFAULT_STEPS),
+        [a, b, steps] => match steps.parse() {
+            Ok(n) => reference(a, b, n),
             Err(e) => Err(format!("steps `{steps}`: {e}")),
         },
-        _ => {
-            Err("usage: m4_reference PM2D.sfc PTR2D.sfc [STEPS] | --blob-error BAD_PM2D.sfc".into())
-        }
+        _ => Err(USAGE.into()),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -69,27 +75,28 @@ fn main() -> ExitCode {
     }
 }
 
-fn reference(pm2d: &str, ptr2d: &str, steps: usize) -> Result<(), String> {
-    let (pm2d, ptr2d) = (read(pm2d)?, read(ptr2d)?);
-    let blobs = scenario::Blobs {
-        pm2d: &pm2d,
-        ptr2d: &ptr2d,
-    };
+fn reference(a: &str, b: &str, steps: usize) -> Result<(), String> {
+    let (a, b) = (read(a)?, read(b)?);
+    let slots = scenario::Slots { a: &a, b: &b };
     let mut out = String::new();
-    let run = scenario::run(&mut out, &mut HostProbe, blobs, steps);
+    let run = scenario::run(&mut out, &mut HostProbe, slots, steps);
     print!("{out}");
-    run.map_err(|e| format!("error: {e}"))
+    run.map(|_| ()).map_err(|e| format!("error: {e}"))
 }
 
-fn blob_error(bad: &str) -> Result<(), String> {
-    let bytes = read(bad)?;
-    match Pointmass2dRegular::from_bytes(&bytes) {
-        Ok(_) => Err(format!("{bad}: the loader accepts this blob")),
-        Err(e) => {
-            let mut line = String::new();
-            let _ = write!(line, "error: {}", scenario::Error::Blob("pm2d", e));
-            println!("{line}");
-            Ok(())
-        }
-    }
+fn random_blob(env: &str, features: &str, seed: &str, out: &str) -> Result<(), String> {
+    let env = EnvId::from_name(env).ok_or_else(|| format!("unknown robot `{env}`"))?;
+    let features = FeatureSet::from_name(features)
+        .ok_or_else(|| format!("unknown feature set `{features}`"))?;
+    let seed: u64 = seed.parse().map_err(|e| format!("seed `{seed}`: {e}"))?;
+    let meta = BlobMeta::new(ModelKind::Composition, env, features).map_err(|e| e.to_string())?;
+    let bytes = random_model(&meta, seed).map_err(|e| e.to_string())?;
+    std::fs::write(out, &bytes).map_err(|e| format!("cannot write {out}: {e}"))?;
+    println!(
+        "{out}: {} bytes, random {} {}",
+        bytes.len(),
+        env.name(),
+        features.name()
+    );
+    Ok(())
 }

@@ -6,9 +6,10 @@
 //! deadline accounting and fault injection. See `docs/firmware-sim.md`.
 //!
 //! Two halves, kept apart on purpose:
-//! - [`onboard`]: what runs on the robot. `core` and `sfcomp-core` only, no
-//!   allocation; without the default `host` feature this crate is that module
-//!   alone, built `#![no_std]`.
+//! - [`onboard`] and [`slots`]: what runs on the robot (the controller, and
+//!   the choice of the model from the board's two flash slots). `core` and
+//!   `sfcomp-core` only, no allocation; without the default `host` feature
+//!   this crate is these modules alone, built `#![no_std]`.
 //! - the host (feature `host`): [`sim`] (the plant loop, timing), [`faults`]
 //!   (sensor/actuator fault injection), [`schedule`] (TOML task schedules),
 //!   [`tasks`] (`--task` strings), [`report`] (text and JSON), [`trace`] (CSV),
@@ -18,6 +19,7 @@
 #![warn(missing_docs)]
 
 pub mod onboard;
+pub mod slots;
 
 #[cfg(feature = "host")]
 pub mod cli;

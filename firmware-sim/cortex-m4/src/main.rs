@@ -1,9 +1,12 @@
-//! sfcomp on a Cortex-M4F: the weight blobs are embedded with `include_bytes!`
-//! (paths in `SFCOMP_M4_BLOB_PM2D` / `SFCOMP_M4_BLOB_PTR2D` at build time),
-//! validated by sfcomp-core's loader at boot, and every composition rule is
-//! flown against the core's plant models (see `scenario.rs`). Results go out
-//! over semihosting; the image exits with status 0, or 1 after printing the
-//! error (a refused blob prints the loader's error).
+//! sfcomp on a Cortex-M4F. The weight blobs are not part of the image: they
+//! live in the board's two flash slots (sfcomp-core's `slot` module; the board
+//! is chosen at build time with `SFCOMP_M4_BOARD`, default `mps2-an386`, and
+//! memory.x is written from the core's board table). At boot both slots are
+//! validated, the valid one with the higher generation is flown (every
+//! composition rule against the core's plant models, see `scenario.rs`), and
+//! the choice and its reason are reported over semihosting. Exit status: 0
+//! when a model was flown, 1 in safe mode (no valid slot) or on an error,
+//! after printing it.
 //!
 //! Measurement hooks:
 //! - `sfcomp_mark_begin` / `sfcomp_mark_end` bracket every measured region.
@@ -23,8 +26,20 @@ use core::ptr::{addr_of, read_volatile, write_volatile};
 use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::{debug, hio};
 
-static BLOB_PM2D: &[u8] = include_bytes!(env!("SFCOMP_M4_BLOB_PM2D"));
-static BLOB_PTR2D: &[u8] = include_bytes!(env!("SFCOMP_M4_BLOB_PTR2D"));
+use sfcomp_core::slot::{Board, Region, SlotId};
+
+// `pub const BOARD: Board`, written by build.rs for SFCOMP_M4_BOARD.
+include!(concat!(env!("OUT_DIR"), "/board.rs"));
+
+/// A slot's partition, as bytes.
+fn slot(id: SlotId) -> &'static [u8] {
+    let Region { start, len } = BOARD.slot(id);
+    // SAFETY: the slots are flash partitions of this board (the core's board
+    // table, from which build.rs wrote memory.x, so no section of the image
+    // overlaps them); flash is mapped, readable and never written while the
+    // firmware runs, so a shared 'static view is sound.
+    unsafe { core::slice::from_raw_parts(start as usize as *const u8, len as usize) }
+}
 
 /// Entry of a measured region. `nop` is an instruction with side effects as far
 /// as the compiler knows, so neither the call nor the function goes away, and
@@ -155,22 +170,32 @@ fn main() -> ! {
     let mut out = LineOut::new(hio::hstdout());
     let _ = writeln!(
         out,
-        "I sfcomp-cortex-m4: thumbv7em-none-eabihf, sfcomp-core with default features"
+        "I sfcomp-cortex-m4: thumbv7em-none-eabihf, sfcomp-core with default features, board {}",
+        BOARD.name
     );
-    let blobs = scenario::Blobs {
-        pm2d: BLOB_PM2D,
-        ptr2d: BLOB_PTR2D,
+    let _ = writeln!(
+        out,
+        "I board {}: firmware region {:#010x} {} bytes, RAM {:#010x} {} bytes",
+        BOARD.name, BOARD.firmware.start, BOARD.firmware.len, BOARD.ram.start, BOARD.ram.len
+    );
+    for id in SlotId::ALL {
+        let r = BOARD.slot(id);
+        let _ = writeln!(out, "I slot {} at {:#010x}, {} bytes", id.name(), r.start, r.len);
+    }
+    let slots = scenario::Slots {
+        a: slot(SlotId::A),
+        b: slot(SlotId::B),
     };
-    let result = scenario::run(&mut out, &mut M4Probe, blobs, scenario::DEFAULT_STEPS);
+    let result = scenario::run(&mut out, &mut M4Probe, slots, scenario::DEFAULT_STEPS);
     let _ = out.flush();
-    match result {
-        Ok(()) => {
-            debug::exit(debug::EXIT_SUCCESS);
-            loop {
-                cortex_m::asm::nop();
-            }
-        }
+    let status = match result {
+        Ok(scenario::Outcome::Flown) => debug::EXIT_SUCCESS,
+        Ok(scenario::Outcome::SafeMode) => debug::EXIT_FAILURE,
         Err(e) => fail(format_args!("error: {e}\n")),
+    };
+    debug::exit(status);
+    loop {
+        cortex_m::asm::nop();
     }
 }
 

@@ -6,10 +6,14 @@
 //! very same sequence of core calls and print the very same `R` lines; only the
 //! target the core was compiled for differs. `scripts/qemu-m4.sh` compares them.
 //!
-//! For each shape (Pointmass2D, Pointer2D) the blob is validated with the core's
-//! loader, then for each rule (SF-GPI, MSF, DAC, DAC-GPI) a robot of the core's
-//! plant model is drawn from a fixed seed (the same start for every rule) and
-//! flown for `steps` control steps by firmware-sim's on-board [`Controller`],
+//! At boot both flash slots are validated and one is chosen
+//! ([`sfcomp_firmware_sim::slots::boot`]: the core's slot layout and A/B rule,
+//! the core's loader, the shapes this firmware flies); the choice and its
+//! reason are printed. Without a valid slot the firmware stays in safe mode
+//! (zero command). Otherwise, for each rule (SF-GPI, MSF, DAC, DAC-GPI) a robot
+//! of the chosen model's plant is drawn from a fixed seed (the same start for
+//! every rule) and flown for `steps` control steps by firmware-sim's on-board
+//! [`Controller`],
 //! as it is: its tick checks the reading, selects the blob's mixture task
 //! (`eval_nav` farther than `switch_distance` from the goal, else `eval_hov`),
 //! acts through the core's policy in exploit mode and checks the command. One
@@ -22,20 +26,22 @@
 //! - `R <shape> <rule> <t> task <nav|hov> obs <hex...> act <hex...>`: the
 //!   observation fed to and the action returned by step `t`, as the bits of
 //!   each `f32` (exact).
+//! - `B <line>`: the boot decision, e.g. `B flying slot A (generation 2): newer
+//!   than slot B (generation 1)` or `B safe mode: slot A refused: ...`.
 //! - `S <shape> <rule> <bytes>`: peak stack use while flying that rule (firmware only).
 //! - `I ...`: information for people.
 
 use core::fmt::{self, Write};
 
-use sfcomp_core::blob::BlobError;
 use sfcomp_core::compose::{ComposeConfig, Mode, Rule};
 use sfcomp_core::env::{EnvError, Pointer2d, Pointmass2d, Robot};
 use sfcomp_core::nets::CompositionModel;
-use sfcomp_core::task::{goal_distance, EnvId, TaskError};
+use sfcomp_core::task::{goal_distance, TaskError};
 use sfcomp_core::Policy;
 use sfcomp_firmware_sim::onboard::{
     Controller, PlanError, PolicyActor, SafeReason, TaskPlan, TaskSpec,
 };
+use sfcomp_firmware_sim::slots::{self, Flyable};
 
 /// The rules measured, in report order.
 pub const RULES: [Rule; 4] = [Rule::SfGpi, Rule::Msf, Rule::Dac, Rule::DacGpi];
@@ -58,22 +64,27 @@ pub trait Probe {
     fn stack_peak(&mut self) -> Option<usize>;
 }
 
-/// The two blobs the run needs.
+/// The board's two flash slots (each the whole partition).
 #[derive(Clone, Copy)]
-pub struct Blobs<'a> {
-    /// Pointmass2D, regular features (S = 7, A = 2, D = 6).
-    pub pm2d: &'a [u8],
-    /// Pointer2D, regular features (S = 10, A = 2, D = 5).
-    pub ptr2d: &'a [u8],
+pub struct Slots<'a> {
+    /// Slot A.
+    pub a: &'a [u8],
+    /// Slot B.
+    pub b: &'a [u8],
+}
+
+/// How the run ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Outcome {
+    /// A slot was valid and every rule was flown with it.
+    Flown,
+    /// Neither slot was valid: zero command, nothing flown.
+    SafeMode,
 }
 
 /// Why the run stopped.
 #[derive(Debug)]
 pub enum Error {
-    /// The loader refused a blob.
-    Blob(&'static str, BlobError),
-    /// The blob is valid but for another robot.
-    WrongEnv(&'static str, EnvId),
     /// The blob's mixture task or the task plan was refused.
     Task(&'static str, TaskError),
     /// The controller refused the plan.
@@ -89,10 +100,6 @@ pub enum Error {
 impl fmt::Display for Error {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Error::Blob(shape, e) => write!(f, "blob {shape} rejected by the loader: {e}"),
-            Error::WrongEnv(shape, env) => {
-                write!(f, "blob {shape} is a model of {}", env.name())
-            }
             Error::Task(shape, e) => write!(f, "blob {shape}: mixture task: {e}"),
             Error::Plan(shape, e) => write!(f, "blob {shape}: task plan: {e}"),
             Error::Safe(shape, rule, t, why) => {
@@ -110,29 +117,49 @@ impl From<fmt::Error> for Error {
     }
 }
 
-/// Runs everything: a calibration region, then both shapes.
+/// Runs everything: a calibration region, the boot decision, then every rule
+/// with the chosen model.
 pub fn run<W: Write, P: Probe>(
     out: &mut W,
     probe: &mut P,
-    blobs: Blobs<'_>,
+    slots: Slots<'_>,
     steps: usize,
-) -> Result<(), Error> {
-    writeln!(out, "I steps per rule and shape: {steps}")?;
+) -> Result<Outcome, Error> {
+    writeln!(out, "I steps per rule: {steps}")?;
     // An empty region: the cost of the markers themselves, subtracted by the script.
     writeln!(out, "M calib")?;
     probe.begin();
     probe.end();
-    shape::<Pointmass2d, W, P, 7, 2, 6>(out, probe, "pm2d", blobs.pm2d, steps)?;
-    shape::<Pointer2d, W, P, 10, 2, 5>(out, probe, "ptr2d", blobs.ptr2d, steps)?;
+    writeln!(out, "M boot")?;
+    probe.begin();
+    let boot = slots::boot(slots.a, slots.b);
+    probe.end();
+    writeln!(out, "B {}", boot.report())?;
+    let Some((slot, generation, model)) = boot.flown() else {
+        writeln!(out, "I safe mode: zero command, nothing flown")?;
+        return Ok(Outcome::SafeMode);
+    };
+    writeln!(
+        out,
+        "I slot {} generation {generation}: {}",
+        slot.name(),
+        model.name()
+    )?;
+    match model {
+        Flyable::Pointmass2d(m) => {
+            shape::<Pointmass2d, W, P, 7, 2, 6>(out, probe, "pm2d", m, steps)?
+        }
+        Flyable::Pointer2d(m) => shape::<Pointer2d, W, P, 10, 2, 5>(out, probe, "ptr2d", m, steps)?,
+    }
     writeln!(out, "I done")?;
-    Ok(())
+    Ok(Outcome::Flown)
 }
 
 fn shape<Rb, W, P, const S: usize, const A: usize, const D: usize>(
     out: &mut W,
     probe: &mut P,
     name: &'static str,
-    blob: &[u8],
+    model: &CompositionModel<'_, S, A, D>,
     steps: usize,
 ) -> Result<(), Error>
 where
@@ -140,24 +167,14 @@ where
     W: Write,
     P: Probe,
 {
-    writeln!(out, "M load {name}")?;
-    probe.begin();
-    let model = CompositionModel::<S, A, D>::from_bytes(blob);
-    probe.end();
-    let model = model.map_err(|e| Error::Blob(name, e))?;
-    if model.info.env != Rb::ENV {
-        return Err(Error::WrongEnv(name, model.info.env));
-    }
     writeln!(
         out,
-        "I blob {name}: {} bytes, valid: {} {} S={S} A={A} D={D}",
-        blob.len(),
-        model.info.env.name(),
-        model.info.features.name()
+        "I blob {name}: {} S={S} A={A} D={D}",
+        model.info.env.name()
     )?;
     for rule in RULES {
         probe.stack_reset();
-        fly::<Rb, W, P, S, A, D>(out, probe, name, &model, rule, steps)?;
+        fly::<Rb, W, P, S, A, D>(out, probe, name, model, rule, steps)?;
         if let Some(bytes) = probe.stack_peak() {
             writeln!(out, "S {name} {} {bytes}", rule.name())?;
         }

@@ -29,6 +29,9 @@ pub enum CliError {
     /// An output path that is one of the command's inputs.
     #[error("{} is an input of this command (it reads {}); refusing to write over it", .0.display(), .1)]
     OutputIsInput(PathBuf, &'static str),
+    /// `sfcomp export` flags that do not go together.
+    #[error("{0}")]
+    ExportFlags(String),
     /// `experiment --jobs` out of range.
     #[error("--jobs must be between 1 and 256, got {0}")]
     Jobs(usize),
@@ -121,6 +124,13 @@ pub fn exit_code(e: &(dyn std::error::Error + 'static)) -> u8 {
             X::Blob(..) => EXIT_REFUSED,
             X::Train(t) => exit_code(t),
             _ => EXIT_FAILURE,
+        };
+    }
+    if let Some(f) = e.downcast_ref::<crate::model_io::flash::FlashError>() {
+        use crate::model_io::flash::FlashError as F;
+        return match f {
+            F::TooLarge { .. } => EXIT_USAGE,
+            F::AddressSpace { .. } | F::Hex(_) => EXIT_FAILURE,
         };
     }
     if let Some(b) = e.downcast_ref::<crate::cli::bench::BenchError>() {
