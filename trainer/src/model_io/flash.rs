@@ -97,9 +97,8 @@ pub fn intel_hex(bytes: &[u8], address: u32) -> Result<String, FlashError> {
         at += n;
     }
     records.push(Record::EndOfFile);
-    let mut text = ihex::create_object_file_representation(&records)?;
-    text.push('\n');
-    Ok(text)
+    // One record per line, each ended by a newline (the last one too).
+    Ok(ihex::create_object_file_representation(&records)?)
 }
 
 #[cfg(test)]
@@ -136,7 +135,7 @@ mod tests {
         for (i, (a, b)) in got.iter().enumerate() {
             assert_eq!((*a, *b), (address + i as u32, bytes[i]));
         }
-        assert!(text.ends_with(":00000001FF\n"));
+        assert!(text.ends_with(":00000001FF\n") && !text.ends_with("\n\n"));
         assert!(intel_hex(&bytes, u32::MAX - 10).is_err());
     }
 
