@@ -5,10 +5,13 @@
 //! (`alloc`, panicking helpers) and keeps the rule written down.
 
 const SOURCE: &str = include_str!("../src/onboard.rs");
+/// The firmware's choice of the model from its flash slots: on-board too.
+const SLOTS: &str = include_str!("../src/slots.rs");
 
-/// The code of the module with `//` comments removed (doc comments included).
+/// The code of the modules with `//` comments removed (doc comments included).
 fn code() -> String {
-    SOURCE
+    [SOURCE, SLOTS]
+        .concat()
         .lines()
         .map(|l| match l.find("//") {
             Some(i) => &l[..i],
@@ -50,7 +53,7 @@ fn onboard_uses_only_core_and_sfcomp_core() {
     ] {
         assert!(
             !code.contains(banned),
-            "src/onboard.rs uses `{banned}`: the on-board module is core + sfcomp-core only"
+            "src/onboard.rs or src/slots.rs uses `{banned}`: the on-board modules are core + sfcomp-core only"
         );
     }
     for line in code
@@ -60,7 +63,7 @@ fn onboard_uses_only_core_and_sfcomp_core() {
     {
         assert!(
             line.starts_with("use core::") || line.starts_with("use sfcomp_core::"),
-            "src/onboard.rs imports outside core/sfcomp-core: {line}"
+            "src/onboard.rs or src/slots.rs imports outside core/sfcomp-core: {line}"
         );
     }
 }
