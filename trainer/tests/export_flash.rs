@@ -35,21 +35,25 @@ fn a_slot_image_is_the_slot_header_then_the_blob_and_the_hex_holds_it_at_the_slo
     let blob = std::fs::read(&blob_path).unwrap();
     let bin = dir.join("b.bin");
     let hex = dir.join("b.hex");
-    let said = run_ok(&[
-        "export",
-        "--blob",
-        blob_path.to_str().unwrap(),
-        "--format",
-        "bin",
-        "--slot",
-        "b",
-        "--board",
-        "netduinoplus2",
-        "--generation",
-        "7",
-        "-o",
-        bin.to_str().unwrap(),
-    ]);
+    // The same blob for slot B of the STM32F405 at generation 7, in both formats.
+    let export = |format: &str, out: &Path| {
+        run_ok(&[
+            "export",
+            "--blob",
+            blob_path.to_str().unwrap(),
+            "--format",
+            format,
+            "--slot",
+            "b",
+            "--board",
+            "netduinoplus2",
+            "--generation",
+            "7",
+            "-o",
+            out.to_str().unwrap(),
+        ])
+    };
+    let said = export("bin", &bin);
     assert!(
         said.contains("slot B of netduinoplus2 at 0x080a0000, generation 7"),
         "{said}"
@@ -59,21 +63,7 @@ fn a_slot_image_is_the_slot_header_then_the_blob_and_the_hex_holds_it_at_the_slo
     assert_eq!((header.generation, got), (7, &blob[..]));
     assert_eq!(image.len(), slot::HEADER_LEN + blob.len());
 
-    run_ok(&[
-        "export",
-        "--blob",
-        blob_path.to_str().unwrap(),
-        "--format",
-        "ihex",
-        "--slot",
-        "b",
-        "--board",
-        "netduinoplus2",
-        "--generation",
-        "7",
-        "-o",
-        hex.to_str().unwrap(),
-    ]);
+    export("ihex", &hex);
     // objcopy writes the bytes from the lowest address in the file on.
     let back = dir.join("back.bin");
     let status = Command::new("objcopy")
@@ -108,99 +98,61 @@ fn bad_flags_and_bad_blobs_are_named_and_write_nothing() {
     std::fs::write(&damaged_path, &damaged).unwrap();
     let out = dir.join("out");
     let o = out.to_str().unwrap();
-    let cases: [(&[&str], i32, &str); 7] = [
+    let bad = damaged_path.to_str().unwrap();
+    // Arguments after `export`, split at spaces (no path here has one).
+    let cases = [
         (
-            &["--blob", blob, "--format", "sfc", "--generation", "3"],
+            format!("--blob {blob} --format sfc --generation 3 -o {o}"),
             2,
             "use them with --format bin or ihex",
         ),
         (
-            &["--blob", blob, "--format", "bin"],
+            format!("--blob {blob} --format bin -o {o}"),
             2,
             "need --generation N",
         ),
         (
-            &["--blob", blob, "--format", "ihex", "--generation", "1"],
+            format!("--blob {blob} --format ihex --generation 1 -o {o}"),
             2,
             "--format ihex needs --board",
         ),
         (
-            &[
-                "--blob",
-                blob,
-                "--format",
-                "ihex",
-                "--board",
-                "stm32",
-                "--generation",
-                "1",
-            ],
+            format!("--blob {blob} --format ihex --board stm32 --generation 1 -o {o}"),
             2,
             "invalid value 'stm32' for '--board",
         ),
         (
-            &[
-                "--blob",
-                "/nonexistent/m.sfc",
-                "--format",
-                "bin",
-                "--generation",
-                "1",
-            ],
+            format!("--blob /nonexistent/m.sfc --format bin --generation 1 -o {o}"),
             2,
             "/nonexistent/m.sfc",
         ),
         (
-            &[
-                "--blob",
-                damaged_path.to_str().unwrap(),
-                "--format",
-                "bin",
-                "--generation",
-                "1",
-            ],
+            format!("--blob {bad} --format bin --generation 1 -o {o}"),
             3,
             "blob checksum mismatch",
         ),
         (
-            &[
-                "--run",
-                "x",
-                "--blob",
-                blob,
-                "--format",
-                "bin",
-                "--generation",
-                "1",
-            ],
+            format!("--run x --blob {blob} --format bin --generation 1 -o {o}"),
             2,
             "cannot be used with",
+        ),
+        // Writing over the input.
+        (
+            format!("--blob {bad} --format bin --generation 1 -o {bad}"),
+            2,
+            "is an input of this command",
         ),
     ];
     for (args, code, says) in cases {
         let mut all = vec!["export"];
-        all.extend_from_slice(args);
-        all.extend_from_slice(&["-o", o]);
+        all.extend(args.split(' '));
         let r = sfcomp(&all);
         let err = text(&r.stderr);
-        assert_eq!(r.status.code(), Some(code), "{args:?}: {err}");
-        assert!(err.contains(says), "{args:?}: {err}");
+        assert_eq!(r.status.code(), Some(code), "{args}: {err}");
+        assert!(err.contains(says), "{args}: {err}");
         assert!(!err.contains("panicked"), "{err}");
-        assert!(!out.exists(), "{args:?} wrote {o}");
+        assert!(!out.exists(), "{args} wrote {o}");
     }
-    // Writing over the input is refused.
-    let r = sfcomp(&[
-        "export",
-        "--blob",
-        damaged_path.to_str().unwrap(),
-        "--format",
-        "bin",
-        "--generation",
-        "1",
-        "-o",
-        damaged_path.to_str().unwrap(),
-    ]);
-    assert_eq!(r.status.code(), Some(2), "{}", text(&r.stderr));
     assert_eq!(std::fs::read(&damaged_path).unwrap(), damaged);
     let _ = std::fs::remove_dir_all(&dir);
 }
