@@ -13,6 +13,17 @@ pub fn seeded(seed: u64) -> DefaultRng {
     rand_core::SeedableRng::seed_from_u64(seed)
 }
 
+/// The `index`-th of a family of unrelated streams under one `seed` (the
+/// SplitMix64 finaliser of `(seed, index)`, so nearby seeds and indices give
+/// unrelated streams): one per robot or per input row. `sfcomp act` and the
+/// Python package draw row `i`'s exploration from `stream(seed, i)`.
+pub fn stream(seed: u64, index: u64) -> DefaultRng {
+    let mut z = seed ^ (index + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    seeded(z ^ (z >> 31))
+}
+
 /// Uniform sample in `[0, 1)` with 24 bits of resolution.
 #[inline]
 pub fn unit<R: Rng + ?Sized>(rng: &mut R) -> f32 {

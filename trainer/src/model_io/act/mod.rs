@@ -265,13 +265,9 @@ fn fixed_rows<const S: usize, const D: usize>(
         .collect())
 }
 
-/// The random stream of row `row` (fresh robots) or of the whole run (sequence).
+/// The random stream of row `row` (fresh robots).
 fn row_rng(seed: u64, row: usize) -> DefaultRng {
-    // SplitMix64 finaliser of (seed, row): unrelated streams for nearby seeds and rows.
-    let mut z = seed ^ (row as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    seeded(z ^ (z >> 31))
+    sfcomp_core::rng::stream(seed, row as u64)
 }
 
 fn rows_of<const N: usize, const M: usize>(x: &[[f32; M]; N]) -> Vec<Vec<f32>> {

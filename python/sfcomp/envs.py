@@ -1,0 +1,111 @@
+"""Gymnasium environments over sfcomp-core's robots.
+
+Reward is ``phi(s') . w`` for the env's feature set and task weights; ``info``
+carries ``phi`` (after reset too). ``terminated`` is a failure (too far from
+the goal, spinning too fast), ``truncated`` the 500th step: exactly how the
+trainer counts them (a timeout is not terminal).
+"""
+
+import numpy as np
+import gymnasium
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode
+
+from . import _core
+
+
+def _f32_rows(what, x, rows, cols):
+    """x as a C-contiguous float32 (rows, cols) array, or ValueError."""
+    if not isinstance(x, np.ndarray):
+        raise ValueError(f"{what} must be a numpy array of float32, got {type(x).__name__}")
+    if x.dtype != np.float32:
+        raise ValueError(f"{what} must be float32, got {x.dtype}")
+    if x.shape != (rows, cols):
+        raise ValueError(f"{what} has shape {x.shape}, expected {(rows, cols)}")
+    return np.ascontiguousarray(x)
+
+
+def _spaces(core):
+    obs = spaces.Box(-np.inf, np.inf, shape=(core.obs_dim,), dtype=np.float32)
+    act = spaces.Box(-1.0, 1.0, shape=(core.action_dim,), dtype=np.float32)
+    return obs, act
+
+
+class SfcompEnv(gymnasium.Env):
+    """One robot: ``robot`` (pointmass2d, pointer2d, pointmass3d), ``features``
+    (simple, regular, augment) and ``task`` (a preset name: train, eval-nav,
+    eval-hov, single; or one weight per feature)."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, robot="pointmass2d", features="regular", task="train", render_mode=None):
+        if render_mode is not None:
+            raise ValueError("sfcomp environments do not render (render_mode must be None)")
+        self._core = _core.VecEnv(robot, 1, features, task, autoreset=False)
+        self.observation_space, self.action_space = _spaces(self._core)
+        self.render_mode = None
+
+    @property
+    def task(self):
+        """The task weights (float32, one per feature)."""
+        return self._core.task
+
+    def set_task(self, task):
+        """A new task from the next step on (a preset name or d weights)."""
+        self._core.set_task(task)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        if seed is None and not hasattr(self, "_seeded"):
+            # Unseeded: draw the robot's seed from Gymnasium's generator.
+            seed = int(self.np_random.integers(2**63))
+        self._seeded = True
+        obs, phi = self._core.reset(seed)
+        return obs[0], {"phi": phi[0]}
+
+    def step(self, action):
+        action = np.asarray(action)
+        a = _f32_rows("action", action.reshape(1, -1) if action.ndim == 1 else action, 1, self._core.action_dim)
+        obs, reward, terminated, truncated, phi = self._core.step(a)
+        return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), {"phi": phi[0]}
+
+
+class VectorEnv(gymnasium.vector.VectorEnv):
+    """``num_envs`` robots stepped together in Rust (no per-robot Python
+    loop), with Gymnasium's next-step autoreset: a robot done on one step is
+    reset on the next (its action is ignored, reward 0, flags False)."""
+
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs=1, robot="pointmass2d", features="regular", task="train", render_mode=None, **kwargs):
+        if render_mode is not None:
+            raise ValueError("sfcomp environments do not render (render_mode must be None)")
+        if kwargs:
+            raise ValueError(f"unknown arguments {sorted(kwargs)}")
+        self._core = _core.VecEnv(robot, int(num_envs), features, task, autoreset=True)
+        self.num_envs = self._core.num_envs
+        self.single_observation_space, self.single_action_space = _spaces(self._core)
+        self.observation_space = gymnasium.vector.utils.batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = gymnasium.vector.utils.batch_space(self.single_action_space, self.num_envs)
+        self.render_mode = None
+        self._ones = np.ones(self.num_envs, dtype=bool)
+
+    @property
+    def task(self):
+        return self._core.task
+
+    def set_task(self, task):
+        self._core.set_task(task)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        if seed is None and not hasattr(self, "_seeded"):
+            seed = int(self.np_random.integers(2**62))
+        self._seeded = True
+        obs, phi = self._core.reset(seed)
+        return obs, {"phi": phi, "_phi": self._ones.copy()}
+
+    def step(self, actions):
+        a = _f32_rows("actions", actions, self.num_envs, self._core.action_dim)
+        obs, reward, terminated, truncated, phi = self._core.step(a)
+        return obs, reward.astype(np.float64), terminated, truncated, {"phi": phi, "_phi": self._ones.copy()}

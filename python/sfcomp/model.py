@@ -1,0 +1,59 @@
+"""Models: a blob acting through the core's ``Policy``."""
+
+import os
+
+import numpy as np
+
+from . import _core
+
+
+class Model:
+    """A blob (``sfcomp export``): ``act(obs, w, rule=..., mode=...)``."""
+
+    def __init__(self, data: bytes):
+        self._core = _core.Model(bytes(data))
+
+    env = property(lambda self: self._core.env, doc="The robot.")
+    features = property(lambda self: self._core.features, doc="The feature set.")
+    kind = property(lambda self: self._core.kind, doc="composition or sac.")
+    obs_dim = property(lambda self: self._core.obs_dim)
+    action_dim = property(lambda self: self._core.action_dim)
+    feature_dim = property(lambda self: self._core.feature_dim)
+
+    def act(self, obs, w=None, rule=None, mode="exploit", seed=0, reference_compat=False):
+        """Actions ``(n, A)`` for observations ``(n, S)`` (or one ``(S,)``) and
+        tasks ``(n, d)``, ``(1, d)`` or ``(d,)`` (float32). Each row is a fresh
+        robot, as in ``sfcomp act``; row i explores from the core's stream
+        ``(seed, i)``. ``rule``: sfgpi, msf, sfcpi, dac, dacgpi (composition
+        models); None for SAC, whose ``w`` may be left out."""
+        flat = isinstance(obs, np.ndarray) and obs.ndim == 1
+        obs = _rows("obs", obs, self.obs_dim)
+        if w is None:
+            if self.kind != "sac":
+                raise ValueError("a composition model needs task weights w")
+            w = np.zeros((1, self.feature_dim), dtype=np.float32)
+        w = _rows("w", w, self.feature_dim)
+        out = self._core.act(obs, w, rule, mode, int(seed), bool(reference_compat))
+        return out[0] if flat else out
+
+    def __repr__(self):
+        return f"<sfcomp.Model {self.kind} {self.env}/{self.features}>"
+
+
+def _rows(what, x, cols):
+    if not isinstance(x, np.ndarray):
+        raise ValueError(f"{what} must be a numpy array of float32, got {type(x).__name__}")
+    if x.dtype != np.float32:
+        raise ValueError(f"{what} must be float32, got {x.dtype}")
+    if x.ndim == 1:
+        x = x.reshape(1, -1)
+    if x.ndim != 2 or x.shape[1] != cols:
+        raise ValueError(f"{what} has shape {x.shape}, expected (n, {cols})")
+    return np.ascontiguousarray(x)
+
+
+def load(path) -> Model:
+    """The blob at ``path``, validated by the core's loader (ValueError with
+    its message if refused)."""
+    with open(os.fspath(path), "rb") as f:
+        return Model(f.read())

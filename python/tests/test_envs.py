@@ -1,0 +1,142 @@
+"""The Gymnasium environments and the vector env, checked by Gymnasium itself."""
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env, data_equivalence
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+import sfcomp
+
+IDS = sorted(sfcomp.ENV_IDS)
+SHAPES = [
+    ("sfcomp/Pointmass2D-v0", "simple", 2),
+    ("sfcomp/Pointmass2D-v0", "regular", 6),
+    ("sfcomp/Pointmass2D-v0", "augment", 7),
+    ("sfcomp/Pointer2D-v0", "regular", 5),
+    ("sfcomp/Pointmass3D-v0", "simple", 3),
+    ("sfcomp/Pointmass3D-v0", "regular", 8),
+    ("sfcomp/Pointmass3D-v0", "augment", 9),
+]
+
+
+@pytest.mark.parametrize("env_id,features,d", SHAPES)
+def test_gymnasium_check_env_passes(env_id, features, d):
+    env = gym.make(env_id, features=features, task="eval-nav")
+    with warnings.catch_warnings():
+        # Unbounded observation spaces are what these robots have (positions, velocities).
+        warnings.filterwarnings("ignore", message=".*Box observation space m.* value is -?infinity.*")
+        check_env(env.unwrapped, skip_render_check=True)
+    obs, info = env.reset(seed=3)
+    assert info["phi"].shape == (d,)
+    obs2, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    # reward = phi . w, phi after the step
+    assert reward == pytest.approx(float(np.dot(info["phi"].astype(np.float64), env.unwrapped.task)), rel=1e-5)
+
+
+def test_termination_and_truncation_as_the_trainer_counts_them():
+    env = gym.make("sfcomp/Pointmass2D-v0").unwrapped
+    env.reset(seed=0)
+    zero = np.zeros(2, np.float32)
+    for t in range(1, 501):
+        _, _, terminated, truncated, _ = env.step(zero)
+        if t < 500:
+            assert not terminated and not truncated, t
+    # Standing still never fails; the 500th step is a timeout, not terminal.
+    assert truncated and not terminated
+    # Full thrust away from the goal ends in a failure (terminal, not truncated).
+    obs, _ = env.reset(seed=1)
+    away = np.sign(obs[:2]).astype(np.float32)  # obs[:2] is the goal minus the position
+    for _ in range(500):
+        _, _, terminated, truncated, _ = env.step(-away)
+        if terminated or truncated:
+            break
+    assert terminated and not truncated
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_the_vector_env_equals_n_single_envs(env_id):
+    n, seed = 5, 11
+    robot = sfcomp.ENV_IDS[env_id]
+    ours = sfcomp.VectorEnv(n, robot=robot, features="regular", task="eval-hov")
+    reference = SyncVectorEnv(
+        [lambda: gym.make(env_id, features="regular", task="eval-hov").unwrapped for _ in range(n)],
+        autoreset_mode=AutoresetMode.NEXT_STEP,
+    )
+    assert ours.metadata["autoreset_mode"] == reference.metadata["autoreset_mode"]
+    assert ours.single_observation_space == reference.single_observation_space
+    assert ours.single_action_space == reference.single_action_space
+    assert ours.observation_space == reference.observation_space
+    assert ours.action_space == reference.action_space
+    a, ia = ours.reset(seed=seed)
+    b, ib = reference.reset(seed=seed)
+    assert data_equivalence((a, ia), (b, ib), exact=True)
+    rng = np.random.default_rng(0)
+    dones = 0
+    # 1100 steps: through timeouts (500), failures under strong random pushes, and autoresets.
+    for t in range(1100):
+        act = np.clip(rng.normal(0.3, 1.0, size=(n, ours._core.action_dim)), -1, 1).astype(np.float32)
+        x = ours.step(act)
+        y = reference.step(act)
+        assert data_equivalence(x, y, exact=True), f"step {t}"
+        dones += int(np.sum(x[2] | x[3]))
+    assert dones >= n
+
+
+def test_a_task_can_change_while_the_robots_fly():
+    env = sfcomp.VectorEnv(3, robot="pointer2d", task="eval-nav")
+    env.reset(seed=0)
+    act = np.zeros((3, 2), np.float32)
+    _, r_nav, *_ , info = env.step(act)
+    env.set_task("eval-hov")
+    _, r_hov, *_, info2 = env.step(act)
+    w = env.task
+    assert np.allclose(r_hov, info2["phi"].astype(np.float64) @ w.astype(np.float64), rtol=1e-5)
+    assert not np.allclose(r_nav, r_hov)
+
+
+@pytest.mark.parametrize(
+    "make,message",
+    [
+        (lambda: sfcomp.VectorEnv(2, robot="quadrotor"), "unknown robot `quadrotor`"),
+        (lambda: sfcomp.VectorEnv(2, robot="pointer2d", features="simple"), "pointer2d"),
+        (lambda: sfcomp.VectorEnv(2, task=[1.0, 2.0]), "task has 2 weights"),
+        (lambda: sfcomp.VectorEnv(2, task=[float("nan")] * 6), "finite"),
+        (lambda: sfcomp.VectorEnv(2, task="hover"), "unknown task preset `hover`"),
+        (lambda: sfcomp.VectorEnv(0), "num_envs must be at least 1"),
+    ],
+)
+def test_bad_construction_is_a_value_error_naming_the_problem(make, message):
+    with pytest.raises(ValueError, match=message):
+        make()
+
+
+def test_bad_actions_are_value_errors_with_the_cores_message_and_change_nothing():
+    env = sfcomp.VectorEnv(2)
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(ValueError, match="actions must be float32, got float64"):
+        env.step(np.zeros((2, 2)))
+    with pytest.raises(ValueError, match=r"actions has shape \(3, 2\), expected \(2, 2\)"):
+        env.step(np.zeros((3, 2), np.float32))
+    bad = np.zeros((2, 2), np.float32)
+    bad[1, 0] = np.nan
+    with pytest.raises(ValueError, match="robot 1: action component 0 is not finite"):
+        env.step(bad)
+    # Nothing moved: the next good step continues from the reset state.
+    good = np.zeros((2, 2), np.float32)
+    ref = sfcomp.VectorEnv(2)
+    ref.reset(seed=0)
+    assert data_equivalence(env.step(good), ref.step(good), exact=True)
+    single = gym.make("sfcomp/Pointer2D-v0").unwrapped
+    single.reset(seed=0)
+    with pytest.raises(ValueError, match="action component 1 is not finite"):
+        single.step(np.array([0.0, np.inf], np.float32))
+
+
+def test_make_vec_gives_the_rust_vector_env():
+    v = gym.make_vec("sfcomp/Pointer2D-v0", num_envs=4, vectorization_mode="vector_entry_point", task="eval-hov")
+    assert isinstance(v, sfcomp.VectorEnv) and v.num_envs == 4
+    obs, info = v.reset(seed=0)
+    assert obs.shape == (4, 10) and obs.dtype == np.float32 and info["phi"].shape == (4, 5)

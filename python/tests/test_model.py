@@ -1,0 +1,101 @@
+"""`sfcomp.load(...).act(...)` against `sfcomp act` (bit for bit), and its errors."""
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+
+import sfcomp
+
+RULES = ["sfgpi", "msf", "sfcpi", "dac", "dacgpi"]
+
+
+def sfcomp_act(binary, model, rule, obs, w, mode="exploit", seed=0, tmp_path=None):
+    inp = tmp_path / f"in-{rule}-{mode}.json"
+    inp.write_text(json.dumps({"obs": obs.tolist(), "w": w.tolist()}))
+    out = subprocess.run(
+        [binary, "act", "--model", str(model), "--rule", rule, "--mode", mode, "--seed", str(seed), "--input", str(inp), "--json"],
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 0, out.stderr
+    return np.array(json.loads(out.stdout)["actions"], dtype=np.float32)
+
+
+@pytest.mark.parametrize("rule", RULES)
+@pytest.mark.parametrize("mode", ["exploit", "explore"])
+def test_actions_equal_sfcomp_act_bit_for_bit_on_the_golden_inputs(sfcomp_bin, golden_pm2d, rule, mode, tmp_path):
+    golden, blob = golden_pm2d
+    obs = np.array([c["obs"] for c in golden["cases"]], dtype=np.float32)
+    w = np.array([c["w"] for c in golden["cases"]], dtype=np.float32)
+    model = sfcomp.load(blob)
+    assert (model.env, model.features, model.kind) == ("pointmass2d", "regular", "composition")
+    ours = model.act(obs, w, rule=rule, mode=mode, seed=7)
+    theirs = sfcomp_act(sfcomp_bin, blob, rule, obs, w, mode=mode, seed=7, tmp_path=tmp_path)
+    assert ours.shape == (len(obs), 2)
+    # JSON carries shortest round-trip decimals: equal floats are equal bits.
+    assert np.array_equal(ours.view(np.uint32), theirs.view(np.uint32)), (ours, theirs)
+
+
+def test_one_row_and_one_task_for_all(golden_pm2d):
+    golden, blob = golden_pm2d
+    model = sfcomp.load(blob)
+    obs = np.array([c["obs"] for c in golden["cases"][:4]], dtype=np.float32)
+    w = np.array(golden["cases"][0]["w"], dtype=np.float32)
+    batch = model.act(obs, w, rule="dac")
+    rows = np.stack([model.act(o, w, rule="dac") for o in obs])
+    assert np.array_equal(batch, rows)
+    assert model.act(obs[0], w, rule="dac").shape == (2,)
+
+
+def test_bad_input_is_a_value_error_with_the_cores_message(golden_pm2d, tmp_path):
+    _, blob = golden_pm2d
+    model = sfcomp.load(blob)
+    obs = np.zeros((2, 7), np.float32)
+    w = np.ones(6, np.float32)
+    with pytest.raises(ValueError, match="obs must be float32, got float64"):
+        model.act(np.zeros((2, 7)), w, rule="sfgpi")
+    with pytest.raises(ValueError, match=r"obs has shape \(2, 5\), expected \(n, 7\)"):
+        model.act(np.zeros((2, 5), np.float32), w, rule="sfgpi")
+    with pytest.raises(ValueError, match=r"w has 2 rows, expected 1 or one per observation \(3\)"):
+        model.act(np.zeros((3, 7), np.float32), np.ones((2, 6), np.float32), rule="sfgpi")
+    bad = obs.copy()
+    bad[1, 3] = np.nan
+    with pytest.raises(ValueError, match="row 1: .*observation.*3"):
+        model.act(bad, w, rule="dacgpi")
+    with pytest.raises(ValueError, match="row 0: .*task"):
+        model.act(obs, np.full(6, np.inf, np.float32), rule="msf")
+    with pytest.raises(ValueError, match="unknown rule `gpi`"):
+        model.act(obs, w, rule="gpi")
+    with pytest.raises(ValueError, match="composition model needs a composition rule"):
+        model.act(obs, w)
+    damaged = bytearray(blob.read_bytes())
+    damaged[-9] ^= 0x08
+    path = tmp_path / "damaged.sfc"
+    path.write_bytes(bytes(damaged))
+    with pytest.raises(ValueError, match="blob checksum mismatch"):
+        sfcomp.load(path)
+    with pytest.raises(ValueError, match="not an sfcomp blob"):
+        sfcomp.Model(b"hello world, not a blob at all")
+
+
+def test_a_run_folder_reads_as_dicts_and_its_model_acts(sfcomp_bin, tmp_path):
+    run = tmp_path / "run"
+    out = subprocess.run(
+        [sfcomp_bin, "train", "--preset", "tiny", "--agent", "sac", "--seed", "1", "--out", str(run)],
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 0, out.stderr
+    r = sfcomp.read_run(run)
+    assert r["config"]["agent"] == "sac"
+    assert r["metrics"] and "episode" in json.dumps(r["metrics"][0])
+    model = sfcomp.load(run / "model.sfc")
+    assert model.kind == "sac"
+    a = model.act(np.zeros((3, model.obs_dim), np.float32))
+    assert a.shape == (3, model.action_dim) and np.all(np.abs(a) <= 1)
+    with pytest.raises(ValueError, match="SAC model"):
+        model.act(np.zeros((1, model.obs_dim), np.float32), np.zeros(model.feature_dim, np.float32), rule="dac")
+    with pytest.raises(FileNotFoundError, match="not a run folder"):
+        sfcomp.read_run(tmp_path)
