@@ -25,25 +25,18 @@ def _f32_rows(what, x, rows, cols):
     return np.ascontiguousarray(x)
 
 
-def _spaces(core):
-    obs = spaces.Box(-np.inf, np.inf, shape=(core.obs_dim,), dtype=np.float32)
-    act = spaces.Box(-1.0, 1.0, shape=(core.action_dim,), dtype=np.float32)
-    return obs, act
+class _Robots:
+    """What the single and the vector env share: the Rust robots, their spaces,
+    the task, and how an unseeded first reset is seeded."""
 
-
-class SfcompEnv(gymnasium.Env):
-    """One robot: ``robot`` (pointmass2d, pointer2d, pointmass3d), ``features``
-    (simple, regular, augment) and ``task`` (a preset name: train, eval-nav,
-    eval-hov, single; or one weight per feature)."""
-
-    metadata = {"render_modes": []}
-
-    def __init__(self, robot="pointmass2d", features="regular", task="train", render_mode=None):
+    def _start(self, robot, num_envs, features, task, render_mode, autoreset):
         if render_mode is not None:
             raise ValueError("sfcomp environments do not render (render_mode must be None)")
-        self._core = _core.VecEnv(robot, 1, features, task, autoreset=False)
-        self.observation_space, self.action_space = _spaces(self._core)
         self.render_mode = None
+        self._core = _core.VecEnv(robot, int(num_envs), features, task, autoreset=autoreset)
+        obs = spaces.Box(-np.inf, np.inf, shape=(self._core.obs_dim,), dtype=np.float32)
+        act = spaces.Box(-1.0, 1.0, shape=(self._core.action_dim,), dtype=np.float32)
+        return obs, act
 
     @property
     def task(self):
@@ -54,13 +47,29 @@ class SfcompEnv(gymnasium.Env):
         """A new task from the next step on (a preset name or d weights)."""
         self._core.set_task(task)
 
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
+    def _reset_core(self, seed):
+        """Observations and features after a reset. Robot i is drawn from
+        ``seed + i``; the first unseeded reset draws ``seed`` from Gymnasium's
+        generator, later ones go on with each robot's own stream."""
         if seed is None and not hasattr(self, "_seeded"):
-            # Unseeded: draw the robot's seed from Gymnasium's generator.
             seed = int(self.np_random.integers(2**63))
         self._seeded = True
-        obs, phi = self._core.reset(seed)
+        return self._core.reset(seed)
+
+
+class SfcompEnv(_Robots, gymnasium.Env):
+    """One robot: ``robot`` (pointmass2d, pointer2d, pointmass3d), ``features``
+    (simple, regular, augment) and ``task`` (a preset name: train, eval-nav,
+    eval-hov, single; or one weight per feature)."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, robot="pointmass2d", features="regular", task="train", render_mode=None):
+        self.observation_space, self.action_space = self._start(robot, 1, features, task, render_mode, False)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        obs, phi = self._reset_core(seed)
         return obs[0], {"phi": phi[0]}
 
     def step(self, action):
@@ -70,42 +79,33 @@ class SfcompEnv(gymnasium.Env):
         return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), {"phi": phi[0]}
 
 
-class VectorEnv(gymnasium.vector.VectorEnv):
+class VectorEnv(_Robots, gymnasium.vector.VectorEnv):
     """``num_envs`` robots stepped together in Rust (no per-robot Python
     loop), with Gymnasium's next-step autoreset: a robot done on one step is
-    reset on the next (its action is ignored, reward 0, flags False)."""
+    reset on the next (its action is ignored, reward 0, flags False).
+
+    The arrays a step returns are never written again while anything holds
+    them (no copy is made: the env reuses only arrays nobody references)."""
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs=1, robot="pointmass2d", features="regular", task="train", render_mode=None, **kwargs):
-        if render_mode is not None:
-            raise ValueError("sfcomp environments do not render (render_mode must be None)")
         if kwargs:
             raise ValueError(f"unknown arguments {sorted(kwargs)}")
-        self._core = _core.VecEnv(robot, int(num_envs), features, task, autoreset=True)
+        self.single_observation_space, self.single_action_space = self._start(
+            robot, num_envs, features, task, render_mode, True
+        )
         self.num_envs = self._core.num_envs
-        self.single_observation_space, self.single_action_space = _spaces(self._core)
         self.observation_space = gymnasium.vector.utils.batch_space(self.single_observation_space, self.num_envs)
         self.action_space = gymnasium.vector.utils.batch_space(self.single_action_space, self.num_envs)
-        self.render_mode = None
         self._ones = np.ones(self.num_envs, dtype=bool)
-
-    @property
-    def task(self):
-        return self._core.task
-
-    def set_task(self, task):
-        self._core.set_task(task)
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
-        if seed is None and not hasattr(self, "_seeded"):
-            seed = int(self.np_random.integers(2**62))
-        self._seeded = True
-        obs, phi = self._core.reset(seed)
+        obs, phi = self._reset_core(seed)
         return obs, {"phi": phi, "_phi": self._ones.copy()}
 
     def step(self, actions):
         a = _f32_rows("actions", actions, self.num_envs, self._core.action_dim)
         obs, reward, terminated, truncated, phi = self._core.step(a)
-        return obs, reward.astype(np.float64), terminated, truncated, {"phi": phi, "_phi": self._ones.copy()}
+        return obs, reward, terminated, truncated, {"phi": phi, "_phi": self._ones.copy()}

@@ -140,3 +140,61 @@ def test_make_vec_gives_the_rust_vector_env():
     assert isinstance(v, sfcomp.VectorEnv) and v.num_envs == 4
     obs, info = v.reset(seed=0)
     assert obs.shape == (4, 10) and obs.dtype == np.float32 and info["phi"].shape == (4, 5)
+
+
+def _data(a):
+    return a.__array_interface__["data"][0]
+
+
+def test_what_a_step_returned_stays_as_it_was_while_it_is_held():
+    env = sfcomp.VectorEnv(64, robot="pointmass2d")
+    env.reset(seed=5)
+    rng = np.random.default_rng(0)
+    act = lambda: rng.uniform(-1, 1, (64, 2)).astype(np.float32)  # noqa: E731
+    first = env.step(act())
+    frozen = [x.copy() for x in first[:4]] + [first[4]["phi"].copy()]
+    view = first[0][:, :2]  # a view holds its base
+    for _ in range(10):
+        env.step(act())
+    held = list(first[:4]) + [first[4]["phi"]]
+    for a, b in zip(held, frozen):
+        assert np.array_equal(a, b)
+    assert np.array_equal(view, frozen[0][:, :2])
+
+
+def test_released_outputs_are_reused_and_reshaped_ones_are_not():
+    env = sfcomp.VectorEnv(64, robot="pointer2d")
+    env.reset(seed=5)
+    zero = np.zeros((64, 2), np.float32)
+    seen = set()
+    for _ in range(20):
+        obs, *_ = env.step(zero)
+        seen.add(_data(obs))
+        del obs
+    # The loop holds at most one observation array at a time: a few buffers serve it.
+    assert len(seen) <= 3
+    obs, *_ = env.step(zero)
+    obs.shape = (64 * 10,)  # changed in place by the caller, then released
+    obs.dtype = np.int32
+    del obs
+    for _ in range(5):
+        obs, reward, terminated, truncated, info = env.step(zero)
+        assert obs.shape == (64, 10) and obs.dtype == np.float32
+        assert reward.dtype == np.float64 and terminated.dtype == np.bool_
+        del obs, reward, terminated, truncated, info
+    # Recycled buffers hold this step's values, not stale ones: equal to those
+    # of an env whose every output is kept (so that it never recycles one).
+    a, b = sfcomp.VectorEnv(8, robot="pointmass2d"), sfcomp.VectorEnv(8, robot="pointmass2d")
+    a.reset(seed=1)
+    b.reset(seed=1)
+    kept = []
+    rng = np.random.default_rng(2)
+    for _ in range(600):  # through timeouts and autoresets
+        act = rng.uniform(-1, 1, (8, 2)).astype(np.float32)
+        ra = a.step(act)
+        kept.append(b.step(act))
+        for x, y in zip(ra[:4], kept[-1][:4]):
+            assert np.array_equal(x, y)
+        assert np.array_equal(ra[4]["phi"], kept[-1][4]["phi"])
+        del ra
+    assert len({_data(k[0]) for k in kept}) == len(kept)

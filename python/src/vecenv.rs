@@ -1,0 +1,399 @@
+//! `VecEnv`: N robots of one kind stepped in one call on numpy arrays.
+
+use numpy::ndarray::{Dimension, Ix1, Ix2};
+use numpy::{
+    Element, IntoPyArray, PyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2,
+    PyReadwriteArray, PyUntypedArrayMethods,
+};
+use pyo3::prelude::*;
+use rayon::prelude::*;
+
+use sfcomp_core::env::{Robot, StepOutcome};
+use sfcomp_core::rng::{seeded, stream, DefaultRng};
+use sfcomp_core::task::{dot, FeatureMap, Preset, Weights};
+use sfcomp_core::{EnvId, FeatureSet};
+use sfcomp_core::{Pointer2d, Pointmass2d, Pointmass3d};
+
+use crate::recycle::Recycled;
+use crate::{env_id, feature_set, rows, value_error};
+
+/// A float32 array of rows, and one of values, returned to Python.
+type Rows<'py> = Bound<'py, PyArray2<f32>>;
+type Values<'py, T> = Bound<'py, PyArray1<T>>;
+/// Gymnasium's step result: observations, rewards, terminated, truncated, features.
+type Transition<'py> = (
+    Rows<'py>,
+    Values<'py, f64>,
+    Values<'py, bool>,
+    Values<'py, bool>,
+    Rows<'py>,
+);
+
+/// N robots of one kind, the state of a vector env.
+trait Fleet: Send + Sync {
+    fn len(&self) -> usize;
+    fn set_w(&mut self, w: Vec<f32>);
+    fn reset(&mut self, seed: Option<u64>, obs: &mut [f32], phi: &mut [f32]);
+    fn step(&mut self, actions: &[f32], autoreset: bool, out: StepOut<'_>) -> Result<(), String>;
+}
+
+/// Where one step writes, row by row: every value of every robot is written.
+struct StepOut<'a> {
+    obs: &'a mut [f32],
+    reward: &'a mut [f64],
+    terminated: &'a mut [bool],
+    truncated: &'a mut [bool],
+    phi: &'a mut [f32],
+}
+
+/// One robot of a fleet and what it carries between steps.
+#[derive(Clone)]
+struct Slot<Rb> {
+    robot: Rb,
+    rng: DefaultRng,
+    /// Done on the last step: reset on this one (Gymnasium's next-step autoreset).
+    pending: bool,
+}
+
+struct Robots<Rb, const S: usize, const A: usize> {
+    slots: Vec<Slot<Rb>>,
+    map: FeatureMap,
+    w: Vec<f32>,
+}
+
+/// Robots per parallel work item: large enough to amortise rayon's overhead.
+const CHUNK: usize = 1024;
+
+impl<Rb: Robot<S, A> + Send + Sync, const S: usize, const A: usize> Robots<Rb, S, A> {
+    fn new(n: usize, map: FeatureMap, w: Vec<f32>) -> Self {
+        let slots = (0..n as u64)
+            .map(|i| Slot {
+                robot: Rb::default(),
+                rng: stream(0, i),
+                pending: false,
+            })
+            .collect();
+        Self { slots, map, w }
+    }
+}
+
+/// Observation and features of one robot into its rows.
+fn observe<Rb: Robot<S, A>, const S: usize, const A: usize>(
+    map: &FeatureMap,
+    robot: &Rb,
+    obs: &mut [f32],
+    phi: &mut [f32],
+) {
+    let o = robot.observe();
+    obs.copy_from_slice(&o);
+    // The observation has the robot's own length: phi cannot fail.
+    let _ = map.phi(&o, phi);
+}
+
+impl<Rb: Robot<S, A> + Send + Sync, const S: usize, const A: usize> Fleet for Robots<Rb, S, A> {
+    fn len(&self) -> usize {
+        self.slots.len()
+    }
+
+    fn set_w(&mut self, w: Vec<f32>) {
+        self.w = w;
+    }
+
+    fn reset(&mut self, seed: Option<u64>, obs: &mut [f32], phi: &mut [f32]) {
+        let d = self.map.dim();
+        let map = &self.map;
+        for (i, ((slot, obs), phi)) in self
+            .slots
+            .iter_mut()
+            .zip(obs.chunks_exact_mut(S))
+            .zip(phi.chunks_exact_mut(d))
+            .enumerate()
+        {
+            // Robot i of a seeded reset draws from `seed + i`, as Gymnasium's
+            // vector envs seed their sub-environments.
+            if let Some(s) = seed {
+                slot.rng = seeded(s.wrapping_add(i as u64));
+            }
+            slot.robot.reset(&mut slot.rng);
+            slot.pending = false;
+            observe::<Rb, S, A>(map, &slot.robot, obs, phi);
+        }
+    }
+
+    fn step(&mut self, actions: &[f32], autoreset: bool, out: StepOut<'_>) -> Result<(), String> {
+        // Every action checked before any robot moves: an error changes nothing.
+        if let Some(k) = actions.iter().position(|a| !a.is_finite()) {
+            let e = sfcomp_core::env::EnvError::NonFiniteAction { index: k % A };
+            return Err(format!("robot {}: {e}", k / A));
+        }
+        let d = self.map.dim();
+        let (map, w) = (&self.map, &self.w[..]);
+        (
+            self.slots.par_chunks_mut(CHUNK),
+            actions.par_chunks(CHUNK * A),
+            out.obs.par_chunks_mut(CHUNK * S),
+            out.phi.par_chunks_mut(CHUNK * d),
+            out.reward.par_chunks_mut(CHUNK),
+            out.terminated.par_chunks_mut(CHUNK),
+            out.truncated.par_chunks_mut(CHUNK),
+        )
+            .into_par_iter()
+            .for_each(
+                |(slots, actions, obs, phi, reward, terminated, truncated)| {
+                    for (j, slot) in slots.iter_mut().enumerate() {
+                        let (o, p) = (&mut obs[j * S..(j + 1) * S], &mut phi[j * d..(j + 1) * d]);
+                        if autoreset && slot.pending {
+                            slot.robot.reset(&mut slot.rng);
+                            slot.pending = false;
+                            observe::<Rb, S, A>(map, &slot.robot, o, p);
+                            (reward[j], terminated[j], truncated[j]) = (0.0, false, false);
+                            continue;
+                        }
+                        let mut a = [0.0; A];
+                        a.copy_from_slice(&actions[j * A..(j + 1) * A]);
+                        // Checked finite above: the step cannot fail.
+                        let outcome = slot.robot.step(&a).unwrap_or(StepOutcome::Running);
+                        observe::<Rb, S, A>(map, &slot.robot, o, p);
+                        reward[j] = f64::from(dot(p, w).unwrap_or(f32::NAN));
+                        terminated[j] = outcome == StepOutcome::Failure;
+                        truncated[j] = outcome == StepOutcome::Timeout;
+                        slot.pending = outcome.is_done();
+                    }
+                },
+            );
+        Ok(())
+    }
+}
+
+/// `n` robots of `env` with feature set `features` and task `w` (a preset
+/// name: train, eval-nav, eval-hov, single; or one weight per feature).
+#[pyclass(module = "sfcomp._core")]
+pub struct VecEnv {
+    fleet: Box<dyn Fleet>,
+    env: EnvId,
+    features: FeatureSet,
+    dim: usize,
+    w: Vec<f32>,
+    autoreset: bool,
+    out: Outputs,
+}
+
+/// The arrays a step or reset returns, recycled between calls.
+struct Outputs {
+    obs: Recycled<f32, Ix2>,
+    phi: Recycled<f32, Ix2>,
+    reward: Recycled<f64, Ix1>,
+    terminated: Recycled<bool, Ix1>,
+    truncated: Recycled<bool, Ix1>,
+}
+
+fn weights(env: EnvId, set: FeatureSet, task: &Bound<'_, PyAny>) -> PyResult<Vec<f32>> {
+    let w = if let Ok(name) = task.extract::<String>() {
+        let preset = Preset::from_name(&name).ok_or_else(|| {
+            value_error(format!(
+                "unknown task preset `{name}` (expected train, eval-nav, eval-hov or single, or one weight per feature)"
+            ))
+        })?;
+        Weights::preset(env, set, preset).map_err(|e| value_error(e.to_string()))?
+    } else {
+        let values: Vec<f32> = task
+            .extract()
+            .map_err(|_| value_error("task must be a preset name or a sequence of floats"))?;
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            return Err(value_error(format!(
+                "task weight {i} is {}: every weight must be finite",
+                values[i]
+            )));
+        }
+        Weights::from_slice(&values).map_err(|e| value_error(e.to_string()))?
+    };
+    let d = FeatureMap::new(env, set)
+        .map_err(|e| value_error(e.to_string()))?
+        .dim();
+    if w.as_slice().len() != d {
+        return Err(value_error(format!(
+            "task has {} weights, the {} features of {} have {d}",
+            w.as_slice().len(),
+            set.name(),
+            env.name()
+        )));
+    }
+    Ok(w.as_slice().to_vec())
+}
+
+#[pymethods]
+impl VecEnv {
+    #[new]
+    #[pyo3(signature = (env, num_envs, features="regular", task=None, autoreset=true))]
+    fn new(
+        env: &str,
+        num_envs: usize,
+        features: &str,
+        task: Option<&Bound<'_, PyAny>>,
+        autoreset: bool,
+    ) -> PyResult<Self> {
+        let env = env_id(env)?;
+        let set = feature_set(features)?;
+        let map = FeatureMap::new(env, set).map_err(|e| value_error(e.to_string()))?;
+        if num_envs == 0 {
+            return Err(value_error("num_envs must be at least 1"));
+        }
+        let w = match task {
+            Some(t) => weights(env, set, t)?,
+            None => Weights::preset(env, set, Preset::Train)
+                .map_err(|e| value_error(e.to_string()))?
+                .as_slice()
+                .to_vec(),
+        };
+        let fleet: Box<dyn Fleet> = match env {
+            EnvId::Pointmass2d => {
+                Box::new(Robots::<Pointmass2d, 7, 2>::new(num_envs, map, w.clone()))
+            }
+            EnvId::Pointer2d => Box::new(Robots::<Pointer2d, 10, 2>::new(num_envs, map, w.clone())),
+            EnvId::Pointmass3d => {
+                Box::new(Robots::<Pointmass3d, 10, 3>::new(num_envs, map, w.clone()))
+            }
+        };
+        Ok(Self {
+            fleet,
+            env,
+            features: set,
+            dim: map.dim(),
+            w,
+            autoreset,
+            out: Outputs {
+                obs: Recycled::new(),
+                phi: Recycled::new(),
+                reward: Recycled::new(),
+                terminated: Recycled::new(),
+                truncated: Recycled::new(),
+            },
+        })
+    }
+
+    /// Number of robots.
+    #[getter]
+    fn num_envs(&self) -> usize {
+        self.fleet.len()
+    }
+    /// Observation size S.
+    #[getter]
+    fn obs_dim(&self) -> usize {
+        self.env.obs_dim()
+    }
+    /// Action size A.
+    #[getter]
+    fn action_dim(&self) -> usize {
+        self.env.action_dim()
+    }
+    /// Feature dimension d.
+    #[getter]
+    fn feature_dim(&self) -> usize {
+        self.dim
+    }
+    /// The robot's name.
+    #[getter]
+    fn env(&self) -> &'static str {
+        self.env.name()
+    }
+    /// The feature set's name.
+    #[getter]
+    fn features(&self) -> &'static str {
+        self.features.name()
+    }
+    /// The task weights (float32, length d).
+    #[getter]
+    fn task<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f32>> {
+        self.w.clone().into_pyarray(py)
+    }
+
+    /// A new task for the next steps: a preset name or d weights.
+    fn set_task(&mut self, task: &Bound<'_, PyAny>) -> PyResult<()> {
+        let w = weights(self.env, self.features, task)?;
+        // The fleet keeps its own copy: it computes the rewards.
+        self.fleet.set_w(w.clone());
+        self.w = w;
+        Ok(())
+    }
+
+    /// Every robot drawn afresh (robot i from `seed + i` when seeded, else
+    /// from its own stream): observations `(n, S)` and features `(n, d)`.
+    #[pyo3(signature = (seed=None))]
+    fn reset<'py>(
+        &mut self,
+        py: Python<'py>,
+        seed: Option<u64>,
+    ) -> PyResult<(Rows<'py>, Rows<'py>)> {
+        let n = self.fleet.len();
+        let (s, d) = (self.env.obs_dim(), self.dim);
+        let obs = self.out.obs.take(py, Ix2(n, s));
+        let phi = self.out.phi.take(py, Ix2(n, d));
+        {
+            let (mut o, mut p) = (writable(&obs)?, writable(&phi)?);
+            self.fleet
+                .reset(seed, slice_mut(&mut o)?, slice_mut(&mut p)?);
+        }
+        Ok((obs, phi))
+    }
+
+    /// One control step of every robot under `actions` (`(n, A)` float32):
+    /// observations, rewards `phi . w`, terminated (failure), truncated
+    /// (500 steps), features. With autoreset a robot done on one step is
+    /// reset on the next (its action is not used; reward 0).
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        actions: PyReadonlyArray2<'py, f32>,
+    ) -> PyResult<Transition<'py>> {
+        let n = self.fleet.len();
+        let (s, a, d) = (self.env.obs_dim(), self.env.action_dim(), self.dim);
+        if actions.shape()[0] != n {
+            return Err(value_error(format!(
+                "actions has {} rows, expected one per robot ({n})",
+                actions.shape()[0]
+            )));
+        }
+        let acts = rows("actions", &actions, a)?;
+        let out = &mut self.out;
+        let obs = out.obs.take(py, Ix2(n, s));
+        let phi = out.phi.take(py, Ix2(n, d));
+        let reward = out.reward.take(py, Ix1(n));
+        let terminated = out.terminated.take(py, Ix1(n));
+        let truncated = out.truncated.take(py, Ix1(n));
+        {
+            let (mut o, mut p) = (writable(&obs)?, writable(&phi)?);
+            let (mut r, mut te, mut tr) = (
+                writable(&reward)?,
+                writable(&terminated)?,
+                writable(&truncated)?,
+            );
+            let rows = StepOut {
+                obs: slice_mut(&mut o)?,
+                reward: slice_mut(&mut r)?,
+                terminated: slice_mut(&mut te)?,
+                truncated: slice_mut(&mut tr)?,
+                phi: slice_mut(&mut p)?,
+            };
+            let autoreset = self.autoreset;
+            let fleet = &mut self.fleet;
+            py.detach(|| fleet.step(acts, autoreset, rows))
+                .map_err(value_error)?;
+        }
+        Ok((obs, reward, terminated, truncated, phi))
+    }
+}
+
+/// A recycled array, borrowed for writing.
+fn writable<'py, T: Element, D: Dimension>(
+    a: &Bound<'py, PyArray<T, D>>,
+) -> PyResult<PyReadwriteArray<'py, T, D>> {
+    a.try_readwrite()
+        .map_err(|e| value_error(format!("output array in use: {e}")))
+}
+
+fn slice_mut<'a, T: Element, D: Dimension>(
+    a: &'a mut PyReadwriteArray<'_, T, D>,
+) -> PyResult<&'a mut [T]> {
+    a.as_slice_mut()
+        .map_err(|e| value_error(format!("output array not contiguous: {e}")))
+}
