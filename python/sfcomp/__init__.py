@@ -11,7 +11,7 @@
 - :func:`read_run`: a run folder's config and metrics as dicts.
 """
 
-from . import _core
+from . import _core, render
 from .envs import SfcompEnv, VectorEnv
 from .model import Model, load
 from .runs import read_run

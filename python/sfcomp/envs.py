@@ -12,6 +12,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
 from . import _core
+from .render import frame
 
 
 def _f32_rows(what, x, rows, cols):
@@ -30,9 +31,13 @@ class _Robots:
     the task, and how an unseeded first reset is seeded."""
 
     def _start(self, robot, num_envs, features, task, render_mode, autoreset):
-        if render_mode is not None:
-            raise ValueError("sfcomp environments do not render (render_mode must be None)")
-        self.render_mode = None
+        modes = self.metadata["render_modes"]
+        if render_mode is not None and render_mode not in modes:
+            raise ValueError(
+                f"render_mode {render_mode!r} is not supported by {type(self).__name__} "
+                f"(supported: {', '.join(map(repr, modes)) or 'none'}, or None)"
+            )
+        self.render_mode = render_mode
         self._core = _core.VecEnv(robot, int(num_envs), features, task, autoreset=autoreset)
         obs = spaces.Box(-np.inf, np.inf, shape=(self._core.obs_dim,), dtype=np.float32)
         act = spaces.Box(-1.0, 1.0, shape=(self._core.action_dim,), dtype=np.float32)
@@ -62,20 +67,32 @@ class SfcompEnv(_Robots, gymnasium.Env):
     (simple, regular, augment) and ``task`` (a preset name: train, eval-nav,
     eval-hov, single; or one weight per feature)."""
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 60}
 
     def __init__(self, robot="pointmass2d", features="regular", task="train", render_mode=None):
         self.observation_space, self.action_space = self._start(robot, 1, features, task, render_mode, False)
+        self._last_obs = None
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
         obs, phi = self._reset_core(seed)
+        self._last_obs = obs[0]
         return obs[0], {"phi": phi[0]}
+
+    def render(self):
+        """With ``render_mode="rgb_array"``: a (256, 256, 3) uint8 top view
+        centred on the goal (sfcomp.render); else None."""
+        if self.render_mode != "rgb_array":
+            return None
+        if self._last_obs is None:
+            raise gymnasium.error.ResetNeeded("call reset() before render()")
+        return frame(self._core.env, self._last_obs)
 
     def step(self, action):
         action = np.asarray(action)
         a = _f32_rows("action", action.reshape(1, -1) if action.ndim == 1 else action, 1, self._core.action_dim)
         obs, reward, terminated, truncated, phi = self._core.step(a)
+        self._last_obs = obs[0]
         return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), {"phi": phi[0]}
 
 
@@ -87,6 +104,8 @@ class VectorEnv(_Robots, gymnasium.vector.VectorEnv):
     The arrays a step returns are never written again while anything holds
     them (no copy is made: the env reuses only arrays nobody references)."""
 
+    # No render mode: a frame per robot of thousands is not what a vector
+    # env is for; make single envs with render_mode="rgb_array" to watch one.
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs=1, robot="pointmass2d", features="regular", task="train", render_mode=None, **kwargs):

@@ -24,11 +24,11 @@ SHAPES = [
 
 @pytest.mark.parametrize("env_id,features,d", SHAPES)
 def test_gymnasium_check_env_passes(env_id, features, d):
-    env = gym.make(env_id, features=features, task="eval-nav")
+    env = gym.make(env_id, features=features, task="eval-nav", render_mode="rgb_array")
     with warnings.catch_warnings():
         # Unbounded observation spaces are what these robots have (positions, velocities).
         warnings.filterwarnings("ignore", message=".*Box observation space m.* value is -?infinity.*")
-        check_env(env.unwrapped, skip_render_check=True)
+        check_env(env.unwrapped)
     obs, info = env.reset(seed=3)
     assert info["phi"].shape == (d,)
     obs2, reward, terminated, truncated, info = env.step(env.action_space.sample())
@@ -198,3 +198,45 @@ def test_released_outputs_are_reused_and_reshaped_ones_are_not():
         assert np.array_equal(ra[4]["phi"], kept[-1][4]["phi"])
         del ra
     assert len({_data(k[0]) for k in kept}) == len(kept)
+
+
+ROBOT_BLUE = np.array([40, 90, 200], np.uint8)
+GOAL_GREEN = np.array([40, 160, 60], np.uint8)
+
+
+def _blue_centre(img):
+    ys, xs = np.nonzero(np.all(img == ROBOT_BLUE, axis=-1))
+    return xs.mean(), ys.mean()
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_rgb_array_shows_the_goal_at_the_centre_and_the_robot_where_it_is(env_id):
+    env = gym.make(env_id, render_mode="rgb_array")
+    obs, _ = env.reset(seed=4)
+    img = env.render()
+    assert img.shape == (256, 256, 3) and img.dtype == np.uint8
+    assert np.array_equal(img[128, 128], GOAL_GREEN)
+    robot = env.unwrapped._core.env
+    # The robot starts at the origin: it is drawn at -(goal - pos) from the goal.
+    if robot == "pointer2d":
+        s, c, bx, by = obs[1], obs[2], obs[3], obs[4]
+        dx, dy = c * bx - s * by, s * bx + c * by
+    else:
+        dx, dy = obs[0], obs[1]
+    scale = 128 / (sfcomp.render.FAIL_DIST[robot] * 1.1)
+    x, y = _blue_centre(img)
+    assert abs(x - (128 - dx * scale)) < 3 and abs(y - (128 + dy * scale)) < 3
+    # Flying moves the robot in the picture.
+    for _ in range(60):
+        env.step(np.ones(env.action_space.shape, np.float32))
+    assert _blue_centre(env.render()) != (x, y)
+
+
+def test_render_modes_the_env_does_not_have_are_refused_by_name():
+    with pytest.raises(ValueError, match="'ansi' is not supported by SfcompEnv"):
+        gym.make("sfcomp/Pointmass2D-v0", render_mode="ansi")
+    with pytest.raises(ValueError, match="'rgb_array' is not supported by VectorEnv"):
+        sfcomp.VectorEnv(4, render_mode="rgb_array")
+    plain = gym.make("sfcomp/Pointer2D-v0")
+    plain.reset(seed=0)
+    assert plain.render() is None
