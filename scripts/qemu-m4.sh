@@ -41,10 +41,6 @@ for arg in "$@"; do
       ;;
   esac
 done
-if [[ -n $INSTALL && $INSTALL != yes ]]; then
-  echo "qemu-m4.sh: SFCOMP_INSTALL must be \`yes' or unset, not \`$INSTALL'" >&2
-  exit 2
-fi
 cd "$(dirname "$0")/.."
 ROOT=$PWD
 OUT=$ROOT/target/cortex-m4
@@ -67,45 +63,10 @@ if [[ -n $PRINT_PACKAGES ]]; then
   echo "${PACKAGES[*]}"
   exit 0
 fi
-missing=()
-for p in "${PACKAGES[@]}"; do
-  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'ok installed' || missing+=("$p")
-done
-if ((${#missing[@]})); then
-  sudo=()
-  [[ $(id -u) == 0 ]] || sudo=(sudo)
-  as=${sudo[*]:+sudo }
-  cmd="${as}apt-get update && ${as}apt-get install --no-install-recommends ${missing[*]}"
-  step "missing Debian packages: ${missing[*]}"
-  echo "To install them this script runs: $cmd"
-  case $INSTALL in
-    yes) ;;
-    "")
-      if [[ -t 0 ]]; then
-        read -r -p "Install them now? [y/N] " answer || answer=
-        if [[ ! $answer =~ ^[yY]([eE][sS])?$ ]]; then
-          echo "Nothing installed. Run the command above yourself, then this script again." >&2
-          exit 1
-        fi
-      else
-        echo "FAIL: missing packages, no terminal to ask on and no opt-in to install them." >&2
-        echo "Install them yourself:  $cmd" >&2
-        echo "or let this script install them:  bash scripts/qemu-m4.sh --install  (or SFCOMP_INSTALL=yes)" >&2
-        exit 1
-      fi
-      ;;
-  esac
-  step "installing ${missing[*]}"
-  log=$(mktemp)
-  if ! { "${sudo[@]}" apt-get update -qq &&
-    DEBIAN_FRONTEND=noninteractive "${sudo[@]}" apt-get install -y -qq --no-install-recommends \
-      "${missing[@]}"; } >"$log" 2>&1; then
-    cat "$log" >&2
-    echo "FAIL: apt-get could not install ${missing[*]}" >&2
-    exit 1
-  fi
-  rm -f "$log"
-fi
+# shellcheck source=packages.sh
+source "$ROOT/scripts/packages.sh"
+check_install qemu-m4.sh
+ensure_packages qemu-m4.sh "${PACKAGES[@]}"
 
 # --- 2. models and slot images ---------------------------------------------
 step "models (golden weights of the published reference, random ones) and their slot images (sfcomp export)"

@@ -232,6 +232,7 @@ def test_rgb_array_shows_the_goal_at_the_centre_and_the_robot_where_it_is(env_id
     assert _blue_centre(env.render()) != (x, y)
 
 
+@pytest.mark.filterwarnings("ignore:.*render_mode=.ansi.")
 def test_render_modes_the_env_does_not_have_are_refused_by_name():
     with pytest.raises(ValueError, match="'ansi' is not supported by SfcompEnv"):
         gym.make("sfcomp/Pointmass2D-v0", render_mode="ansi")

@@ -5,6 +5,7 @@ pub mod bench;
 pub mod error;
 pub mod signals;
 pub mod train;
+pub mod view;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -17,6 +18,8 @@ Examples (from the repository's root):
   sfcomp eval --run runs/tiny --random
   sfcomp act --model runs/tiny.sfc --rule dac --input docs/examples/act-input.json
     (after `sfcomp export --run runs/tiny -o runs/tiny.sfc`)
+  sfcomp view --model runs/tiny.sfc
+    (after `bash scripts/build-viewer.sh`; then open the printed address)
 
 The blob flies in the firmware simulator, the second binary: sfcomp-firmware-sim --help.
 Every subcommand has --help. Documentation: README.md and docs/ (docs/training.md,
@@ -55,6 +58,8 @@ pub enum Command {
     Export(train::ExportArgs),
     /// Reproduce an experiment of the paper: runs over seeds, curves, CSV and figures.
     Experiment(train::ExperimentArgs),
+    /// Serve the live viewer: robots flying a blob in the browser, task-weight sliders.
+    View(view::ViewArgs),
 }
 
 /// `sfcomp bench ...`
@@ -79,6 +84,7 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Eval(args) => train::run_eval(&args),
         Command::Export(args) => train::run_export(&args),
         Command::Experiment(args) => train::run_experiment(&args),
+        Command::View(args) => view::run(&args),
         Command::Bench(BenchCommand::Train(args)) => train::run_bench_train(&args),
         Command::Bench(BenchCommand::Env(args)) => bench::run_env_cli(&args),
     }

@@ -1,0 +1,66 @@
+#!/usr/bin/env bash
+# The live viewer tested in a real browser (Debian's headless Chromium):
+#   1. checks for the Debian packages (Chromium, and the WebAssembly
+#      toolchain of build-viewer.sh) and installs missing ones only with your
+#      consent (asked on a terminal, or --install / SFCOMP_INSTALL=yes),
+#   2. builds the module (scripts/build-viewer.sh), `sfcomp`, the native
+#      reference (viewer/examples/reference.rs, no fused multiply-add) and
+#      the golden blobs; installs Playwright into target/viewer/venv (pip),
+#   3. runs scripts/viewer-test.py: the page's actions against the native
+#      core's bit for bit (`viewer: N/N actions bit-exact`), a slider, damaged
+#      blobs, and a screenshot (target/viewer/screenshot.png).
+#
+# Usage: bash scripts/viewer-test.sh [--install] [--bench SECONDS]
+#        bash scripts/viewer-test.sh --packages   (prints the Debian packages it needs)
+set -euo pipefail
+INSTALL=${SFCOMP_INSTALL:-}
+BENCH=()
+while (($#)); do
+  case $1 in
+    --install) INSTALL=yes ;;
+    --bench)
+      [[ $# -ge 2 ]] || { echo "viewer-test.sh: --bench needs SECONDS" >&2; exit 2; }
+      BENCH=(--bench "$2")
+      shift
+      ;;
+    --packages)
+      echo "chromium $(bash "$(dirname "$0")/build-viewer.sh" --packages)"
+      exit 0
+      ;;
+    -h | --help)
+      sed -n '2,/^# Usage/p' "$0" | sed 's/^# \{0,1\}//'
+      exit 0
+      ;;
+    *)
+      echo "viewer-test.sh: unknown argument \`$1' (usage: bash scripts/viewer-test.sh [--install] [--bench SECONDS] | --packages)" >&2
+      exit 2
+      ;;
+  esac
+  shift
+done
+cd "$(dirname "$0")/.."
+ROOT=$PWD
+OUT=$ROOT/target/viewer
+export CARGO_TERM_COLOR=never
+# shellcheck source=packages.sh
+source "$ROOT/scripts/packages.sh"
+check_install viewer-test.sh
+ensure_packages viewer-test.sh chromium
+export SFCOMP_INSTALL=${INSTALL}
+bash "$ROOT/scripts/build-viewer.sh"
+
+echo "== viewer: sfcomp, the native reference (alone: no fused multiply-add), golden blobs"
+cargo build -q -p sfcomp-trainer --bin sfcomp
+# Built on its own so that no other crate's features reach the core.
+cargo build -q -p sfcomp-viewer --example reference
+mkdir -p "$OUT/blobs"
+cargo run -q -p sfcomp-tests --example golden_blob -- pm2d_regular "$OUT/blobs/pm2d.sfc"
+cargo run -q -p sfcomp-tests --example golden_blob -- ptr2d_regular "$OUT/blobs/ptr2d.sfc"
+
+echo "== viewer: Playwright (pip, into target/viewer/venv)"
+[[ -x $OUT/venv/bin/python ]] || python3 -m venv "$OUT/venv"
+"$OUT/venv/bin/pip" install -q playwright
+
+echo "== viewer: headless Chromium ($(/usr/bin/chromium --version 2>/dev/null))"
+"$OUT/venv/bin/python" "$ROOT/scripts/viewer-test.py" --sfcomp "$ROOT/target/debug/sfcomp" \
+  --assets "$OUT" --blobs "$OUT/blobs" --reference "$ROOT/target/debug/examples/reference" "${BENCH[@]}"
