@@ -73,12 +73,20 @@ pub extern "C" fn sfc_input(len: usize) -> *mut u8 {
     })
 }
 
-/// A float buffer of `len` values for the page to fill (task weights).
+/// A float buffer of `len` values for the page to fill (task weights); null
+/// if `len` is over 4 Mi values.
 #[no_mangle]
 pub extern "C" fn sfc_floats(len: usize) -> *mut f32 {
     with_app(|app| {
+        if len > MAX_INPUT / 4 {
+            app.text = format!(
+                "input of {len} values is over the limit of {}",
+                MAX_INPUT / 4
+            );
+            return core::ptr::null_mut();
+        }
         app.floats.clear();
-        app.floats.resize(len.min(MAX_INPUT / 4), 0.0);
+        app.floats.resize(len, 0.0);
         app.floats.as_mut_ptr()
     })
 }

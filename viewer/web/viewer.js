@@ -57,6 +57,7 @@ class Engine {
 
   setWeights(w) {
     const p = this.x.sfc_floats(w.length);
+    if (p === 0 && w.length > 0) throw new Error(this.text());
     new Float32Array(this.x.memory.buffer, p, w.length).set(w);
     this.check(this.x.sfc_set_weights(w.length));
   }

@@ -2,10 +2,10 @@
 //! legend outside the data, reference lines dashed as in the legend.
 
 use super::axes::{grid, padded, rect_of, ticked};
+use super::legend::{self, Entry, Swatch, DASH, REFERENCE_GREY};
 use super::{colour, nice_ticks, Figure, PixelRect, Res, FONT};
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use plotters::style::text_anchor::{HPos, Pos, VPos};
 use std::error::Error;
 
 /// One curve: the mean over seeds and its band (mean -+ 2 sd).
@@ -63,20 +63,6 @@ pub struct CurveLayout {
     pub entries: Vec<(String, bool)>,
 }
 
-/// One legend entry: what is drawn in the plot, drawn the same way beside its label.
-#[derive(Clone, Debug)]
-struct Entry {
-    label: String,
-    colour: RGBColor,
-    /// A mean line over a shaded band (a curve) or a dashed line (a reference).
-    dashed: bool,
-}
-
-const REFERENCE_GREY: RGBColor = RGBColor(110, 110, 110);
-/// The reference line's dash and gap, in pixels (plot and legend alike).
-const DASH: (u32, u32) = (7, 5);
-const LEGEND_FONT: u32 = 14;
-
 impl CurveFigure {
     /// The figure's legend: every curve label once (same label, same colour in
     /// every panel), then the reference line.
@@ -93,7 +79,7 @@ impl CurveFigure {
                     out.push(Entry {
                         label: c.label.clone(),
                         colour: colour(&c.label, k),
-                        dashed: false,
+                        swatch: Swatch::Band,
                     });
                     seeds.push((c.seeds, c.seeds));
                 }
@@ -113,21 +99,11 @@ impl CurveFigure {
                 out.push(Entry {
                     label: label.clone(),
                     colour: REFERENCE_GREY,
-                    dashed: true,
+                    swatch: Swatch::Dashed,
                 });
             }
         }
         out
-    }
-
-    fn legend_width(&self) -> u32 {
-        let chars = self
-            .entries()
-            .iter()
-            .map(|e| e.label.chars().count())
-            .max()
-            .unwrap_or(0);
-        (70 + 9 * chars as u32).clamp(160, 420)
     }
 
     /// Draws the figure and says where its parts went.
@@ -143,10 +119,8 @@ impl CurveFigure {
     {
         root.fill(&WHITE)?;
         let area = root.titled(&self.title, (FONT, 26))?;
-        let width = area.dim_in_pixel().0;
-        let (panels_area, legend_area) =
-            area.split_horizontally(width.saturating_sub(self.legend_width()));
         let entries = self.entries();
+        let (panels_area, legend_area) = legend::split(&area, &entries);
         let colour_of = |label: &str| {
             entries
                 .iter()
@@ -162,13 +136,13 @@ impl CurveFigure {
         {
             plots.push(draw_curve_panel(panel, &cell, &colour_of)?);
         }
-        let legend = draw_legend(&entries, &legend_area, plots.first().map(|p| p.1))?;
+        let legend = legend::draw(&entries, &legend_area, plots.first().map(|p| p.1))?;
         Ok(CurveLayout {
             plots,
             legends: vec![legend],
             entries: entries
                 .iter()
-                .map(|e| (e.label.clone(), e.dashed))
+                .map(|e| (e.label.clone(), e.swatch == Swatch::Dashed))
                 .collect(),
         })
     }
@@ -178,7 +152,7 @@ impl Figure for CurveFigure {
     fn size(&self) -> (u32, u32) {
         let (rows, cols) = grid(self.panels.len(), self.columns);
         (
-            600 * cols as u32 + self.legend_width(),
+            600 * cols as u32 + legend::width(&self.entries()),
             60 + 440 * rows as u32,
         )
     }
@@ -189,63 +163,6 @@ impl Figure for CurveFigure {
     {
         self.draw_layout(root).map(|_| ())
     }
-}
-
-/// A dashed horizontal line from `x0` to `x1` at `y`, in pixels, dashes as the plot's.
-fn dashes(x0: i32, x1: i32, y: i32) -> Vec<PathElement<(i32, i32)>> {
-    let (d, g) = (DASH.0 as i32, DASH.1 as i32);
-    (x0..x1)
-        .step_by((d + g) as usize)
-        .map(|a| {
-            PathElement::new(
-                vec![(a, y), ((a + d).min(x1), y)],
-                REFERENCE_GREY.stroke_width(2),
-            )
-        })
-        .collect()
-}
-
-/// The legend, top-aligned with the first panel's plotting area (`top`, in pixels).
-fn draw_legend<DB: DrawingBackend>(
-    entries: &[Entry],
-    area: &DrawingArea<DB, Shift>,
-    top: Option<i32>,
-) -> Result<PixelRect, Box<dyn Error>>
-where
-    DB::ErrorType: 'static,
-{
-    let (ax, ay) = (area.get_base_pixel().0, area.get_base_pixel().1);
-    let (w, _) = area.dim_in_pixel();
-    let line_h = 24;
-    let (x0, y0) = (8, top.map_or(40, |t| (t - ay).max(0)));
-    let (x1, y1) = (w as i32 - 8, y0 + 12 + line_h * entries.len() as i32);
-    area.draw(&Rectangle::new(
-        [(x0, y0), (x1, y1)],
-        BLACK.mix(0.5).stroke_width(1),
-    ))?;
-    let style =
-        TextStyle::from((FONT, LEGEND_FONT).into_font()).pos(Pos::new(HPos::Left, VPos::Center));
-    for (k, e) in entries.iter().enumerate() {
-        let y = y0 + 6 + line_h / 2 + line_h * k as i32;
-        let (s0, s1) = (x0 + 10, x0 + 42);
-        if e.dashed {
-            for d in dashes(s0, s1, y) {
-                area.draw(&d)?;
-            }
-        } else {
-            // As in the plot: the +-2 sd band with the mean line over it.
-            area.draw(&Rectangle::new(
-                [(s0, y - 6), (s1, y + 6)],
-                e.colour.mix(0.18).filled(),
-            ))?;
-            area.draw(&PathElement::new(
-                vec![(s0, y), (s1, y)],
-                e.colour.stroke_width(2),
-            ))?;
-        }
-        area.draw_text(&e.label, &style, (s1 + 8, y))?;
-    }
-    Ok((ax + x0, ay + y0, ax + x1, ay + y1))
 }
 
 fn draw_curve_panel<DB: DrawingBackend>(

@@ -15,6 +15,7 @@ mod axes;
 mod csv;
 mod curve;
 mod heat;
+mod legend;
 mod plane;
 #[cfg(test)]
 mod tests;
@@ -23,7 +24,7 @@ pub use axes::{nice_ticks, overlaps, tick_label, PixelRect};
 pub use csv::{curves_from_csv, CsvPanel};
 pub use curve::{Curve, CurveFigure, CurveLayout, CurvePanel};
 pub use heat::{HeatFigure, HeatLayout, HeatMap, HeatRow, Scale};
-pub use plane::{PlaneFigure, PlanePanel, Points};
+pub use plane::{PlaneFigure, PlaneLayout, PlanePanel, Points};
 
 type Res = Result<(), Box<dyn Error>>;
 

@@ -1,9 +1,12 @@
-//! Trajectory and end-point plots in the plane.
+//! Trajectory and end-point plots in the plane: the same square axes in
+//! every panel (whole metres on the ticks), one legend beside the panels.
 
-use super::axes::padded;
-use super::{colour, Figure, Res, FONT};
+use super::axes::{padded, rect_of, ticked};
+use super::legend::{self, Entry, Swatch};
+use super::{colour, nice_ticks, Figure, PixelRect, Res, FONT};
 use plotters::coord::Shift;
 use plotters::prelude::*;
+use std::error::Error;
 
 /// Points `(x, y)` in metres.
 pub type Points = Vec<(f64, f64)>;
@@ -13,7 +16,7 @@ pub type Points = Vec<(f64, f64)>;
 pub struct PlanePanel {
     /// Caption.
     pub title: String,
-    /// Paths: label (legend shows the first of each label), colour index key, points.
+    /// Paths: label (one colour and one legend entry per label), points.
     pub paths: Vec<(String, Points)>,
     /// Marked points: label, marker size, points.
     pub points: Vec<(String, u32, Points)>,
@@ -28,17 +31,42 @@ pub struct PlaneFigure {
     pub panels: Vec<PlanePanel>,
 }
 
-impl Figure for PlaneFigure {
-    fn size(&self) -> (u32, u32) {
-        (520 * self.panels.len().max(1) as u32, 580)
+/// Where a plane figure put its parts (for the layout tests).
+#[derive(Clone, Debug)]
+pub struct PlaneLayout {
+    /// Plotting areas, one per panel.
+    pub plots: Vec<PixelRect>,
+    /// The figure's one legend.
+    pub legend: PixelRect,
+}
+
+const PANEL: u32 = 480;
+
+impl PlaneFigure {
+    /// Every label once, in order of appearance: paths first, then points,
+    /// each with the colour it has in every panel.
+    pub(super) fn entries(&self) -> Vec<Entry> {
+        let mut out: Vec<Entry> = Vec::new();
+        let paths = self.panels.iter().flat_map(|p| &p.paths);
+        let points = self.panels.iter().flat_map(|p| &p.points);
+        let swatches = paths
+            .map(|(label, _)| (label, Swatch::Line, 0))
+            .chain(points.map(|(label, size, _)| (label, Swatch::Dot(*size), 7)));
+        for (label, swatch, offset) in swatches {
+            if !out.iter().any(|e| e.label == *label) {
+                let colour = colour(label, out.len() + offset);
+                out.push(Entry {
+                    label: label.clone(),
+                    colour,
+                    swatch,
+                });
+            }
+        }
+        out
     }
 
-    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Res
-    where
-        DB::ErrorType: 'static,
-    {
-        root.fill(&WHITE)?;
-        let area = root.titled(&self.title, (FONT, 24))?;
+    /// The square range every panel shows: all paths and points, padded.
+    fn range(&self) -> (f64, f64) {
         let all = self.panels.iter().flat_map(|p| {
             p.paths
                 .iter()
@@ -50,64 +78,101 @@ impl Figure for PlaneFigure {
             lo = lo.min(x).min(y);
             hi = hi.max(x).max(y);
         }
-        let (lo, hi) = padded(lo, hi);
+        padded(lo, hi)
+    }
+
+    /// Draws the figure and says where its parts went.
+    ///
+    /// # Errors
+    /// Whatever the backend reports.
+    pub fn draw_layout<DB: DrawingBackend>(
+        &self,
+        root: &DrawingArea<DB, Shift>,
+    ) -> Result<PlaneLayout, Box<dyn Error>>
+    where
+        DB::ErrorType: 'static,
+    {
+        root.fill(&WHITE)?;
+        let area = root.titled(&self.title, (FONT, 22))?;
+        let entries = self.entries();
+        let (panels_area, legend_area) = legend::split(&area, &entries);
+        let colour_of = |label: &str| {
+            entries
+                .iter()
+                .find(|e| e.label == label)
+                .map_or(BLACK, |e| e.colour)
+        };
+        let (lo, hi) = self.range();
+        let mut plots = Vec::new();
         for (p, cell) in self
             .panels
             .iter()
-            .zip(area.split_evenly((1, self.panels.len().max(1))))
+            .zip(panels_area.split_evenly((1, self.panels.len().max(1))))
         {
-            let mut chart = ChartBuilder::on(&cell)
-                .caption(&p.title, (FONT, 17))
-                .margin(12)
-                .x_label_area_size(40)
-                .y_label_area_size(50)
-                .build_cartesian_2d(lo..hi, lo..hi)?;
-            chart
-                .configure_mesh()
-                .x_desc("x (m)")
-                .y_desc("y (m)")
-                .label_style((FONT, 13))
-                .axis_desc_style((FONT, 14))
-                .light_line_style(WHITE.mix(0.0))
-                .draw()?;
-            // One colour per label: a policy's paths (and heading ticks) share it.
-            let mut seen: Vec<&str> = Vec::new();
-            for (label, path) in &p.paths {
-                let first = !seen.contains(&label.as_str());
-                if first {
-                    seen.push(label);
-                }
-                let k = seen.iter().position(|l| *l == label.as_str()).unwrap_or(0);
-                let col = colour(label, k);
-                let s = chart.draw_series(LineSeries::new(
-                    path.iter().copied(),
-                    col.mix(0.7).stroke_width(1),
-                ))?;
-                if first {
-                    s.label(label.clone()).legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(2))
-                    });
-                }
-            }
-            for (k, (label, size, pts)) in p.points.iter().enumerate() {
-                let col = colour(label, k + 7);
-                let size = *size;
-                chart
-                    .draw_series(
-                        pts.iter()
-                            .map(move |&(x, y)| Circle::new((x, y), size, col.filled())),
-                    )?
-                    .label(label.clone())
-                    .legend(move |(x, y)| Circle::new((x + 10, y), size.min(6), col.filled()));
-            }
-            chart
-                .configure_series_labels()
-                .label_font((FONT, 12))
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK.mix(0.5))
-                .position(SeriesLabelPosition::UpperLeft)
-                .draw()?;
+            plots.push(draw_panel(p, &cell, (lo, hi), &colour_of)?);
         }
-        Ok(())
+        let legend = legend::draw(&entries, &legend_area, plots.first().map(|r| r.1))?;
+        Ok(PlaneLayout { plots, legend })
     }
+}
+
+impl Figure for PlaneFigure {
+    fn size(&self) -> (u32, u32) {
+        (
+            (PANEL + 60) * self.panels.len().max(1) as u32 + legend::width(&self.entries()),
+            // The plotting area comes out square: the 72 pixels of margins and
+            // y labels across match the title, caption, margins and x labels up.
+            PANEL + 104,
+        )
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Res
+    where
+        DB::ErrorType: 'static,
+    {
+        self.draw_layout(root).map(|_| ())
+    }
+}
+
+fn draw_panel<DB: DrawingBackend>(
+    p: &PlanePanel,
+    cell: &DrawingArea<DB, Shift>,
+    (lo, hi): (f64, f64),
+    colour_of: &dyn Fn(&str) -> RGBColor,
+) -> Result<PixelRect, Box<dyn Error>>
+where
+    DB::ErrorType: 'static,
+{
+    // Metres are whole numbers on the ticks; both axes the same.
+    let ticks = nice_ticks(lo, hi, 9, true);
+    let mut chart = ChartBuilder::on(cell)
+        .caption(&p.title, (FONT, 17))
+        .margin(12)
+        .x_label_area_size(42)
+        .y_label_area_size(48)
+        .build_cartesian_2d(ticked(lo, hi, ticks.clone()), ticked(lo, hi, ticks))?;
+    chart
+        .configure_mesh()
+        .x_desc("x (m)")
+        .y_desc("y (m)")
+        .label_style((FONT, 13))
+        .axis_desc_style((FONT, 14))
+        .bold_line_style(BLACK.mix(0.12))
+        .light_line_style(WHITE.mix(0.0))
+        .draw()?;
+    for (label, path) in &p.paths {
+        let col = colour_of(label);
+        chart.draw_series(LineSeries::new(
+            path.iter().copied(),
+            col.mix(0.7).stroke_width(1),
+        ))?;
+    }
+    for (label, size, pts) in &p.points {
+        let (col, size) = (colour_of(label), *size);
+        chart.draw_series(
+            pts.iter()
+                .map(move |&(x, y)| Circle::new((x, y), size, col.filled())),
+        )?;
+    }
+    Ok(rect_of(chart.plotting_area()))
 }

@@ -6,6 +6,14 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
+/// What `draw` returns when it draws on an in-memory bitmap of `size`.
+fn in_memory<T>(size: (u32, u32), draw: impl FnOnce(&DrawingArea<BitMapBackend, Shift>) -> T) -> T {
+    let mut buf = vec![0u8; (size.0 * size.1 * 3) as usize];
+    font().unwrap();
+    let root = BitMapBackend::with_buffer(&mut buf, size).into_drawing_area();
+    draw(&root)
+}
+
 fn heat_figure() -> HeatFigure {
     let map = |title: &str, scale: f64| HeatMap {
         title: title.into(),
@@ -124,10 +132,7 @@ fn ticks_are_round_and_labelled_without_needless_decimals() {
 fn a_curve_figure_has_one_legend_outside_every_plot() {
     let fig = transfer_figure();
     let (w, h) = fig.size();
-    let mut buf = vec![0u8; (w * h * 3) as usize];
-    font().unwrap();
-    let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
-    let layout = fig.draw_layout(&root).unwrap();
+    let layout = in_memory((w, h), |root| fig.draw_layout(root).unwrap());
     assert_eq!(layout.plots.len(), 3);
     assert_eq!(layout.legends.len(), 1, "one legend per figure");
     let legend = layout.legends[0];
@@ -150,13 +155,58 @@ fn a_curve_figure_has_one_legend_outside_every_plot() {
 }
 
 #[test]
+fn a_plane_figure_has_square_equal_panels_and_one_legend_outside_them() {
+    let panel = |title: &str, label: &str| PlanePanel {
+        title: title.into(),
+        paths: vec![(label.into(), vec![(0.0, 0.0), (6.0, -4.0), (3.0, -18.0)])],
+        points: vec![
+            ("end positions".into(), 4, vec![(3.0, -18.0)]),
+            ("goal".into(), 7, vec![(6.0, -4.0)]),
+        ],
+    };
+    let fig = PlaneFigure {
+        title: "Primitives".into(),
+        panels: vec![
+            panel("x", "x-primitive"),
+            panel("y", "y-primitive"),
+            panel("both", "composite"),
+        ],
+    };
+    let (w, h) = fig.size();
+    let layout = in_memory((w, h), |root| fig.draw_layout(root).unwrap());
+    assert_eq!(layout.plots.len(), 3);
+    let legend = layout.legend;
+    assert!(legend.2 <= w as i32 && legend.3 <= h as i32);
+    for p in &layout.plots {
+        assert!(!overlaps(*p, legend), "legend {legend:?} over plot {p:?}");
+        let (pw, ph) = (p.2 - p.0, p.3 - p.1);
+        // Square within a few pixels: a metre is as long across as up.
+        assert!(
+            f64::from((pw - ph).abs()) <= 0.05 * f64::from(pw),
+            "plot {pw}x{ph}"
+        );
+        let first = layout.plots[0];
+        assert_eq!((pw, ph), (first.2 - first.0, first.3 - first.1));
+    }
+    // Each label once: three paths, then the points.
+    let labels: Vec<String> = fig.entries().into_iter().map(|e| e.label).collect();
+    assert_eq!(
+        labels,
+        [
+            "x-primitive",
+            "y-primitive",
+            "composite",
+            "end positions",
+            "goal"
+        ]
+    );
+}
+
+#[test]
 fn a_heat_figure_has_one_scale_and_one_bar_per_row() {
     let fig = heat_figure();
     let (w, h) = fig.size();
-    let mut buf = vec![0u8; (w * h * 3) as usize];
-    font().unwrap();
-    let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
-    let layout = fig.draw_layout(&root).unwrap();
+    let layout = in_memory((w, h), |root| fig.draw_layout(root).unwrap());
     assert_eq!(layout.bars.len(), 2, "one bar per row");
     // Actions on [-1, 1] whatever the values; kappa from 0 to the row's largest value.
     assert_eq!(layout.bars[0].1, (-1.0, 1.0));
