@@ -172,7 +172,7 @@ def plot(rows, random_return, out):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), layout="constrained")
+    fig, ax = plt.subplots(figsize=(8.4, 4.0), layout="constrained")
     for impl in IMPLS:
         pts = sorted({r["robot_steps"] for r in rows if r["impl"] == impl})
         mean, lo, hi = [], [], []
@@ -189,8 +189,8 @@ def plot(rows, random_return, out):
     ax.set_xlabel("robot-steps (millions)")
     ax.set_ylabel("evaluation return (single task)")
     ax.set_title("Pointmass2D, single task: mean and 2 sd over seeds")
-    # The curves start low and rise to the right: the upper left is free.
-    ax.legend(loc="upper left", frameon=False, fontsize=9)
+    # Beside the axes, not over the data.
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False, fontsize=9)
     ax.grid(alpha=0.3)
     for ext in ("png", "svg"):
         fig.savefig(out / f"sb3-sac.{ext}", dpi=120)
