@@ -15,15 +15,27 @@ fn meta(kind: ModelKind, env: EnvId, features: FeatureSet) -> BlobMeta {
 }
 
 fn pm2d() -> Vec<u8> {
-    random_model(
-        &meta(
-            ModelKind::Composition,
-            EnvId::Pointmass2d,
-            FeatureSet::Regular,
-        ),
+    model(
+        ModelKind::Composition,
+        EnvId::Pointmass2d,
+        FeatureSet::Regular,
         1,
     )
-    .unwrap()
+}
+
+/// A random model of the writer (`seed`), as blob bytes.
+fn model(kind: ModelKind, env: EnvId, features: FeatureSet, seed: u64) -> Vec<u8> {
+    random_model(&meta(kind, env, features), seed).unwrap()
+}
+
+/// A random Pointer2D composition model with the regular feature set.
+fn ptr2d(seed: u64) -> Vec<u8> {
+    model(
+        ModelKind::Composition,
+        EnvId::Pointer2d,
+        FeatureSet::Regular,
+        seed,
+    )
 }
 
 fn fix_crc(b: &mut [u8]) {
@@ -115,15 +127,7 @@ fn round_trip_keeps_header_and_weights() {
 fn blob_sizes_of_the_deployment_shapes() {
     // The figures of docs/blob-format.md.
     let pm = pm2d();
-    let ptr = random_model(
-        &meta(
-            ModelKind::Composition,
-            EnvId::Pointer2d,
-            FeatureSet::Regular,
-        ),
-        1,
-    )
-    .unwrap();
+    let ptr = ptr2d(1);
     let payload = |s: usize, a: usize, d: usize| -> usize {
         model_table(ModelKind::Composition, s, a, d)
             .iter()
@@ -186,20 +190,8 @@ fn bad_magic() {
 fn tensors_start_on_64_byte_boundaries_with_zero_padding() {
     for b in [
         pm2d(),
-        random_model(
-            &meta(
-                ModelKind::Composition,
-                EnvId::Pointer2d,
-                FeatureSet::Regular,
-            ),
-            2,
-        )
-        .unwrap(),
-        random_model(
-            &meta(ModelKind::Sac, EnvId::Pointer2d, FeatureSet::Regular),
-            3,
-        )
-        .unwrap(),
+        ptr2d(2),
+        model(ModelKind::Sac, EnvId::Pointer2d, FeatureSet::Regular, 3),
     ] {
         let blob = Blob::parse(&b).unwrap();
         let n = blob.header().tensors.len();
@@ -340,11 +332,7 @@ fn bad_task_presets() {
 
 #[test]
 fn wrong_kind_and_dimension() {
-    let sac = random_model(
-        &meta(ModelKind::Sac, EnvId::Pointmass2d, FeatureSet::Regular),
-        3,
-    )
-    .unwrap();
+    let sac = model(ModelKind::Sac, EnvId::Pointmass2d, FeatureSet::Regular, 3);
     assert_eq!(
         Pointmass2dRegular::from_bytes(&sac).unwrap_err(),
         BlobError::WrongKind {
@@ -353,15 +341,7 @@ fn wrong_kind_and_dimension() {
         }
     );
     assert!(SacModel::<7, 2, 6>::from_bytes(&sac).is_ok());
-    let ptr = random_model(
-        &meta(
-            ModelKind::Composition,
-            EnvId::Pointer2d,
-            FeatureSet::Regular,
-        ),
-        3,
-    )
-    .unwrap();
+    let ptr = ptr2d(3);
     assert_eq!(
         Pointmass2dRegular::from_bytes(&ptr).unwrap_err(),
         BlobError::DimMismatch {
@@ -488,15 +468,12 @@ fn errors_have_clear_messages() {
 
 #[test]
 fn every_bit_flip_of_preamble_and_header_is_refused() {
-    let b = random_model(
-        &meta(
-            ModelKind::Composition,
-            EnvId::Pointmass2d,
-            FeatureSet::Simple,
-        ),
+    let b = model(
+        ModelKind::Composition,
+        EnvId::Pointmass2d,
+        FeatureSet::Simple,
         9,
-    )
-    .unwrap();
+    );
     let end = PREAMBLE_LEN + header_len(&b);
     for byte in 0..end {
         for bit in 0..8 {

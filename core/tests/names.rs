@@ -1,23 +1,34 @@
 //! The core's enums parse and print by their lower-case names, the same in
 //! `FromStr`, `Display` and serde's self-describing formats.
 
+use std::fmt::{Debug, Display};
+use std::str::FromStr;
+
+use serde::de::DeserializeOwned;
+use serde::Serialize;
 use sfcomp_core::task::{EnvId, FeatureSet};
+
+/// `value` parses from `name`, prints as it, and is it in JSON, both ways.
+#[track_caller]
+fn round_trips_by_name<T>(value: T, name: &str)
+where
+    T: Copy + FromStr + Display + Serialize + DeserializeOwned + PartialEq + Debug,
+    T::Err: PartialEq + Debug,
+{
+    assert_eq!(name.parse::<T>(), Ok(value));
+    assert_eq!(value.to_string(), name);
+    let json = serde_json::to_string(&value).unwrap();
+    assert_eq!(json, format!("\"{name}\""));
+    assert_eq!(serde_json::from_str::<T>(&json).unwrap(), value);
+}
 
 #[test]
 fn env_ids_and_feature_sets_round_trip_by_name() {
     for env in EnvId::ALL {
-        assert_eq!(env.name().parse::<EnvId>(), Ok(env));
-        assert_eq!(env.to_string(), env.name());
-        let json = serde_json::to_string(&env).unwrap();
-        assert_eq!(json, format!("\"{}\"", env.name()));
-        assert_eq!(serde_json::from_str::<EnvId>(&json).unwrap(), env);
+        round_trips_by_name(env, env.name());
     }
     for set in FeatureSet::ALL {
-        assert_eq!(set.name().parse::<FeatureSet>(), Ok(set));
-        assert_eq!(set.to_string(), set.name());
-        let json = serde_json::to_string(&set).unwrap();
-        assert_eq!(json, format!("\"{}\"", set.name()));
-        assert_eq!(serde_json::from_str::<FeatureSet>(&json).unwrap(), set);
+        round_trips_by_name(set, set.name());
     }
 }
 

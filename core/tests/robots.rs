@@ -493,48 +493,27 @@ fn presets_expand_per_group() {
     use EnvId::*;
     use FeatureSet::*;
     use Preset::*;
-    assert_eq!(
-        w(Pointmass2d, Regular, Train),
-        [0.0, 0.0, 1.0, 1.0, 0.0, 0.0]
-    );
-    assert_eq!(
-        w(Pointmass2d, Regular, EvalNav),
-        [1.0, 1.0, 0.0, 0.0, 0.0, 10.0]
-    );
-    assert_eq!(
-        w(Pointmass2d, Regular, EvalHov),
-        [0.0, 0.0, 0.0, 0.0, 1.0, 10.0]
-    );
-    assert_eq!(
-        w(Pointmass2d, Regular, Single),
-        [1.0, 1.0, 0.0, 0.0, 0.0, 1.0]
-    );
-    assert_eq!(w(Pointmass2d, Simple, Train), [0.0, 0.0]);
-    assert_eq!(w(Pointmass2d, Simple, EvalNav), [1.0, 1.0]);
-    assert_eq!(
-        w(Pointmass2d, Augment, Train),
-        [0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0]
-    );
-    assert_eq!(
-        w(Pointmass2d, Augment, EvalNav),
-        [1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 10.0]
-    );
-    assert_eq!(
-        w(Pointmass2d, Augment, EvalHov),
-        [0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 10.0]
-    );
-    assert_eq!(w(Pointer2d, Regular, Train), [0.0, 1.0, 0.5, 0.0, 0.0]);
-    assert_eq!(w(Pointer2d, Regular, EvalNav), [1.0, 0.0, 0.0, 0.0, 10.0]);
-    assert_eq!(w(Pointer2d, Regular, EvalHov), [0.0, 1.0, 0.0, 0.0, 10.0]);
-    assert_eq!(w(Pointer2d, Regular, Single), [1.0, 0.0, 0.0, 0.0, 1.0]);
-    assert_eq!(
-        w(Pointmass3d, Regular, Train),
-        [0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0, 0.0]
-    );
-    assert_eq!(
-        w(Pointmass3d, Augment, EvalHov),
-        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 10.0]
-    );
+    #[rustfmt::skip]
+    let cases: [(EnvId, FeatureSet, Preset, &[f32]); 15] = [
+        (Pointmass2d, Regular, Train,   &[0.0, 0.0, 1.0, 1.0, 0.0, 0.0]),
+        (Pointmass2d, Regular, EvalNav, &[1.0, 1.0, 0.0, 0.0, 0.0, 10.0]),
+        (Pointmass2d, Regular, EvalHov, &[0.0, 0.0, 0.0, 0.0, 1.0, 10.0]),
+        (Pointmass2d, Regular, Single,  &[1.0, 1.0, 0.0, 0.0, 0.0, 1.0]),
+        (Pointmass2d, Simple,  Train,   &[0.0, 0.0]),
+        (Pointmass2d, Simple,  EvalNav, &[1.0, 1.0]),
+        (Pointmass2d, Augment, Train,   &[0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0]),
+        (Pointmass2d, Augment, EvalNav, &[1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 10.0]),
+        (Pointmass2d, Augment, EvalHov, &[0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 10.0]),
+        (Pointer2d,   Regular, Train,   &[0.0, 1.0, 0.5, 0.0, 0.0]),
+        (Pointer2d,   Regular, EvalNav, &[1.0, 0.0, 0.0, 0.0, 10.0]),
+        (Pointer2d,   Regular, EvalHov, &[0.0, 1.0, 0.0, 0.0, 10.0]),
+        (Pointer2d,   Regular, Single,  &[1.0, 0.0, 0.0, 0.0, 1.0]),
+        (Pointmass3d, Regular, Train,   &[0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0, 0.0]),
+        (Pointmass3d, Augment, EvalHov, &[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 10.0]),
+    ];
+    for (env, set, preset, want) in cases {
+        assert_eq!(w(env, set, preset), want, "{env} {set} {preset:?}");
+    }
     let g = Weights::from_groups(Pointmass3d, Augment, [1.0, 2.0, 3.0, 4.0, 5.0]).unwrap();
     assert_eq!(g.as_slice(), &[1.0, 1.0, 1.0, 2.0, 3.0, 3.0, 3.0, 4.0, 5.0]);
     assert_eq!(g.to_array::<9>().unwrap()[3], 2.0);

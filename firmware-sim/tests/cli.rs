@@ -37,6 +37,36 @@ fn sim(args: &[&str]) -> Output {
         .unwrap()
 }
 
+/// Runs `run --model <model> <extra…>`, which must succeed.
+#[track_caller]
+fn run_ok(model: &Path, extra: &[&str]) -> Output {
+    let mut args = vec!["run", "--model", model.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let out = sim(&args);
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// [`run_ok`] with `--json`: the report, parsed.
+#[track_caller]
+fn run_json(model: &Path, extra: &[&str]) -> serde_json::Value {
+    let mut args = extra.to_vec();
+    args.push("--json");
+    serde_json::from_slice(&run_ok(model, &args).stdout).unwrap()
+}
+
+/// Asserts `text` contains every one of `wants`.
+#[track_caller]
+fn assert_has_all(text: &str, wants: &[&str]) {
+    for want in wants {
+        assert!(text.contains(want), "`{want}` not in:\n{text}");
+    }
+}
+
 #[track_caller]
 fn fails_with(args: &[&str], code: i32, needle: &str) {
     let out = sim(args);
@@ -53,20 +83,7 @@ fn fails_with(args: &[&str], code: i32, needle: &str) {
 #[test]
 fn json_report_of_a_short_flight() {
     let model = pm2d();
-    let out = sim(&[
-        "run",
-        "--model",
-        model.to_str().unwrap(),
-        "--episodes",
-        "2",
-        "--json",
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = run_json(&model, &["--episodes", "2"]);
     assert_eq!(v["schema"], "sfcomp-firmware-sim/report/v1");
     assert_eq!(v["episodes"].as_array().unwrap().len(), 2);
     for e in v["episodes"].as_array().unwrap() {
@@ -94,39 +111,35 @@ fn json_report_of_a_short_flight() {
 fn text_report_and_trace() {
     let model = pm2d();
     let trace = tmp("trace.csv");
-    let out = sim(&[
-        "run",
-        "--model",
-        model.to_str().unwrap(),
-        "--episodes",
-        "1",
-        "--task",
-        "nav",
-        "--trace",
-        trace.to_str().unwrap(),
-        "--fault",
-        "sensor-nan@0.2",
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = run_ok(
+        &model,
+        &[
+            "--episodes",
+            "1",
+            "--task",
+            "nav",
+            "--trace",
+            trace.to_str().unwrap(),
+            "--fault",
+            "sensor-nan@0.2",
+        ],
     );
     let text = String::from_utf8(out.stdout).unwrap();
-    for want in [
-        "episode",
-        "timing",
-        "deadline",
-        "faults",
-        "safe action",
-        // What the returns are over, and their scale (docs/robots.md).
-        "returns  one robot, 1 episode of up to 500 plant steps from seed 0",
-        "at its first failure: no respawn",
-        "best about +3800 (at most 5000)",
-        "1 plant step of 1/60 s",
-    ] {
-        assert!(text.contains(want), "{want}: {text}");
-    }
+    assert_has_all(
+        &text,
+        &[
+            "episode",
+            "timing",
+            "deadline",
+            "faults",
+            "safe action",
+            // What the returns are over, and their scale (docs/robots.md).
+            "returns  one robot, 1 episode of up to 500 plant steps from seed 0",
+            "at its first failure: no respawn",
+            "best about +3800 (at most 5000)",
+            "1 plant step of 1/60 s",
+        ],
+    );
     for plural in ["(s)", "(es)", "1 episodes", "1 failures"] {
         assert!(!text.contains(plural), "{plural}: {text}");
     }
@@ -155,22 +168,7 @@ fn text_report_and_trace() {
 fn the_sample_schedule_flies() {
     let model = pm2d();
     let schedule = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/nav_then_hov.toml");
-    let out = sim(&[
-        "run",
-        "--model",
-        model.to_str().unwrap(),
-        "--episodes",
-        "1",
-        "--schedule",
-        schedule,
-        "--json",
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = run_json(&model, &["--episodes", "1", "--schedule", schedule]);
     assert_eq!(v["segments"].as_array().unwrap().len(), 3);
 }
 
@@ -202,20 +200,7 @@ fn every_model_shape_flies() {
     ] {
         let name = format!("{}-{}-{}.sfc", kind.name(), env.name(), features.name());
         let model = blob(kind, env, features, &name);
-        let out = sim(&[
-            "run",
-            "--model",
-            model.to_str().unwrap(),
-            "--episodes",
-            "1",
-            "--json",
-        ]);
-        assert!(
-            out.status.success(),
-            "{name}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let v = run_json(&model, &["--episodes", "1"]);
         assert_eq!(v["model"]["env"], env.name());
         let policy = if kind == ModelKind::Sac {
             "sac"
@@ -233,15 +218,16 @@ fn help_has_examples_the_other_binary_and_the_exit_table() {
     let out = sim(&["--help"]);
     assert!(out.status.success());
     let help = String::from_utf8(out.stdout).unwrap();
-    for want in [
-        "run --model firmware-sim/assets/pm2d_regular.sfc",
-        "info --model firmware-sim/assets/pm2d_regular.sfc",
-        "--fault sensor-nan",
-        "sfcomp --help",
-        "README.md",
-    ] {
-        assert!(help.contains(want), "`{want}` not in:\n{help}");
-    }
+    assert_has_all(
+        &help,
+        &[
+            "run --model firmware-sim/assets/pm2d_regular.sfc",
+            "info --model firmware-sim/assets/pm2d_regular.sfc",
+            "--fault sensor-nan",
+            "sfcomp --help",
+            "README.md",
+        ],
+    );
     assert!(
         help.contains(sfcomp_firmware_sim::cli::EXIT_TABLE),
         "the help's table is EXIT_TABLE:\n{help}"

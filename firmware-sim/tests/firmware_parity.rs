@@ -57,6 +57,11 @@ fn map() -> FeatureMap {
     FeatureMap::new(EnvId::Pointmass2d, FeatureSet::Regular).unwrap()
 }
 
+/// `model` composed by DAC-GPI in exploit mode, with the default config.
+fn dacgpi_exploit(model: Pointmass2dRegular<'_>) -> PolicyActor<'_, 7, 2, 6> {
+    PolicyActor::composition(model, Rule::DacGpi, Mode::Exploit, ComposeConfig::default())
+}
+
 fn mixture(m: &Pointmass2dRegular<'_>) -> TaskSpec<6> {
     TaskSpec::Mixture(m.info.mixture().unwrap())
 }
@@ -143,8 +148,7 @@ fn loop_actions_equal_direct_core_composition_for_every_rule() {
 fn whole_loop_equals_a_loop_written_on_the_core() {
     let bytes = golden();
     let model = Pointmass2dRegular::from_bytes(&bytes).unwrap();
-    let actor =
-        PolicyActor::composition(model, Rule::DacGpi, Mode::Exploit, ComposeConfig::default());
+    let actor = dacgpi_exploit(model);
     let (log, recs) = record(actor, mixture(&model), &cfg(3, FaultSet::default()));
     // The same flight on the core alone: plant stream seeded(seed), reward
     // phi(s') . w(s), success ||dp|| < 1 after the step, stop at timeout/failure.
@@ -344,8 +348,7 @@ fn bookkeeping_failure_ends_the_episode() {
 fn nan_never_reaches_the_actuator_and_the_loop_recovers() {
     let bytes = golden();
     let model = Pointmass2dRegular::from_bytes(&bytes).unwrap();
-    let actor =
-        PolicyActor::composition(model, Rule::DacGpi, Mode::Exploit, ComposeConfig::default());
+    let actor = dacgpi_exploit(model);
     let faults = FaultSet {
         sensor_nan: Some(0.1),
         ..Default::default()
@@ -405,8 +408,7 @@ fn nan_never_reaches_the_actuator_and_the_loop_recovers() {
 fn all_faults_at_once_the_loop_survives() {
     let bytes = golden();
     let model = Pointmass2dRegular::from_bytes(&bytes).unwrap();
-    let actor =
-        PolicyActor::composition(model, Rule::DacGpi, Mode::Exploit, ComposeConfig::default());
+    let actor = dacgpi_exploit(model);
     let faults = FaultSet::parse(&[
         "sensor-nan@0.05",
         "sensor-dropout@0.3",
@@ -466,14 +468,15 @@ fn all_finite(v: &serde_json::Value) -> bool {
 #[test]
 fn fly_golden_via_cli_json() {
     let model = golden_file();
-    let v = json_run(&[
+    let args = [
         "run",
         "--model",
         model.to_str().unwrap(),
         "--episodes",
         "2",
         "--json",
-    ]);
+    ];
+    let v = json_run(&args);
     assert!(all_finite(&v), "{v}");
     let eps = v["episodes"].as_array().unwrap();
     assert_eq!(eps.len(), 2);
@@ -494,14 +497,7 @@ fn fly_golden_via_cli_json() {
     assert_eq!(v["config"]["policy"], "dacgpi");
     assert_eq!(v["model"]["env"], "pointmass2d");
     // The same seed flies the same episodes.
-    let again = json_run(&[
-        "run",
-        "--model",
-        model.to_str().unwrap(),
-        "--episodes",
-        "2",
-        "--json",
-    ]);
+    let again = json_run(&args);
     assert_eq!(v["episodes"], again["episodes"]);
 }
 

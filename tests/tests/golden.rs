@@ -28,39 +28,21 @@ fn check_cases<const S: usize, const A: usize, const D: usize>(set: &str) {
         let obs: [f32; S] = arr(&case["obs"]);
         let w: [f32; D] = arr(&case["w"]);
         let tag = |what: &str| format!("{set} case {idx} {what}");
+        // The golden `case[key]`, within TOL.
+        let check = |key: &str, got: &[f32]| assert_close(&tag(key), got, &flat(&case[key]), TOL);
 
         let pi = model.policy.forward(&obs);
-        assert_close(
-            &tag("policy_mean"),
-            pi.mean.as_flattened(),
-            &flat(&case["policy_mean"]),
-            TOL,
-        );
-        assert_close(
-            &tag("policy_log_std"),
-            pi.log_std.as_flattened(),
-            &flat(&case["policy_log_std"]),
-            TOL,
-        );
+        check("policy_mean", pi.mean.as_flattened());
+        check("policy_log_std", pi.log_std.as_flattened());
 
         for (k, key) in ["sf1", "sf2"].iter().enumerate() {
             let mut psi = [[[0.0; D]; D]; D];
             model.sf.nets[k].forward(&obs, &pi.mean, &mut psi);
-            assert_close(
-                &tag(key),
-                psi.as_flattened().as_flattened(),
-                &flat(&case[*key]),
-                TOL,
-            );
+            check(key, psi.as_flattened().as_flattened());
         }
         let mut psi = [[[0.0; D]; D]; D];
         model.sf.psi_min(&obs, &pi.mean, &mut psi);
-        assert_close(
-            &tag("sf_min"),
-            psi.as_flattened().as_flattened(),
-            &flat(&case["sf_min"]),
-            TOL,
-        );
+        check("sf_min", psi.as_flattened().as_flattened());
 
         let actions = &case["actions"];
         for rule in Rule::ALL {
@@ -87,58 +69,23 @@ fn check_cases<const S: usize, const A: usize, const D: usize>(set: &str) {
                 }
                 Rule::Msf => {
                     let g: Vec<f32> = d.gating.iter().map(|row| row[0]).collect();
-                    assert_close(&tag("msf_gating"), &g, &flat(&case["msf_gating"]), TOL);
-                    assert_close(
-                        &tag("msf_composed_std"),
-                        &d.composed_std,
-                        &flat(&case["msf_composed_std"]),
-                        TOL,
-                    );
+                    check("msf_gating", &g);
+                    check("msf_composed_std", &d.composed_std);
                 }
                 Rule::Sfcpi => {
                     let g: Vec<f32> = d.gating.iter().map(|row| row[0]).collect();
-                    assert_close(&tag("sfcpi_gating"), &g, &flat(&case["sfcpi_gating"]), TOL);
-                    assert_close(
-                        &tag("sfcpi_composed_std"),
-                        &d.composed_std,
-                        &flat(&case["sfcpi_composed_std"]),
-                        TOL,
-                    );
+                    check("sfcpi_gating", &g);
+                    check("sfcpi_composed_std", &d.composed_std);
                 }
                 Rule::Dac | Rule::DacGpi => {
-                    assert_close(
-                        &tag("impact"),
-                        d.impact.as_flattened(),
-                        &flat(&case["impact"]),
-                        TOL,
-                    );
-                    assert_close(
-                        &tag("advantage"),
-                        d.advantage.as_flattened(),
-                        &flat(&case["advantage"]),
-                        TOL,
-                    );
-                    assert_close(
-                        &tag("kappa"),
-                        d.kappa.as_flattened(),
-                        &flat(&case["kappa"]),
-                        TOL,
-                    );
+                    check("impact", d.impact.as_flattened());
+                    check("advantage", d.advantage.as_flattened());
+                    check("kappa", d.kappa.as_flattened());
                     // The composer keeps the smoothed impact for the next step.
                     assert_eq!(c.impact_state(), &d.impact);
                     if rule == Rule::Dac {
-                        assert_close(
-                            &tag("dac_gating"),
-                            d.gating.as_flattened(),
-                            &flat(&case["dac_gating"]),
-                            TOL,
-                        );
-                        assert_close(
-                            &tag("dac_composed_std"),
-                            &d.composed_std,
-                            &flat(&case["dac_composed_std"]),
-                            TOL,
-                        );
+                        check("dac_gating", d.gating.as_flattened());
+                        check("dac_composed_std", &d.composed_std);
                     } else {
                         let want: Vec<u8> = flat(&case["dacgpi_head_index"])
                             .iter()
@@ -206,49 +153,21 @@ fn pm2d_regular_temporal_sequence_matches_reference() {
             let t = step["t"].as_u64().unwrap();
             let s = &step[rule.name()];
             let tag = |what: &str| format!("sequence {} t={t} {what}", rule.name());
+            // The golden `s[key]`, within TOL.
+            let check = |key: &str, got: &[f32]| assert_close(&tag(key), got, &flat(&s[key]), TOL);
             let obs: [f32; 7] = arr(&step["obs"]);
-            assert_close(
-                &tag("prev_impact"),
-                c.impact_state().as_flattened(),
-                &flat(&s["prev_impact"]),
-                TOL,
-            );
+            check("prev_impact", c.impact_state().as_flattened());
             let a = c
                 .compose(&model, &obs, &w, rule, Mode::Exploit, &mut rng)
                 .unwrap();
             let d = c.diagnostics();
-            assert_close(
-                &tag("impact"),
-                d.impact.as_flattened(),
-                &flat(&s["impact"]),
-                TOL,
-            );
-            assert_close(
-                &tag("advantage"),
-                d.advantage.as_flattened(),
-                &flat(&s["advantage"]),
-                TOL,
-            );
-            assert_close(
-                &tag("kappa"),
-                d.kappa.as_flattened(),
-                &flat(&s["kappa"]),
-                TOL,
-            );
-            assert_close(&tag("action"), &a, &flat(&s["action"]), TOL);
+            check("impact", d.impact.as_flattened());
+            check("advantage", d.advantage.as_flattened());
+            check("kappa", d.kappa.as_flattened());
+            check("action", &a);
             if rule == Rule::Dac {
-                assert_close(
-                    &tag("gating"),
-                    d.gating.as_flattened(),
-                    &flat(&s["gating"]),
-                    TOL,
-                );
-                assert_close(
-                    &tag("composed_std"),
-                    &d.composed_std,
-                    &flat(&s["composed_std"]),
-                    TOL,
-                );
+                check("gating", d.gating.as_flattened());
+                check("composed_std", &d.composed_std);
             } else {
                 let want: Vec<u8> = flat(&s["head_index"]).iter().map(|v| *v as u8).collect();
                 assert_eq!(d.chosen.to_vec(), want, "{}", tag("head_index"));

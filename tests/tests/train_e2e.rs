@@ -1,15 +1,18 @@
 //! Train the `tiny` preset for a few seconds, export, reload the blob in the
 //! core, and get finite actions from every composition rule.
 
+use std::path::PathBuf;
+
 use sfcomp_core::compose::{Composer, Mode, Rule};
 use sfcomp_core::nets::Pointmass2dRegular;
 use sfcomp_core::rng::seeded;
-use sfcomp_trainer::config::resolve;
-use sfcomp_trainer::running::train::{self, Outcome, Progress, TrainOptions};
+use sfcomp_trainer::config::{resolve, Config};
+use sfcomp_trainer::running::train::{self, Outcome, Progress, Summary, TrainOptions};
 
-#[test]
-fn train_tiny_export_load_in_core_and_act() {
-    let run = std::env::temp_dir().join(format!("sfcomp-e2e-{}", std::process::id()));
+/// Trains the `tiny` preset with DAC-GPI, quietly, in a fresh temp folder
+/// `<prefix>-<pid>`; returns the config, the folder and the summary.
+fn train_tiny(prefix: &str) -> (Config, PathBuf, Summary) {
+    let run = std::env::temp_dir().join(format!("{prefix}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&run);
     let cfg = resolve("tiny", &[("agent".into(), "dacgpi".into())]).unwrap();
     let opts = TrainOptions {
@@ -17,6 +20,12 @@ fn train_tiny_export_load_in_core_and_act() {
         ..TrainOptions::default()
     };
     let summary = train::train(&cfg, &run, false, &opts).unwrap();
+    (cfg, run, summary)
+}
+
+#[test]
+fn train_tiny_export_load_in_core_and_act() {
+    let (cfg, run, summary) = train_tiny("sfcomp-e2e");
     assert_eq!(summary.outcome, Outcome::Finished);
     let blob = std::fs::read(run.join("model.sfc")).unwrap();
     // `sfcomp export` writes the same bytes as the end of training.
@@ -50,14 +59,7 @@ fn train_tiny_export_load_in_core_and_act() {
 /// has the episode count asked for and only finite numbers.
 #[test]
 fn train_tiny_export_and_fly_in_the_firmware_simulator() {
-    let run = std::env::temp_dir().join(format!("sfcomp-e2e-fly-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&run);
-    let cfg = resolve("tiny", &[("agent".into(), "dacgpi".into())]).unwrap();
-    let opts = TrainOptions {
-        progress: Progress::Quiet,
-        ..TrainOptions::default()
-    };
-    train::train(&cfg, &run, false, &opts).unwrap();
+    let (cfg, run, _) = train_tiny("sfcomp-e2e-fly");
     let blob = run.join("exported.sfc");
     std::fs::write(&blob, train::export_run(&cfg, &run).unwrap()).unwrap();
     let (mut out, mut err) = (Vec::new(), Vec::new());

@@ -1,7 +1,7 @@
 //! The `sfcomp` binary: the bench prints its figure, bad arguments give clear errors.
 
 mod support;
-use support::{sfcomp, text};
+use support::{sfcomp, sfcomp_ok, text};
 
 #[test]
 fn bench_env_prints_robot_steps_per_second() {
@@ -27,7 +27,7 @@ fn bench_env_prints_robot_steps_per_second() {
     }
     for threads in ["1", "0"] {
         // 0: one per core, as in `train` and `bench train`.
-        let out = sfcomp(&[
+        sfcomp_ok(&[
             "bench",
             "env",
             "--env",
@@ -41,7 +41,6 @@ fn bench_env_prints_robot_steps_per_second() {
             "--features",
             "augment",
         ]);
-        assert!(out.status.success(), "{}", text(&out.stderr));
     }
 }
 
@@ -76,8 +75,7 @@ fn exit_statuses_follow_the_table() {
     // A run folder whose model.sfc is damaged: eval refuses it as the loader does.
     let bad_run = dir.join("bad-run");
     std::fs::create_dir_all(&bad_run).unwrap();
-    let cfg = sfcomp(&["train", "--preset", "tiny", "--dry-run"]);
-    assert!(cfg.status.success());
+    let cfg = sfcomp_ok(&["train", "--preset", "tiny", "--dry-run"]);
     std::fs::write(bad_run.join("config.toml"), &cfg.stdout).unwrap();
     std::fs::write(bad_run.join("model.sfc"), b"SFCB but not really").unwrap();
     let bad_run = bad_run.to_str().unwrap();
@@ -134,8 +132,7 @@ fn exit_statuses_follow_the_table() {
 
 #[test]
 fn top_level_help_has_examples_the_other_binary_and_the_exit_table() {
-    let out = sfcomp(&["--help"]);
-    assert!(out.status.success());
+    let out = sfcomp_ok(&["--help"]);
     let help = text(&out.stdout);
     for want in [
         "sfcomp train --env pointmass2d --agent dacgpi --preset tiny",

@@ -181,39 +181,30 @@ fn a_stopped_experiment_continues_and_kappa_is_drawn() {
 #[test]
 fn bad_plans_are_explained_before_training() {
     let out = tmp("bad");
-    let e = experiments::run(&plan(
-        Name::Features,
-        &out,
-        &[EnvId::Pointer2d],
-        &[Agent::Dac],
-        1,
-    ))
-    .unwrap_err()
-    .to_string();
-    assert!(e.contains("augment") && e.contains("pointer2d"), "{e}");
-    let e = experiments::run(&plan(
-        Name::Kappa,
-        &out,
-        &[EnvId::Pointmass2d],
-        &[Agent::Sac],
-        1,
-    ))
-    .unwrap_err()
-    .to_string();
-    assert!(e.contains("dac"), "{e}");
-    let e = experiments::run(&plan(
-        Name::Single,
-        &out,
-        &[EnvId::Pointmass2d],
-        &[Agent::Sac],
-        0,
-    ))
-    .unwrap_err()
-    .to_string();
-    assert!(e.contains("--seeds"), "{e}");
+    let refusal = |p: &Plan| experiments::run(p).unwrap_err().to_string();
+    for (name, env, agent, seeds, wants) in [
+        (
+            Name::Features,
+            EnvId::Pointer2d,
+            Agent::Dac,
+            1,
+            &["augment", "pointer2d"][..],
+        ),
+        (Name::Kappa, EnvId::Pointmass2d, Agent::Sac, 1, &["dac"]),
+        (
+            Name::Single,
+            EnvId::Pointmass2d,
+            Agent::Sac,
+            0,
+            &["--seeds"],
+        ),
+    ] {
+        let e = refusal(&plan(name, &out, &[env], &[agent], seeds));
+        assert!(wants.iter().all(|w| e.contains(w)), "{e}");
+    }
     let mut p = plan(Name::Single, &out, &[EnvId::Pointmass2d], &[Agent::Sac], 1);
     p.sets.push(("robots".into(), "-3".into()));
-    let e = experiments::run(&p).unwrap_err().to_string();
+    let e = refusal(&p);
     assert!(e.contains("robots"), "{e}");
     assert!(
         !out.join("runs").exists(),

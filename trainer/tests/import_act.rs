@@ -8,6 +8,7 @@
 //! panic.
 
 use std::collections::HashMap;
+use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
@@ -73,23 +74,50 @@ fn fails_with_code(o: Output, code: i32) -> String {
     err
 }
 
-fn import_torch(set: &str, env: &str, features: &str, out: &Path) -> Output {
-    let t = golden_dir(set).join("torch");
-    sfcomp(&[
-        "import-torch".as_ref(),
-        "--policy".as_ref(),
-        t.join("policy").as_os_str(),
-        "--sf1".as_ref(),
-        t.join("sf1").as_os_str(),
-        "--sf2".as_ref(),
-        t.join("sf2").as_os_str(),
+/// `sfcomp import-torch <flag> <file>… --env <env> --features <features> -o <out>`.
+fn import_files(files: &[(&str, &Path)], env: &str, features: &str, out: &Path) -> Output {
+    let mut args: Vec<&OsStr> = vec!["import-torch".as_ref()];
+    for (flag, file) in files {
+        args.extend([flag.as_ref(), file.as_os_str()]);
+    }
+    args.extend([
         "--env".as_ref(),
         env.as_ref(),
         "--features".as_ref(),
         features.as_ref(),
         "-o".as_ref(),
         out.as_os_str(),
-    ])
+    ]);
+    sfcomp(&args)
+}
+
+/// [`import_files`] for a Pointmass2D model with the regular feature set.
+fn import_pm2d(files: &[(&str, &Path)], out: &Path) -> Output {
+    import_files(files, "pointmass2d", "regular", out)
+}
+
+fn import_torch(set: &str, env: &str, features: &str, out: &Path) -> Output {
+    let t = golden_dir(set).join("torch");
+    let (policy, sf1, sf2) = (t.join("policy"), t.join("sf1"), t.join("sf2"));
+    import_files(
+        &[("--policy", &policy), ("--sf1", &sf1), ("--sf2", &sf2)],
+        env,
+        features,
+        out,
+    )
+}
+
+/// The arguments of `sfcomp act --model <model> --input <input> <extra…>`.
+fn act_args<'a>(model: &'a Path, input: &'a Path, extra: &[&'a str]) -> Vec<&'a OsStr> {
+    let mut args: Vec<&OsStr> = vec![
+        "act".as_ref(),
+        "--model".as_ref(),
+        model.as_os_str(),
+        "--input".as_ref(),
+        input.as_os_str(),
+    ];
+    args.extend(extra.iter().map(|s| OsStr::new(*s)));
+    args
 }
 
 fn act_json(model: &Path, input: &Path, extra: &[&str]) -> Value {
@@ -124,15 +152,10 @@ impl Cpu {
 }
 
 fn act_json_on(cpu: &Cpu, model: &Path, input: &Path, extra: &[&str]) -> Value {
-    let mut args: Vec<&std::ffi::OsStr> = vec![
-        "act".as_ref(),
-        "--model".as_ref(),
-        model.as_os_str(),
-        "--input".as_ref(),
-        input.as_os_str(),
-        "--json".as_ref(),
-    ];
-    args.extend(extra.iter().map(std::ffi::OsStr::new));
+    let extra: Vec<&str> = std::iter::once("--json")
+        .chain(extra.iter().copied())
+        .collect();
+    let args = act_args(model, input, &extra);
     let o = match cpu {
         Cpu::Host => sfcomp(&args),
         Cpu::Qemu(model) => std::process::Command::new("qemu-x86_64")
@@ -188,18 +211,21 @@ impl MaxErr {
     }
 }
 
+/// Little-endian f32s, four bytes each.
+fn le_f32s(bytes: &[u8]) -> Vec<f32> {
+    bytes
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
+}
+
 fn tensors_of(bytes: &[u8]) -> HashMap<String, (Vec<usize>, Vec<f32>)> {
     let st = SafeTensors::deserialize(bytes).expect("safetensors");
     st.tensors()
         .into_iter()
         .map(|(name, view)| {
             assert_eq!(view.dtype(), Dtype::F32);
-            let data = view
-                .data()
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect();
-            (name, (view.shape().to_vec(), data))
+            (name, (view.shape().to_vec(), le_f32s(view.data())))
         })
         .collect()
 }
@@ -237,17 +263,7 @@ fn torch_files_import_to_the_safetensors_weights() {
         let b = dir.join(format!("{set}-st.sfc"));
         ok(import_torch(set, env, features, &a));
         let st_path = golden_dir(set).join("weights.safetensors");
-        ok(sfcomp(&[
-            "import-torch".as_ref(),
-            "--weights".as_ref(),
-            st_path.as_os_str(),
-            "--env".as_ref(),
-            env.as_ref(),
-            "--features".as_ref(),
-            features.as_ref(),
-            "-o".as_ref(),
-            b.as_os_str(),
-        ]));
+        ok(import_files(&[("--weights", &st_path)], env, features, &b));
         let (blob_a, blob_b) = (std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
         assert!(
             blob_a == blob_b,
@@ -261,12 +277,7 @@ fn torch_files_import_to_the_safetensors_weights() {
         assert_eq!(src.len(), 26, "{set}: every source tensor is used");
         for (i, t) in blob.header().tensors.iter().enumerate() {
             let (shape, data) = &src[t.name.as_str()];
-            let stored: Vec<f32> = blob
-                .tensor_bytes(i)
-                .unwrap()
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect();
+            let stored = le_f32s(blob.tensor_bytes(i).unwrap());
             let want: Vec<f32> = match shape[..] {
                 [_] => data.clone(),
                 [r, c] => (0..c)
@@ -302,21 +313,16 @@ fn torch_files_import_to_the_safetensors_weights() {
             })
             .collect();
         let c = dir.join(format!("{set}-per.sfc"));
-        ok(sfcomp(&[
-            "import-torch".as_ref(),
-            "--policy".as_ref(),
-            per[0].as_os_str(),
-            "--sf1".as_ref(),
-            per[1].as_os_str(),
-            "--sf2".as_ref(),
-            per[2].as_os_str(),
-            "--env".as_ref(),
-            env.as_ref(),
-            "--features".as_ref(),
-            features.as_ref(),
-            "-o".as_ref(),
-            c.as_os_str(),
-        ]));
+        ok(import_files(
+            &[
+                ("--policy", &per[0]),
+                ("--sf1", &per[1]),
+                ("--sf2", &per[2]),
+            ],
+            env,
+            features,
+            &c,
+        ));
         assert!(
             std::fs::read(&c).unwrap() == blob_a,
             "{set}: per-network safetensors"
@@ -551,15 +557,7 @@ fn act_prints_a_table_and_explores_reproducibly() {
         r#"{"obs": [[1, 2, 0, 0, 0, 0, 0], [0, 0, 1, 1, 0, 0, 0]], "w": [1, 1]}"#,
     )
     .unwrap();
-    let o = ok(sfcomp(&[
-        "act".as_ref(),
-        "--model".as_ref(),
-        model.as_os_str(),
-        "--rule".as_ref(),
-        "sfgpi".as_ref(),
-        "--input".as_ref(),
-        input.as_os_str(),
-    ]));
+    let o = ok(sfcomp(&act_args(&model, &input, &["--rule", "sfgpi"])));
     let text = String::from_utf8(o.stdout).unwrap();
     assert!(text.contains("rule sfgpi"), "{text}");
     assert_eq!(
@@ -650,21 +648,17 @@ fn sac_files(dir: &Path, s: usize, a: usize, dropout: bool) -> [PathBuf; 3] {
 }
 
 fn import_sac(files: &[PathBuf; 3], env: &str, out: &Path) -> Output {
-    sfcomp(&[
-        "import-torch".as_ref(),
-        "--policy".as_ref(),
-        files[0].as_os_str(),
-        "--critic1".as_ref(),
-        files[1].as_os_str(),
-        "--critic2".as_ref(),
-        files[2].as_os_str(),
-        "--env".as_ref(),
-        env.as_ref(),
-        "--features".as_ref(),
-        "regular".as_ref(),
-        "-o".as_ref(),
-        out.as_os_str(),
-    ])
+    let [policy, critic1, critic2] = files;
+    import_files(
+        &[
+            ("--policy", policy),
+            ("--critic1", critic1),
+            ("--critic2", critic2),
+        ],
+        env,
+        "regular",
+        out,
+    )
 }
 
 #[test]
@@ -701,15 +695,7 @@ fn sac_models_import_and_act() {
         act_json(&a, &input, &["--rule", "sac"])["actions"],
         out["actions"]
     );
-    let e = fails(sfcomp(&[
-        "act".as_ref(),
-        "--model".as_ref(),
-        a.as_os_str(),
-        "--rule".as_ref(),
-        "dac".as_ref(),
-        "--input".as_ref(),
-        input.as_os_str(),
-    ]));
+    let e = fails(sfcomp(&act_args(&a, &input, &["--rule", "dac"])));
     assert!(e.contains("SAC model"), "{e}");
     // SAC critics of another robot: the shapes say which.
     let e = fails(import_sac(&plain, "pointmass2d", &dir.join("x.sfc")));
@@ -743,19 +729,10 @@ fn import_lists_missing_unexpected_and_misshaped_tensors() {
     write_safetensors(&p, &policy);
     let t = golden_dir(set).join("torch");
     let out = dir.join("bad.sfc");
-    let e = fails(sfcomp(&[
-        "import-torch".as_ref(),
-        "--policy".as_ref(),
-        p.as_os_str(),
-        "--sf1".as_ref(),
-        t.join("sf1").as_os_str(),
-        "--env".as_ref(),
-        "pointmass2d".as_ref(),
-        "--features".as_ref(),
-        "regular".as_ref(),
-        "-o".as_ref(),
-        out.as_os_str(),
-    ]));
+    let e = fails(import_pm2d(
+        &[("--policy", &p), ("--sf1", &t.join("sf1"))],
+        &out,
+    ));
     assert!(
         e.contains("(11 missing, 1 unexpected, 1 mis-shaped)"),
         "{e}"
@@ -776,17 +753,7 @@ fn import_lists_missing_unexpected_and_misshaped_tensors() {
 
     // A combined file passed as one network: told to use --weights.
     let st = golden_dir(set).join("weights.safetensors");
-    let e = fails(sfcomp(&[
-        "import-torch".as_ref(),
-        "--policy".as_ref(),
-        st.as_os_str(),
-        "--env".as_ref(),
-        "pointmass2d".as_ref(),
-        "--features".as_ref(),
-        "regular".as_ref(),
-        "-o".as_ref(),
-        out.as_os_str(),
-    ]));
+    let e = fails(import_pm2d(&[("--policy", &st)], &out));
     assert!(e.contains("pass such a file as --weights"), "{e}");
 
     // A NaN weight is refused, naming the tensor.
@@ -799,17 +766,7 @@ fn import_lists_missing_unexpected_and_misshaped_tensors() {
     }
     let p = dir.join("nan.safetensors");
     write_safetensors(&p, &nan);
-    let e = fails(sfcomp(&[
-        "import-torch".as_ref(),
-        "--weights".as_ref(),
-        p.as_os_str(),
-        "--env".as_ref(),
-        "pointmass2d".as_ref(),
-        "--features".as_ref(),
-        "regular".as_ref(),
-        "-o".as_ref(),
-        out.as_os_str(),
-    ]));
+    let e = fails(import_pm2d(&[("--weights", &p)], &out));
     assert!(
         e.contains("`sf2.SF.3.weight` has a non-finite value"),
         "{e}"
@@ -822,58 +779,39 @@ fn import_lists_missing_unexpected_and_misshaped_tensors() {
 fn import_refuses_another_env_and_bad_files() {
     let dir = scratch("env");
     let out = dir.join("m.sfc");
-    // pm2d files declared as a Pointer2D model: mis-shaped, and the fitting env named.
-    let e = fails(import_torch("pm2d_regular", "pointer2d", "regular", &out));
-    assert!(
-        e.contains("policy.fc1.weight: shape [64, 7], expected [64, 10]"),
-        "{e}"
-    );
-    assert!(
-        e.contains("fit --env pointmass2d --features regular"),
-        "{e}"
-    );
-    // ... or with the wrong feature set.
-    let e = fails(import_torch("pm2d_regular", "pointmass2d", "simple", &out));
-    assert!(
-        e.contains("sf1.SF.6.weight: shape [36, 128], expected [4, 128]"),
-        "{e}"
-    );
-    assert!(
-        e.contains("fit --env pointmass2d --features regular"),
-        "{e}"
-    );
+    for (env, features, misshaped) in [
+        // pm2d files declared as a Pointer2D model: mis-shaped, and the fitting env named.
+        (
+            "pointer2d",
+            "regular",
+            "policy.fc1.weight: shape [64, 7], expected [64, 10]",
+        ),
+        // ... or with the wrong feature set.
+        (
+            "pointmass2d",
+            "simple",
+            "sf1.SF.6.weight: shape [36, 128], expected [4, 128]",
+        ),
+    ] {
+        let e = fails(import_torch("pm2d_regular", env, features, &out));
+        assert!(e.contains(misshaped), "{e}");
+        assert!(
+            e.contains("fit --env pointmass2d --features regular"),
+            "{e}"
+        );
+    }
     let e = fails(import_torch("ptr2d_regular", "pointer2d", "simple", &out));
     assert!(e.contains("pointer2d has no feature set simple"), "{e}");
     // Not a state dict at all.
     let junk = dir.join("junk");
     std::fs::write(&junk, b"hello, world").unwrap();
-    let e = fails(sfcomp(&[
-        "import-torch".as_ref(),
-        "--weights".as_ref(),
-        junk.as_os_str(),
-        "--env".as_ref(),
-        "pointmass2d".as_ref(),
-        "--features".as_ref(),
-        "regular".as_ref(),
-        "-o".as_ref(),
-        out.as_os_str(),
-    ]));
+    let e = fails(import_pm2d(&[("--weights", &junk)], &out));
     assert!(
         e.contains("neither a PyTorch zip file (torch.save) nor safetensors"),
         "{e}"
     );
     let missing = dir.join("nope");
-    let e = fails(sfcomp(&[
-        "import-torch".as_ref(),
-        "--policy".as_ref(),
-        missing.as_os_str(),
-        "--env".as_ref(),
-        "pointmass2d".as_ref(),
-        "--features".as_ref(),
-        "regular".as_ref(),
-        "-o".as_ref(),
-        out.as_os_str(),
-    ]));
+    let e = fails(import_pm2d(&[("--policy", &missing)], &out));
     assert!(e.contains("nope"), "{e}");
     assert!(!out.exists());
     let _ = std::fs::remove_dir_all(&dir);
@@ -892,97 +830,93 @@ fn act_refuses_bad_input_with_a_clear_message() {
     let run = |name: &str, text: &str, extra: &[&str]| {
         let p = dir.join(name);
         std::fs::write(&p, text).unwrap();
-        let mut args: Vec<&std::ffi::OsStr> = vec![
-            "act".as_ref(),
-            "--model".as_ref(),
-            model.as_os_str(),
-            "--input".as_ref(),
-            p.as_os_str(),
-        ];
-        args.extend(extra.iter().map(std::ffi::OsStr::new));
-        fails(sfcomp(&args))
+        fails(sfcomp(&act_args(&model, &p, extra)))
     };
-    let dac = ["--rule", "dac"];
+    let dac: &[&str] = &["--rule", "dac"];
     let obs7 = "[0.1, 0.2, 0.3, 0, 0, 0, 0]";
     let w6 = "[1, 1, 0, 0, 0, 10]";
-    let e = run(
-        "nan.json",
-        &format!(r#"{{"obs": [[NaN, 0, 0, 0, 0, 0, 0]], "w": {w6}}}"#),
-        &dac,
-    );
-    assert!(e.contains("NaN") && e.contains("line 1"), "{e}");
-    let e = run(
-        "null.json",
-        &format!(r#"{{"obs": [[null, 0, 0, 0, 0, 0, 0]], "w": {w6}}}"#),
-        &dac,
-    );
-    assert!(e.contains("obs[0][0] is null"), "{e}");
-    let e = run(
-        "big.json",
-        &format!(r#"{{"obs": {obs7}, "w": [1, 1, 0, 0, 0, 1e300]}}"#),
-        &dac,
-    );
-    assert!(e.contains("w[5] = 1e300 is not a finite f32"), "{e}");
-    let e = run(
-        "short.json",
-        &format!(r#"{{"obs": [{obs7}, [1, 2]], "w": {w6}}}"#),
-        &dac,
-    );
-    assert!(
-        e.contains("obs[1] has 2 values, but a pointmass2d model observes 7"),
-        "{e}"
-    );
-    let e = run(
-        "w.json",
-        &format!(r#"{{"obs": {obs7}, "w": [1, 1]}}"#),
-        &dac,
-    );
-    assert!(
-        e.contains("w[0] has 2 values, but pointmass2d/regular has 6 features"),
-        "{e}"
-    );
-    let e = run(
-        "rows.json",
-        &format!(r#"{{"obs": [{obs7}, {obs7}, {obs7}], "w": [{w6}, {w6}]}}"#),
-        &dac,
-    );
-    assert!(e.contains("\"w\" has 2 rows but \"obs\" has 3"), "{e}");
-    let e = run("syntax.json", r#"{"obs": [[1, 2"#, &dac);
-    assert!(e.contains("not valid JSON"), "{e}");
-    let good = format!(r#"{{"obs": {obs7}, "w": {w6}}}"#);
-    let e = run("norule.json", &good, &[]);
-    assert!(e.contains("needs --rule"), "{e}");
-    let e = run("env.json", &good, &["--rule", "dac", "--env", "pointer2d"]);
-    assert!(
-        e.contains("the model is for pointmass2d, not pointer2d"),
-        "{e}"
-    );
-    let e = run(
-        "feat.json",
-        &good,
-        &["--rule", "dac", "--features", "augment"],
-    );
-    assert!(e.contains("regular feature set, not augment"), "{e}");
-    // Paper-mode MSF needs w >= 0; the failing row is named.
-    let neg = format!(r#"{{"obs": [{obs7}, {obs7}], "w": [{w6}, [1, -1, 0, 0, 0, 0]]}}"#);
-    let e = run("neg.json", &neg, &["--rule", "msf"]);
-    assert!(e.contains("row 1: MSF gating"), "{e}");
+    let doc = |obs: &str, w: &str| format!(r#"{{"obs": {obs}, "w": {w}}}"#);
+    let good = doc(obs7, w6);
+    // (file, its text, extra flags, what stderr must contain)
+    let cases: [(&str, String, &[&str], &[&str]); 11] = [
+        (
+            "nan.json",
+            doc("[[NaN, 0, 0, 0, 0, 0, 0]]", w6),
+            dac,
+            &["NaN", "line 1"],
+        ),
+        (
+            "null.json",
+            doc("[[null, 0, 0, 0, 0, 0, 0]]", w6),
+            dac,
+            &["obs[0][0] is null"],
+        ),
+        (
+            "big.json",
+            doc(obs7, "[1, 1, 0, 0, 0, 1e300]"),
+            dac,
+            &["w[5] = 1e300 is not a finite f32"],
+        ),
+        (
+            "short.json",
+            doc(&format!("[{obs7}, [1, 2]]"), w6),
+            dac,
+            &["obs[1] has 2 values, but a pointmass2d model observes 7"],
+        ),
+        (
+            "w.json",
+            doc(obs7, "[1, 1]"),
+            dac,
+            &["w[0] has 2 values, but pointmass2d/regular has 6 features"],
+        ),
+        (
+            "rows.json",
+            doc(
+                &format!("[{obs7}, {obs7}, {obs7}]"),
+                &format!("[{w6}, {w6}]"),
+            ),
+            dac,
+            &["\"w\" has 2 rows but \"obs\" has 3"],
+        ),
+        (
+            "syntax.json",
+            r#"{"obs": [[1, 2"#.into(),
+            dac,
+            &["not valid JSON"],
+        ),
+        ("norule.json", good.clone(), &[], &["needs --rule"]),
+        (
+            "env.json",
+            good.clone(),
+            &["--rule", "dac", "--env", "pointer2d"],
+            &["the model is for pointmass2d, not pointer2d"],
+        ),
+        (
+            "feat.json",
+            good.clone(),
+            &["--rule", "dac", "--features", "augment"],
+            &["regular feature set, not augment"],
+        ),
+        // Paper-mode MSF needs w >= 0; the failing row is named.
+        (
+            "neg.json",
+            doc(
+                &format!("[{obs7}, {obs7}]"),
+                &format!("[{w6}, [1, -1, 0, 0, 0, 0]]"),
+            ),
+            &["--rule", "msf"],
+            &["row 1: MSF gating"],
+        ),
+    ];
+    for (name, text, extra, wants) in cases {
+        let e = run(name, &text, extra);
+        assert!(wants.iter().all(|w| e.contains(w)), "{name}: {e}");
+    }
     // A file that is no blob: refused by the loader (exit 3).
     let torch = golden_dir("pm2d_regular").join("torch/policy");
     let input = dir.join("good.json");
     std::fs::write(&input, &good).unwrap();
-    let e = fails_with_code(
-        sfcomp(&[
-            "act".as_ref(),
-            "--model".as_ref(),
-            torch.as_os_str(),
-            "--rule".as_ref(),
-            "dac".as_ref(),
-            "--input".as_ref(),
-            input.as_os_str(),
-        ]),
-        3,
-    );
+    let e = fails_with_code(sfcomp(&act_args(&torch, &input, &["--rule", "dac"])), 3);
     assert!(e.contains("not an sfcomp blob"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }

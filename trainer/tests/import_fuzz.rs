@@ -779,6 +779,14 @@ fn files_beyond_the_size_limit_are_not_read() {
 
 // ---------------------------------------------------------------- fuzzing
 
+/// Adds one fuzz run's counts to the totals that [`zz_report`] prints; returns them.
+fn add_to_totals(ok: AtomicUsize, err: AtomicUsize) -> (usize, usize) {
+    let (ok, err) = (ok.into_inner(), err.into_inner());
+    TRIED.fetch_add(ok + err, Ordering::Relaxed);
+    REFUSED.fetch_add(err, Ordering::Relaxed);
+    (ok, err)
+}
+
 /// Runs `cases` inputs of `strategy` through the reader; every one must give
 /// Ok or Err without panicking (a panic fails the test), each in bounded time.
 fn fuzz<S: Strategy>(what: &str, cases: u32, strategy: S, to_bytes: impl Fn(S::Value) -> Vec<u8>)
@@ -811,13 +819,23 @@ where
             Ok(())
         })
         .unwrap();
-    let (ok, err) = (ok.into_inner(), err.into_inner());
-    TRIED.fetch_add(ok + err, Ordering::Relaxed);
-    REFUSED.fetch_add(err, Ordering::Relaxed);
+    let (ok, err) = add_to_totals(ok, err);
     println!(
         "fuzz {what}: {} inputs, {ok} read, {err} refused, 0 panics, slowest {:?}",
         ok + err,
         slowest.into_inner().unwrap()
+    );
+}
+
+/// [`fuzz`] on `base` with 1 to 7 bytes changed and perhaps cut short (see
+/// [`mutate`]), then passed through `wrap`.
+fn fuzz_mutations(what: &str, cases: u32, base: &[u8], wrap: impl Fn(Vec<u8>) -> Vec<u8>) {
+    let edits = proptest::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..8);
+    fuzz(
+        what,
+        cases,
+        (edits, proptest::option::of(any::<prop::sample::Index>())),
+        |(e, c)| wrap(mutate(base.to_vec(), &e, c)),
     );
 }
 
@@ -877,7 +895,6 @@ fn fuzz_the_zip_pickle_and_safetensors_readers() {
             .collect();
         torch_zip(pkl, &s, Some("little"))
     };
-    let edits = || proptest::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..8);
 
     // 1. Random bytes, bare and behind a zip signature.
     fuzz(
@@ -893,19 +910,11 @@ fn fuzz_the_zip_pickle_and_safetensors_readers() {
         |b| [b"PK\x03\x04".to_vec(), b].concat(),
     );
     // 2. The golden torch file with bytes changed or cut (mostly caught by the zip's CRC).
-    fuzz(
-        "mutated golden zip",
-        1000,
-        (edits(), proptest::option::of(any::<prop::sample::Index>())),
-        |(e, c)| mutate(golden.clone(), &e, c),
-    );
+    fuzz_mutations("mutated golden zip", 1000, &golden, |b| b);
     // 3. Its data.pkl mutated and re-zipped with fresh CRCs (the pickle machine sees it).
-    fuzz(
-        "mutated data.pkl, fresh zip CRCs",
-        2000,
-        (edits(), proptest::option::of(any::<prop::sample::Index>())),
-        |(e, c)| rezip(&mutate(golden_pkl.clone(), &e, c)),
-    );
+    fuzz_mutations("mutated data.pkl, fresh zip CRCs", 2000, &golden_pkl, |b| {
+        rezip(&b)
+    });
     // 4. Opcode soup: random sequences of opcodes and argument bytes.
     fuzz(
         "random opcode sequences",
@@ -955,12 +964,7 @@ fn fuzz_the_zip_pickle_and_safetensors_readers() {
         ("policy.fc1.bias", "F16", vec![2], vec![0, 0x3c, 0, 0x40]),
     ]);
     assert!(read_tensor_bytes(&st).is_ok());
-    fuzz(
-        "mutated safetensors",
-        1000,
-        (edits(), proptest::option::of(any::<prop::sample::Index>())),
-        |(e, c)| mutate(st.clone(), &e, c),
-    );
+    fuzz_mutations("mutated safetensors", 1000, &st, |b| b);
     fuzz(
         "safetensors with arbitrary headers",
         1000,
@@ -1070,9 +1074,7 @@ fn fuzz_the_whole_import_of_a_mutated_policy() {
             },
         )
         .unwrap();
-    let (ok, err) = (ok.into_inner(), err.into_inner());
-    TRIED.fetch_add(ok + err, Ordering::Relaxed);
-    REFUSED.fetch_add(err, Ordering::Relaxed);
+    let (ok, err) = add_to_totals(ok, err);
     println!(
         "fuzz whole import: {} inputs, {ok} imported, {err} refused, 0 panics",
         ok + err

@@ -14,7 +14,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 mod support;
-use support::{sfcomp, text, tmp};
+use support::{resume_quietly, sfcomp, sfcomp_ok, text, tmp};
 
 fn cfg(extra: &[(&str, &str)]) -> Config {
     let mut o: Vec<(String, String)> = vec![("eval_robots".into(), "4".into())];
@@ -368,7 +368,7 @@ fn a_new_run_refuses_a_non_empty_folder_unless_forced() {
     let e = train::train(&cfg(&[]), &run, false, &stopped_after(1)).unwrap_err();
     assert!(matches!(e, TrainError::NotEmpty { .. }), "{e}");
     // --force: the run's artefacts are replaced, other files stay.
-    let o = sfcomp(&[
+    sfcomp_ok(&[
         "train",
         "--preset",
         "tiny",
@@ -382,7 +382,6 @@ fn a_new_run_refuses_a_non_empty_folder_unless_forced() {
         "--progress",
         "quiet",
     ]);
-    assert!(o.status.success(), "{}", text(&o.stderr));
     assert_eq!(std::fs::read(run.join("notes.txt")).unwrap(), b"keep me");
     assert!(!std::fs::read_to_string(run.join("metrics.jsonl"))
         .unwrap()
@@ -446,19 +445,7 @@ fn a_failed_resume_leaves_every_file_as_it_was() {
     unchanged(&run, &before_empty, "empty config.toml");
     std::fs::write(&cfg_path, &good).unwrap();
     // A changeable field differs: the resume goes on.
-    let o = sfcomp(&[
-        "train",
-        "--resume",
-        "--out",
-        &r,
-        "--episodes",
-        "1",
-        "--set",
-        "threads=1",
-        "--progress",
-        "quiet",
-    ]);
-    assert!(o.status.success(), "{}", text(&o.stderr));
+    resume_quietly(&r, &["--episodes", "1", "--set", "threads=1"]);
     std::fs::remove_dir_all(&run).ok();
 }
 
@@ -506,8 +493,7 @@ fn best_sfc_follows_the_checkpoint_and_export_best_refuses_another_runs() {
     let (dac, _) = stopped_run("best-dac", &[("agent", "dac"), ("seed", "2")], 20);
     let r = s(&dacgpi);
     let out = dacgpi.join("exported.sfc");
-    let o = sfcomp(&["export", "--run", &r, "--best", "-o", &s(&out)]);
-    assert!(o.status.success(), "{}", text(&o.stderr));
+    sfcomp_ok(&["export", "--run", &r, "--best", "-o", &s(&out)]);
     assert_eq!(
         std::fs::read(&out).unwrap(),
         std::fs::read(dacgpi.join("best.sfc")).unwrap()

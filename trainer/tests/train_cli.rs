@@ -6,7 +6,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 mod support;
-use support::{sfcomp, text, tmp};
+use support::{resume_quietly, sfcomp, sfcomp_ok, text, tmp};
 
 fn fails_with(args: &[&str], needles: &[&str]) {
     let out = sfcomp(args);
@@ -76,8 +76,7 @@ fn bad_config_and_arguments_give_clear_errors() {
 
 #[test]
 fn help_config_and_dry_run_show_the_fields() {
-    let o = sfcomp(&["train", "--help-config"]);
-    assert!(o.status.success());
+    let o = sfcomp_ok(&["train", "--help-config"]);
     let s = text(&o.stdout);
     for f in [
         "robots",
@@ -88,7 +87,7 @@ fn help_config_and_dry_run_show_the_fields() {
     ] {
         assert!(s.lines().any(|l| l.starts_with(f)), "{f}");
     }
-    let o = sfcomp(&[
+    let o = sfcomp_ok(&[
         "train",
         "--preset",
         "paper",
@@ -98,7 +97,6 @@ fn help_config_and_dry_run_show_the_fields() {
         "seed=4",
         "--dry-run",
     ]);
-    assert!(o.status.success(), "{}", text(&o.stderr));
     let s = text(&o.stdout);
     assert!(
         s.contains("robots = 1024") && s.contains("lr_sf = 0.004976") && s.contains("seed = 4"),
@@ -151,32 +149,20 @@ fn ctrl_c_checkpoints_then_resume_eval_and_export() {
     assert!(run.join("checkpoint/manifest.json").is_file());
     assert!(!run.join("model.sfc").exists());
 
-    let o = sfcomp(&[
-        "train",
-        "--resume",
-        "--out",
-        &r,
-        "--episodes",
-        "1",
-        "--progress",
-        "quiet",
-    ]);
     // Shortening the run below where it stopped is fine: it finishes at once... unless it
     // stopped before episode 1; either way it must succeed and write the model.
-    assert!(o.status.success(), "{}", text(&o.stderr));
+    let o = resume_quietly(&r, &["--episodes", "1"]);
     assert!(text(&o.stdout).contains("finished"), "{}", text(&o.stdout));
     assert!(run.join("model.sfc").is_file());
 
-    let o = sfcomp(&["eval", "--run", &r, "--random", "--json", "--robots", "4"]);
-    assert!(o.status.success(), "{}", text(&o.stderr));
+    let o = sfcomp_ok(&["eval", "--run", &r, "--random", "--json", "--robots", "4"]);
     let v: serde_json::Value = serde_json::from_str(text(&o.stdout).trim()).unwrap();
     assert!(v["eval"]["mean_return"].as_f64().unwrap().is_finite());
     assert!(v["random"]["mean_return"].as_f64().unwrap().is_finite());
     assert_eq!(v["robots"], 4);
 
     let blob = run.join("exported.sfc");
-    let o = sfcomp(&["export", "--run", &r, "-o", &blob.display().to_string()]);
-    assert!(o.status.success(), "{}", text(&o.stderr));
+    sfcomp_ok(&["export", "--run", &r, "-o", &blob.display().to_string()]);
     let bytes = std::fs::read(&blob).unwrap();
     assert!(sfcomp_core::nets::Pointmass2dRegular::from_bytes(&bytes).is_ok());
     std::fs::remove_dir_all(&run).ok();
@@ -228,9 +214,8 @@ fn a_finished_run_is_reported_as_finished_with_its_last_evaluation() {
             l.chars().count()
         );
     }
-    let o = sfcomp(&["train", "--resume", "--out", &r]);
+    let o = sfcomp_ok(&["train", "--resume", "--out", &r]);
     let so = text(&o.stdout);
-    assert!(o.status.success(), "{}", text(&o.stderr));
     assert!(so.starts_with("already finished"), "{so}");
     assert!(
         !so.contains("resum") || so.contains("nothing to resume"),
@@ -251,9 +236,8 @@ fn a_finished_run_is_reported_as_finished_with_its_last_evaluation() {
         "{so}"
     );
 
-    let o = sfcomp(&["eval", "--run", &r, "--random", "--robots", "4"]);
+    let o = sfcomp_ok(&["eval", "--run", &r, "--random", "--robots", "4"]);
     let so = text(&o.stdout);
-    assert!(o.status.success(), "{}", text(&o.stderr));
     assert!(so.contains("eval: mean of 4 robots (seed 1000000)"), "{so}");
     assert!(so.contains("scale: random about -5183"), "{so}");
     std::fs::remove_dir_all(&run).ok();

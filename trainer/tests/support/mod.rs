@@ -15,6 +15,23 @@ pub fn sfcomp<S: AsRef<OsStr>>(args: &[S]) -> Output {
         .expect("run sfcomp")
 }
 
+/// [`sfcomp`], which must succeed (else the arguments and stderr are shown).
+#[track_caller]
+pub fn sfcomp_ok<S: AsRef<OsStr> + std::fmt::Debug>(args: &[S]) -> Output {
+    let out = sfcomp(args);
+    assert!(out.status.success(), "{args:?}: {}", text(&out.stderr));
+    out
+}
+
+/// `sfcomp train --resume --out <run> <extra…> --progress quiet`, which must succeed.
+#[track_caller]
+pub fn resume_quietly(run: &str, extra: &[&str]) -> Output {
+    let mut args = vec!["train", "--resume", "--out", run];
+    args.extend_from_slice(extra);
+    args.extend(["--progress", "quiet"]);
+    sfcomp_ok(&args)
+}
+
 /// Bytes of stdout or stderr as text (lossy).
 pub fn text(bytes: &[u8]) -> String {
     String::from_utf8_lossy(bytes).into_owned()
