@@ -142,6 +142,22 @@ pub struct UpdateStats {
     pub target_mean: f32,
 }
 
+impl UpdateStats {
+    /// What one update reports: its three losses, the temperatures `alpha`
+    /// it used, the policy's entropy and the mean of the SF targets `y`.
+    fn of(loss_sf: f32, pi: &PolicyLoss, loss_alpha: f32, alpha: &[f32], y: &[f32]) -> Self {
+        let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+        Self {
+            loss_sf,
+            loss_policy: pi.loss,
+            loss_alpha,
+            alpha: mean(alpha),
+            entropy: pi.entropy,
+            target_mean: mean(y),
+        }
+    }
+}
+
 /// Policy, twin SFs, their targets, temperatures and optimisers.
 #[derive(Debug)]
 pub struct Learner {
@@ -227,14 +243,7 @@ impl Learner {
         self.step_alpha(&temp.grad);
 
         self.updates += 1;
-        Ok(UpdateStats {
-            loss_sf: sf.loss,
-            loss_policy: pi.loss,
-            loss_alpha: temp.loss,
-            alpha: alpha.iter().sum::<f32>() / alpha.len() as f32,
-            entropy: pi.entropy,
-            target_mean: y.iter().sum::<f32>() / y.len() as f32,
-        })
+        Ok(UpdateStats::of(sf.loss, &pi, temp.loss, &alpha, &y))
     }
 
     /// Adam on both SF twins and, in the same pass, Polyak averaging of their targets.
@@ -286,18 +295,12 @@ impl Learner {
         let sf = self.sf_loss(batch, &y, noise.seed)?;
         let pi = self.policy_loss(batch, &noise.policy, noise.seed)?;
         let temp = self.temperature_loss(&pi.log_pi);
+        let stats = UpdateStats::of(sf.loss, &pi, temp.loss, &alpha, &y);
         Ok(Gradients {
             sf: sf.grads,
             policy: pi.grads,
             log_alpha: temp.grad,
-            stats: UpdateStats {
-                loss_sf: sf.loss,
-                loss_policy: pi.loss,
-                loss_alpha: temp.loss,
-                alpha: alpha.iter().sum::<f32>() / alpha.len() as f32,
-                entropy: pi.entropy,
-                target_mean: y.iter().sum::<f32>() / y.len() as f32,
-            },
+            stats,
         })
     }
 
