@@ -16,6 +16,7 @@ Checks, each failing the run on a mismatch:
    then flies;
 3. damaged blobs: the file picker with a truncated and a corrupted blob shows
    the loader's own message, and the page goes on flying the blob it had;
+   a task the rule cannot fly stops the robots with the core's message;
 4. a screenshot of 64 robots on the mixture task: target/viewer/screenshot.png.
 With --bench S: 64 robots with DAC-GPI for S seconds, the frame rate and the
 page's own step time per frame.
@@ -186,6 +187,32 @@ def fly_64(page, blobs):
     page.evaluate("() => window.sfcomp.setRunning(true)")
 
 
+def check_step_refusal(page, blobs, reference):
+    """MSF on an all-zero task cannot act: the page stops with the core's
+    message (the native scene's, word for word); a valid task clears it."""
+    load_via_picker(page, blobs / "pm2d.sfc", "pointmass2d")
+    page.select_option("#rule", "msf")
+    page.click("button[data-preset=velocity]")
+    zero = page.evaluate("() => Array.from(window.sfcomp.ui.weights)")
+    if any(zero):
+        print(f"viewer: (step refusal not checked: this blob's velocity task is {zero})", flush=True)
+        return
+    page.click("#step")
+    page.wait_for_function("document.getElementById('error').style.display === 'block'")
+    shown = page.inner_text("#error")
+    args = [reference, blobs / "pm2d.sfc", "msf", 0, ROBOTS, 1, "velocity"]
+    out = subprocess.run([str(a) for a in args], capture_output=True, text=True)
+    want = out.stderr.strip().removeprefix("error: ")
+    if out.returncode == 0 or shown != want:
+        fail(f"step refusal: the page shows {shown!r}, the native scene says {want!r}")
+    page.click("button[data-preset=navigation]")
+    page.wait_for_function("document.getElementById('error').style.display === 'none'")
+    page.click("#step")
+    if page.is_visible("#error"):
+        fail(f"after a valid task the page still refuses: {page.inner_text('#error')}")
+    print(f"viewer: a task MSF cannot fly stops the robots with the core's message: {shown}", flush=True)
+
+
 def screenshot(page, blobs, out):
     fly_64(page, blobs)
     page.wait_for_timeout(4000)
@@ -251,6 +278,7 @@ def main():
                 check_actions(page, args.blobs, args.reference)
                 check_slider(page, args.blobs, args.reference)
                 check_damaged(page, args.blobs, args.reference, args.assets)
+                check_step_refusal(page, args.blobs, args.reference)
                 screenshot(page, args.blobs, args.assets)
             if errors:
                 fail(f"the page raised: {errors}")

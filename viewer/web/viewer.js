@@ -96,19 +96,24 @@ const ui = {
   error: "",
 };
 
-function showError(message) {
+function showError(message, from = "") {
   ui.error = message;
+  ui.errorFrom = message ? from : "";
   const e = $("error");
   e.textContent = message;
   e.style.display = message ? "block" : "none";
 }
 
-function attempt(f) {
+// Runs a control's action; a refusal shows the module's message. A control
+// that succeeds clears a refusal of a step (a task, rule or reset may be what
+// fixes it), but not a refused blob's message.
+function attempt(f, from = "control") {
   try {
     f();
+    if (from === "control" && ui.errorFrom === "step") showError("");
     return true;
   } catch (err) {
-    showError(String(err.message || err));
+    showError(String(err.message || err), from);
     return false;
   }
 }
@@ -212,7 +217,7 @@ function resetRobots() {
 
 function stepOnce() {
   const t0 = performance.now();
-  const ok = attempt(() => ui.engine.step(1));
+  const ok = attempt(() => ui.engine.step(1), "step");
   ui.stepMs.push(performance.now() - t0);
   if (ui.stepMs.length > 120) ui.stepMs.shift();
   if (!ok) setRunning(false);
