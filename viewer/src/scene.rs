@@ -37,8 +37,48 @@ pub const DEFAULT_ROBOTS: usize = 16;
 enum Flying {
     /// One `w` for every robot and step.
     Weights(Vec<f32>),
-    /// The blob's mixture: navigation beyond its switch distance, hover within.
-    Mixture(Mixture<Vec<f32>>),
+    /// The blob's mixture (the core's `ModelInfo::mixture`): navigation
+    /// beyond its switch distance, hover within.
+    Mixture,
+}
+
+/// The task of one step, typed for the model's shape.
+enum TaskNow<const D: usize> {
+    Fixed([f32; D]),
+    Mixture(Mixture<[f32; D]>),
+}
+
+impl<const D: usize> TaskNow<D> {
+    fn of<const S: usize, const A: usize>(
+        flying: &Flying,
+        policy: &Policy<'_, S, A, D>,
+    ) -> Result<Self, ViewerError> {
+        let task = |e: String| ViewerError::Task(e);
+        match flying {
+            // `set_weights` checked the length: the conversion cannot fail.
+            Flying::Weights(w) => w
+                .as_slice()
+                .try_into()
+                .map(TaskNow::Fixed)
+                .map_err(|_| task(format!("the task has {} weights, not {D}", w.len()))),
+            Flying::Mixture => policy
+                .info()
+                .mixture()
+                .map(TaskNow::Mixture)
+                .map_err(|e| task(e.to_string())),
+        }
+    }
+
+    /// The weights a robot acts under at observation `obs`.
+    fn weights(&self, obs: &[f32]) -> Result<[f32; D], ViewerError> {
+        match self {
+            TaskNow::Fixed(w) => Ok(*w),
+            TaskNow::Mixture(m) => m
+                .select(obs)
+                .map(|(_, w)| *w)
+                .map_err(|e| ViewerError::Task(e.to_string())),
+        }
+    }
 }
 
 /// What the last step computed, flat and row-major per robot, for the page
@@ -255,19 +295,16 @@ impl Scene {
     /// blob's switch distance, hover within it.
     ///
     /// # Errors
-    /// [`ViewerError::Task`] if the core refuses the blob's mixture.
+    /// [`ViewerError::Task`] if the core refuses the blob's mixture (only a
+    /// blob the loader would refuse has such presets).
     pub fn set_mixture(&mut self) -> Result<(), ViewerError> {
-        let blob = self.blob.blob();
-        let h = blob.header();
-        let t = &h.tasks;
-        let mixture = Mixture::new(
-            h.env,
-            t.eval_nav.to_vec(),
-            t.eval_hov.to_vec(),
-            t.switch_distance,
-        )
-        .map_err(|e| ViewerError::Task(e.to_string()))?;
-        self.flying = Flying::Mixture(mixture);
+        let b = self.blob.blob();
+        with_shape!(self.shape, |S, A, D, Rb| {
+            let policy = Policy::<S, A, D>::from_blob(&b, self.rule)
+                .map_err(|e| ViewerError::Rule(e.to_string()))?;
+            TaskNow::of(&Flying::Mixture, &policy)?;
+        });
+        self.flying = Flying::Mixture;
         Ok(())
     }
 
@@ -378,7 +415,8 @@ struct Robots<Rb, const S: usize, const A: usize, const D: usize> {
     /// The units as they will be after the step, committed only if every
     /// robot's action was computed.
     next: Vec<Unit<Rb, S, A, D>>,
-    actions: Vec<[f32; A]>,
+    /// Each robot's action and task weights of the step being computed.
+    actions: Vec<([f32; A], [f32; D])>,
 }
 
 impl<Rb, const S: usize, const A: usize, const D: usize> Robots<Rb, S, A, D>
@@ -396,18 +434,8 @@ where
             map,
             units: vec![unit.clone(); n],
             next: vec![unit; n],
-            actions: vec![[0.0; A]; n],
+            actions: vec![([0.0; A], [0.0; D]); n],
         }
-    }
-}
-
-fn weights_for<'a>(flying: &'a Flying, obs: &[f32]) -> Result<&'a [f32], ViewerError> {
-    match flying {
-        Flying::Weights(w) => Ok(w),
-        Flying::Mixture(m) => m
-            .select(obs)
-            .map(|(_, w)| w.as_slice())
-            .map_err(|e| ViewerError::Task(e.to_string())),
     }
 }
 
@@ -426,7 +454,7 @@ where
             u.composer.reset();
             u.ret = 0.0;
         }
-        self.actions.fill([0.0; A]);
+        self.actions.fill(([0.0; A], [0.0; D]));
     }
 
     fn reset_composers(&mut self) {
@@ -455,24 +483,28 @@ where
     fn step(&mut self, step: &Step<'_, '_>, frame: &mut Frame) -> Result<(), ViewerError> {
         let policy = Policy::<S, A, D>::from_blob(step.blob, step.rule)
             .map_err(|e| ViewerError::Rule(e.to_string()))?;
-        let n = self.units.len();
-        resize(frame, n, A, D, D);
-        // Every action first, on copies: an error leaves the scene as it was.
+        let task = TaskNow::of(step.flying, &policy)?;
+        // Every action first, on copies: an error leaves the scene (and the
+        // frame) as it was.
         for (i, (u, next)) in self.units.iter().zip(self.next.iter_mut()).enumerate() {
             next.clone_from(u);
             let obs = u.robot.observe();
-            let w = weights_for(step.flying, &obs)?;
-            let mut wd = [0.0; D];
-            wd.copy_from_slice(w);
+            let w = task.weights(&obs)?;
             let a = policy
-                .act(&mut next.composer, &obs, &wd, step.mode, &mut next.rng)
+                .act(&mut next.composer, &obs, &w, step.mode, &mut next.rng)
                 .map_err(|e| ViewerError::Act {
                     robot: i,
                     reason: e.to_string(),
                 })?;
-            self.actions[i] = a;
-            frame.weights[i * D..(i + 1) * D].copy_from_slice(&wd);
-            let diag = next.composer.diagnostics();
+            self.actions[i] = (a, w);
+        }
+        core::mem::swap(&mut self.units, &mut self.next);
+        resize(frame, self.units.len(), A, D, D);
+        let mut phi = [0.0; D];
+        for (i, (u, (a, w))) in self.units.iter_mut().zip(&self.actions).enumerate() {
+            frame.action[i * A..(i + 1) * A].copy_from_slice(a);
+            frame.weights[i * D..(i + 1) * D].copy_from_slice(w);
+            let diag = u.composer.diagnostics();
             for j in 0..D {
                 let at = (i * D + j) * A;
                 frame.candidates[at..at + A].copy_from_slice(&diag.candidates[j]);
@@ -481,19 +513,9 @@ where
             for (k, c) in diag.chosen.iter().enumerate() {
                 frame.chosen[i * A + k] = f32::from(*c);
             }
-        }
-        core::mem::swap(&mut self.units, &mut self.next);
-        let mut phi = [0.0; D];
-        for (i, u) in self.units.iter_mut().enumerate() {
-            let a = self.actions[i];
-            frame.action[i * A..(i + 1) * A].copy_from_slice(&a);
             // The actions are finite (the core checked them): the step cannot fail.
-            let outcome = u
-                .robot
-                .step(&a)
-                .unwrap_or(sfcomp_core::StepOutcome::Running);
+            let outcome = u.robot.step(a).unwrap_or(sfcomp_core::StepOutcome::Running);
             // Reward `phi(s') . w(s)`, as the trainer counts it.
-            let w = &frame.weights[i * D..(i + 1) * D];
             if let Ok(r) = self
                 .map
                 .phi(&u.robot.observe(), &mut phi)
