@@ -32,6 +32,7 @@ type Transition<'py> = (
 /// N robots of one kind, the state of a vector env.
 trait Fleet: Send + Sync {
     fn len(&self) -> usize;
+    fn w(&self) -> &[f32];
     fn set_w(&mut self, w: Vec<f32>);
     fn reset(&mut self, seed: Option<u64>, obs: &mut [f32], phi: &mut [f32]);
     fn step(&mut self, actions: &[f32], autoreset: bool, out: StepOut<'_>) -> Result<(), String>;
@@ -93,6 +94,10 @@ fn observe<Rb: Robot<S, A>, const S: usize, const A: usize>(
 impl<Rb: Robot<S, A> + Send + Sync, const S: usize, const A: usize> Fleet for Robots<Rb, S, A> {
     fn len(&self) -> usize {
         self.slots.len()
+    }
+
+    fn w(&self) -> &[f32] {
+        &self.w
     }
 
     fn set_w(&mut self, w: Vec<f32>) {
@@ -173,7 +178,6 @@ pub struct VecEnv {
     env: EnvId,
     features: FeatureSet,
     dim: usize,
-    w: Vec<f32>,
     autoreset: bool,
     out: Outputs,
 }
@@ -246,20 +250,15 @@ impl VecEnv {
                 .to_vec(),
         };
         let fleet: Box<dyn Fleet> = match env {
-            EnvId::Pointmass2d => {
-                Box::new(Robots::<Pointmass2d, 7, 2>::new(num_envs, map, w.clone()))
-            }
-            EnvId::Pointer2d => Box::new(Robots::<Pointer2d, 10, 2>::new(num_envs, map, w.clone())),
-            EnvId::Pointmass3d => {
-                Box::new(Robots::<Pointmass3d, 10, 3>::new(num_envs, map, w.clone()))
-            }
+            EnvId::Pointmass2d => Box::new(Robots::<Pointmass2d, 7, 2>::new(num_envs, map, w)),
+            EnvId::Pointer2d => Box::new(Robots::<Pointer2d, 10, 2>::new(num_envs, map, w)),
+            EnvId::Pointmass3d => Box::new(Robots::<Pointmass3d, 10, 3>::new(num_envs, map, w)),
         };
         Ok(Self {
             fleet,
             env,
             features: set,
             dim: map.dim(),
-            w,
             autoreset,
             out: Outputs {
                 obs: Recycled::new(),
@@ -304,15 +303,14 @@ impl VecEnv {
     /// The task weights (float32, length d).
     #[getter]
     fn task<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f32>> {
-        self.w.clone().into_pyarray(py)
+        self.fleet.w().to_vec().into_pyarray(py)
     }
 
     /// A new task for the next steps: a preset name or d weights.
     fn set_task(&mut self, task: &Bound<'_, PyAny>) -> PyResult<()> {
         let w = weights(self.env, self.features, task)?;
-        // The fleet keeps its own copy: it computes the rewards.
-        self.fleet.set_w(w.clone());
-        self.w = w;
+        // The fleet holds the task: it computes the rewards.
+        self.fleet.set_w(w);
         Ok(())
     }
 
