@@ -97,6 +97,15 @@ const WRITTEN_NAMES: &[&str] = &[
     "primitives-pointmass2d.csv",
     "primitives-pointer2d.csv",
     "kappa.csv",
+    // tuning (docs/tuning.md)
+    "trials.csv",
+    "best.json",
+    "best.toml",
+    "history.png",
+    "importances.png",
+    "tune.json",
+    "study.db",
+    "submit.sh",
     // the reference's saved networks and user files in examples
     "policy.safetensors",
     "weights.safetensors",

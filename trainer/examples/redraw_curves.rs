@@ -59,6 +59,7 @@ fn redraw(name: Name, csv: &Path, out: &Path) -> Result<Vec<PathBuf>, Box<dyn st
         from: None,
         progress: Progress::Quiet,
         stop: Arc::new(AtomicBool::new(false)),
+        only_run: None,
     };
     let spec = plan_experiment(name, &plan)?;
     let mut files = Vec::new();

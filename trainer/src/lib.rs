@@ -9,6 +9,8 @@
 //!   buffer and checkpoints.
 //! - [`model_io`]: blob export, PyTorch import, `sfcomp act`.
 //! - [`experiments`]: multi-seed suites, aggregation and figures.
+//! - [`tuning`]: hyper-parameter search with Optuna (`sfcomp tune`).
+//! - [`slurm`]: job arrays for `sfcomp experiment --slurm` and `sfcomp tune --slurm`.
 #![forbid(unsafe_code)]
 
 pub mod cli;
@@ -17,3 +19,5 @@ pub mod experiments;
 pub mod learning;
 pub mod model_io;
 pub mod running;
+pub mod slurm;
+pub mod tuning;

@@ -36,6 +36,7 @@ fn plan(name: Name, out: &Path, envs: &[EnvId], agents: &[Agent], seeds: usize) 
         from: None,
         progress: Progress::Quiet,
         stop: Arc::new(AtomicBool::new(false)),
+        only_run: None,
     }
 }
 
@@ -219,4 +220,42 @@ fn bad_plans_are_explained_before_training() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("transfer") && err.contains("suite"), "{err}");
     let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn only_run_trains_one_run_of_the_pool_in_its_order() {
+    let out = tmp("only-run");
+    let mut p = plan(
+        Name::Transfer,
+        &out,
+        &[EnvId::Pointmass2d],
+        &[Agent::Dacgpi, Agent::Sac],
+        1,
+    );
+    p.sets.push(("episodes".into(), "1".into()));
+    let (_, runs) = experiments::pool(&p).unwrap();
+    let names: Vec<String> = runs.iter().map(|r| r.dir_name()).collect();
+    assert_eq!(names.len(), 2);
+    assert!(names.windows(2).all(|w| w[0] < w[1]), "{names:?}");
+    p.only_run = Some(2);
+    assert!(experiments::run(&p).unwrap().is_empty());
+    // Run 2 and nothing else: no other run, no outputs.
+    assert!(out.join("runs").join(&names[1]).join("model.sfc").is_file());
+    assert!(!out.join("runs").join(&names[0]).exists());
+    assert!(!out.join("final.csv").exists());
+    p.only_run = Some(3);
+    let e = experiments::run(&p).unwrap_err().to_string();
+    assert_eq!(e, "--only-run 3: the pool has 2 runs (1 to 2)");
+    // The aggregation of a pool that Slurm tasks trained finds run 2 done.
+    p.only_run = Some(1);
+    experiments::run(&p).unwrap();
+    p.only_run = None;
+    p.no_train = true;
+    let r = experiments::run(&p).unwrap();
+    assert!(
+        r[0].runs.iter().all(|x| x.status == "done"),
+        "{:?}",
+        r[0].runs
+    );
+    assert!(out.join("final.csv").is_file());
 }

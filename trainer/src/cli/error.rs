@@ -78,6 +78,13 @@ pub fn exit_code(e: &(dyn std::error::Error + 'static)) -> u8 {
             Failure::Refused(_) => EXIT_REFUSED,
         };
     }
+    if let Some(t) = e.downcast_ref::<crate::tuning::TuneError>() {
+        return if t.is_input() {
+            EXIT_USAGE
+        } else {
+            EXIT_FAILURE
+        };
+    }
     if e.is::<BlobError>() {
         return EXIT_REFUSED;
     }

@@ -5,6 +5,7 @@ pub mod bench;
 pub mod error;
 pub mod signals;
 pub mod train;
+pub mod tune;
 pub mod view;
 
 use clap::{Parser, Subcommand};
@@ -58,6 +59,9 @@ pub enum Command {
     Export(train::ExportArgs),
     /// Reproduce an experiment of the paper: runs over seeds, curves, CSV and figures.
     Experiment(train::ExperimentArgs),
+    /// Tune an agent's hyper-parameters with Optuna (TPE, a pruner; SQLite,
+    /// PostgreSQL or a Slurm array of workers).
+    Tune(tune::TuneArgs),
     /// Serve the live viewer: robots flying a blob in the browser, task-weight sliders.
     View(view::ViewArgs),
 }
@@ -85,6 +89,7 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Export(args) => train::run_export(&args),
         Command::Experiment(args) => train::run_experiment(&args),
         Command::View(args) => view::run(&args),
+        Command::Tune(args) => tune::run(&args),
         Command::Bench(BenchCommand::Train(args)) => train::run_bench_train(&args),
         Command::Bench(BenchCommand::Env(args)) => bench::run_env_cli(&args),
     }

@@ -2,7 +2,7 @@
 //! --help-config` prints and unknown fields are checked against.
 
 /// Every field of [`Config`] with its documentation, in declaration order.
-pub const FIELD_DOCS: [(&str, &str); 33] = [
+pub const FIELD_DOCS: [(&str, &str); 34] = [
     (
         "env",
         "Robot: `pointmass2d`, `pointer2d` or `pointmass3d`.",
@@ -114,6 +114,10 @@ pub const FIELD_DOCS: [(&str, &str); 33] = [
     (
         "target_entropy_bonus",
         "Subtract `alpha log pi` in the target (soft target); needs `target_action = \"sample\"`.",
+    ),
+    (
+        "entropy_tuning",
+        "Learn the temperatures toward `target_entropy` (false: every `alpha` stays `exp(init_log_alpha)`).",
     ),
     (
         "dropout",

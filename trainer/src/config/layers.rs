@@ -28,6 +28,14 @@ fn check_known(field: &str, source: &str) -> Result<(), ConfigError> {
     })
 }
 
+/// Whether `field` is a config field.
+///
+/// # Errors
+/// [`ConfigError::UnknownField`], with the nearest field's name if one is close.
+pub fn check_field(field: &str) -> Result<(), ConfigError> {
+    check_known(field, "the search space")
+}
+
 /// Checks `value` against the type of field `field` (from the defaults) and
 /// returns it in that type (an integer where a float is expected becomes a float).
 fn typed(field: &str, value: toml::Value) -> Result<toml::Value, ConfigError> {

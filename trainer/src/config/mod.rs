@@ -37,7 +37,9 @@ mod tests;
 use error::field_err;
 pub use error::ConfigError;
 pub use fields::{field_docs, field_names, FIELD_DOCS};
-pub use layers::{from_table, load, parse_override, preset_text, resolve, with_overrides};
+pub use layers::{
+    check_field, from_table, load, parse_override, preset_text, resolve, with_overrides,
+};
 pub use names::{Agent, TaskName};
 
 /// The built-in presets: name, TOML text.
@@ -85,11 +87,18 @@ pub struct Config {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target_action: Option<TargetAction>,
     pub target_entropy_bonus: bool,
+    #[serde(default = "learn_alpha")]
+    pub entropy_tuning: bool,
     pub dropout: f64,
     pub reference_compat: bool,
     pub sync_every: usize,
     pub threads: usize,
     pub save_buffer: bool,
+}
+
+/// Run folders written before `entropy_tuning` existed learned their temperatures.
+fn learn_alpha() -> bool {
+    true
 }
 
 impl Default for Config {
@@ -125,6 +134,7 @@ impl Default for Config {
             target_entropy: None,
             target_action: None,
             target_entropy_bonus: false,
+            entropy_tuning: true,
             dropout: 0.0,
             reference_compat: false,
             sync_every: 1,

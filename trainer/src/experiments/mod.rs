@@ -172,9 +172,47 @@ pub enum ExperimentError {
         /// Runs in all.
         total: usize,
     },
+    /// `--only-run` past the pool.
+    #[error("--only-run {got}: the pool has {runs} runs (1 to {runs})")]
+    OnlyRun {
+        /// What was given.
+        got: usize,
+        /// Runs in the pool.
+        runs: usize,
+    },
     /// Runs that failed (after the others finished and the outputs were written).
     #[error("{} failed:{}", crate::running::progress::count(.0.len() as u64, "run", "runs"), .0.iter().map(|(r, s)| format!("\n  {r}: {s}")).collect::<String>())]
     RunsFailed(Vec<(String, String)>),
+}
+
+/// `--only-run i`: trains run `i` of the pool, nothing else.
+fn train_one(
+    jobs: &[Job],
+    i: usize,
+    plan: &Plan,
+) -> Result<Vec<ExperimentReport>, ExperimentError> {
+    if i == 0 || i > jobs.len() {
+        return Err(ExperimentError::OnlyRun {
+            got: i,
+            runs: jobs.len(),
+        });
+    }
+    let records = train_all(&jobs[i - 1..i], plan);
+    if records.iter().any(RunRecord::stopped) {
+        return Err(ExperimentError::Stopped {
+            finished: 0,
+            total: 1,
+        });
+    }
+    let failed: Vec<(String, String)> = records
+        .iter()
+        .filter(|r| r.failed())
+        .map(|f| (f.run.clone(), f.status.clone()))
+        .collect();
+    if !failed.is_empty() {
+        return Err(ExperimentError::RunsFailed(failed));
+    }
+    Ok(Vec::new())
 }
 
 /// The experiments of the paper.
@@ -253,16 +291,17 @@ pub struct Plan {
     pub progress: Progress,
     /// Set by Ctrl-C: running runs checkpoint and stop.
     pub stop: Arc<AtomicBool>,
+    /// Train only this run of the pool (1-based, in [`pool`]'s order; a Slurm
+    /// array task) and write no outputs.
+    pub only_run: Option<usize>,
 }
 
-/// Runs `plan`: plans every part, trains what is missing, then writes each part's
-/// outputs into `out` (the suite: `out/<part>/`).
+/// The experiment's parts and the runs of its pool, sorted by folder name and
+/// each once (the order `--only-run` counts in).
 ///
 /// # Errors
-/// A bad plan (before anything trains), a run that failed (after the others
-/// finished), or an output that could not be written. A stop (Ctrl-C) returns
-/// an error saying how to continue.
-pub fn run(plan: &Plan) -> Result<Vec<ExperimentReport>, ExperimentError> {
+/// A bad plan.
+pub fn pool(plan: &Plan) -> Result<(Vec<ExperimentSpec>, Vec<RunSpec>), ExperimentError> {
     if plan.seeds == 0 || plan.seeds > 100 {
         return Err(ExperimentError::Seeds(plan.seeds));
     }
@@ -289,12 +328,27 @@ pub fn run(plan: &Plan) -> Result<Vec<ExperimentReport>, ExperimentError> {
     let mut specs: Vec<RunSpec> = parts.iter().flat_map(ExperimentSpec::runs).collect();
     specs.sort_by_key(RunSpec::dir_name);
     specs.dedup_by_key(|r| r.dir_name());
+    Ok((parts, specs))
+}
+
+/// Runs `plan`: plans every part, trains what is missing, then writes each part's
+/// outputs into `out` (the suite: `out/<part>/`).
+///
+/// # Errors
+/// A bad plan (before anything trains), a run that failed (after the others
+/// finished), or an output that could not be written. A stop (Ctrl-C) returns
+/// an error saying how to continue.
+pub fn run(plan: &Plan) -> Result<Vec<ExperimentReport>, ExperimentError> {
+    let (parts, specs) = pool(plan)?;
     let cores = std::thread::available_parallelism().map_or(1, usize::from);
     let threads = (cores / plan.jobs.max(1)).max(1);
     let jobs: Vec<Job> = specs
         .iter()
         .map(|s| resolve_job(s, plan, threads))
         .collect::<Result<_, _>>()?;
+    if let Some(i) = plan.only_run {
+        return train_one(&jobs, i, plan);
+    }
     std::fs::create_dir_all(&plan.out).map_err(|e| ExperimentError::Io(plan.out.clone(), e))?;
     let started = Instant::now();
     let records = if plan.no_train {

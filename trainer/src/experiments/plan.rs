@@ -522,6 +522,7 @@ mod tests {
             from: None,
             progress: Progress::Quiet,
             stop: Arc::new(AtomicBool::new(false)),
+            only_run: None,
         };
         let mut all: Vec<String> = Vec::new();
         let mut per_part = 0;

@@ -371,6 +371,7 @@ mod tests {
             from: None,
             progress: Progress::Quiet,
             stop: Arc::new(AtomicBool::new(false)),
+            only_run: None,
         };
         let spec = RunSpec {
             agent: Agent::Sac,

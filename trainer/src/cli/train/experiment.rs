@@ -5,9 +5,10 @@ use crate::cli::error::CliError;
 use crate::config::{self, Agent};
 use crate::running::progress::count;
 use crate::running::train::{self, Progress};
+use crate::slurm::{self, Batch};
 use clap::Args;
 use sfcomp_core::task::EnvId;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// Arguments of `sfcomp experiment`.
@@ -52,6 +53,141 @@ pub struct ExperimentArgs {
     /// Print the reports as JSON.
     #[arg(long)]
     pub json: bool,
+    /// Write Slurm batch scripts instead of training here: a job array with one
+    /// task per run of the pool, and the aggregation job that runs after it
+    /// (<out>/slurm/runs.sbatch, aggregate.sbatch, submit.sh).
+    #[arg(long, conflicts_with_all = ["no_train", "only_run"])]
+    pub slurm: bool,
+    /// With --slurm: also submit both (the aggregation with --dependency=afterok).
+    #[arg(long, requires = "slurm")]
+    pub submit: bool,
+    /// CPUs of each Slurm array task.
+    #[arg(long, default_value_t = 1, requires = "slurm")]
+    pub slurm_cpus: usize,
+    /// Train only run N of the pool (1-based, the order of --slurm's array) and
+    /// write no outputs: what each Slurm array task runs.
+    #[arg(long, value_name = "N")]
+    pub only_run: Option<usize>,
+}
+
+impl ExperimentArgs {
+    /// The arguments that name the same experiment elsewhere (absolute paths),
+    /// without the Slurm flags.
+    fn replay(&self, out: &Path, runs: &Path) -> Vec<String> {
+        let mut a = vec![self.name.name().to_string()];
+        let list = |v: Vec<String>| v.join(",");
+        if !self.env.is_empty() {
+            a.extend([
+                "--env".into(),
+                list(self.env.iter().map(|e| e.name().to_string()).collect()),
+            ]);
+        }
+        if !self.agents.is_empty() {
+            a.extend([
+                "--agents".into(),
+                list(self.agents.iter().map(|x| x.name().to_string()).collect()),
+            ]);
+        }
+        let preset = if crate::config::PRESETS
+            .iter()
+            .any(|(n, _)| *n == self.preset)
+        {
+            self.preset.clone()
+        } else {
+            slurm::absolute(Path::new(&self.preset))
+                .display()
+                .to_string()
+        };
+        a.extend([
+            "--seeds".into(),
+            self.seeds.to_string(),
+            "--preset".into(),
+            preset,
+            "--out".into(),
+            out.display().to_string(),
+            "--runs".into(),
+            runs.display().to_string(),
+        ]);
+        for s in &self.set {
+            a.extend(["--set".into(), s.clone()]);
+        }
+        if let Some(f) = &self.from {
+            a.extend(["--from".into(), slurm::absolute(f).display().to_string()]);
+        }
+        a
+    }
+}
+
+/// `--slurm`: the array of the pool's runs and the aggregation after it.
+fn write_slurm(args: &ExperimentArgs, plan: &crate::experiments::Plan) -> Res {
+    let (_, runs) = crate::experiments::pool(plan)?;
+    let out = slurm::absolute(&plan.out);
+    let pool = slurm::absolute(&plan.runs);
+    let exe = std::env::current_exe()?.display().to_string();
+    let cwd = slurm::absolute(Path::new("."));
+    let dir = out.join("slurm");
+    let name = format!("sfcomp-{}", args.name.name());
+    let mut train: Vec<String> = vec![exe.clone(), "experiment".into()];
+    train.extend(args.replay(&out, &pool));
+    train.extend([
+        "--only-run".into(),
+        "$SLURM_ARRAY_TASK_ID".into(),
+        "--jobs".into(),
+        "1".into(),
+        "--progress".into(),
+        "lines".into(),
+    ]);
+    let mut gather: Vec<String> = vec![exe, "experiment".into()];
+    gather.extend(args.replay(&out, &pool));
+    gather.extend(["--no-train".into(), "--progress".into(), "lines".into()]);
+    let array = Batch {
+        name: format!("{name}-runs"),
+        array: Some(runs.len()),
+        cpus: args.slurm_cpus.max(1),
+        log: dir.join("run-%a.log"),
+        cwd: cwd.clone(),
+        command: train,
+    };
+    let aggregate = Batch {
+        name: format!("{name}-aggregate"),
+        array: None,
+        cpus: 1,
+        log: dir.join("aggregate.log"),
+        cwd,
+        command: gather,
+    };
+    let (runs_path, agg_path) = (dir.join("runs.sbatch"), dir.join("aggregate.sbatch"));
+    array.write(&runs_path)?;
+    aggregate.write(&agg_path)?;
+    let listing: String = runs
+        .iter()
+        .enumerate()
+        .map(|(i, r)| format!("{}\t{}\n", i + 1, r.dir_name()))
+        .collect();
+    std::fs::write(dir.join("runs.txt"), listing)
+        .map_err(|e| crate::slurm::SlurmError::Io(dir.join("runs.txt"), e))?;
+    let submit = format!(
+        "#!/bin/bash\n# Submits the runs' array, then the aggregation once every run succeeded.\nset -euo pipefail\njob=$(sbatch --parsable {})\njob=${{job%%;*}}\nsbatch --parsable --dependency=afterok:$job {}\n",
+        slurm::quote(&runs_path.display().to_string()),
+        slurm::quote(&agg_path.display().to_string())
+    );
+    let submit_path = dir.join("submit.sh");
+    std::fs::write(&submit_path, submit)
+        .map_err(|e| crate::slurm::SlurmError::Io(submit_path.clone(), e))?;
+    println!(
+        "wrote {}: an array of {} (one per run, listed in runs.txt) and the aggregation into {}",
+        dir.display(),
+        count(runs.len() as u64, "run", "runs"),
+        out.display()
+    );
+    if args.submit {
+        let job = slurm::submit(&runs_path, None)?;
+        let after = slurm::submit(&agg_path, Some(&job))?;
+        println!("submitted: runs job {job}, aggregation job {after} (after every run succeeded)");
+    } else {
+        println!("submit both with: bash {}", submit_path.display());
+    }
+    Ok(())
 }
 
 /// `sfcomp experiment`.
@@ -94,11 +230,19 @@ pub fn run_experiment(args: &ExperimentArgs) -> Res {
             ProgressArg::Quiet => Progress::Quiet,
         },
         stop: stop_flag(),
+        only_run: args.only_run,
     };
+    if args.slurm {
+        return write_slurm(args, &plan);
+    }
     let t = Instant::now();
     let reports = experiments::run(&plan);
     crate::cli::signals::exit_if_signalled();
     let reports = reports?;
+    if let Some(i) = args.only_run {
+        println!("run {i} of the pool trained (no outputs: `--no-train` writes them)");
+        return Ok(());
+    }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&reports)?);
         return Ok(());

@@ -91,6 +91,8 @@ pub struct LearnerConfig {
     pub target_action: TargetAction,
     /// Subtract `alpha_i log pi_i(a'_i|s')` in the target (needs `Sample`).
     pub target_entropy_bonus: bool,
+    /// Step the temperatures toward the entropy target (false: they stay at `init_log_alpha`).
+    pub entropy_tuning: bool,
     /// Dropout after each hidden Linear of the SF nets (0 = off).
     pub dropout: f32,
     /// Seed of the initial weights (one stream per network, see
@@ -240,7 +242,9 @@ impl Learner {
         self.step_policy(&pi.grads)?;
 
         let temp = self.temperature_loss(&pi.log_pi);
-        self.step_alpha(&temp.grad);
+        if self.cfg.entropy_tuning {
+            self.step_alpha(&temp.grad);
+        }
 
         self.updates += 1;
         Ok(UpdateStats::of(sf.loss, &pi, temp.loss, &alpha, &y))

@@ -22,6 +22,7 @@ fn cfg(action: TargetAction, bonus: bool) -> LearnerConfig {
         target_entropy: -2.0,
         target_action: action,
         target_entropy_bonus: bonus,
+        entropy_tuning: true,
         dropout: 0.0,
         seed: 5,
     }
@@ -453,4 +454,21 @@ fn dropout_gradient_matches_finite_differences() {
             g[j]
         );
     }
+}
+
+#[test]
+fn without_entropy_tuning_the_temperatures_stay() {
+    let mut c = cfg(TargetAction::Sample, false);
+    c.entropy_tuning = false;
+    let mut l = learner_of(c);
+    let d = data(8, &l.cfg);
+    let a0 = l.log_alpha.clone();
+    let p0 = values(&l.policy.fc3.weight).unwrap();
+    for _ in 0..3 {
+        l.update(&d.batch()).unwrap();
+    }
+    assert_eq!(l.log_alpha, a0);
+    assert_eq!(l.log_alpha, vec![-0.7; 3]);
+    // The rest of the update still runs.
+    assert_ne!(values(&l.policy.fc3.weight).unwrap(), p0);
 }

@@ -64,6 +64,7 @@ pub fn learner_config(cfg: &Config) -> LearnerConfig {
         target_entropy: cfg.target_entropy() as f32,
         target_action: cfg.target_action(),
         target_entropy_bonus: cfg.target_entropy_bonus,
+        entropy_tuning: cfg.entropy_tuning,
         dropout: cfg.dropout as f32,
         seed: cfg.seed,
     }

@@ -1,0 +1,387 @@
+"""The steps of scripts/tune-test.sh (run it, not this file): `sfcomp tune` on
+SQLite, PostgreSQL and Slurm, and `sfcomp experiment --slurm`, each engine
+started and stopped here. Every check prints `ok: ...`; the first failure
+stops with `FAIL: ...`."""
+
+import csv
+import json
+import os
+import pwd
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import optuna
+
+OUT = os.path.abspath(sys.argv[1])
+SFCOMP = os.environ["SFCOMP"]
+PY = os.path.join(OUT, "venv", "bin", "python")
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# Trials of seconds: a few robots, three evaluations (the pruner's steps).
+TINY = ["--preset", "tiny", "--set", "episodes=3", "--set", "robots=4", "--set", "eval_robots=4",
+        "--set", "warmup=64", "--set", "buffer_size=4000"]
+SPACE = os.path.join(OUT, "space.toml")
+ROOT_USER = os.geteuid() == 0
+CLEANUP = []
+
+
+def fail(message):
+    print(f"FAIL: {message}", flush=True)
+    raise SystemExit(1)
+
+
+def ok(message):
+    print(f"ok: {message}", flush=True)
+
+
+def check(cond, message):
+    if not cond:
+        fail(message)
+
+
+def sfcomp(*args, timeout=600, env=None):
+    return subprocess.run([SFCOMP, *args], capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, **(env or {})})
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def fresh(path):
+    shutil.rmtree(path, ignore_errors=True)
+    os.makedirs(path)
+    return path
+
+
+def tune_args(out, study, *extra, storage=None, trials=6, workers=1):
+    a = ["tune", "--agent", "dacgpi", "--env", "pointmass2d", "--trials", str(trials), "--study", study,
+         "--workers", str(workers), "--space", SPACE, "--out", out, "--python", PY, "--heartbeat", "1", *TINY]
+    if storage:
+        a += ["--storage", storage]
+    return a + list(extra)
+
+
+def load(storage, study):
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
+    return optuna.load_study(study_name=study, storage=storage)
+
+
+def parent(t):
+    h = t.system_attrs.get("retry_history") or []
+    return h[-1] if h else None
+
+
+def check_study(storage, study, out, trials, killed=0):
+    """Every trial complete, pruned or failed; none lost, none run twice; each
+    complete trial's value is its run's last evaluation."""
+    ts = load(storage, study).get_trials()
+    states = [t.state.name for t in ts]
+    check(all(s in ("COMPLETE", "PRUNED", "FAIL") for s in states), f"{study}: unfinished trials: {states}")
+    retried = {parent(t) for t in ts} - {None}
+    counted = [t for t in ts if t.number not in retried]
+    check(len(counted) == trials, f"{study}: {len(counted)} trials count, wanted {trials} ({states})")
+    check(len(retried) == killed, f"{study}: {len(retried)} retried trials, wanted {killed}")
+    runs = [t.user_attrs.get("run") for t in counted]
+    check(len(set(runs)) == len(runs) and all(runs), f"{study}: run folders {runs}")
+    for t in counted:
+        if t.state.name == "COMPLETE":
+            rows = [json.loads(l) for l in open(os.path.join(out, t.user_attrs["run"], "metrics.jsonl"))]
+            last = [r["eval_return"] for r in rows if r.get("eval_return") is not None][-1]
+            check(abs(last - t.value) < 1e-3, f"{study}: trial {t.number} value {t.value} vs its run's {last}")
+            check(os.path.isfile(os.path.join(out, t.user_attrs["run"], "model.sfc")), f"trial {t.number} has no model.sfc")
+    with open(os.path.join(out, "trials.csv")) as f:
+        rows = list(csv.DictReader(f))
+    check(len(rows) == len(ts), f"{study}: trials.csv has {len(rows)} rows for {len(ts)} trials")
+    for name in ("history.png", "importances.png"):
+        with open(os.path.join(out, name), "rb") as f:
+            check(f.read(8) == b"\x89PNG\r\n\x1a\n", f"{name} is no PNG")
+    return ts
+
+
+def refusals():
+    out = fresh(os.path.join(OUT, "refusals"))
+    cases = [
+        (["--python", os.path.join(OUT, "bare", "bin", "python")],
+         ["Python package `optuna` is missing", "-m pip install optuna matplotlib 'psycopg[binary]'"]),
+        (["--python", "/nonexistent/python3"], ["Python /nonexistent/python3: not found"]),
+        (["--storage", "study.db"], ["--storage study.db: not a database URL"]),
+        (["--storage", "postgresql://nobody:secret@127.0.0.1:1/none"], ["--storage postgresql://nobody:***@127.0.0.1:1/none:"]),
+        ([], ["--trials must be between 1 and 100000, got 0"]),
+    ]
+    for extra, wants in cases:
+        a = tune_args(out, "refused", trials=0 if not extra else 6)
+        # The later flag wins in clap: the case's value replaces the default.
+        if "--python" in extra:
+            i = a.index("--python")
+            del a[i:i + 2]
+        r = sfcomp(*a, *extra, timeout=120)
+        text = r.stderr + r.stdout
+        check(r.returncode == 2, f"tune {' '.join(extra)}: exit {r.returncode}, wanted 2:\n{text}")
+        for w in wants:
+            check(w in text, f"tune {' '.join(extra)}: no `{w}` in:\n{text}")
+        check("secret" not in text, "a password reached a message")
+        check(not os.listdir(os.path.join(out, "trials")) if os.path.isdir(os.path.join(out, "trials")) else True,
+              f"tune {' '.join(extra)} trained before refusing")
+        ok(f"refused before training: {' '.join(extra) or '--trials 0'} -> {[l for l in text.splitlines() if l.startswith('error')][0][:110]}")
+    bad = os.path.join(out, "bad-space.toml")
+    with open(bad, "w") as f:
+        f.write("[lr_sff]\nlow = 1e-4\nhigh = 1e-2\n")
+    a = tune_args(out, "refused")
+    a[a.index("--space") + 1] = bad
+    r = sfcomp(*a)
+    check(r.returncode == 2 and "unknown field `lr_sff`" in r.stderr and "lr_sf" in r.stderr, f"bad space: {r.stderr}")
+    ok("a search space with an unknown field names it and the nearest field")
+
+
+def sqlite_study():
+    out = fresh(os.path.join(OUT, "sqlite"))
+    t0 = time.time()
+    r = sfcomp(*tune_args(out, "sq", workers=2))
+    check(r.returncode == 0, f"sqlite study: exit {r.returncode}\n{r.stdout}\n{r.stderr}")
+    storage = f"sqlite:///{out}/study.db"
+    ts = check_study(storage, "sq", out, 6)
+    workers = {l.split("]")[0] for l in r.stdout.splitlines() if l.startswith("[worker")}
+    check(workers == {"[worker 1", "[worker 2"}, f"not both workers ran trials: {workers}")
+    ok(f"SQLite, 2 workers: 6 trials ({', '.join(t.state.name.lower() for t in ts)}) in {time.time() - t0:.0f} s")
+    # The report again, from the storage.
+    r2 = sfcomp("tune", "--report", out, "--python", PY)
+    check(r2.returncode == 0 and "study sq: 6 trials" in r2.stdout, f"--report:\n{r2.stdout}{r2.stderr}")
+    ok("`sfcomp tune --report DIR` prints the table again")
+    # The same command again: the study is complete, nothing more trains.
+    r3 = sfcomp(*tune_args(out, "sq", workers=2))
+    check(r3.returncode == 0 and "started" not in r3.stdout and len(load(storage, "sq").trials) == 6, "a rerun trained again")
+    ok("rerunning the command trains nothing more")
+    # Another search under the same name is refused.
+    r4 = sfcomp(*tune_args(out, "sq", "--seed", "2"))
+    check(r4.returncode == 2 and "study sq is a search with another seed" in r4.stderr, f"other search: {r4.stderr}")
+    ok("the same study name with other arguments is refused")
+    # The best preset trains.
+    best = json.load(open(os.path.join(out, "best.json")))["best"]
+    run = os.path.join(OUT, "best-run")
+    shutil.rmtree(run, ignore_errors=True)
+    r5 = sfcomp("train", "--preset", os.path.join(out, "best.toml"), "--agent", "dacgpi", "--env", "pointmass2d",
+                "--set", "episodes=1", "--out", run, "--progress", "quiet")
+    check(r5.returncode == 0, f"best.toml does not train: {r5.stderr}")
+    cfg = open(os.path.join(run, "config.toml")).read()
+    check(f"lr_sf = {best['params']['lr_sf']!r}" in cfg, f"best.toml's lr_sf {best['params']['lr_sf']} not in the run:\n{cfg}")
+    ok(f"best.toml (trial {best['number']}) trains with `sfcomp train --preset FILE`")
+
+
+def failing_study():
+    out = fresh(os.path.join(OUT, "failing"))
+    space = os.path.join(out, "space.toml")
+    with open(space, "w") as f:
+        # Accepted by the config, refused by the training (memory).
+        f.write("[buffer_size]\nchoices = [2000000000]\n")
+    a = tune_args(out, "fails", trials=2)
+    a[a.index("--space") + 1] = space
+    r = sfcomp(*a)
+    check(r.returncode == 0, f"failing study: exit {r.returncode}\n{r.stdout}{r.stderr}")
+    ts = check_study(f"sqlite:///{out}/study.db", "fails", out, 2)
+    check([t.state.name for t in ts] == ["FAIL", "FAIL"], f"states {[t.state.name for t in ts]}")
+    check(all("memory" in t.user_attrs["error"] for t in ts), f"messages: {[t.user_attrs.get('error') for t in ts]}")
+    check("trial 0 failed: error: the run would need about" in r.stdout, f"no message in the table:\n{r.stdout}")
+    ok("a trial whose training fails is failed with its message, and the study goes on")
+
+
+def postgres():
+    data = fresh(os.path.join(OUT, "pg"))
+    port = free_port()
+    as_pg = []
+    if ROOT_USER:
+        # PostgreSQL refuses to run as root.
+        shutil.chown(data, "postgres")
+        as_pg = ["runuser", "-u", "postgres", "--"]
+    bindir = sorted(d for d in os.listdir("/usr/lib/postgresql"))[-1]
+    pgbin = f"/usr/lib/postgresql/{bindir}/bin"
+    subprocess.run([*as_pg, f"{pgbin}/initdb", "-D", f"{data}/db", "-A", "trust", "-U", "postgres"],
+                   check=True, capture_output=True)
+    subprocess.run([*as_pg, f"{pgbin}/pg_ctl", "-D", f"{data}/db", "-l", f"{data}/log", "-w", "start",
+                    "-o", f"-p {port} -k {data} -c listen_addresses=127.0.0.1"], check=True, capture_output=True)
+    CLEANUP.append(lambda: subprocess.run([*as_pg, f"{pgbin}/pg_ctl", "-D", f"{data}/db", "-m", "immediate", "stop"],
+                                          capture_output=True))
+    subprocess.run(["psql", "-q", "-h", "127.0.0.1", "-p", str(port), "-U", "postgres", "-c", "CREATE DATABASE optuna"],
+                   check=True, capture_output=True)
+    storage = f"postgresql://postgres@127.0.0.1:{port}/optuna"
+    ok(f"PostgreSQL {bindir} cluster on 127.0.0.1:{port}")
+    out = fresh(os.path.join(OUT, "postgres"))
+    # Two machines' worth of workers: two commands on one storage.
+    logs = [open(os.path.join(out, f"worker-{i}.out"), "w+") for i in (1, 2)]
+    procs = [subprocess.Popen([SFCOMP, *tune_args(out, "pg", storage=storage)], stdout=logs[i], stderr=subprocess.STDOUT)
+             for i in (0, 1)]
+    victim = None
+    deadline = time.time() + 300
+    while victim is None and time.time() < deadline:
+        logs[0].seek(0)
+        text = logs[0].read()
+        if " episode 1: " in text:
+            kids = subprocess.run(["pgrep", "-P", str(procs[0].pid), "-f", "driver.py worker"], capture_output=True, text=True)
+            victim = int(kids.stdout.split()[0])
+        time.sleep(0.2)
+    check(victim is not None, "worker 1 never reached its first evaluation")
+    running = [t.number for t in load(storage, "pg").get_trials() if t.state.name == "RUNNING"]
+    os.kill(victim, signal.SIGKILL)
+    codes = [p.wait(timeout=900) for p in procs]
+    for l in logs:
+        l.seek(0)
+    texts = [l.read() for l in logs]
+    check(codes == [0, 0], f"postgres workers exited {codes}:\n{texts[0]}\n{texts[1]}")
+    check("killed by signal 9" in texts[0], f"no word of the killed worker:\n{texts[0]}")
+    ts = check_study(storage, "pg", out, 6, killed=1)
+    dead = [t for t in ts if t.number in {parent(u) for u in ts}]
+    check(len(dead) == 1 and dead[0].number in running and dead[0].state.name == "FAIL",
+          f"the killed worker's trial: {[(t.number, t.state.name) for t in dead]} (running then: {running})")
+    retry = [t for t in ts if parent(t) == dead[0].number][0]
+    check(retry.state.name in ("COMPLETE", "PRUNED"), f"its retry {retry.number} is {retry.state.name}")
+    left = subprocess.run(["pgrep", "-f", f"{out}/trials"], capture_output=True, text=True).stdout.split()
+    check(not left, f"training processes left behind: {left}")
+    ok(f"PostgreSQL, 2 workers, one killed by -9 in trial {dead[0].number}: it failed, trial {retry.number} "
+       f"retried it ({retry.state.name.lower()}), 6 trials count")
+    return storage
+
+
+def slurm(storage):
+    base = fresh(os.path.join(OUT, "slurm"))
+    for d in ("state", "spool", "log", "run"):
+        os.makedirs(os.path.join(base, d))
+    munge = pwd.getpwnam("munge")
+    # munged wants its key private and its socket's folder open to everyone.
+    for d, mode in (("munge", 0o700), ("munge-run", 0o755)):
+        os.makedirs(os.path.join(base, d))
+        os.chown(os.path.join(base, d), munge.pw_uid, munge.pw_gid)
+        os.chmod(os.path.join(base, d), mode)
+    key = os.path.join(base, "munge", "munge.key")
+    with open(key, "wb") as f:
+        f.write(os.urandom(1024))
+    os.chmod(key, 0o400)
+    os.chown(key, munge.pw_uid, munge.pw_gid)
+    sock = os.path.join(base, "munge-run", "munge.socket")
+    subprocess.run(["runuser", "-u", "munge", "--", "/usr/sbin/munged", f"--key-file={key}", f"--socket={sock}",
+                    f"--pid-file={base}/munge-run/munged.pid", f"--log-file={base}/munge/munged.log",
+                    f"--seed-file={base}/munge/munged.seed"], check=True)
+    CLEANUP.append(lambda: kill_pidfile(f"{base}/munge-run/munged.pid"))
+    host = socket.gethostname().split(".")[0]
+    cpus = os.cpu_count() or 1
+    conf = os.path.join(base, "slurm.conf")
+    with open(conf, "w") as f:
+        f.write(f"""ClusterName=sfcomp-test
+SlurmctldHost={host}(127.0.0.1)
+SlurmctldPort={free_port()}
+SlurmdPort={free_port()}
+AuthType=auth/munge
+AuthInfo=socket={sock}
+CredType=cred/munge
+SlurmUser=root
+SlurmdUser=root
+StateSaveLocation={base}/state
+SlurmdSpoolDir={base}/spool
+SlurmctldPidFile={base}/run/slurmctld.pid
+SlurmdPidFile={base}/run/slurmd.pid
+SlurmctldLogFile={base}/log/slurmctld.log
+SlurmdLogFile={base}/log/slurmd.log
+ProctrackType=proctrack/linuxproc
+TaskPlugin=task/none
+JobAcctGatherType=jobacct_gather/none
+AccountingStorageType=accounting_storage/none
+SelectType=select/cons_tres
+SelectTypeParameters=CR_CPU
+ReturnToService=2
+MpiDefault=none
+NodeName={host} NodeAddr=127.0.0.1 CPUs={cpus} RealMemory=2000 State=UNKNOWN
+PartitionName=test Nodes={host} Default=YES MaxTime=INFINITE State=UP
+""")
+    os.environ["SLURM_CONF"] = conf
+    subprocess.run(["/usr/sbin/slurmctld"], check=True)
+    CLEANUP.append(lambda: kill_pidfile(f"{base}/run/slurmctld.pid"))
+    subprocess.run(["/usr/sbin/slurmd"], check=True)
+    CLEANUP.append(lambda: kill_pidfile(f"{base}/run/slurmd.pid"))
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        state = subprocess.run(["sinfo", "-h", "-o", "%t"], capture_output=True, text=True).stdout.strip()
+        if state == "idle":
+            break
+        time.sleep(0.5)
+    check(state == "idle", f"the Slurm node is `{state}`, not idle (logs in {base}/log)")
+    version = subprocess.run(["sinfo", "--version"], capture_output=True, text=True).stdout.strip()
+    ok(f"{version}: single node {host} with {cpus} CPUs on 127.0.0.1")
+    CLEANUP.insert(0, lambda: subprocess.run(["scancel", "--user", pwd.getpwuid(os.geteuid()).pw_name], capture_output=True))
+
+    # An experiment's runs as a job array, its aggregation after them.
+    exp = ["experiment", "transfer", "--env", "pointmass2d", "--agents", "dacgpi,sac", "--seeds", "2",
+           "--preset", "tiny", "--set", "episodes=1", "--set", "robots=4", "--set", "eval_robots=4"]
+    out = os.path.join(base, "experiment")
+    r = sfcomp(*exp, "--out", out, "--slurm", "--submit")
+    check(r.returncode == 0 and "submitted: runs job" in r.stdout, f"--slurm --submit: {r.stdout}{r.stderr}")
+    jobs = r.stdout.split("runs job ")[1].split(",")[0], r.stdout.split("aggregation job ")[1].split(" ")[0]
+    wait_jobs(jobs, 600)
+    check(os.path.isfile(os.path.join(out, "final.csv")), f"no final.csv; {open(os.path.join(out, 'slurm', 'aggregate.log')).read() if os.path.exists(os.path.join(out, 'slurm', 'aggregate.log')) else 'no aggregate.log'}")
+    local = os.path.join(base, "local")
+    r = sfcomp(*exp, "--out", local, "--progress", "quiet")
+    check(r.returncode == 0, f"local experiment: {r.stderr}")
+
+    def table(d):
+        with open(os.path.join(d, "final.csv")) as f:
+            return [{k: v for k, v in row.items() if k != "wall_s"} for row in csv.DictReader(f)]
+
+    check(table(out) == table(local), f"Slurm final.csv {table(out)} != local {table(local)}")
+    tasks = len(open(os.path.join(out, "slurm", "runs.txt")).read().splitlines())
+    ok(f"experiment --slurm --submit: an array of {tasks} runs and the aggregation (afterok) give the local final.csv")
+
+    # Tuning workers as an array on the PostgreSQL study.
+    tout = fresh(os.path.join(base, "tune"))
+    r = sfcomp(*tune_args(tout, "slurm-workers", "--slurm", "2", "--submit", storage=storage, trials=4))
+    check(r.returncode == 0 and "submitted: job" in r.stdout, f"tune --slurm: {r.stdout}{r.stderr}")
+    job = r.stdout.split("submitted: job ")[1].split(";")[0]
+    wait_jobs([job], 600)
+    logs = sorted(os.listdir(os.path.join(tout, "slurm")))
+    check("worker-1.log" in logs and "worker-2.log" in logs, f"worker logs: {logs}")
+    check_study(storage, "slurm-workers", tout, 4)
+    ok("tune --slurm 2 --submit: two array tasks on one PostgreSQL study, 4 trials")
+
+
+def wait_jobs(jobs, timeout):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        q = subprocess.run(["squeue", "-h", "-j", ",".join(jobs), "-o", "%i %t %r"], capture_output=True, text=True)
+        if not q.stdout.strip():
+            return
+        if "DependencyNeverSatisfied" in q.stdout:
+            fail(f"a Slurm job failed: {q.stdout}")
+        time.sleep(1)
+    fail(f"Slurm jobs {jobs} still queued after {timeout} s")
+
+
+def kill_pidfile(path):
+    try:
+        os.kill(int(open(path).read().split()[0]), signal.SIGTERM)
+    except (OSError, ValueError):
+        pass
+
+
+def main():
+    with open(SPACE, "w") as f:
+        f.write("[lr_sf]\nlow = 1e-3\nhigh = 1e-2\nlog = true\n\n[entropy_tuning]\nchoices = [true, false]\n\n"
+                "[batch_size]\nchoices = [16, 32]\n")
+    t0 = time.time()
+    try:
+        refusals()
+        sqlite_study()
+        failing_study()
+        storage = postgres()
+        if not ROOT_USER:
+            fail("the Slurm test starts slurmctld, slurmd and munged: run it as root (CI does)")
+        slurm(storage)
+    finally:
+        for c in CLEANUP[::-1]:
+            c()
+    print(f"tune: all checks passed in {time.time() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,128 @@
+//! The Python side of a search: `trainer/tune/driver.py` (compiled into the
+//! binary, written into the study's folder) run by the user's Python, which
+//! must have Optuna. Its exit statuses and first output line carry what
+//! [`TuneError`] says.
+
+use super::TuneError;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+
+/// The driver's source.
+pub const DRIVER: &str = include_str!("../../tune/driver.py");
+
+/// What the driver needs from pip, for the message that names the command.
+pub const PIP_PACKAGES: &str = "optuna matplotlib 'psycopg[binary]'";
+
+/// The driver of one study folder.
+#[derive(Clone, Debug)]
+pub struct Driver {
+    /// The Python interpreter.
+    pub python: PathBuf,
+    /// `<out>/driver.py`.
+    pub script: PathBuf,
+    /// `<out>/tune.json`.
+    pub spec: PathBuf,
+}
+
+impl Driver {
+    fn command(&self, verb: &str) -> Command {
+        let mut c = Command::new(&self.python);
+        c.arg(&self.script).arg(verb).arg(&self.spec);
+        // Lines as they come, not in blocks: the workers' progress.
+        c.env("PYTHONUNBUFFERED", "1");
+        c
+    }
+
+    fn start_error(&self, e: &std::io::Error) -> TuneError {
+        TuneError::Python {
+            python: self.python.display().to_string(),
+            message: if e.kind() == std::io::ErrorKind::NotFound {
+                "not found (give another with --python or SFCOMP_PYTHON)".into()
+            } else {
+                e.to_string()
+            },
+        }
+    }
+
+    /// Packages, storage and study: everything that can refuse before training.
+    ///
+    /// # Errors
+    /// [`TuneError::MissingPackage`], [`TuneError::Storage`], [`TuneError::Study`],
+    /// [`TuneError::Python`], [`TuneError::Driver`].
+    pub fn check(&self, storage: &str) -> Result<(), TuneError> {
+        let out = self
+            .command("check")
+            .stdin(Stdio::null())
+            .output()
+            .map_err(|e| self.start_error(&e))?;
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        let first = stdout.lines().next().unwrap_or_default();
+        let rest = |prefix: &str| first.strip_prefix(prefix).unwrap_or(first).to_string();
+        match out.status.code() {
+            Some(0) => Ok(()),
+            Some(3) => Err(TuneError::MissingPackage {
+                package: rest("missing "),
+                python: self.python.display().to_string(),
+            }),
+            Some(4) => Err(TuneError::Storage {
+                url: super::hide_password(storage),
+                message: rest("storage ")
+                    .split_once(": ")
+                    .map_or_else(|| rest("storage "), |(_, m)| m.to_string()),
+            }),
+            Some(5) => Err(TuneError::Study(rest("study "))),
+            code => Err(self.failed("check", code, &out.stdout, &out.stderr)),
+        }
+    }
+
+    fn failed(&self, verb: &str, code: Option<i32>, stdout: &[u8], stderr: &[u8]) -> TuneError {
+        let text = format!(
+            "{}{}",
+            String::from_utf8_lossy(stdout),
+            String::from_utf8_lossy(stderr)
+        );
+        let tail: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
+        TuneError::Driver {
+            verb: verb.into(),
+            status: code.map_or_else(|| "a signal".into(), |c| format!("status {c}")),
+            output: tail[tail.len().saturating_sub(12)..].join("\n"),
+        }
+    }
+
+    /// Starts worker `index` (1-based); its lines go to this process's stdout.
+    ///
+    /// # Errors
+    /// [`TuneError::Python`].
+    pub fn spawn_worker(&self, index: usize) -> Result<Child, TuneError> {
+        let mut c = self.command("worker");
+        c.arg(index.to_string()).stdin(Stdio::null());
+        c.spawn().map_err(|e| self.start_error(&e))
+    }
+
+    /// trials.csv, best.json and the figures, and the table on stdout.
+    ///
+    /// # Errors
+    /// [`TuneError::Python`], [`TuneError::Driver`].
+    pub fn report(&self) -> Result<(), TuneError> {
+        let out = self
+            .command("report")
+            .stdin(Stdio::null())
+            .stderr(Stdio::piped())
+            .output()
+            .map_err(|e| self.start_error(&e))?;
+        print!("{}", String::from_utf8_lossy(&out.stdout));
+        if out.status.success() {
+            eprint!("{}", String::from_utf8_lossy(&out.stderr));
+            Ok(())
+        } else {
+            Err(self.failed("report", out.status.code(), &[], &out.stderr))
+        }
+    }
+}
+
+/// The interpreter: `--python`, else `SFCOMP_PYTHON`, else `python3`.
+pub fn python(flag: Option<&Path>) -> PathBuf {
+    flag.map(Path::to_path_buf)
+        .or_else(|| std::env::var_os("SFCOMP_PYTHON").map(PathBuf::from))
+        .unwrap_or_else(|| PathBuf::from("python3"))
+}

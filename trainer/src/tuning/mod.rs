@@ -1,0 +1,324 @@
+//! `sfcomp tune`: Bayesian hyper-parameter search with Optuna, as the paper
+//! tuned every agent (TPE, 100 searches each).
+//!
+//! ```text
+//! check    the config, the search space (space), the storage URL    (here, in Rust)
+//!          packages, the database, the study's identity              (driver check)
+//! workers  K processes on one storage (SQLite file in the folder, or PostgreSQL
+//!          shared by machines); each asks Optuna for a trial, trains it with
+//!          `sfcomp train` in trials/NNNN, streams its evaluations to the pruner,
+//!          tells the result; a heartbeat lets the others retry a dead worker's trial
+//! report   trials.csv, best.json, history.png, importances.png   (driver report)
+//!          best.toml, a preset of the best trial                  (best)
+//! ```
+
+mod best;
+pub mod driver;
+pub mod space;
+
+pub use best::write_best_preset;
+pub use driver::Driver;
+pub use space::{Param, Sampled, SearchSpace, SpaceError, DEFAULT_SPACE};
+
+use crate::config::{self, ConfigError};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// Why a search could not start or finish.
+#[derive(Debug, Error)]
+pub enum TuneError {
+    /// The search space file.
+    #[error(transparent)]
+    Space(Box<SpaceError>),
+    /// The config every trial starts from.
+    #[error(transparent)]
+    Config(Box<ConfigError>),
+    /// A search space file that cannot be read.
+    #[error("--space {}: {}", .0.display(), .1)]
+    SpaceFile(PathBuf, #[source] std::io::Error),
+    /// A storage URL that is no database URL, or a database that refused.
+    #[error("--storage {url}: {message}")]
+    Storage {
+        /// The URL, its password hidden.
+        url: String,
+        /// Why.
+        message: String,
+    },
+    /// The interpreter did not start.
+    #[error("Python {python}: {message}")]
+    Python {
+        /// The interpreter.
+        python: String,
+        /// Why.
+        message: String,
+    },
+    /// A package the driver imports is missing.
+    #[error("Python package `{package}` is missing from {python}; install the tuner's packages with: {python} -m pip install {}", driver::PIP_PACKAGES)]
+    MissingPackage {
+        /// The pip name.
+        package: String,
+        /// The interpreter.
+        python: String,
+    },
+    /// A study of that name that searches something else.
+    #[error("study {0}")]
+    Study(String),
+    /// `--report` on a folder without a study.
+    #[error("{} holds no study (no tune.json): give the --out folder of a `sfcomp tune` run", .0.display())]
+    NoStudy(PathBuf),
+    /// `--trials`, `--workers`, `--heartbeat` or `--slurm` out of range.
+    #[error("{flag} must be between {low} and {high}, got {got}")]
+    Range {
+        /// The flag.
+        flag: &'static str,
+        /// Least value.
+        low: u64,
+        /// Largest value.
+        high: u64,
+        /// What was given.
+        got: u64,
+    },
+    /// A file or folder that could not be written or read.
+    #[error("{}: {}", .0.display(), .1)]
+    Io(PathBuf, #[source] std::io::Error),
+    /// The driver failed in a way it has no message for.
+    #[error("the tuning driver's {verb} stopped with {status}:\n{output}")]
+    Driver {
+        /// check, worker or report.
+        verb: String,
+        /// Its exit status.
+        status: String,
+        /// The last lines it printed.
+        output: String,
+    },
+    /// Workers that failed (after the others finished and the report was written).
+    #[error("{}", .0.join("; "))]
+    Workers(Vec<String>),
+    /// A Slurm command that failed.
+    #[error(transparent)]
+    Slurm(#[from] crate::slurm::SlurmError),
+}
+
+impl From<SpaceError> for TuneError {
+    fn from(e: SpaceError) -> Self {
+        Self::Space(Box::new(e))
+    }
+}
+
+impl From<ConfigError> for TuneError {
+    fn from(e: ConfigError) -> Self {
+        Self::Config(Box::new(e))
+    }
+}
+
+impl TuneError {
+    /// Whether the error is the user's input (exit 2) rather than a failure (exit 1).
+    pub fn is_input(&self) -> bool {
+        matches!(
+            self,
+            Self::Space(_)
+                | Self::Config(_)
+                | Self::SpaceFile(..)
+                | Self::Storage { .. }
+                | Self::Python { .. }
+                | Self::MissingPackage { .. }
+                | Self::Study(_)
+                | Self::NoStudy(_)
+                | Self::Range { .. }
+        )
+    }
+}
+
+/// What every worker of a study reads (`<out>/tune.json`): the study, the
+/// trials' config and the search space, all checked.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Spec {
+    /// Optuna's study name.
+    pub study: String,
+    /// Optuna's RDB storage URL.
+    pub storage: String,
+    /// Trials in all (over every worker).
+    pub trials: usize,
+    /// The agent searched for.
+    pub agent: String,
+    /// The robot.
+    pub env: String,
+    /// The preset every trial starts from (built-in name or absolute path).
+    pub preset: String,
+    /// `key=value` overrides of every trial.
+    pub sets: Vec<String>,
+    /// The search space.
+    pub space: serde_json::Value,
+    /// The seed of every trial.
+    pub seed: u64,
+    /// What a trial's value is.
+    pub objective: String,
+    /// `median`, `hyperband` or `none`.
+    pub pruner: String,
+    /// Random trials before TPE models the results (and before the pruner prunes).
+    pub startup_trials: usize,
+    /// Training length of a trial (the pruner's largest step).
+    pub episodes: usize,
+    /// Seconds between a running trial's heartbeats.
+    pub heartbeat_s: u64,
+    /// Seconds without a heartbeat after which a trial counts as dead.
+    pub grace_s: u64,
+    /// Retries of a dead worker's trial.
+    pub retries: usize,
+    /// Worker threads of each trial's training (the cores shared by the workers).
+    pub threads: usize,
+    /// The study's folder (absolute).
+    pub out: PathBuf,
+    /// The `sfcomp` binary the trials run.
+    pub sfcomp: PathBuf,
+}
+
+/// The objective every trial reports.
+pub const OBJECTIVE: &str = "final eval return (the last evaluation of metrics.jsonl)";
+
+/// `sqlite:///<out>/study.db`, the storage of a study on one machine.
+pub fn default_storage(out: &Path) -> String {
+    format!("sqlite:///{}", out.join("study.db").display())
+}
+
+/// Refuses what is not an RDB URL Optuna can open (`sqlite:///path`,
+/// `postgresql://user@host/db`, `mysql://...`).
+///
+/// # Errors
+/// [`TuneError::Storage`].
+pub fn check_storage_url(url: &str) -> Result<(), TuneError> {
+    let bad = |message: &str| TuneError::Storage {
+        url: hide_password(url),
+        message: message.into(),
+    };
+    let (scheme, rest) = url
+        .split_once("://")
+        .ok_or_else(|| bad("not a database URL (sqlite:///PATH or postgresql://USER@HOST/DB)"))?;
+    let dialect = scheme.split('+').next().unwrap_or_default();
+    match dialect {
+        "sqlite" => {
+            if rest.len() < 2 || !rest.starts_with('/') {
+                return Err(bad(
+                    "an SQLite URL names its file: sqlite:///relative.db or sqlite:////absolute.db",
+                ));
+            }
+        }
+        "postgresql" | "mysql" => {
+            if rest
+                .rsplit('@')
+                .next()
+                .is_none_or(|h| h.split('/').next().unwrap_or("").is_empty())
+            {
+                return Err(bad("names no host (postgresql://USER@HOST[:PORT]/DB)"));
+            }
+        }
+        "postgres" => return Err(bad("SQLAlchemy spells it postgresql://, not postgres://")),
+        _ => {
+            return Err(bad(&format!(
+                "unknown database `{scheme}` (Optuna's storages: sqlite, postgresql, mysql)"
+            )))
+        }
+    }
+    Ok(())
+}
+
+/// `url` with the password replaced by `***`.
+pub fn hide_password(url: &str) -> String {
+    if let Some((scheme, rest)) = url.split_once("://") {
+        if let Some((cred, host)) = rest.rsplit_once('@') {
+            if let Some((user, _)) = cred.split_once(':') {
+                return format!("{scheme}://{user}:***@{host}");
+            }
+        }
+    }
+    url.to_string()
+}
+
+/// Reads `<out>/tune.json`.
+///
+/// # Errors
+/// [`TuneError::NoStudy`], [`TuneError::Io`].
+pub fn read_spec(out: &Path) -> Result<Spec, TuneError> {
+    let path = out.join("tune.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::NotFound {
+            TuneError::NoStudy(out.to_path_buf())
+        } else {
+            TuneError::Io(path.clone(), e)
+        }
+    })?;
+    serde_json::from_str(&text).map_err(|e| TuneError::Io(path, std::io::Error::other(e)))
+}
+
+/// Writes `text` to `path` through a temporary file and a rename: never half a file.
+///
+/// # Errors
+/// [`TuneError::Io`].
+pub fn write_atomic(path: &Path, text: &str) -> Result<(), TuneError> {
+    let tmp = path.with_extension(format!("tmp{}", std::process::id()));
+    std::fs::write(&tmp, text)
+        .and_then(|()| std::fs::rename(&tmp, path))
+        .map_err(|e| TuneError::Io(path.to_path_buf(), e))
+}
+
+/// The study's files in `spec.out`: tune.json and driver.py.
+///
+/// # Errors
+/// [`TuneError::Io`].
+pub fn write_study_files(spec: &Spec) -> Result<Driver, TuneError> {
+    std::fs::create_dir_all(spec.out.join("trials"))
+        .map_err(|e| TuneError::Io(spec.out.join("trials"), e))?;
+    let json = serde_json::to_string_pretty(spec)
+        .map_err(|e| TuneError::Io(spec.out.join("tune.json"), std::io::Error::other(e)))?;
+    write_atomic(&spec.out.join("tune.json"), &format!("{json}\n"))?;
+    write_atomic(&spec.out.join("driver.py"), driver::DRIVER)?;
+    Ok(Driver {
+        python: PathBuf::new(),
+        script: spec.out.join("driver.py"),
+        spec: spec.out.join("tune.json"),
+    })
+}
+
+/// The config of a trial before its sampled values: the preset, the agent, the
+/// env, the seed and the `--set` overrides.
+///
+/// # Errors
+/// [`ConfigError`].
+pub fn base_config(spec: &Spec) -> Result<config::Config, ConfigError> {
+    let mut o: Vec<(String, String)> = vec![
+        ("agent".into(), spec.agent.clone()),
+        ("env".into(), spec.env.clone()),
+        ("seed".into(), spec.seed.to_string()),
+    ];
+    for s in &spec.sets {
+        o.push(config::parse_override(s)?);
+    }
+    config::resolve(&spec.preset, &o)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn storage_urls_are_checked_before_anything_starts() {
+        for ok in [
+            "sqlite:///study.db",
+            "sqlite:////tmp/x/study.db",
+            "postgresql://u@127.0.0.1:5432/db",
+            "postgresql+psycopg2://u:pw@host/db",
+        ] {
+            check_storage_url(ok).unwrap();
+        }
+        let msg = |u: &str| check_storage_url(u).unwrap_err().to_string();
+        assert!(msg("study.db").contains("not a database URL"));
+        assert!(msg("postgres://u@h/db").contains("postgresql://"));
+        assert!(msg("redis://h/0").contains("unknown database `redis`"));
+        assert!(msg("sqlite://").contains("names its file"));
+        assert!(msg("postgresql:///db").contains("names no host"));
+        // The password never reaches a message.
+        let m = msg("postgres://me:secret@h/db");
+        assert!(m.contains("me:***@h/db") && !m.contains("secret"), "{m}");
+    }
+}

@@ -1,0 +1,629 @@
+"""The Optuna side of `sfcomp tune`: workers that ask Optuna for trials, train
+each one with `sfcomp train`, stream its evaluations back (for the pruner) and
+tell Optuna the result; and the report (trials.csv, best.json, figures).
+
+`sfcomp tune` writes this file into its output folder and runs it; nobody needs
+to call it by hand. Every run of it reads the study's description from
+tune.json (written by `sfcomp tune`, which has checked the arguments and the
+search space):
+
+    python driver.py check  DIR/tune.json          packages, storage, study
+    python driver.py worker DIR/tune.json INDEX    one worker
+    python driver.py report DIR/tune.json          trials.csv, best.json, figures
+
+Exit statuses that `sfcomp tune` turns into messages: 0 done, 1 failure,
+3 missing package (first stdout line `missing <package>`), 4 storage refused
+(first line `storage <message>`), 5 study of another search (`study <message>`),
+130 interrupted.
+"""
+
+import csv
+import ctypes
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+MISSING, STORAGE, STUDY = 3, 4, 5
+#: States of a trial that has its result.
+FINISHED = ("COMPLETE", "PRUNED", "FAIL")
+
+
+def die(code, kind, message):
+    print(f"{kind} {message}", flush=True)
+    sys.exit(code)
+
+
+def need(package, module=None):
+    try:
+        return __import__(module or package)
+    except ImportError:
+        die(MISSING, "missing", package)
+
+
+class Interrupted(Exception):
+    """SIGINT or SIGTERM reached the worker: the trial in flight checkpoints and stops."""
+
+
+SIGNALLED = []
+
+
+def on_signal(signum, _frame):
+    # The first signal stops the worker; later ones (the terminal's SIGINT and
+    # sfcomp tune's SIGTERM both come) change nothing.
+    if SIGNALLED:
+        return
+    SIGNALLED.append(signum)
+    raise Interrupted(signal.Signals(signum).name)
+
+
+def hide_password(url):
+    if "@" in url and "://" in url:
+        scheme, rest = url.split("://", 1)
+        cred, host = rest.rsplit("@", 1)
+        if ":" in cred:
+            return f"{scheme}://{cred.split(':', 1)[0]}:***@{host}"
+    return url
+
+
+def quiet(optuna):
+    """Optuna's notes on experimental and renamed APIs are not the user's business."""
+    import warnings
+
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
+    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    warnings.filterwarnings("ignore", category=FutureWarning, module=r"optuna")
+    warnings.filterwarnings("ignore", category=FutureWarning, module=r"__main__")
+    warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed to be used with Study.optimize")
+
+
+def retry_callback(max_retry):
+    import optuna
+
+    # Renamed in Optuna 4.9; the old name stays for older installations.
+    cls = getattr(optuna.storages, "RetryHeartbeatStaleTrialCallback", None) or optuna.storages.RetryFailedTrialCallback
+    return cls(max_retry=max_retry)
+
+
+def storage_of(spec, heartbeat=True):
+    import optuna
+
+    kwargs = {}
+    if heartbeat:
+        import inspect
+
+        stale = "heartbeat_stale_trial_callback"
+        if stale not in inspect.signature(optuna.storages.RDBStorage.__init__).parameters:
+            stale = "failed_trial_callback"
+        kwargs = {
+            "heartbeat_interval": spec["heartbeat_s"],
+            "grace_period": spec["grace_s"],
+            stale: retry_callback(spec["retries"]),
+        }
+    # A fresh connection per use: a worker of a long study outlives idle
+    # connections that servers close.
+    engine = {"pool_pre_ping": True}
+    if spec["storage"].startswith("sqlite"):
+        # Several workers write one SQLite file: wait for the lock instead of failing.
+        engine["connect_args"] = {"timeout": 60}
+    return optuna.storages.RDBStorage(spec["storage"], engine_kwargs=engine, **kwargs)
+
+
+def identity(spec):
+    """What a study is a search of; a study of the same name must match it."""
+    return {k: spec[k] for k in ("agent", "env", "preset", "sets", "space", "seed", "objective")}
+
+
+def load_study(spec, heartbeat=True):
+    import optuna
+
+    # Not before a third of the training: early evaluations say little.
+    warmup = max(1, spec["episodes"] // 3)
+    pruner = {
+        "median": lambda: optuna.pruners.MedianPruner(n_startup_trials=spec["startup_trials"], n_warmup_steps=warmup),
+        "hyperband": lambda: optuna.pruners.HyperbandPruner(min_resource=1, max_resource=spec["episodes"]),
+        "none": optuna.pruners.NopPruner,
+    }[spec["pruner"]]()
+    # constant_liar: workers running at the same time do not all sample the
+    # point the finished trials favour.
+    sampler = optuna.samplers.TPESampler(n_startup_trials=spec["startup_trials"], constant_liar=True)
+    for attempt in range(5):
+        try:
+            # Workers that start together on a new database all create its
+            # tables; the losers of that race try again.
+            storage = storage_of(spec, heartbeat)
+            return optuna.create_study(
+                study_name=spec["study"],
+                storage=storage,
+                direction="maximize",
+                sampler=sampler,
+                pruner=pruner,
+                load_if_exists=True,
+            )
+        except Exception as e:  # noqa: BLE001 - two workers creating the study at once
+            if attempt == 4 or not race(e):
+                raise
+            time.sleep(0.5 + attempt)
+    raise AssertionError
+
+
+def race(e):
+    """Whether `e` is what a worker meets when another creates the same tables or study."""
+    import optuna
+
+    text = f"{type(e).__name__} {e}"
+    return isinstance(e, optuna.exceptions.DuplicatedStudyError) or any(
+        k in text for k in ("UniqueViolation", "IntegrityError", "already exists", "database is locked"))
+
+
+def check(spec):
+    need("optuna")
+    need("matplotlib")
+    import optuna
+    import sqlalchemy
+
+    # The database's driver (SQLAlchemy's default for the URL's dialect).
+    try:
+        sqlalchemy.engine.make_url(spec["storage"]).get_dialect().import_dbapi()
+    except ImportError as e:
+        pip = {"psycopg": "psycopg[binary]", "psycopg2": "psycopg2-binary", "pymysql": "pymysql", "MySQLdb": "mysqlclient"}
+        die(MISSING, "missing", pip.get(e.name, e.name or str(e)))
+    except Exception as e:  # noqa: BLE001 - a URL SQLAlchemy cannot read
+        die(STORAGE, "storage", f"{hide_password(spec['storage'])}: {e}")
+
+    quiet(optuna)
+    try:
+        study = load_study(spec, heartbeat=False)
+    except Exception as e:  # noqa: BLE001 - any refusal of the database
+        message = str(e).splitlines()[0] if str(e) else type(e).__name__
+        die(STORAGE, "storage", f"{hide_password(spec['storage'])}: {message}")
+    mine = identity(spec)
+    theirs = study.user_attrs.get("sfcomp")
+    if theirs is None:
+        study.set_user_attr("sfcomp", mine)
+    elif theirs != mine:
+        diff = [k for k in mine if mine[k] != theirs.get(k)]
+        die(STUDY, "study", f"{spec['study']} is a search with another {', '.join(diff)} "
+            f"(agent {theirs.get('agent')}, env {theirs.get('env')}, preset {theirs.get('preset')}); "
+            "use another --study, or the same arguments as the study's first run")
+    retry_interrupted(study, spec)
+    print("ok", flush=True)
+
+
+def parent_of(t):
+    attrs = t.system_attrs if hasattr(t, "system_attrs") else t.study._storage.get_trial_system_attrs(t._trial_id)
+    history = attrs.get("retry_history") or []
+    return history[-1] if history else None
+
+
+def retry_interrupted(study, spec):
+    """Trials stopped by Ctrl-C or SIGTERM run again (and resume their run folder)."""
+    import optuna
+
+    trials = study.get_trials(deepcopy=False)
+    retried = {parent_of(t) for t in trials}
+    for t in trials:
+        if t.state.name == "FAIL" and t.user_attrs.get("interrupted") and t.number not in retried:
+            retry_callback(None)(study, t)
+
+
+def counted(trials):
+    """Trials that count toward --trials: all but those a retry replaces."""
+    retried = {parent_of(t) for t in trials}
+    return [t for t in trials if t.number not in retried]
+
+
+def run_dir(spec, number):
+    return os.path.join(spec["out"], "trials", f"{number:04d}")
+
+
+def die_with_parent():
+    # The training stops (and checkpoints) when its worker dies, even by kill -9:
+    # no orphan keeps training a trial the study has given up.
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def sample(trial, space):
+    params = {}
+    for p in space:
+        if p["kind"] == "categorical":
+            params[p["name"]] = trial.suggest_categorical(p["name"], p["choices"])
+        elif p["kind"] == "int":
+            params[p["name"]] = trial.suggest_int(p["name"], p["low"], p["high"], log=p["log"], step=p.get("step") or 1)
+        else:
+            params[p["name"]] = trial.suggest_float(p["name"], p["low"], p["high"], log=p["log"], step=p.get("step"))
+    return params
+
+
+def toml_value(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    return repr(v)
+
+
+def evals(path, seen):
+    """New evaluations in metrics.jsonl: (episode, eval_return) after the first `seen` lines."""
+    rows = []
+    try:
+        with open(path) as f:
+            lines = f.read().split("\n")
+    except FileNotFoundError:
+        return rows, seen
+    complete = lines[:-1]  # the last piece may be a line still being written
+    for line in complete[seen:]:
+        row = json.loads(line)
+        if row.get("eval_return") is not None:
+            rows.append((row["episode"], row["eval_return"]))
+    return rows, len(complete)
+
+
+def say(index, message):
+    print(f"[worker {index}] {message}", flush=True)
+
+
+def objective(spec, index):
+    import optuna
+
+    def run(trial):
+        params = sample(trial, spec["space"])
+        out = run_dir(spec, trial.number)
+        trial.set_user_attr("run", os.path.relpath(out, spec["out"]))
+        # A retry starts with its parent's attributes: not those of its outcome.
+        trial.set_user_attr("interrupted", False)
+        trial.set_user_attr("error", "")
+        parent = parent_of(trial)
+        cmd = [spec["sfcomp"], "train", "--agent", spec["agent"], "--env", spec["env"],
+               "--preset", spec["preset"], "--seed", str(spec["seed"]), "--out", out, "--progress", "lines",
+               "--threads", str(spec["threads"])]
+        for s in spec["sets"]:
+            cmd += ["--set", s]
+        for k, v in params.items():
+            cmd += ["--set", f"{k}={toml_value(v)}"]
+        if parent is not None and os.path.isdir(os.path.join(run_dir(spec, parent), "checkpoint")):
+            # A retry continues its parent's run folder where its checkpoint left it.
+            os.makedirs(os.path.dirname(out), exist_ok=True)
+            if os.path.exists(out):
+                raise RuntimeError(f"{out} exists already")
+            os.rename(run_dir(spec, parent), out)
+            cmd.append("--resume")
+        shown = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in params.items())
+        say(index, f"trial {trial.number} started{' (retry of ' + str(parent) + ')' if parent is not None else ''}: {shown}")
+        os.makedirs(os.path.dirname(out), exist_ok=True)
+        log_path = out + ".log"
+        with open(log_path, "ab") as log:
+            # Its own session: a Ctrl-C on the terminal reaches the worker, which
+            # passes one SIGINT on (a second would skip the checkpoint).
+            child = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, preexec_fn=die_with_parent,
+                                     start_new_session=True)
+            seen, last, step = 0, None, 0
+            try:
+                while True:
+                    done = child.poll() is not None
+                    rows, seen = evals(os.path.join(out, "metrics.jsonl"), seen)
+                    for episode, value in rows:
+                        last = value
+                        if episode <= 0:
+                            continue  # the untrained policy: nothing to prune on
+                        step = int(round(episode))
+                        trial.report(value, step)
+                        say(index, f"trial {trial.number} episode {step}: eval return {value:.1f}")
+                        if trial.should_prune():
+                            child.terminate()
+                            child.wait()
+                            say(index, f"trial {trial.number} pruned at episode {step}")
+                            raise optuna.TrialPruned(f"pruned at episode {step}: eval return {value:.1f}")
+                    if done:
+                        break
+                    time.sleep(0.25)
+            except Interrupted:
+                child.send_signal(signal.SIGINT)
+                child.wait()
+                trial.set_user_attr("interrupted", True)
+                raise
+        if child.returncode != 0:
+            with open(log_path, errors="replace") as f:
+                tail = [l for l in f.read().splitlines() if l.strip()]
+            errors = [l for l in tail if l.startswith("error:")]
+            message = (errors or tail or ["no output"])[-1]
+            trial.set_user_attr("error", message)
+            say(index, f"trial {trial.number} failed (exit {child.returncode}): {message}")
+            raise TrainingFailed(message)
+        if last is None or not math.isfinite(last):
+            raise TrainingFailed(f"{out}/metrics.jsonl holds no evaluation")
+        say(index, f"trial {trial.number} complete: eval return {last:.1f}")
+        return last
+
+    return run
+
+
+class TrainingFailed(Exception):
+    """`sfcomp train` exited with an error: the trial fails, the study goes on."""
+
+
+def worker(spec, index):
+    import optuna
+
+    quiet(optuna)
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    study = load_study(spec)
+    run = objective(spec, index)
+    states = (optuna.trial.TrialState.WAITING, optuna.trial.TrialState.RUNNING,
+              optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED, optuna.trial.TrialState.FAIL)
+    try:
+        while True:
+            # Trials whose worker stopped beating fail, and their retries wait.
+            optuna.storages.fail_stale_trials(study)
+            with budget_lock(spec):
+                trials = counted(study.get_trials(deepcopy=False, states=states))
+                waiting = any(t.state.name == "WAITING" for t in trials)
+                if not waiting and len(trials) >= spec["trials"]:
+                    trial = None
+                else:
+                    trial = study.ask()
+            if trial is None:
+                if any(t.state.name == "RUNNING" for t in trials):
+                    # Another worker's trial is in flight; if that worker dies,
+                    # its trial is retried here.
+                    time.sleep(min(spec["heartbeat_s"], 5))
+                    continue
+                break
+            tell(study, trial, run, index)
+    except Interrupted as e:
+        say(index, f"stopped by {e}: the trial in flight wrote its checkpoint; "
+            "the same `sfcomp tune` command continues it")
+        sys.exit(130)
+    say(index, "no trials left")
+
+
+def tell(study, trial, run, index):
+    import optuna
+    from optuna.trial import TrialState
+
+    beat = Heartbeat(study, trial)
+    try:
+        value = run(trial)
+    except optuna.TrialPruned:
+        beat.stop()
+        study.tell(trial, state=TrialState.PRUNED)
+        return
+    except Interrupted:
+        beat.stop()
+        study.tell(trial, state=TrialState.FAIL)
+        raise
+    except Exception as e:  # noqa: BLE001 - a failed trial never stops the study
+        beat.stop()
+        if not isinstance(e, TrainingFailed):
+            trial.set_user_attr("error", f"{type(e).__name__}: {e}")
+            say(index, f"trial {trial.number} failed: {type(e).__name__}: {e}")
+        study.tell(trial, state=TrialState.FAIL)
+        return
+    beat.stop()
+    study.tell(trial, value)
+
+
+class Heartbeat:
+    """Beats for a trial in flight, as study.optimize does: a worker that dies
+    (kill -9, a lost machine) stops beating, and after the grace period the
+    other workers fail its trial and retry it."""
+
+    def __init__(self, study, trial):
+        import threading
+
+        self.storage = study._storage
+        self.trial_id = trial._trial_id
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self.loop, daemon=True)
+        self.thread.start()
+
+    def loop(self):
+        interval = self.storage.get_heartbeat_interval()
+        while True:
+            try:
+                self.storage.record_heartbeat(self.trial_id)
+            except Exception as e:  # noqa: BLE001 - a missed beat is retried at the next
+                print(f"heartbeat: {e}", file=sys.stderr)
+            if self.done.wait(interval):
+                return
+
+    def stop(self):
+        self.done.set()
+        self.thread.join()
+
+
+class budget_lock:
+    """Counting the trials and asking for one happen under one lock, so that
+    workers together start exactly --trials trials: a file lock beside an SQLite
+    database, an advisory lock on PostgreSQL."""
+
+    def __init__(self, spec):
+        self.spec = spec
+        self.file = None
+        self.conn = None
+
+    def __enter__(self):
+        url = self.spec["storage"]
+        if url.startswith("postgresql"):
+            import sqlalchemy
+
+            self.engine = sqlalchemy.create_engine(url, poolclass=sqlalchemy.pool.NullPool)
+            self.conn = self.engine.connect()
+            self.conn.execute(sqlalchemy.text("SELECT pg_advisory_lock(hashtext(:s))"), {"s": "sfcomp-" + self.spec["study"]})
+        else:
+            import fcntl
+
+            self.file = open(os.path.join(self.spec["out"], ".budget.lock"), "w")
+            fcntl.flock(self.file, fcntl.LOCK_EX)
+        return self
+
+    def __exit__(self, *exc):
+        if self.conn is not None:
+            import sqlalchemy
+
+            self.conn.execute(sqlalchemy.text("SELECT pg_advisory_unlock(hashtext(:s))"), {"s": "sfcomp-" + self.spec["study"]})
+            self.conn.close()
+            self.engine.dispose()
+        if self.file is not None:
+            self.file.close()
+        return False
+
+
+def write_atomic(path, text):
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def report(spec):
+    import optuna
+
+    quiet(optuna)
+    study = load_study(spec, heartbeat=False)
+    trials = study.get_trials(deepcopy=False)
+    names = [p["name"] for p in spec["space"]]
+    out = spec["out"]
+    rows = []
+    for t in trials:
+        duration = (t.datetime_complete - t.datetime_start).total_seconds() if t.datetime_complete and t.datetime_start else None
+        steps = sorted(t.intermediate_values)
+        rows.append({
+            "number": t.number,
+            "state": t.state.name.lower(),
+            "value": t.value,
+            "last_episode": steps[-1] if steps else None,
+            "duration_s": duration,
+            "retry_of": parent_of(t),
+            **{n: t.params.get(n) for n in names},
+            "run": t.user_attrs.get("run", ""),
+            "error": t.user_attrs.get("error", ""),
+        })
+    tmp = os.path.join(out, f"trials.csv.tmp{os.getpid()}")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["number", "state", "value", "last_episode", "duration_s", "retry_of", *names, "run", "error"])
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: ("" if v is None else v) for k, v in r.items()})
+    os.replace(tmp, os.path.join(out, "trials.csv"))
+    complete = [t for t in trials if t.state.name == "COMPLETE"]
+    best = max(complete, key=lambda t: t.value) if complete else None
+    importances = {}
+    if len(complete) >= 2 and len({json.dumps(t.params, sort_keys=True) for t in complete}) >= 2:
+        try:
+            importances = optuna.importance.get_param_importances(study)
+        except (RuntimeError, ValueError) as e:
+            print(f"parameter importances: not computed ({e})", file=sys.stderr)
+    summary = {
+        "study": spec["study"],
+        "storage": hide_password(spec["storage"]),
+        "trials": len(trials),
+        "states": {s: sum(t.state.name == s for t in trials) for s in ("COMPLETE", "PRUNED", "FAIL", "RUNNING", "WAITING")},
+        "best": None if best is None else {"number": best.number, "value": best.value, "params": best.params, "run": best.user_attrs.get("run", "")},
+        "importances": importances,
+    }
+    write_atomic(os.path.join(out, "best.json"), json.dumps(summary, indent=2) + "\n")
+    figures(spec, trials, importances)
+    print_table(rows, names, summary)
+
+
+def figures(spec, trials, importances):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import matplotlib.ticker
+
+    out = spec["out"]
+    title = f"{spec['study']}: {spec['agent']} on {spec['env']}"
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
+    done = [t for t in trials if t.state.name == "COMPLETE"]
+    pruned = [t for t in trials if t.state.name == "PRUNED" and t.intermediate_values]
+    ax.scatter([t.number for t in done], [t.value for t in done], s=18, color="#1f77b4", label="complete (final eval return)", zorder=3)
+    if pruned:
+        ax.scatter([t.number for t in pruned], [t.intermediate_values[max(t.intermediate_values)] for t in pruned],
+                   s=18, marker="x", color="#999999", label="pruned (last eval return)", zorder=2)
+    best, xs, ys = -math.inf, [], []
+    for t in sorted(done, key=lambda t: t.number):
+        best = max(best, t.value)
+        xs.append(t.number)
+        ys.append(best)
+    if xs:
+        ax.step(xs, ys, where="post", color="#d62728", label="best so far")
+    ax.set_xlabel("trial")
+    ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
+    ax.set_ylabel("eval return")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    save(fig, os.path.join(out, "history.png"))
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6.4, 0.5 + 0.4 * max(1, len(importances))), dpi=120)
+    if importances:
+        names = list(importances)[::-1]
+        ax.barh(names, [importances[n] for n in names], color="#1f77b4")
+        ax.set_xlabel("importance (fANOVA, share of the variance of the final eval return)")
+    else:
+        ax.text(0.5, 0.5, "not enough complete trials for importances", ha="center", va="center", transform=ax.transAxes)
+        ax.set_yticks([])
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    save(fig, os.path.join(out, "importances.png"))
+    plt.close(fig)
+
+
+def save(fig, path):
+    tmp = f"{path}.tmp{os.getpid()}.png"
+    fig.savefig(tmp)
+    os.replace(tmp, path)
+
+
+def print_table(rows, names, summary):
+    def fmt(v):
+        if v is None or v == "":
+            return "-"
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        return str(v)
+
+    head = ["trial", "state", "value", "episode", "s", *names]
+    table = [[fmt(r["number"]), r["state"], fmt(r["value"]), fmt(r["last_episode"]), fmt(r["duration_s"] and round(r["duration_s"])),
+              *[fmt(r[n]) for n in names]] for r in rows]
+    widths = [max(len(h), *(len(row[i]) for row in table)) if table else len(h) for i, h in enumerate(head)]
+    print("  ".join(h.rjust(w) for h, w in zip(head, widths)))
+    for row in table:
+        print("  ".join(c.rjust(w) for c, w in zip(row, widths)))
+    s = summary["states"]
+    print(f"study {summary['study']}: {summary['trials']} trials, {s['COMPLETE']} complete, {s['PRUNED']} pruned, "
+          f"{s['FAIL']} failed, {s['RUNNING']} running, {s['WAITING']} waiting ({summary['storage']})")
+    for r in rows:
+        if r["error"]:
+            print(f"  trial {r['number']} failed: {r['error']}")
+    b = summary["best"]
+    if b:
+        print(f"best: trial {b['number']}, eval return {b['value']:.1f} ({b['run']})")
+    if summary["importances"]:
+        print("importances: " + ", ".join(f"{k} {v:.2f}" for k, v in summary["importances"].items()))
+
+
+def main():
+    if len(sys.argv) < 3 or sys.argv[1] not in ("check", "worker", "report"):
+        sys.exit(__doc__)
+    with open(sys.argv[2]) as f:
+        spec = json.load(f)
+    if sys.argv[1] == "check":
+        check(spec)
+    elif sys.argv[1] == "worker":
+        worker(spec, int(sys.argv[3]) if len(sys.argv) > 3 else 1)
+    else:
+        report(spec)
+
+
+if __name__ == "__main__":
+    main()
