@@ -173,6 +173,38 @@ def sqlite_study():
     ok(f"best.toml (trial {best['number']}) trains with `sfcomp train --preset FILE`")
 
 
+def interrupted_study():
+    """SIGTERM to `sfcomp tune`: exit 143, the trial checkpointed; the same
+    command again retries it from its run folder."""
+    out = fresh(os.path.join(OUT, "interrupted"))
+    args = [SFCOMP, *tune_args(out, "stopped", trials=2)]
+    log = open(os.path.join(out, "first.out"), "w+")
+    p = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT)
+    deadline = time.time() + 300
+    while time.time() < deadline:
+        log.seek(0)
+        if " episode 1: " in log.read():
+            break
+        time.sleep(0.2)
+    p.send_signal(signal.SIGTERM)
+    code = p.wait(timeout=300)
+    log.seek(0)
+    text = log.read()
+    check(code == 143 and "stopped by SIGTERM" in text, f"SIGTERM: exit {code}\n{text}")
+    storage = f"sqlite:///{out}/study.db"
+    first = load(storage, "stopped").get_trials()
+    check([t.state.name for t in first] == ["FAIL"] and first[0].user_attrs.get("interrupted"), f"after SIGTERM: {first}")
+    check(os.path.isdir(os.path.join(out, "trials", "0000", "checkpoint")), "the stopped trial wrote no checkpoint")
+    r = sfcomp(*tune_args(out, "stopped", trials=2))
+    check(r.returncode == 0 and "trial 1 started (retry of 0)" in r.stdout, f"rerun: {r.stdout}{r.stderr}")
+    ts = check_study(storage, "stopped", out, 2, killed=1)
+    retry = [t for t in ts if parent(t) == 0][0]
+    retry_log = open(os.path.join(out, "trials", f"{retry.number:04d}.log")).read()
+    check("resum" in retry_log.lower(), f"the retry did not resume the checkpoint:\n{retry_log[-800:]}")
+    check("interrupted" in r.stdout, f"the table does not say why trial 0 failed:\n{r.stdout}")
+    ok(f"SIGTERM: exit 143, trial 0 checkpointed; the same command retried it as trial {retry.number} from its checkpoint")
+
+
 def failing_study():
     out = fresh(os.path.join(OUT, "failing"))
     space = os.path.join(out, "space.toml")
@@ -372,6 +404,7 @@ def main():
     try:
         refusals()
         sqlite_study()
+        interrupted_study()
         failing_study()
         storage = postgres()
         if not ROOT_USER:

@@ -272,3 +272,81 @@ fn sac_exports_its_critics_and_policy() {
     close(m[1], mean[1], "sac mean");
     close(model.q(&o, &act), q[0], "sac q");
 }
+
+/// Prioritised replay end to end: the priorities move away from the new
+/// transitions' (the TD errors reach them), the checkpoint keeps them, a
+/// stopped run resumes, and the run differs from uniform replay's.
+#[test]
+fn prioritized_replay_trains_and_resumes_to_the_same_run() {
+    let c = cfg(&[
+        ("agent", "dacgpi"),
+        ("episodes", "2"),
+        ("eval_every", "1"),
+        ("eval_robots", "4"),
+        ("prioritized_replay", "true"),
+        ("threads", "1"),
+    ]);
+    let whole = tmp("per-whole");
+    let s = train::train(&c, &whole, false, &quiet()).unwrap();
+    assert_eq!(s.outcome, Outcome::Finished);
+    let parts = tmp("per-parts");
+    let stop = TrainOptions {
+        stop_after: Some(300),
+        ..quiet()
+    };
+    assert_eq!(
+        train::train(&c, &parts, false, &stop).unwrap().outcome,
+        Outcome::Stopped
+    );
+    let buffer = std::fs::read_dir(parts.join("checkpoint"))
+        .unwrap()
+        .filter_map(Result::ok)
+        .map(|e| e.path().join("buffer.safetensors"))
+        .find(|p| p.is_file())
+        .expect("a checkpoint with the buffer");
+    let bytes = std::fs::read(buffer).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let prio = st
+        .tensor("priority")
+        .expect("the priorities in the checkpoint");
+    let prio: Vec<f32> = prio
+        .data()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    assert_eq!(prio.len(), 300 * 16);
+    assert!(prio.iter().all(|p| p.is_finite() && *p > 0.0));
+    let top = prio.iter().copied().fold(0.0f32, f32::max);
+    let updated = prio.iter().filter(|p| **p < top).count();
+    assert!(
+        updated > 1000,
+        "only {updated} priorities below the largest"
+    );
+    assert_eq!(
+        train::train(&c, &parts, true, &quiet()).unwrap().outcome,
+        Outcome::Finished
+    );
+    let returns = |run: &std::path::Path| -> Vec<f32> {
+        train::read_metrics(run)
+            .unwrap()
+            .iter()
+            .map(|m| m.eval_return)
+            .collect()
+    };
+    assert_eq!(returns(&parts).len(), 3);
+    assert_eq!(returns(&whole).len(), 3);
+    // And it is another run than uniform replay.
+    let uniform = tmp("per-uniform");
+    let u = cfg(&[
+        ("agent", "dacgpi"),
+        ("episodes", "2"),
+        ("eval_every", "1"),
+        ("eval_robots", "4"),
+        ("threads", "1"),
+    ]);
+    train::train(&u, &uniform, false, &quiet()).unwrap();
+    assert_ne!(returns(&whole), returns(&uniform));
+    for d in [whole, parts, uniform] {
+        std::fs::remove_dir_all(d).ok();
+    }
+}

@@ -489,8 +489,14 @@ def report(spec):
     trials = study.get_trials(deepcopy=False)
     names = [p["name"] for p in spec["space"]]
     out = spec["out"]
+    retries = {parent_of(t): t.number for t in trials if parent_of(t) is not None}
     rows = []
     for t in trials:
+        error = t.user_attrs.get("error", "")
+        if t.state.name == "FAIL" and not error:
+            error = "interrupted (SIGINT or SIGTERM)" if t.user_attrs.get("interrupted") else "no heartbeat: its worker died"
+        if t.number in retries:
+            error += f"; retried as trial {retries[t.number]}"
         duration = (t.datetime_complete - t.datetime_start).total_seconds() if t.datetime_complete and t.datetime_start else None
         steps = sorted(t.intermediate_values)
         rows.append({
@@ -502,7 +508,7 @@ def report(spec):
             "retry_of": parent_of(t),
             **{n: t.params.get(n) for n in names},
             "run": t.user_attrs.get("run", ""),
-            "error": t.user_attrs.get("error", ""),
+            "error": error,
         })
     tmp = os.path.join(out, f"trials.csv.tmp{os.getpid()}")
     with open(tmp, "w", newline="") as f:
@@ -613,6 +619,10 @@ def print_table(rows, names, summary):
 
 
 def main():
+    # `sfcomp` blocks SIGINT and SIGTERM in its threads (it awaits them on one
+    # of its own) and its children inherit the mask: unblock them here, so
+    # that a worker and its trainings hear them.
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     if len(sys.argv) < 3 or sys.argv[1] not in ("check", "worker", "report"):
         sys.exit(__doc__)
     with open(sys.argv[2]) as f:

@@ -2,7 +2,7 @@
 //! --help-config` prints and unknown fields are checked against.
 
 /// Every field of [`Config`] with its documentation, in declaration order.
-pub const FIELD_DOCS: [(&str, &str); 34] = [
+pub const FIELD_DOCS: [(&str, &str); 37] = [
     (
         "env",
         "Robot: `pointmass2d`, `pointer2d` or `pointmass3d`.",
@@ -122,6 +122,18 @@ pub const FIELD_DOCS: [(&str, &str); 34] = [
     (
         "dropout",
         "Dropout after each hidden Linear of the SF networks (0 = off; the paper's UTD trick).",
+    ),
+    (
+        "prioritized_replay",
+        "Sample the replay buffer in proportion to each transition's TD error (proportional prioritised replay), its loss weighted by importance weights; false: uniform.",
+    ),
+    (
+        "per_alpha",
+        "Prioritised replay: the exponent of the priorities `(|TD error| + 1e-6)^alpha` (0: uniform).",
+    ),
+    (
+        "per_beta",
+        "Prioritised replay: the importance-weight exponent at the start, annealed linearly to 1 at the end of training.",
     ),
     (
         "reference_compat",

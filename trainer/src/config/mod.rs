@@ -90,6 +90,12 @@ pub struct Config {
     #[serde(default = "learn_alpha")]
     pub entropy_tuning: bool,
     pub dropout: f64,
+    #[serde(default)]
+    pub prioritized_replay: bool,
+    #[serde(default = "per_alpha")]
+    pub per_alpha: f64,
+    #[serde(default = "per_beta")]
+    pub per_beta: f64,
     pub reference_compat: bool,
     pub sync_every: usize,
     pub threads: usize,
@@ -99,6 +105,16 @@ pub struct Config {
 /// Run folders written before `entropy_tuning` existed learned their temperatures.
 fn learn_alpha() -> bool {
     true
+}
+
+/// Prioritised replay's exponents as Schaul et al. (2016) give them for
+/// proportional prioritisation.
+fn per_alpha() -> f64 {
+    0.6
+}
+
+fn per_beta() -> f64 {
+    0.4
 }
 
 impl Default for Config {
@@ -136,6 +152,9 @@ impl Default for Config {
             target_entropy_bonus: false,
             entropy_tuning: true,
             dropout: 0.0,
+            prioritized_replay: false,
+            per_alpha: per_alpha(),
+            per_beta: per_beta(),
             reference_compat: false,
             sync_every: 1,
             threads: 0,
@@ -164,6 +183,14 @@ impl Config {
     /// Vector steps of the whole run.
     pub fn total_steps(&self) -> u64 {
         self.episodes as u64 * u64::from(sfcomp_core::env::EPISODE_STEPS)
+    }
+
+    /// Prioritised replay's importance exponent after `steps` of
+    /// [`total_steps`](Self::total_steps): `per_beta` at the start, annealed
+    /// linearly to 1 at the end.
+    pub fn per_beta_at(&self, steps: u64) -> f64 {
+        let f = (steps as f64 / self.total_steps().max(1) as f64).min(1.0);
+        self.per_beta + (1.0 - self.per_beta) * f
     }
 
     /// The bootstrap action of the SF target: the config's, else the method's
@@ -250,6 +277,8 @@ impl Config {
         open("adam_beta2", self.adam_beta2, 0.0, 1.0, true, false)?;
         open("adam_eps", self.adam_eps, 0.0, 1.0, false, true)?;
         open("dropout", self.dropout, 0.0, 1.0, true, false)?;
+        open("per_alpha", self.per_alpha, 0.0, 1.0, true, true)?;
+        open("per_beta", self.per_beta, 0.0, 1.0, true, true)?;
         open(
             "init_log_alpha",
             self.init_log_alpha,

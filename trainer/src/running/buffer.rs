@@ -17,6 +17,7 @@
 //! assert_eq!(rb.terminal(), &[0.0, 1.0]); // the timeout is not terminal
 //! ```
 
+use super::priority::Priorities;
 use sfcomp_core::env::StepOutcome;
 use thiserror::Error;
 
@@ -80,6 +81,8 @@ pub struct ReplayBuffer {
     pos: usize,
     /// Slots holding data.
     len: usize,
+    /// Prioritised replay's priorities (`None`: uniform sampling).
+    priorities: Option<Priorities>,
 }
 
 /// A sampled mini-batch, owned (reused between samples).
@@ -134,7 +137,21 @@ impl ReplayBuffer {
             terminal: vec![0.0; capacity],
             pos: 0,
             len: 0,
+            priorities: None,
         })
+    }
+
+    /// The same buffer sampled by prioritised replay with exponent `alpha`
+    /// ([`super::priority`]).
+    #[must_use]
+    pub fn prioritized(mut self, alpha: f64) -> Self {
+        self.priorities = Some(Priorities::new(self.capacity, alpha));
+        self
+    }
+
+    /// Whether it samples by priority.
+    pub fn is_prioritized(&self) -> bool {
+        self.priorities.is_some()
     }
 
     /// Transitions stored.
@@ -193,6 +210,9 @@ impl ReplayBuffer {
             self.phi[p * d..(p + 1) * d].copy_from_slice(&phi[i * d..(i + 1) * d]);
             // Timeouts are NOT terminal: bootstrap through them.
             self.terminal[p] = if outcomes[i].is_terminal() { 1.0 } else { 0.0 };
+            if let Some(pr) = &mut self.priorities {
+                pr.fresh(p);
+            }
             self.pos = (p + 1) % self.capacity;
             self.len = (self.len + 1).min(self.capacity);
         }
@@ -247,17 +267,94 @@ impl ReplayBuffer {
         self.gather(&idx, out)
     }
 
-    /// The stored arrays, for checkpoints: `(obs, phi, act, next_obs, terminal)`
-    /// over the first `len` slots.
-    pub fn arrays(&self) -> [(&'static str, &[f32], usize); 5] {
+    /// `batch` transitions drawn in proportion to their priorities, into
+    /// `out`, their slots into `indices` and their importance weights for
+    /// `beta` into `weights`; uniform draws (weights 1) when the buffer is not
+    /// prioritised.
+    ///
+    /// # Errors
+    /// [`BufferError::Empty`] when the buffer is empty.
+    pub fn sample_prioritized<R: rand_core::Rng + ?Sized>(
+        &self,
+        batch: usize,
+        beta: f64,
+        rng: &mut R,
+        out: &mut Batch,
+        indices: &mut Vec<usize>,
+        weights: &mut Vec<f32>,
+    ) -> Result<(), BufferError> {
+        if self.len == 0 {
+            return Err(BufferError::Empty);
+        }
+        match &self.priorities {
+            Some(p) => p.sample(self.len, batch, beta, rng, indices, weights),
+            None => {
+                let n = self.len as u64;
+                indices.clear();
+                indices
+                    .extend((0..batch).map(|_| ((u64::from(rng.next_u32()) * n) >> 32) as usize));
+                weights.clear();
+                weights.resize(batch, 1.0);
+            }
+        }
+        self.gather(indices, out)
+    }
+
+    /// The sampled slots' new TD errors (nothing without priorities).
+    pub fn update_priorities(&mut self, indices: &[usize], errors: &[f32]) {
+        if let Some(p) = &mut self.priorities {
+            p.update(indices, errors);
+        }
+    }
+
+    /// The stored arrays, for checkpoints: `(obs, phi, act, next_obs,
+    /// terminal)` and, when prioritised, `priority`, over the first `len` slots.
+    pub fn arrays(&self) -> Vec<(&'static str, std::borrow::Cow<'_, [f32]>, usize)> {
+        use std::borrow::Cow::Borrowed;
         let n = self.len;
-        [
-            ("obs", &self.obs[..n * self.obs_dim], self.obs_dim),
-            ("phi", &self.phi[..n * self.feat_dim], self.feat_dim),
-            ("act", &self.act[..n * self.act_dim], self.act_dim),
-            ("next_obs", &self.next_obs[..n * self.obs_dim], self.obs_dim),
-            ("terminal", &self.terminal[..n], 1),
-        ]
+        let mut a = vec![
+            ("obs", Borrowed(&self.obs[..n * self.obs_dim]), self.obs_dim),
+            (
+                "phi",
+                Borrowed(&self.phi[..n * self.feat_dim]),
+                self.feat_dim,
+            ),
+            ("act", Borrowed(&self.act[..n * self.act_dim]), self.act_dim),
+            (
+                "next_obs",
+                Borrowed(&self.next_obs[..n * self.obs_dim]),
+                self.obs_dim,
+            ),
+            ("terminal", Borrowed(&self.terminal[..n]), 1),
+        ];
+        if let Some(p) = &self.priorities {
+            a.push(("priority", std::borrow::Cow::Owned(p.leaves(n)), 1));
+        }
+        a
+    }
+
+    /// Restores the priorities [`arrays`](Self::arrays) wrote (after
+    /// [`restore`](Self::restore)); without them every stored slot gets the
+    /// priority of a new one.
+    ///
+    /// # Errors
+    /// [`BufferError::Length`] for another number of slots than stored.
+    pub fn restore_priorities(&mut self, leaves: Option<&[f32]>) -> Result<(), BufferError> {
+        let n = self.len;
+        if let Some(p) = &mut self.priorities {
+            match leaves {
+                Some(l) if l.len() != n => {
+                    return Err(BufferError::Length {
+                        what: "priority",
+                        expected: n,
+                        got: l.len(),
+                    })
+                }
+                Some(l) => p.restore(l),
+                None => (0..n).for_each(|i| p.fresh(i)),
+            }
+        }
+        Ok(())
     }
 
     /// Restores the contents written by [`arrays`](Self::arrays) (the same
@@ -394,9 +491,60 @@ mod tests {
     fn restore_round_trips() {
         let mut rb = ReplayBuffer::new(4, 2, 1, 1).unwrap();
         push(&mut rb, 0.0, &[Running, Failure, Timeout, Running, Running]);
-        let [o, p, a, n, t] = rb.arrays();
+        let arrays = rb.arrays();
+        let [o, p, a, n, t] = &arrays[..] else {
+            panic!("five arrays without priorities")
+        };
         let mut rb2 = ReplayBuffer::new(4, 2, 1, 1).unwrap();
-        rb2.restore(o.1, p.1, a.1, n.1, t.1, rb.position()).unwrap();
+        rb2.restore(&o.1, &p.1, &a.1, &n.1, &t.1, rb.position())
+            .unwrap();
         assert_eq!(rb, rb2);
+    }
+
+    #[test]
+    fn prioritized_sampling_follows_the_td_errors_and_round_trips() {
+        let mut rb = ReplayBuffer::new(4, 2, 1, 1).unwrap().prioritized(1.0);
+        assert!(rb.is_prioritized());
+        push(&mut rb, 0.0, &[Running, Running, Running]);
+        let mut rng = sfcomp_core::rng::seeded(2);
+        let (mut b, mut idx, mut w) = (Batch::default(), Vec::new(), Vec::new());
+        // New slots share the largest priority: uniform, weights 1.
+        rb.sample_prioritized(30, 0.5, &mut rng, &mut b, &mut idx, &mut w)
+            .unwrap();
+        assert!(idx.iter().all(|&i| i < 3) && w.iter().all(|&x| (x - 1.0).abs() < 1e-6));
+        // Slot 2's error dominates: it is drawn most, and weighted least.
+        rb.update_priorities(&[0, 1, 2], &[0.01, 0.01, 10.0]);
+        // (3000 stratified draws: segments narrower than slots 0 and 1, so both are drawn.)
+        rb.sample_prioritized(3000, 1.0, &mut rng, &mut b, &mut idx, &mut w)
+            .unwrap();
+        let twos = idx.iter().filter(|&&i| i == 2).count();
+        assert!(
+            (2990..3000).contains(&twos),
+            "{twos} of 3000 draws of slot 2"
+        );
+        let w2 = w[idx.iter().position(|&i| i == 2).unwrap()];
+        assert!(w2 < 0.01, "{w2}");
+        assert_eq!(b.obs.len(), 3000 * 2);
+        // A new transition gets the largest priority so far.
+        push(&mut rb, 1.0, &[Running]);
+        let arrays = rb.arrays();
+        let prio = &arrays.iter().find(|a| a.0 == "priority").unwrap().1;
+        assert_eq!(prio.len(), 4);
+        assert!((prio[3] - prio[2]).abs() < 1e-6);
+        // Saved and restored, priorities included.
+        let get = |n: &str| arrays.iter().find(|a| a.0 == n).unwrap().1.to_vec();
+        let mut rb2 = ReplayBuffer::new(4, 2, 1, 1).unwrap().prioritized(1.0);
+        rb2.restore(
+            &get("obs"),
+            &get("phi"),
+            &get("act"),
+            &get("next_obs"),
+            &get("terminal"),
+            rb.position(),
+        )
+        .unwrap();
+        rb2.restore_priorities(Some(&get("priority"))).unwrap();
+        assert_eq!(rb2.arrays(), rb.arrays());
+        assert!(rb2.restore_priorities(Some(&[1.0])).is_err());
     }
 }

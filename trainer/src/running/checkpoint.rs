@@ -661,6 +661,8 @@ pub fn load(
             &get("terminal")?,
             pos,
         )?;
+        let priority = bst.tensor("priority").ok().map(|t| from_bytes(t.data()));
+        b.restore_priorities(priority.as_deref())?;
     }
     Ok(state)
 }

@@ -353,6 +353,7 @@ mod tests {
                 "lr_alpha",
                 "lr_policy",
                 "lr_sf",
+                "prioritized_replay",
                 "target_entropy",
                 "tau"
             ]

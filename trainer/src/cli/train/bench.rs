@@ -147,6 +147,7 @@ fn bench_inner(
             feat,
             next_obs: &b.next_obs,
             terminal: &b.terminal,
+            weights: None,
         })?;
         Ok(())
     };

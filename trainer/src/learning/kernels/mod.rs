@@ -539,6 +539,39 @@ pub fn mse_row_dot(
     )
 }
 
+/// [`mse_row_dot`] with a weight per row (prioritised replay's importance
+/// weights): the loss sums `w_r e_r^2`, the gradient is `scale w_r e_r`;
+/// returns `(dpsi, dw, |e_r|)`, the last each row's TD error.
+pub fn mse_row_dot_weighted(
+    y: &[f32],
+    w: &Row,
+    b: f32,
+    target: &[f32],
+    scale: f32,
+    weights: &[f32],
+    loss: &mut f64,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    vectorised(
+        #[inline(always)]
+        || {
+            let mut dw = [0.0f32; H];
+            let mut dpsi = Vec::with_capacity(target.len());
+            let mut errors = Vec::with_capacity(target.len());
+            for ((yr, t), wr) in rows_of(y).zip(target).zip(weights) {
+                let e = dot(yr, w) + b - t;
+                *loss += f64::from(wr * e * e);
+                errors.push(e.abs());
+                let d = scale * wr * e;
+                for c in 0..H {
+                    dw[c] += d * yr[c];
+                }
+                dpsi.push(d);
+            }
+            (dpsi, dw.to_vec(), errors)
+        },
+    )
+}
+
 /// Bias and SiLU of `rows` rows of width `h`: returns `(silu(z + b), z + b)`.
 pub fn bias_silu_fwd(z: &[f32], bias: &[f32], h: usize) -> (Vec<f32>, Vec<f32>) {
     let mut pre = z.to_vec();

@@ -113,6 +113,8 @@ pub struct BatchRef<'a> {
     pub next_obs: &'a [f32],
     /// 1 for a terminal transition (failure), else 0. `[B]`.
     pub terminal: &'a [f32],
+    /// Prioritised replay's importance weight of each row `[B]` (`None`: all 1).
+    pub weights: Option<&'a [f32]>,
 }
 
 impl BatchRef<'_> {
@@ -181,6 +183,9 @@ pub struct Learner {
     pub opt_alpha: Adam,
     /// Updates done.
     pub updates: u64,
+    /// The last update's TD error per row (with importance weights only):
+    /// prioritised replay's new priorities.
+    pub td_errors: Vec<f32>,
 }
 
 fn sizes(vars: &[&Var]) -> Vec<usize> {
@@ -213,6 +218,7 @@ impl Learner {
             opt_policy,
             opt_alpha,
             updates: 0,
+            td_errors: Vec::new(),
         })
     }
 
@@ -236,6 +242,7 @@ impl Learner {
         let y = self.targets(batch, &noise.target, seed)?;
         let sf = self.sf_loss(batch, &y, seed)?;
         self.step_sf(&sf.grads)?;
+        self.td_errors = sf.row_errors;
 
         // After the SF step, as the reference: the policy follows the SFs just fitted.
         let pi = self.policy_loss(batch, &noise.policy, seed)?;
@@ -316,6 +323,7 @@ impl Learner {
             && batch.next_obs.len() == b * sd
             && batch.act.len() == b * a
             && batch.feat.len() == b * d
+            && batch.weights.is_none_or(|w| w.len() == b)
             && b > 0;
         if ok {
             Ok(())

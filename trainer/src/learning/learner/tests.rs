@@ -92,6 +92,7 @@ impl Data {
             feat: &self.feat,
             next_obs: &self.next_obs,
             terminal: &self.terminal,
+            weights: None,
         }
     }
 }
@@ -314,6 +315,7 @@ fn targets_on_a_hand_made_batch() {
         feat: &[-1.0, -2.0, 1.0, -0.5, 0.0, 0.0],
         next_obs: &obs,
         terminal: &[0.0, 1.0],
+        weights: None,
     };
     let y = l.targets(&batch, &[0.0; 12], 0).unwrap();
     // Row 0: phi + 0.9 * min(b1, b2) per (head, feature).
@@ -471,4 +473,96 @@ fn without_entropy_tuning_the_temperatures_stay() {
     assert_eq!(l.log_alpha, vec![-0.7; 3]);
     // The rest of the update still runs.
     assert_ne!(values(&l.policy.fc3.weight).unwrap(), p0);
+}
+
+/// Prioritised replay's weighted SF loss: its gradient against central
+/// differences of the loss it reports, for the multi-output SFs and SAC's Q;
+/// weights of 1 give the unweighted loss and gradients exactly; the rows'
+/// TD errors are their mean `|psi - y|`.
+#[test]
+fn weighted_sf_loss_gradient_matches_finite_differences() {
+    for (heads, features) in [(2, 2), (1, 1)] {
+        let mut c = cfg(TargetAction::Mean, false);
+        (c.heads, c.features) = (heads, features);
+        let l = Learner::new(c.clone()).unwrap();
+        randomise(&l.sf.vars(), 4);
+        let d = data(5, &c);
+        let nd = heads * features;
+        let y: Vec<f32> = (0..5 * nd).map(|i| (i as f32 * 0.3).sin()).collect();
+        let s = t(&d.obs, &[5, 7]);
+        let net = &l.sf.nets[0];
+        let weights = [0.2f32, 1.0, 0.5, 0.05, 0.8];
+        let weighted = BatchRef {
+            weights: Some(&weights),
+            ..d.batch()
+        };
+        let run =
+            |b: &BatchRef<'_>| Learner::sf_grads_weighted(net, b, &s, &y, [None, None]).unwrap();
+        let (loss, g, errors) = run(&weighted);
+        // All-1 weights are the unweighted loss, bit for bit.
+        let ones = [1.0f32; 5];
+        let (l1, g1, e1) = run(&BatchRef {
+            weights: Some(&ones),
+            ..d.batch()
+        });
+        let (l0, g0, e0) = run(&d.batch());
+        assert_eq!((l1, &g1.fc3_w, &g1.fc6_w), (l0, &g0.fc3_w, &g0.fc6_w));
+        assert!(e0.is_empty() && e1.len() == 5);
+        // Each row's error, from psi itself.
+        let psi = net.forward(&s, &t(&d.act, &[5, 2])).unwrap();
+        let psi: Vec<f32> = psi.flatten_all().unwrap().to_vec1().unwrap();
+        for r in 0..5 {
+            let want: f32 = (0..nd)
+                .map(|j| (psi[r * nd + j] - y[r * nd + j]).abs())
+                .sum::<f32>()
+                / nd as f32;
+            assert!((e1[r] - want).abs() < 1e-4, "row {r}: {} vs {want}", e1[r]);
+            assert_eq!(errors[r], e1[r]);
+        }
+        // d loss / d (fc3.weight[0, 0..4]) by central differences.
+        let w = &net.fc3.weight;
+        let base = values(w).unwrap();
+        for j in 0..4 {
+            let h = 1e-2f32;
+            let mut lw = [0.0f32; 2];
+            for (k, sgn) in [1.0f32, -1.0].iter().enumerate() {
+                let mut p = base.clone();
+                p[j] += sgn * h;
+                w.set(&t(&p, w.dims())).unwrap();
+                lw[k] = run(&weighted).0;
+            }
+            w.set(&t(&base, w.dims())).unwrap();
+            let fd = (lw[0] - lw[1]) / (2.0 * h);
+            assert!(
+                (fd - g.fc3_w[j]).abs() < 2e-2 * g.fc3_w[j].abs().max(0.1),
+                "{heads}x{features} {j}: fd {fd} vs {}",
+                g.fc3_w[j]
+            );
+        }
+        assert!(loss < l0, "the weights (all <= 1) lower the loss");
+    }
+}
+
+#[test]
+fn an_update_with_weights_leaves_the_rows_td_errors() {
+    let mut l = learner(TargetAction::Mean, false);
+    let d = data(6, &l.cfg);
+    l.update(&d.batch()).unwrap();
+    assert!(l.td_errors.is_empty());
+    let w = [1.0f32, 0.5, 0.25, 1.0, 0.5, 0.25];
+    l.update(&BatchRef {
+        weights: Some(&w),
+        ..d.batch()
+    })
+    .unwrap();
+    assert_eq!(l.td_errors.len(), 6);
+    assert!(l.td_errors.iter().all(|e| e.is_finite() && *e > 0.0));
+    // Weights of the wrong length are refused.
+    let short = [1.0f32; 5];
+    assert!(l
+        .update(&BatchRef {
+            weights: Some(&short),
+            ..d.batch()
+        })
+        .is_err());
 }

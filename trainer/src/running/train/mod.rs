@@ -165,6 +165,10 @@ fn train_loop(
 
     let mut learner = Learner::new(learner_config(cfg))?;
     let mut buffer = ReplayBuffer::new(cfg.buffer_size, s_dim, a_dim, d)?;
+    if cfg.prioritized_replay {
+        buffer = buffer.prioritized(cfg.per_alpha);
+    }
+    let (mut slots, mut weights) = (Vec::new(), Vec::new());
     let mut state = TrainState::default();
     // The networks of the best evaluation so far, as a blob (kept in every checkpoint).
     let mut best_blob: Option<Vec<u8>> = None;
@@ -408,7 +412,19 @@ fn train_loop(
         let t = Instant::now();
         if state.robot_steps >= cfg.warmup as u64 && !buffer.is_empty() {
             for _ in 0..cfg.updates_per_step {
-                buffer.sample(cfg.batch_size, &mut rng, &mut batch)?;
+                if cfg.prioritized_replay {
+                    let beta = cfg.per_beta_at(state.steps);
+                    buffer.sample_prioritized(
+                        cfg.batch_size,
+                        beta,
+                        &mut rng,
+                        &mut batch,
+                        &mut slots,
+                        &mut weights,
+                    )?;
+                } else {
+                    buffer.sample(cfg.batch_size, &mut rng, &mut batch)?;
+                }
                 let feat = if cfg.agent == Agent::Sac {
                     // SAC's single "feature" is the reward phi(s') . w(s) of the training task.
                     rewards(&train_task, &batch, s_dim, d, &mut reward)?;
@@ -422,7 +438,9 @@ fn train_loop(
                     feat,
                     next_obs: &batch.next_obs,
                     terminal: &batch.terminal,
+                    weights: cfg.prioritized_replay.then_some(&weights[..]),
                 })?;
+                buffer.update_priorities(&slots, &learner.td_errors);
                 if !(stats.loss_sf.is_finite() && stats.loss_policy.is_finite()) {
                     return Err(TrainError::Diverged {
                         step: state.steps,
