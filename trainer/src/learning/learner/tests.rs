@@ -436,8 +436,13 @@ fn dropout_gradient_matches_finite_differences() {
     let net = &l.sf.nets[0];
     let (_, g) = Learner::sf_grads(net, &d.batch(), &s, &y, drop).unwrap();
     let g = g.fc3_w;
-    // d loss / d (fc3.weight[0, 0..4]) by central differences, in f64 sums.
-    let w = &net.fc3.weight;
+    finite_differences("dropout", &net.fc3.weight, &g, || {
+        Learner::sf_grads(net, &d.batch(), &s, &y, drop).unwrap().0
+    });
+}
+
+/// `d loss / d w[0..4]` by central differences against `grad`.
+fn finite_differences(what: &str, w: &Var, grad: &[f32], loss: impl Fn() -> f32) {
     let base = values(w).unwrap();
     for j in 0..4 {
         let h = 1e-2f32;
@@ -446,14 +451,14 @@ fn dropout_gradient_matches_finite_differences() {
             let mut p = base.clone();
             p[j] += sgn * h;
             w.set(&t(&p, w.dims())).unwrap();
-            lw[k] = Learner::sf_grads(net, &d.batch(), &s, &y, drop).unwrap().0;
+            lw[k] = loss();
         }
         w.set(&t(&base, w.dims())).unwrap();
         let fd = (lw[0] - lw[1]) / (2.0 * h);
         assert!(
-            (fd - g[j]).abs() < 2e-2 * g[j].abs().max(0.1),
-            "{j}: fd {fd} vs {}",
-            g[j]
+            (fd - grad[j]).abs() < 2e-2 * grad[j].abs().max(0.1),
+            "{what} {j}: fd {fd} vs {}",
+            grad[j]
         );
     }
 }
@@ -520,25 +525,12 @@ fn weighted_sf_loss_gradient_matches_finite_differences() {
             assert_eq!(errors[r], e1[r]);
         }
         // d loss / d (fc3.weight[0, 0..4]) by central differences.
-        let w = &net.fc3.weight;
-        let base = values(w).unwrap();
-        for j in 0..4 {
-            let h = 1e-2f32;
-            let mut lw = [0.0f32; 2];
-            for (k, sgn) in [1.0f32, -1.0].iter().enumerate() {
-                let mut p = base.clone();
-                p[j] += sgn * h;
-                w.set(&t(&p, w.dims())).unwrap();
-                lw[k] = run(&weighted).0;
-            }
-            w.set(&t(&base, w.dims())).unwrap();
-            let fd = (lw[0] - lw[1]) / (2.0 * h);
-            assert!(
-                (fd - g.fc3_w[j]).abs() < 2e-2 * g.fc3_w[j].abs().max(0.1),
-                "{heads}x{features} {j}: fd {fd} vs {}",
-                g.fc3_w[j]
-            );
-        }
+        finite_differences(
+            &format!("{heads}x{features}"),
+            &net.fc3.weight,
+            &g.fc3_w,
+            || run(&weighted).0,
+        );
         assert!(loss < l0, "the weights (all <= 1) lower the loss");
     }
 }
