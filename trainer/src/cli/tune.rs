@@ -117,8 +117,7 @@ pub fn run(args: &TuneArgs) -> Result<(), Box<dyn std::error::Error>> {
         return Ok(report(&spec, &python)?);
     }
     let spec = prepare(args)?;
-    let mut driver = tuning::write_study_files(&spec)?;
-    driver.python = python;
+    let driver = tuning::write_study_files(&spec, python)?;
     driver.check(&spec.storage)?;
     if let Some(k) = args.slurm {
         return Ok(write_slurm(args, &spec, k)?);
@@ -314,11 +313,7 @@ fn worker_problem(i: usize, status: std::process::ExitStatus) -> Option<String> 
 }
 
 fn report(spec: &Spec, python: &Path) -> Result<(), TuneError> {
-    let driver = Driver {
-        python: python.to_path_buf(),
-        script: spec.out.join("driver.py"),
-        spec: spec.out.join("tune.json"),
-    };
+    let driver = Driver::of(&spec.out, python.to_path_buf());
     // The folder's driver is the one this binary has.
     tuning::write_atomic(&driver.script, tuning::driver::DRIVER)?;
     driver.report()?;

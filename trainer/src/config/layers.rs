@@ -99,7 +99,7 @@ fn typed(field: &str, value: toml::Value) -> Result<toml::Value, ConfigError> {
 }
 
 /// Parses a `--set` value: TOML syntax (`64`, `0.5`, `true`, `"x"`), else a bare string.
-fn parse_value(raw: &str) -> toml::Value {
+pub(crate) fn parse_value(raw: &str) -> toml::Value {
     let raw = raw.trim();
     toml::from_str::<toml::Table>(&format!("v = {raw}"))
         .ok()

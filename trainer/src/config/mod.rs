@@ -37,6 +37,7 @@ mod tests;
 use error::field_err;
 pub use error::ConfigError;
 pub use fields::{field_docs, field_names, FIELD_DOCS};
+pub(crate) use layers::parse_value;
 pub use layers::{
     check_field, from_table, load, parse_override, preset_text, resolve, with_overrides,
 };

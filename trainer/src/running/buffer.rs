@@ -259,11 +259,8 @@ impl ReplayBuffer {
         if self.len == 0 {
             return Err(BufferError::Empty);
         }
-        let n = self.len as u64;
-        // Multiply-shift: unbiased enough for n << 2^32, and one draw per index.
-        let idx: Vec<usize> = (0..batch)
-            .map(|_| ((u64::from(rng.next_u32()) * n) >> 32) as usize)
-            .collect();
+        let mut idx = Vec::with_capacity(batch);
+        self.uniform_slots(batch, rng, &mut idx);
         self.gather(&idx, out)
     }
 
@@ -289,15 +286,25 @@ impl ReplayBuffer {
         match &self.priorities {
             Some(p) => p.sample(self.len, batch, beta, rng, indices, weights),
             None => {
-                let n = self.len as u64;
-                indices.clear();
-                indices
-                    .extend((0..batch).map(|_| ((u64::from(rng.next_u32()) * n) >> 32) as usize));
+                self.uniform_slots(batch, rng, indices);
                 weights.clear();
                 weights.resize(batch, 1.0);
             }
         }
         self.gather(indices, out)
+    }
+
+    /// `batch` slots drawn uniformly with replacement into `indices`.
+    fn uniform_slots<R: rand_core::Rng + ?Sized>(
+        &self,
+        batch: usize,
+        rng: &mut R,
+        indices: &mut Vec<usize>,
+    ) {
+        let n = self.len as u64;
+        // Multiply-shift: unbiased enough for n << 2^32, and one draw per index.
+        indices.clear();
+        indices.extend((0..batch).map(|_| ((u64::from(rng.next_u32()) * n) >> 32) as usize));
     }
 
     /// The sampled slots' new TD errors (nothing without priorities).

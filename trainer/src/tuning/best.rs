@@ -51,7 +51,7 @@ pub fn write_best_preset(spec: &Spec) -> Result<Option<PathBuf>, TuneError> {
         })?;
     for s in &spec.sets {
         let (k, v) = config::parse_override(s)?;
-        agent.insert(k, toml_of_text(&v));
+        agent.insert(k, config::parse_value(&v));
     }
     for (k, v) in params {
         if let Some(v) = toml_of_json(v) {
@@ -112,11 +112,4 @@ fn toml_of_json(v: &serde_json::Value) -> Option<toml::Value> {
         J::String(s) => Some(toml::Value::String(s.clone())),
         _ => None,
     }
-}
-
-fn toml_of_text(raw: &str) -> toml::Value {
-    toml::from_str::<toml::Table>(&format!("v = {raw}"))
-        .ok()
-        .and_then(|mut t| t.remove("v"))
-        .unwrap_or_else(|| toml::Value::String(raw.to_string()))
 }

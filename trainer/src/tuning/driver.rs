@@ -25,6 +25,15 @@ pub struct Driver {
 }
 
 impl Driver {
+    /// The driver of the study folder `out`, run by `python`.
+    pub fn of(out: &Path, python: PathBuf) -> Self {
+        Self {
+            python,
+            script: out.join("driver.py"),
+            spec: out.join("tune.json"),
+        }
+    }
+
     fn command(&self, verb: &str) -> Command {
         let mut c = Command::new(&self.python);
         c.arg(&self.script).arg(verb).arg(&self.spec);

@@ -262,22 +262,19 @@ pub fn write_atomic(path: &Path, text: &str) -> Result<(), TuneError> {
         .map_err(|e| TuneError::Io(path.to_path_buf(), e))
 }
 
-/// The study's files in `spec.out`: tune.json and driver.py.
+/// The study's files in `spec.out`: tune.json and driver.py; returns their
+/// driver, run by `python`.
 ///
 /// # Errors
 /// [`TuneError::Io`].
-pub fn write_study_files(spec: &Spec) -> Result<Driver, TuneError> {
+pub fn write_study_files(spec: &Spec, python: PathBuf) -> Result<Driver, TuneError> {
     std::fs::create_dir_all(spec.out.join("trials"))
         .map_err(|e| TuneError::Io(spec.out.join("trials"), e))?;
     let json = serde_json::to_string_pretty(spec)
         .map_err(|e| TuneError::Io(spec.out.join("tune.json"), std::io::Error::other(e)))?;
     write_atomic(&spec.out.join("tune.json"), &format!("{json}\n"))?;
     write_atomic(&spec.out.join("driver.py"), driver::DRIVER)?;
-    Ok(Driver {
-        python: PathBuf::new(),
-        script: spec.out.join("driver.py"),
-        spec: spec.out.join("tune.json"),
-    })
+    Ok(Driver::of(&spec.out, python))
 }
 
 /// The config of a trial before its sampled values: the preset, the agent, the
