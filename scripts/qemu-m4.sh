@@ -16,7 +16,8 @@
 #      Pointer2D) and prints instructions per control step, section sizes and
 #      margins, peak stack use, and the comparison of QEMU's actions with the
 #      host's (firmware-sim/examples/m4_reference.rs; fails on mismatch),
-#   5. per board, boots the same image on other slot contents (a new model,
+#   5. per board, boots the same image on other slot contents (a new model, a
+#      model with other networks (format version 3: every step compared),
 #      one slot damaged, one erased, another robot, both damaged) and prints
 #      `slot: CASE -> OUTCOME`, failing unless QEMU's boot report equals the
 #      host's and the expected one.
@@ -76,6 +77,8 @@ cargo run -q -p sfcomp-tests --example golden_blob -- ptr2d_regular "$OUT/blobs/
 # Same robot, other weights; and a robot this firmware does not fly.
 cargo run -q -p sfcomp-firmware-sim --example m4_reference -- --random-blob pointmass2d regular 11 "$OUT/blobs/pm2d-new.sfc"
 cargo run -q -p sfcomp-firmware-sim --example m4_reference -- --random-blob pointmass3d regular 12 "$OUT/blobs/pm3d.sfc"
+# Other networks (format version 3): policy LayerNorm + tanh, SF SELU without norms.
+cargo run -q -p sfcomp-firmware-sim --example m4_reference -- --random-blob pointmass2d regular 13 "$OUT/blobs/pm2d-arch.sfc" ln-tanh selu
 export_slot() { # BLOB GENERATION NAME: the slot image NAME.bin and NAME.BOARD.SLOT.hex for each board and slot
   local blob=$1 gen=$2 name=$3
   cargo run -q -p sfcomp-trainer --bin sfcomp -- export --blob "$blob" --format bin --generation "$gen" \
@@ -95,6 +98,7 @@ export_slot "$OUT/blobs/ptr2d.sfc" 1 ptr2d-g1
 export_slot "$OUT/blobs/ptr2d.sfc" 3 ptr2d-g3
 export_slot "$OUT/blobs/pm2d-new.sfc" 2 pm2d-new-g2
 export_slot "$OUT/blobs/pm3d.sfc" 9 pm3d-g9
+export_slot "$OUT/blobs/pm2d-arch.sfc" 2 pm2d-arch-g2
 python3 "$REPORT" corrupt "$OUT/slots/pm2d-g5.bin" payload "$OUT/slots/pm2d-g5-damaged.bin"
 python3 "$REPORT" corrupt "$OUT/slots/ptr2d-g3.bin" header "$OUT/slots/ptr2d-g3-damaged.bin"
 python3 "$REPORT" erased 262144 "$OUT/slots/erased.bin"
@@ -191,6 +195,7 @@ for board in "${BOARDS[@]}"; do
   # CASE|A|B|expected exit status|expected start of the boot line
   cases=(
     "new model in B, same robot|pm2d-g1.bin|pm2d-new-g2.bin|0|flying slot B (generation 2): newer than slot A (generation 1)"
+    "other networks in B (policy LayerNorm + tanh, SF SELU)|pm2d-g1.bin|pm2d-arch-g2.$board.b.hex|0|flying slot B (generation 2): newer than slot A (generation 1)"
     "A damaged (one payload bit)|pm2d-g5-damaged.bin|ptr2d-g1.bin|0|flying slot B (generation 1): slot A refused: blob rejected by the loader: blob checksum mismatch"
     "B erased|pm2d-g1.bin|erased.bin|0|flying slot A (generation 1): slot B refused: empty (erased flash"
     "another robot in A|pm3d-g9.bin|pm2d-g1.bin|0|flying slot B (generation 1): slot A refused: blob rejected by the loader: a pointmass3d regular composition model"
@@ -201,7 +206,8 @@ for board in "${BOARDS[@]}"; do
     rc=0
     qemu "$board" "$S/$a" "$S/$b" >"$RUN/case.txt" 2>"$RUN/case.err" || rc=$?
     got=$(sed -n 's/^B //p' "$RUN/case.txt")
-    expected=$(host "$S/$a" "$S/$b" | sed -n 's/^B //p')
+    host "$S/$(bin_of "$a")" "$S/$(bin_of "$b")" >"$RUN/case-host.txt"
+    expected=$(sed -n 's/^B //p' "$RUN/case-host.txt")
     if ((rc != want_rc)) || [[ $got != "$expected" || $got != "$want"* ]]; then
       cat "$RUN/case.txt" "$RUN/case.err" >&2
       echo "FAIL: $board, $name: exit status $rc (expected $want_rc)" >&2
@@ -211,6 +217,16 @@ for board in "${BOARDS[@]}"; do
       exit 1
     fi
     echo "slot: $name ($board) -> $got"
+    if [[ $name == "other networks"* ]]; then
+      # Every control step of every rule, bit for bit the host's.
+      if ! diff <(grep '^R ' "$RUN/case.txt") <(grep '^R ' "$RUN/case-host.txt") >"$RUN/case.diff" ||
+        ! grep -q '^R ' "$RUN/case.txt"; then
+        head -20 "$RUN/case.diff" >&2
+        echo "FAIL: $board, $name: QEMU's control steps differ from the host's" >&2
+        exit 1
+      fi
+      echo "  $(grep -c '^R ' "$RUN/case.txt") control steps, every action and observation bit-for-bit the host's"
+    fi
     if [[ $name == "new model"* ]]; then
       # Different weights, same robot, same start: other actions, no rebuild.
       old=$(grep -m1 '^R pm2d sfgpi 0 ' "$RUN/firmware.txt" | sed 's/.* act //')

@@ -170,7 +170,16 @@ def sqlite_study():
     check(r5.returncode == 0, f"best.toml does not train: {r5.stderr}")
     cfg = open(os.path.join(run, "config.toml")).read()
     check(f"lr_sf = {best['params']['lr_sf']!r}" in cfg, f"best.toml's lr_sf {best['params']['lr_sf']} not in the run:\n{cfg}")
-    ok(f"best.toml (trial {best['number']}) trains with `sfcomp train --preset FILE`")
+    act = best["params"]["sf_activation"]
+    check(f'sf_activation = "{act}"' in cfg, f"best.toml's sf_activation {act} not in the run:\n{cfg}")
+    # The run's model carries the tuned networks.
+    info = sfcomp("act", "--model", os.path.join(run, "model.sfc"), "--rule", "dacgpi",
+                  "--input", os.path.join(ROOT, "docs", "examples", "act-input.json"), "--json")
+    nets = json.loads(info.stdout)["networks"] if info.returncode == 0 else None
+    check(nets is not None and nets["sf"]["activation"] == act
+          and nets["policy"]["layer_norm"] == best["params"]["policy_layer_norm"],
+          f"the best run's model has networks {nets}, not the tuned ones: {info.stderr}")
+    ok(f"best.toml (trial {best['number']}) trains with `sfcomp train --preset FILE`, its model with the tuned networks ({nets})")
 
 
 def interrupted_study():
@@ -399,7 +408,8 @@ def kill_pidfile(path):
 def main():
     with open(SPACE, "w") as f:
         f.write("[lr_sf]\nlow = 1e-3\nhigh = 1e-2\nlog = true\n\n[entropy_tuning]\nchoices = [true, false]\n\n"
-                "[batch_size]\nchoices = [16, 32]\n")
+                "[batch_size]\nchoices = [16, 32]\n\n[sf_activation]\nchoices = [\"relu\", \"selu\"]\n\n"
+                "[policy_layer_norm]\nchoices = [false, true]\n")
     t0 = time.time()
     try:
         refusals()

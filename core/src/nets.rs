@@ -6,6 +6,9 @@
 //! - [`SfNet`]: `concat(obs, a) -> Linear(S + A, 128) -> LayerNorm -> ReLU ->
 //!   Linear(128, 128) -> LayerNorm -> ReLU -> Linear(128, H F)`, viewed `[H][F]`:
 //!   `psi^{pi_j}(s, a)` for every head `j`. With `H = F = 1` it is SAC's Q net.
+//! - Either network may have other switches ([`Arch`], from the blob's
+//!   header): a LayerNorm in each hidden layer or none, and the hidden
+//!   activation. The defaults above are the reference's.
 //! - [`TwinSf`]: two independent [`SfNet`]s; the SF used for decisions is their
 //!   elementwise minimum (`psi = min(psi_1, psi_2)`).
 //! - [`CompositionModel`] / [`SacModel`]: the above, loaded from a [`Blob`].
@@ -15,7 +18,7 @@
 //! batch; [`SfNet::forward_jvp`] also propagates one tangent per action component
 //! (forward-mode JVP), giving `d psi / d a` analytically.
 
-use crate::arch::{model_table, ModelKind, POLICY_TENSORS, SEQUENTIAL_SUFFIXES};
+use crate::arch::{model_table, networks, Arch, ModelKind, NetOptions};
 pub use crate::arch::{LOG_STD_MAX, LOG_STD_MIN, POLICY_HIDDEN, SF_HIDDEN};
 use crate::blob::{Blob, BlobError};
 use crate::mlp::{
@@ -38,6 +41,10 @@ pub struct Gaussians<const H: usize, const A: usize> {
 pub struct GaussianPolicy<'a, const S: usize, const A: usize, const H: usize> {
     fc1: Linear<'a, S, POLICY_HIDDEN>,
     fc2: Linear<'a, POLICY_HIDDEN, POLICY_HIDDEN>,
+    /// The hidden layers' LayerNorms (`ln1`, `ln2`), when the model has them.
+    ln: Option<[LayerNorm<'a, POLICY_HIDDEN>; 2]>,
+    /// The hidden layers' activation.
+    act: Activation,
     /// Output layer, `2 H A` outputs: the means `[H][A]`, then the log-stds `[H][A]`
     /// (one product for both, so one pass over the hidden activations).
     fc3: Matrix<'a, POLICY_HIDDEN>,
@@ -47,7 +54,19 @@ pub struct GaussianPolicy<'a, const S: usize, const A: usize, const H: usize> {
 }
 
 /// Tensor bytes of one network, in table order, before they are viewed as layers.
-type Parts<'a, const N: usize> = [&'a [u8]; N];
+type Parts<'a, 'p> = &'p [&'a [u8]];
+
+/// Part `i` (empty past the end: the view then fails and names the tensor).
+fn part<'a>(p: Parts<'a, '_>, i: usize) -> &'a [u8] {
+    p.get(i).copied().unwrap_or(&[])
+}
+
+/// A LayerNorm over the bytes of its weight and bias.
+fn layer_norm<'a, const N: usize>(w: &'a [u8], b: &'a [u8]) -> Option<LayerNorm<'a, N>> {
+    Vector::new(w)
+        .zip(Vector::new(b))
+        .map(|(w, b)| LayerNorm::new(w, b))
+}
 
 fn bad(tensor: &'static str) -> BlobError {
     // Lengths were validated against the table, so a view failing here means
@@ -56,40 +75,60 @@ fn bad(tensor: &'static str) -> BlobError {
 }
 
 impl<'a, const S: usize, const A: usize, const H: usize> GaussianPolicy<'a, S, A, H> {
-    /// Views the six tensors `fc1.weight, fc1.bias, fc2.weight, fc2.bias, fc3.weight,
-    /// fc3.bias` (stored layout, see the blob docs).
-    pub fn from_parts(p: Parts<'a, 6>) -> Result<Self, BlobError> {
+    /// Views the tensors `fc1.weight, fc1.bias, fc2.weight, fc2.bias,
+    /// fc3.weight, fc3.bias` and, with `opts.layer_norm`, `ln1.weight,
+    /// ln1.bias, ln2.weight, ln2.bias` (stored layout, see the blob docs).
+    pub fn from_parts(p: Parts<'a, '_>, opts: NetOptions) -> Result<Self, BlobError> {
         let ha = H * A;
-        let fc1 = Matrix::new(p[0], POLICY_HIDDEN)
-            .zip(Vector::new(p[1]))
+        let fc1 = Matrix::new(part(p, 0), POLICY_HIDDEN)
+            .zip(Vector::new(part(p, 1)))
             .and_then(|(w, b)| Linear::new(w, b))
             .ok_or(bad("policy.fc1"))?;
-        let fc2 = Matrix::new(p[2], POLICY_HIDDEN)
-            .zip(Vector::new(p[3]))
+        let fc2 = Matrix::new(part(p, 2), POLICY_HIDDEN)
+            .zip(Vector::new(part(p, 3)))
             .and_then(|(w, b)| Linear::new(w, b))
             .ok_or(bad("policy.fc2"))?;
-        let fc3 = Matrix::new(p[4], 2 * ha).ok_or(bad("policy.fc3"))?;
-        let fc3_mean = Matrix::window(p[4], 2 * ha, 0, 0, ha).ok_or(bad("policy.fc3"))?;
-        let fc3_bias = p[5];
+        let fc3 = Matrix::new(part(p, 4), 2 * ha).ok_or(bad("policy.fc3"))?;
+        let fc3_mean = Matrix::window(part(p, 4), 2 * ha, 0, 0, ha).ok_or(bad("policy.fc3"))?;
+        let fc3_bias = part(p, 5);
         if fc3_bias.len() != 4 * 2 * ha {
             return Err(bad("policy.fc3"));
         }
+        let ln = if opts.layer_norm {
+            let ln1 = layer_norm(part(p, 6), part(p, 7)).ok_or(bad("policy.ln1"))?;
+            let ln2 = layer_norm(part(p, 8), part(p, 9)).ok_or(bad("policy.ln2"))?;
+            Some([ln1, ln2])
+        } else {
+            None
+        };
         Ok(Self {
             fc1,
             fc2,
+            ln,
+            act: opts.activation,
             fc3,
             fc3_mean,
             fc3_bias,
         })
     }
 
+    /// Hidden layer `i`'s LayerNorm (if any) and activation, in place: the
+    /// reference's SiLU inline, any other switch out of line.
+    #[inline(always)]
+    fn block(&self, x: &mut [f32; POLICY_HIDDEN], i: usize) {
+        match (&self.ln, self.act) {
+            (None, Activation::Silu) => Activation::Silu.forward(x),
+            (ln, act) => hidden_rows(ln.as_ref().map(|l| &l[i]), act, core::slice::from_mut(x)),
+        }
+    }
+
     /// The last hidden layer at `obs`.
     #[inline(always)]
     fn hidden(&self, obs: &[f32; S]) -> [f32; POLICY_HIDDEN] {
         let mut h1 = self.fc1.forward(obs);
-        Activation::Silu.forward(&mut h1);
+        self.block(&mut h1, 0);
         let mut h2 = self.fc2.forward(&h1);
-        Activation::Silu.forward(&mut h2);
+        self.block(&mut h2, 1);
         h2
     }
 
@@ -146,6 +185,40 @@ impl<'a, const S: usize, const A: usize, const H: usize> GaussianPolicy<'a, S, A
     }
 }
 
+/// A hidden layer's LayerNorm (if any) and activation on each of `rows`, in
+/// place: the layers of every switch but the reference's, which have fused
+/// paths. Out of line and generic only over the width, so that a firmware
+/// carries one copy per width rather than one per network and batch size.
+#[inline(never)]
+fn hidden_rows<const N: usize>(
+    ln: Option<&LayerNorm<'_, N>>,
+    act: Activation,
+    rows: &mut [[f32; N]],
+) {
+    for row in rows.iter_mut() {
+        if let Some(ln) = ln {
+            ln.forward(row);
+        }
+        act.forward_slice(row);
+    }
+}
+
+/// [`hidden_rows`] plus the JVP of each row's `T` tangents.
+#[inline(never)]
+fn hidden_rows_jvp<const N: usize, const T: usize>(
+    ln: Option<&LayerNorm<'_, N>>,
+    act: Activation,
+    rows: &mut [[f32; N]],
+    tangents: &mut [[[f32; N]; T]],
+) {
+    for (row, tr) in rows.iter_mut().zip(tangents.iter_mut()) {
+        if let Some(ln) = ln {
+            ln.forward_jvp(row, &mut tr[..]);
+        }
+        act.forward_jvp_slice(row, tr.as_flattened_mut());
+    }
+}
+
 /// One successor-feature network: `psi(s, a)` for `H` heads of `F` features.
 #[derive(Clone, Copy, Debug)]
 pub struct SfNet<'a, const S: usize, const A: usize, const H: usize, const F: usize> {
@@ -154,9 +227,11 @@ pub struct SfNet<'a, const S: usize, const A: usize, const H: usize, const F: us
     /// Action columns of the input layer: the JVP seeds `d h / d a_k`.
     in_act: Matrix<'a, A>,
     in_bias: Vector<'a, SF_HIDDEN>,
-    ln1: LayerNorm<'a, SF_HIDDEN>,
     fc2: Linear<'a, SF_HIDDEN, SF_HIDDEN>,
-    ln2: LayerNorm<'a, SF_HIDDEN>,
+    /// The hidden layers' LayerNorms, when the model has them.
+    ln: Option<[LayerNorm<'a, SF_HIDDEN>; 2]>,
+    /// The hidden layers' activation.
+    act: Activation,
     out: HeadLinear<'a, SF_HIDDEN, H, F>,
 }
 
@@ -164,35 +239,62 @@ pub struct SfNet<'a, const S: usize, const A: usize, const H: usize, const F: us
 type Hidden<const R: usize> = [[f32; SF_HIDDEN]; R];
 
 impl<'a, const S: usize, const A: usize, const H: usize, const F: usize> SfNet<'a, S, A, H, F> {
-    /// Views the ten tensors `0.weight, 0.bias, 1.weight, 1.bias, 3.weight, 3.bias,
-    /// 4.weight, 4.bias, 6.weight, 6.bias` (reference `nn.Sequential` indices).
-    pub fn from_parts(p: Parts<'a, 10>, name: &'static str) -> Result<Self, BlobError> {
-        let in_obs = Matrix::window(p[0], SF_HIDDEN, 0, 0, SF_HIDDEN).ok_or(bad(name))?;
-        let in_act = Matrix::window(p[0], SF_HIDDEN, S, 0, SF_HIDDEN).ok_or(bad(name))?;
-        let in_bias = Vector::new(p[1]).ok_or(bad(name))?;
-        let ln = |w, b| {
-            Vector::new(w)
-                .zip(Vector::new(b))
-                .map(|(w, b)| LayerNorm::new(w, b))
+    /// Views the tensors of one network (reference `nn.Sequential` indices):
+    /// `0.weight, 0.bias, 1.weight, 1.bias, 3.weight, 3.bias, 4.weight,
+    /// 4.bias, 6.weight, 6.bias` with LayerNorm (`opts.layer_norm`), else
+    /// `0.weight, 0.bias, 2.weight, 2.bias, 4.weight, 4.bias`.
+    pub fn from_parts(
+        p: Parts<'a, '_>,
+        opts: NetOptions,
+        name: &'static str,
+    ) -> Result<Self, BlobError> {
+        // Positions of the hidden Linear and the output Linear in the table.
+        let (fc2_at, out_at) = if opts.layer_norm { (4, 8) } else { (2, 4) };
+        let in_obs = Matrix::window(part(p, 0), SF_HIDDEN, 0, 0, SF_HIDDEN).ok_or(bad(name))?;
+        let in_act = Matrix::window(part(p, 0), SF_HIDDEN, S, 0, SF_HIDDEN).ok_or(bad(name))?;
+        let in_bias = Vector::new(part(p, 1)).ok_or(bad(name))?;
+        let ln = if opts.layer_norm {
+            let ln1 = layer_norm(part(p, 2), part(p, 3)).ok_or(bad(name))?;
+            let ln2 = layer_norm(part(p, 6), part(p, 7)).ok_or(bad(name))?;
+            Some([ln1, ln2])
+        } else {
+            None
         };
-        let ln1 = ln(p[2], p[3]).ok_or(bad(name))?;
-        let fc2 = Matrix::new(p[4], SF_HIDDEN)
-            .zip(Vector::new(p[5]))
+        let fc2 = Matrix::new(part(p, fc2_at), SF_HIDDEN)
+            .zip(Vector::new(part(p, fc2_at + 1)))
             .and_then(|(w, b)| Linear::new(w, b))
             .ok_or(bad(name))?;
-        let ln2 = ln(p[6], p[7]).ok_or(bad(name))?;
-        let out = Matrix::new(p[8], H * F)
-            .and_then(|w| HeadLinear::new(w, p[9]))
+        let out = Matrix::new(part(p, out_at), H * F)
+            .and_then(|w| HeadLinear::new(w, part(p, out_at + 1)))
             .ok_or(bad(name))?;
         Ok(Self {
             in_obs,
             in_act,
             in_bias,
-            ln1,
             fc2,
-            ln2,
+            ln,
+            act: opts.activation,
             out,
         })
+    }
+
+    /// Hidden layer `i`'s LayerNorm (if any) and activation on a batch of
+    /// rows, in place. The reference's LayerNorm + ReLU is one fused pass.
+    #[inline(always)]
+    fn block<const R: usize>(&self, h: &mut Hidden<R>, i: usize) {
+        match (&self.ln, self.act) {
+            (Some(ln), Activation::Relu) => ln[i].forward_relu_rows(h),
+            (ln, act) => hidden_rows(ln.as_ref().map(|l| &l[i]), act, h),
+        }
+    }
+
+    /// [`block`](Self::block) plus the JVP of each row's `A` tangents.
+    #[inline(always)]
+    fn block_jvp(&self, h: &mut [[f32; SF_HIDDEN]], t: &mut [[[f32; SF_HIDDEN]; A]], i: usize) {
+        match (&self.ln, self.act) {
+            (Some(ln), Activation::Relu) => ln[i].forward_relu_jvp_rows(h, t),
+            (ln, act) => hidden_rows_jvp(ln.as_ref().map(|l| &l[i]), act, h, t),
+        }
     }
 
     /// First layer for all candidates: the observation part is shared.
@@ -229,10 +331,10 @@ impl<'a, const S: usize, const A: usize, const H: usize, const F: usize> SfNet<'
     ) {
         let mut h = [[0.0; SF_HIDDEN]; R];
         self.input_layer_into(obs, actions, &mut h);
-        self.ln1.forward_relu_rows(&mut h);
+        self.block(&mut h, 0);
         let mut h2 = [self.fc2.bias.to_array(); R];
         self.fc2.weight.matmul_acc(&h, h2.as_flattened_mut());
-        self.ln2.forward_relu_rows(&mut h2);
+        self.block(&mut h2, 1);
         self.out.forward_batch(&h2, psi);
     }
 
@@ -254,12 +356,12 @@ impl<'a, const S: usize, const A: usize, const H: usize, const F: usize> SfNet<'
             self.in_act.column_into(k, s);
         }
         let mut t: [[[f32; SF_HIDDEN]; A]; R] = [seed; R];
-        self.ln1.forward_relu_jvp_rows(&mut h, &mut t);
+        self.block_jvp(&mut h, &mut t, 0);
         let mut h2 = [[0.0; SF_HIDDEN]; R];
         let mut t2 = [[[0.0; SF_HIDDEN]; A]; R];
         self.fc2.forward_batch(&h, &mut h2);
         self.fc2.jvp_batch(t.as_flattened(), t2.as_flattened_mut());
-        self.ln2.forward_relu_jvp_rows(&mut h2, &mut t2);
+        self.block_jvp(&mut h2, &mut t2, 1);
         self.out.forward_batch(&h2, psi);
         self.out
             .jvp_batch(t2.as_flattened(), dpsi.as_flattened_mut());
@@ -337,6 +439,8 @@ pub struct ModelInfo<const D: usize> {
     pub eval_hov: [f32; D],
     /// Mixture switch distance (m).
     pub switch_distance: f32,
+    /// The networks' LayerNorm and activation switches.
+    pub arch: Arch,
 }
 
 impl<const D: usize> ModelInfo<D> {
@@ -405,17 +509,32 @@ fn info<const D: usize>(blob: &Blob<'_>) -> ModelInfo<D> {
         eval_nav: arr(&h.tasks.eval_nav),
         eval_hov: arr(&h.tasks.eval_hov),
         switch_distance: h.tasks.switch_distance,
+        arch: h.arch,
     }
 }
 
-/// Where each twin's tensors start in a model's table (after the policy's).
-const TWIN: [usize; 2] = [
-    POLICY_TENSORS.len(),
-    POLICY_TENSORS.len() + SEQUENTIAL_SUFFIXES.len(),
-];
-
-fn split<'a, const N: usize>(parts: &[&'a [u8]], at: usize) -> Parts<'a, N> {
-    core::array::from_fn(|i| parts.get(at + i).copied().unwrap_or(&[]))
+/// The blob's policy and twins, viewed for these sizes: the table is checked
+/// against the architecture the header names, then cut per network.
+#[allow(clippy::type_complexity)]
+fn view_networks<'a, const S: usize, const A: usize, const H: usize, const F: usize>(
+    blob: &Blob<'a>,
+    kind: ModelKind,
+    d: usize,
+    twins: [&'static str; 2],
+) -> Result<(GaussianPolicy<'a, S, A, H>, TwinSf<'a, S, A, H, F>), BlobError> {
+    let arch = blob.header().arch;
+    let parts = blob.expect_tensors(&model_table(kind, S, A, d, arch))?;
+    let (policy, sf) = networks(kind, S, A, d, arch);
+    let p = policy.tensors().len();
+    let n = sf.suffixes().len();
+    let twin =
+        |k: usize| SfNet::from_parts(parts.get(p + k * n..).unwrap_or(&[]), arch.sf, twins[k]);
+    Ok((
+        GaussianPolicy::from_parts(&parts, arch.policy)?,
+        TwinSf {
+            nets: [twin(0)?, twin(1)?],
+        },
+    ))
 }
 
 /// A composition agent: `D` primitives and their twin successor features, `D`
@@ -439,15 +558,10 @@ impl<'a, const S: usize, const A: usize, const D: usize> CompositionModel<'a, S,
     /// Views an already parsed blob.
     pub fn from_blob(blob: &Blob<'a>) -> Result<Self, BlobError> {
         check_dims(blob, ModelKind::Composition, S, A, D, D)?;
-        let parts = blob.expect_tensors(&model_table(ModelKind::Composition, S, A, D))?;
+        let (policy, sf) = view_networks(blob, ModelKind::Composition, D, ["sf1", "sf2"])?;
         Ok(Self {
-            policy: GaussianPolicy::from_parts(split(&parts, 0))?,
-            sf: TwinSf {
-                nets: [
-                    SfNet::from_parts(split(&parts, TWIN[0]), "sf1")?,
-                    SfNet::from_parts(split(&parts, TWIN[1]), "sf2")?,
-                ],
-            },
+            policy,
+            sf,
             info: info(blob),
         })
     }
@@ -473,15 +587,10 @@ impl<'a, const S: usize, const A: usize, const D: usize> SacModel<'a, S, A, D> {
     /// Views an already parsed blob.
     pub fn from_blob(blob: &Blob<'a>) -> Result<Self, BlobError> {
         check_dims(blob, ModelKind::Sac, S, A, D, 1)?;
-        let parts = blob.expect_tensors(&model_table(ModelKind::Sac, S, A, D))?;
+        let (policy, critics) = view_networks(blob, ModelKind::Sac, D, ["critic1", "critic2"])?;
         Ok(Self {
-            policy: GaussianPolicy::from_parts(split(&parts, 0))?,
-            critics: TwinSf {
-                nets: [
-                    SfNet::from_parts(split(&parts, TWIN[0]), "critic1")?,
-                    SfNet::from_parts(split(&parts, TWIN[1]), "critic2")?,
-                ],
-            },
+            policy,
+            critics,
             info: info(blob),
         })
     }

@@ -19,7 +19,7 @@
 //! assert!(Shape::of(EnvId::Pointer2d, FeatureSet::Simple).is_none());
 //! ```
 
-use crate::arch::{model_table, ModelKind, Table};
+use crate::arch::{model_table, Arch, ModelKind, Table};
 use crate::task::{feature_dim, EnvId, FeatureSet};
 
 /// A supported (robot, feature set) pair.
@@ -121,9 +121,16 @@ impl Shape {
         }
     }
 
-    /// The expected tensor table of a `kind` model of this shape.
-    pub fn table(self, kind: ModelKind) -> Table {
-        model_table(kind, self.obs_dim(), self.action_dim(), self.feature_dim())
+    /// The expected tensor table of a `kind` model of this shape with the
+    /// networks' switches `arch`.
+    pub fn table(self, kind: ModelKind, arch: Arch) -> Table {
+        model_table(
+            kind,
+            self.obs_dim(),
+            self.action_dim(),
+            self.feature_dim(),
+            arch,
+        )
     }
 }
 

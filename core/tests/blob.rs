@@ -2,7 +2,7 @@
 //! (random and mutated bytes never panic; any single bit flip is refused).
 
 use proptest::prelude::*;
-use sfcomp_core::arch::model_table;
+use sfcomp_core::arch::{model_table, Arch};
 use sfcomp_core::blob::writer::{random_model, write_blob, BlobMeta, TensorData, WriteError};
 use sfcomp_core::blob::{
     crc32, AlignedBytes, Blob, BlobError, ModelKind, FORMAT_VERSION, PREAMBLE_LEN, TENSOR_ALIGN,
@@ -68,7 +68,7 @@ fn as_version_1(b: &[u8]) -> Vec<u8> {
 
 /// Named tensors of the composition architecture with simple known values.
 fn named(s: usize, a: usize, d: usize) -> Vec<(&'static str, Vec<usize>, Vec<f32>)> {
-    model_table(ModelKind::Composition, s, a, d)
+    model_table(ModelKind::Composition, s, a, d, Arch::REFERENCE)
         .iter()
         .map(|(n, [r, c])| {
             let (r, c) = (*r as usize, *c as usize);
@@ -129,7 +129,7 @@ fn blob_sizes_of_the_deployment_shapes() {
     let pm = pm2d();
     let ptr = ptr2d(1);
     let payload = |s: usize, a: usize, d: usize| -> usize {
-        model_table(ModelKind::Composition, s, a, d)
+        model_table(ModelKind::Composition, s, a, d, Arch::REFERENCE)
             .iter()
             .map(|(_, [r, c])| 4 * (*r as usize) * (*c as usize))
             .sum()
@@ -537,4 +537,52 @@ proptest! {
         }
         let _ = Pointmass2dRegular::from_bytes(&m);
     }
+}
+
+/// The architecture switches: the reference networks are written as version
+/// 2 (every loader since version 2 reads them), any other as version 3, whose
+/// header carries the switches after the version-2 fields; both read back.
+#[test]
+fn architecture_switches_round_trip_in_the_oldest_version_that_holds_them() {
+    use sfcomp_core::arch::{Activation, NetOptions};
+    let mut meta = BlobMeta::new(
+        ModelKind::Composition,
+        EnvId::Pointmass2d,
+        FeatureSet::Regular,
+    )
+    .unwrap();
+    let reference = random_model(&meta, 3).unwrap();
+    assert_eq!(u16::from_le_bytes([reference[4], reference[5]]), 2);
+    assert_eq!(
+        Blob::parse(&reference).unwrap().header().arch,
+        Arch::REFERENCE
+    );
+    meta.arch = Arch {
+        policy: NetOptions {
+            layer_norm: true,
+            activation: Activation::Tanh,
+        },
+        sf: NetOptions {
+            layer_norm: false,
+            activation: Activation::Selu,
+        },
+    };
+    let other = random_model(&meta, 3).unwrap();
+    assert_eq!(u16::from_le_bytes([other[4], other[5]]), FORMAT_VERSION);
+    let blob = Blob::parse(&other).unwrap();
+    assert_eq!(blob.header().arch, meta.arch);
+    // 10 policy tensors (with ln1, ln2), 6 per twin without norms.
+    assert_eq!(blob.header().tensors.len(), 22);
+    assert_eq!(blob.header().tensors[6].name.as_str(), "policy.ln1.weight");
+    assert_eq!(blob.header().tensors[12].name.as_str(), "sf1.SF.2.weight");
+    // The same bytes labelled version 2 have two bytes too many in the header.
+    let mut relabelled = other.clone();
+    relabelled[4..6].copy_from_slice(&2u16.to_le_bytes());
+    fix_crc(&mut relabelled);
+    assert_eq!(Blob::parse(&relabelled).unwrap_err(), BlobError::BadHeader);
+    // And a reference blob labelled version 3 lacks them.
+    let mut relabelled = reference.clone();
+    relabelled[4..6].copy_from_slice(&3u16.to_le_bytes());
+    fix_crc(&mut relabelled);
+    assert_eq!(Blob::parse(&relabelled).unwrap_err(), BlobError::BadHeader);
 }

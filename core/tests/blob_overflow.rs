@@ -9,8 +9,7 @@
 use proptest::prelude::*;
 use sfcomp_core::blob::writer::{random_model, BlobMeta};
 use sfcomp_core::blob::{
-    crc32, Blob, BlobError, Header, ModelKind, TensorInfo, FORMAT_VERSION, PREAMBLE_LEN,
-    TENSOR_ALIGN,
+    crc32, Blob, BlobError, Header, ModelKind, TensorInfo, PREAMBLE_LEN, TENSOR_ALIGN,
 };
 use sfcomp_core::nets::{Pointmass2dRegular, SacModel};
 use sfcomp_core::task::{EnvId, FeatureSet};
@@ -38,7 +37,7 @@ fn fix_crc(b: &mut [u8]) {
 fn encode(header: &Header, payload: &[u8]) -> Vec<u8> {
     let hb = postcard::to_allocvec(header).unwrap();
     let mut out = b"SFCB".to_vec();
-    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out.extend_from_slice(&2u16.to_le_bytes());
     out.extend_from_slice(&(hb.len() as u32).to_le_bytes());
     out.extend_from_slice(&[0; 4]);
     out.extend_from_slice(&hb);

@@ -3,6 +3,7 @@
 //! per-robot impact state, explore mode).
 
 use proptest::prelude::*;
+use sfcomp_core::arch::{Arch, NetOptions};
 use sfcomp_core::blob::writer::{random_model, BlobMeta};
 use sfcomp_core::blob::ModelKind;
 use sfcomp_core::compose::*;
@@ -113,11 +114,18 @@ proptest! {
 }
 
 fn model_blob(env: EnvId, seed: u64) -> Vec<u8> {
-    random_model(
-        &BlobMeta::new(ModelKind::Composition, env, FeatureSet::Regular).unwrap(),
-        seed,
-    )
-    .unwrap()
+    model_blob_with(env, seed, Arch::REFERENCE)
+}
+
+fn model_blob_with(env: EnvId, seed: u64, arch: Arch) -> Vec<u8> {
+    let mut meta = BlobMeta::new(ModelKind::Composition, env, FeatureSet::Regular).unwrap();
+    meta.arch = arch;
+    random_model(&meta, seed).unwrap()
+}
+
+/// Every architecture switch, the same on both networks.
+fn every_arch() -> Vec<Arch> {
+    NetOptions::ALL.map(|o| Arch { policy: o, sf: o }).to_vec()
 }
 
 /// The analytic Jacobian of every SF twin agrees with finite differences.
@@ -227,6 +235,29 @@ fn jacobian_and_impact_match_finite_differences() {
         check_jvp_against_fd(&m, &obs);
         check_impact_against_fd(&m, &obs);
         let b = model_blob(EnvId::Pointer2d, seed);
+        let m = Pointer2dRegular::from_bytes(&b).unwrap();
+        let obs = [0.3, 0.5, -0.86, 4.0, -2.0, 0.5, 0.1, -0.4, 2.0, 0.0];
+        check_jvp_against_fd(&m, &obs);
+        check_impact_against_fd(&m, &obs);
+    }
+}
+
+#[test]
+fn every_architecture_switch_loads_and_its_jacobian_matches_finite_differences() {
+    for arch in every_arch() {
+        let b = model_blob_with(EnvId::Pointmass2d, 7, arch);
+        let m = Pointmass2dRegular::from_bytes(&b).unwrap();
+        assert_eq!(m.info.arch, arch);
+        let obs = [1.5, -3.0, 0.2, 0.7, -0.4, 0.9, -1.1];
+        check_jvp_against_fd(&m, &obs);
+        check_impact_against_fd(&m, &obs);
+        // The means-only path gives the forward's bits under every switch.
+        assert_eq!(
+            m.policy.means(&obs),
+            m.policy.forward(&obs).mean,
+            "{arch:?}"
+        );
+        let b = model_blob_with(EnvId::Pointer2d, 7, arch);
         let m = Pointer2dRegular::from_bytes(&b).unwrap();
         let obs = [0.3, 0.5, -0.86, 4.0, -2.0, 0.5, 0.1, -0.4, 2.0, 0.0];
         check_jvp_against_fd(&m, &obs);

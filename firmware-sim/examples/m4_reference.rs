@@ -12,17 +12,20 @@
 //!
 //! ```text
 //! cargo run -p sfcomp-firmware-sim --example m4_reference -- SLOT_A.bin SLOT_B.bin [STEPS]
-//! cargo run -p sfcomp-firmware-sim --example m4_reference -- --random-blob ENV FEATURES SEED OUT.sfc
+//! cargo run -p sfcomp-firmware-sim --example m4_reference -- --random-blob ENV FEATURES SEED OUT.sfc [POLICY SF]
 //! ```
 //! A slot image is what `sfcomp export --format bin` writes (slot header and
 //! blob), or any bytes (a file of `0xff` is erased flash). The second form
 //! writes a composition blob with random weights (the core's `random_model`),
-//! e.g. a model of a robot the firmware does not fly.
+//! e.g. a model of a robot the firmware does not fly; POLICY and SF choose its
+//! networks' switches, an activation name with `ln-` in front for a LayerNorm
+//! in each hidden layer (the reference's: `silu ln-relu`).
 use std::process::ExitCode;
 
 #[path = "../cortex-m4/src/scenario.rs"]
 mod scenario;
 
+use sfcomp_core::arch::{Activation, Arch, NetOptions};
 use sfcomp_core::blob::writer::{random_model, BlobMeta};
 use sfcomp_core::{EnvId, FeatureSet, ModelKind};
 
@@ -43,7 +46,7 @@ fn read(path: &str) -> Result<Vec<u8>, String> {
 }
 
 const USAGE: &str =
-    "usage: m4_reference SLOT_A.bin SLOT_B.bin [STEPS] | --random-blob ENV FEATURES SEED OUT.sfc";
+    "usage: m4_reference SLOT_A.bin SLOT_B.bin [STEPS] | --random-blob ENV FEATURES SEED OUT.sfc [POLICY SF]";
 
 fn main() -> ExitCode {
     if sfcomp_core::arithmetic() != sfcomp_core::Arithmetic::Separate {
@@ -57,7 +60,13 @@ fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let result = match args.as_slice() {
         [flag, env, features, seed, out] if flag == "--random-blob" => {
-            random_blob(env, features, seed, out)
+            random_blob(env, features, seed, out, Arch::REFERENCE)
+        }
+        [flag, env, features, seed, out, policy, sf] if flag == "--random-blob" => {
+            match (net_options(policy), net_options(sf)) {
+                (Ok(policy), Ok(sf)) => random_blob(env, features, seed, out, Arch { policy, sf }),
+                (Err(e), _) | (_, Err(e)) => Err(e),
+            }
         }
         [a, b] => reference(a, b, scenario::DEFAULT_STEPS),
         [a, b, steps] => match steps.parse() {
@@ -84,16 +93,32 @@ fn reference(a: &str, b: &str, steps: usize) -> Result<(), String> {
     run.map(|_| ()).map_err(|e| format!("error: {e}"))
 }
 
-fn random_blob(env: &str, features: &str, seed: &str, out: &str) -> Result<(), String> {
+/// `relu`, `ln-relu`, ...: an activation, with a LayerNorm when `ln-` comes first.
+fn net_options(s: &str) -> Result<NetOptions, String> {
+    let (layer_norm, act) = match s.strip_prefix("ln-") {
+        Some(act) => (true, act),
+        None => (false, s),
+    };
+    let activation = Activation::from_name(act)
+        .ok_or_else(|| format!("unknown activation `{act}` (silu, relu, tanh, selu)"))?;
+    Ok(NetOptions {
+        layer_norm,
+        activation,
+    })
+}
+
+fn random_blob(env: &str, features: &str, seed: &str, out: &str, arch: Arch) -> Result<(), String> {
     let env = EnvId::from_name(env).ok_or_else(|| format!("unknown robot `{env}`"))?;
     let features = FeatureSet::from_name(features)
         .ok_or_else(|| format!("unknown feature set `{features}`"))?;
     let seed: u64 = seed.parse().map_err(|e| format!("seed `{seed}`: {e}"))?;
-    let meta = BlobMeta::new(ModelKind::Composition, env, features).map_err(|e| e.to_string())?;
+    let mut meta =
+        BlobMeta::new(ModelKind::Composition, env, features).map_err(|e| e.to_string())?;
+    meta.arch = arch;
     let bytes = random_model(&meta, seed).map_err(|e| e.to_string())?;
     std::fs::write(out, &bytes).map_err(|e| format!("cannot write {out}: {e}"))?;
     println!(
-        "{out}: {} bytes, random {} {}",
+        "{out}: {} bytes, random {} {}, networks: {arch}",
         bytes.len(),
         env.name(),
         features.name()

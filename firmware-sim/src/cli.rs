@@ -514,6 +514,7 @@ pub fn info(args: &InfoArgs) -> Result<String, CliError> {
         let v = serde_json::json!({
             "model": m,
             "tensors": blob.header().tensors.len(),
+            "networks": blob.header().arch,
             "tasks": {
                 "train": t.train.as_slice(),
                 "eval_nav": t.eval_nav.as_slice(),
@@ -524,7 +525,7 @@ pub fn info(args: &InfoArgs) -> Result<String, CliError> {
         return Ok(serde_json::to_string_pretty(&v).unwrap_or_default() + "\n");
     }
     Ok(format!(
-        "{}: {} model for {}/{} (S={} A={} d={} heads={}), {} tensors, {} bytes, crc32 {}\n  train    w = {:?}\n  eval nav w = {:?}\n  eval hov w = {:?}\n  mixture switch at {} m\n",
+        "{}: {} model for {}/{} (S={} A={} d={} heads={}), {} tensors, {} bytes, crc32 {}\n  train    w = {:?}\n  eval nav w = {:?}\n  eval hov w = {:?}\n  mixture switch at {} m\n  networks: {}\n",
         m.path,
         m.kind,
         m.env,
@@ -539,6 +540,7 @@ pub fn info(args: &InfoArgs) -> Result<String, CliError> {
         t.train.as_slice(),
         t.eval_nav.as_slice(),
         t.eval_hov.as_slice(),
-        t.switch_distance
+        t.switch_distance,
+        blob.header().arch
     ))
 }

@@ -152,6 +152,7 @@ pub(crate) fn test_info() -> ModelInfo<6> {
         eval_nav: [1.0, 1.0, 0.0, 0.0, 0.0, 10.0],
         eval_hov: [0.0, 0.0, 0.0, 0.0, 1.0, 10.0],
         switch_distance: 3.0,
+        arch: sfcomp_core::arch::Arch::REFERENCE,
     }
 }
 

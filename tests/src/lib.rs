@@ -81,6 +81,8 @@ pub fn load_golden(set: &str) -> Golden {
         eval_nav: eval_nav.clone(),
         eval_hov: eval_nav,
         switch_distance: 3.0,
+        // The published code's networks.
+        arch: sfcomp_core::arch::Arch::REFERENCE,
     };
     let blob = write_model(&meta, |name| tensors.get(name).cloned()).expect("golden weights fit");
     Golden { json, blob }

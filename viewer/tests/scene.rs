@@ -185,7 +185,7 @@ fn a_non_finite_weight_in_the_blob_stops_the_step_and_moves_nothing() {
     // (every value finite) whose successor features overflow to infinity.
     let bytes = write_model(&meta, |name| {
         let shape = sfcomp_core::Shape::Pointmass2dRegular
-            .table(ModelKind::Composition)
+            .table(ModelKind::Composition, sfcomp_core::arch::Arch::REFERENCE)
             .iter()
             .find(|(n, _)| *n == name)
             .map(|(_, s)| *s)?;

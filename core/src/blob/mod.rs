@@ -8,7 +8,7 @@
 //! | 4..6 | format version (`u16`, currently [`FORMAT_VERSION`]) |
 //! | 6..10 | header length `H` (`u32`) |
 //! | 10..14 | CRC-32 (ISO-HDLC, as zlib) of bytes `14 .. end` (header and tensors) |
-//! | 14..14+H | [`Header`], postcard-encoded |
+//! | 14..14+H | [`Header`], postcard-encoded; in version 3 followed by its [`Arch`], postcard-encoded |
 //! | 14+H.. | zero padding to a multiple of [`TENSOR_ALIGN`] (64) bytes from the start (version 2) |
 //! | ..end | tensor payload: the tensors of the header's table, in order, as little-endian `f32`; 2-D tensors transposed (`[in][out]`); each padded with zeros to a multiple of 64 bytes (version 2; version 1 packs them) |
 //!
@@ -37,6 +37,7 @@
 use heapless::{String, Vec};
 use serde::{Deserialize, Serialize};
 
+use crate::arch::Arch;
 use crate::task::{feature_dim, EnvId, FeatureSet, MAX_FEATURES};
 
 mod error;
@@ -50,10 +51,14 @@ pub use owned::{AlignedBytes, OwnedBlob};
 
 /// First four bytes of every blob.
 pub const MAGIC: [u8; 4] = *b"SFCB";
-/// The format version the writer writes. The loader reads it and version 1.
-pub const FORMAT_VERSION: u16 = 2;
-/// Oldest version the loader still reads: version 1, the same header with the
-/// tensors packed without padding.
+/// The newest format version. The loader reads it and every version back to
+/// [`OLDEST_VERSION`]. The writer writes the oldest version that holds the
+/// model ([`version_for`]): 2 for the reference architecture, so that every
+/// loader since version 2 reads it, and 3 for a model with other
+/// architecture switches ([`Header::arch`]).
+pub const FORMAT_VERSION: u16 = 3;
+/// Oldest version the loader still reads: version 1, the version-2 header with
+/// the tensors packed without padding.
 pub const OLDEST_VERSION: u16 = 1;
 /// Version 2 alignment: the payload and every tensor in it start a multiple of
 /// this many bytes from the blob's first byte (zero padding in between). Held
@@ -138,6 +143,35 @@ pub struct Header {
     pub tasks: TaskPresets,
     /// The tensor table, in payload order.
     pub tensors: Vec<TensorInfo, MAX_TENSORS>,
+    /// The networks' LayerNorm and activation switches. Not part of the
+    /// postcard-encoded struct: version 3 encodes them right after it, in the
+    /// header's bytes; versions 1 and 2 have none, which means
+    /// [`Arch::REFERENCE`].
+    #[serde(skip)]
+    pub arch: Arch,
+}
+
+/// The format version that holds a model with the switches `arch`: 2 for the
+/// reference networks, 3 for any other.
+pub fn version_for(arch: &Arch) -> u16 {
+    if *arch == Arch::REFERENCE {
+        2
+    } else {
+        3
+    }
+}
+
+/// The header as stored: the postcard-encoded [`Header`], then, from version
+/// 3, its [`Arch`]. The encoding holds nothing else.
+fn decode_header(bytes: &[u8], version: u16) -> Option<Header> {
+    let (mut h, rest) = postcard::take_from_bytes::<Header>(bytes).ok()?;
+    if version >= 3 {
+        let (arch, rest) = postcard::take_from_bytes::<Arch>(rest).ok()?;
+        h.arch = arch;
+        rest.is_empty().then_some(h)
+    } else {
+        rest.is_empty().then_some(h)
+    }
 }
 
 impl Header {
@@ -302,10 +336,7 @@ impl<'a> Blob<'a> {
                     needed: header_end as usize,
                     found: bytes.len(),
                 })?;
-        let header: Header = match postcard::take_from_bytes(header_bytes) {
-            Ok((h, [])) => h,
-            _ => return Err(BlobError::BadHeader),
-        };
+        let header = decode_header(header_bytes, version).ok_or(BlobError::BadHeader)?;
         let align = version_align(version);
         let payload_start = padded(header_end, align).ok_or(too_large("header length"))?;
         let payload_len = header
@@ -403,17 +434,18 @@ impl<'a> Blob<'a> {
 
     /// Checks the tensor table against an expected list of (name, shape) and
     /// returns each tensor's bytes in that order.
-    pub fn expect_tensors<const N: usize>(
+    pub fn expect_tensors(
         &self,
-        expected: &[(&'static str, [u32; 2]); N],
-    ) -> Result<[&'a [u8]; N], BlobError> {
-        if self.header.tensors.len() != N {
+        expected: &[(&'static str, [u32; 2])],
+    ) -> Result<Vec<&'a [u8], MAX_TENSORS>, BlobError> {
+        let n = expected.len();
+        if self.header.tensors.len() != n {
             return Err(BlobError::TensorCount {
-                expected: N,
+                expected: n,
                 found: self.header.tensors.len(),
             });
         }
-        let mut out: [&'a [u8]; N] = [&[]; N];
+        let mut out: Vec<&'a [u8], MAX_TENSORS> = Vec::new();
         let tensors = expected.iter().zip(self.header.tensors.iter());
         for (i, (((name, shape), t), (start, len))) in tensors.zip(self.spans()).enumerate() {
             if t.name.as_str() != *name {
@@ -429,13 +461,17 @@ impl<'a> Blob<'a> {
                     found: t.shape,
                 });
             }
-            out[i] =
+            let bytes =
                 self.payload
                     .get(start..start.saturating_add(len))
                     .ok_or(BlobError::Truncated {
                         needed: start.saturating_add(len),
                         found: self.payload.len(),
                     })?;
+            out.push(bytes).map_err(|_| BlobError::TensorCount {
+                expected: n,
+                found: MAX_TENSORS,
+            })?;
         }
         Ok(out)
     }

@@ -105,6 +105,8 @@ pub struct BlobMeta {
     pub eval_hov: AVec<f32>,
     /// Mixture switch distance (m).
     pub switch_distance: f32,
+    /// The networks' LayerNorm and activation switches.
+    pub arch: crate::arch::Arch,
 }
 
 fn small_vec(v: &[f32]) -> Result<Vec<f32, MAX_FEATURES>, WriteError> {
@@ -179,13 +181,19 @@ pub fn write_blob(meta: &BlobMeta, tensors: &[TensorData<'_>]) -> Result<AVec<u8
             switch_distance: meta.switch_distance,
         },
         tensors: table,
+        arch: meta.arch,
     };
-    let header_bytes = postcard::to_allocvec(&header).map_err(|_| WriteError::Encode)?;
+    let version = version_for(&meta.arch);
+    let mut header_bytes = postcard::to_allocvec(&header).map_err(|_| WriteError::Encode)?;
+    if version >= 3 {
+        header_bytes
+            .extend_from_slice(&postcard::to_allocvec(&meta.arch).map_err(|_| WriteError::Encode)?);
+    }
     let header_end = PREAMBLE_LEN + header_bytes.len();
     let payload_start = header_end.next_multiple_of(TENSOR_ALIGN);
     let mut out = AVec::with_capacity(payload_start + payload.len());
     out.extend_from_slice(&MAGIC);
-    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out.extend_from_slice(&version.to_le_bytes());
     let header_len =
         u32::try_from(header_bytes.len()).map_err(|_| WriteError::TooLarge("header"))?;
     out.extend_from_slice(&header_len.to_le_bytes());
@@ -247,7 +255,13 @@ pub fn write_model(
 impl BlobMeta {
     /// The tensor table this header's model must carry.
     fn table(&self) -> crate::arch::Table {
-        crate::arch::model_table(self.kind, self.obs_dim, self.action_dim, self.feature_dim)
+        crate::arch::model_table(
+            self.kind,
+            self.obs_dim,
+            self.action_dim,
+            self.feature_dim,
+            self.arch,
+        )
     }
 
     /// The header fields of a `kind` model for `env` / `features`, with the
@@ -274,6 +288,7 @@ impl BlobMeta {
             eval_nav: preset(Preset::EvalNav)?,
             eval_hov: preset(Preset::EvalHov)?,
             switch_distance: EVAL_SWITCH_DISTANCE,
+            arch: crate::arch::Arch::REFERENCE,
         })
     }
 }
@@ -288,12 +303,15 @@ pub fn random_model(meta: &BlobMeta, seed: u64) -> Result<AVec<u8>, WriteError> 
     let mut tensors = AVec::new();
     for (name, [r, c]) in table.iter() {
         let (r, c) = (*r as usize, *c as usize);
-        let is_ln = name.contains(".1.") || name.contains(".4.");
+        // A LayerNorm weight is the only weight of one column; the SF/Q
+        // output layer is `6` with norms and `4` without.
+        let is_ln = name.ends_with("weight") && c == 1;
+        let is_out = name.ends_with(".6.weight") || (name.ends_with(".4.weight") && !is_ln);
         let values: AVec<f32> = (0..r * c)
             .map(|_| {
                 let z = crate::rng::normal(&mut rng);
                 if name.ends_with("weight") && !is_ln {
-                    let g = if name.contains(".6.") { 3.0 } else { 1.0 };
+                    let g = if is_out { 3.0 } else { 1.0 };
                     z * g / crate::math::sqrt(c as f32)
                 } else if name.ends_with("weight") {
                     1.0 + 0.1 * z

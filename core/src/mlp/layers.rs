@@ -4,7 +4,7 @@
 
 use super::dispatch::with_active_kernel;
 use super::kernel::{decode_le, dot, le_f32, sum, tree_sum, Matrix};
-use crate::arch::LAYER_NORM_EPS;
+use crate::arch::{LAYER_NORM_EPS, SELU_ALPHA, SELU_LAMBDA};
 use crate::math;
 
 /// A length-`N` vector of little-endian `f32` in borrowed bytes.
@@ -290,6 +290,13 @@ impl Activation {
             Activation::Relu => x.max(0.0),
             Activation::Silu => x * math::sigmoid(x),
             Activation::Tanh => math::tanh(x),
+            Activation::Selu => {
+                if x > 0.0 {
+                    SELU_LAMBDA * x
+                } else {
+                    SELU_LAMBDA * SELU_ALPHA * (math::exp(x) - 1.0)
+                }
+            }
         }
     }
 
@@ -312,6 +319,13 @@ impl Activation {
                 let t = math::tanh(x);
                 1.0 - t * t
             }
+            Activation::Selu => {
+                if x > 0.0 {
+                    SELU_LAMBDA
+                } else {
+                    SELU_LAMBDA * SELU_ALPHA * math::exp(x)
+                }
+            }
         }
     }
 
@@ -327,6 +341,35 @@ impl Activation {
                 }
             },
         )
+    }
+
+    /// [`forward`](Self::forward) over a slice of any length, out of line:
+    /// one copy of the code for every width (the fixed-size version is
+    /// unrolled per width, which a firmware pays for in flash).
+    #[inline(never)]
+    pub fn forward_slice(self, x: &mut [f32]) {
+        with_active_kernel(
+            #[inline(always)]
+            || {
+                for v in x.iter_mut() {
+                    *v = self.apply(*v);
+                }
+            },
+        )
+    }
+
+    /// [`forward_jvp`](Self::forward_jvp) over a slice `x` and its tangents,
+    /// rows of `x.len()` values one after another in `tangents`, out of line.
+    #[inline(never)]
+    pub fn forward_jvp_slice(self, x: &mut [f32], tangents: &mut [f32]) {
+        let n = x.len();
+        for (k, xv) in x.iter_mut().enumerate() {
+            let d = self.derivative(*xv);
+            for t in tangents.chunks_exact_mut(n.max(1)) {
+                t[k] *= d;
+            }
+            *xv = self.apply(*xv);
+        }
     }
 
     /// Applies `f` to `x` and `f'(x)` to each tangent row, in place.

@@ -10,7 +10,7 @@
 //!   stored *transposed* (`[IN][OUT]`, see `docs/blob-format.md`) so that the
 //!   inner loop runs over contiguous outputs, which the compiler vectorises.
 //! - [`LayerNorm`]: `y = gamma (x - mean) / sqrt(var + 1e-5) + beta`, biased variance.
-//! - [`Activation`]: ReLU, SiLU `x sigmoid(x)`, tanh.
+//! - [`Activation`]: ReLU, SiLU `x sigmoid(x)`, tanh, SELU.
 //!
 //! Forward-mode JVP: every layer also maps tangent rows `t = dx` to `dy`
 //! (`Linear`: `W t`, no bias; `LayerNorm`: `gamma/sigma (t - mean t - xhat mean(xhat t))`;
@@ -241,7 +241,7 @@ mod tests {
 
     #[test]
     fn activation_jvps_match_finite_differences() {
-        for act in [Activation::Silu, Activation::Tanh, Activation::Relu] {
+        for act in Activation::ALL {
             fd_check::<6>(
                 |x| {
                     let mut y = *x;
@@ -255,6 +255,19 @@ mod tests {
                     dt[0]
                 },
             );
+        }
+        // The slice versions give the fixed-size versions' bits.
+        for act in Activation::ALL {
+            let x: [f32; 6] = core::array::from_fn(|i| (i as f32 * 1.3 + 0.4).sin() * 2.0);
+            let t: [[f32; 6]; 2] = [x.map(|v| v * 0.5 + 0.1), x.map(|v| 1.0 - v)];
+            let (mut a, mut ta) = (x, t);
+            act.forward_jvp(&mut a, &mut ta);
+            let (mut b, mut tb) = (x, t);
+            act.forward_jvp_slice(&mut b, tb.as_flattened_mut());
+            assert_eq!((a, ta), (b, tb), "{act:?}");
+            let mut c = x;
+            act.forward_slice(&mut c);
+            assert_eq!(a, c, "{act:?}");
         }
         assert_eq!(Activation::Silu.apply(1.0), 1.0 / (1.0 + (-1.0f32).exp()));
         assert_eq!(Activation::Relu.apply(-2.0), 0.0);

@@ -2,7 +2,7 @@
 //! --help-config` prints and unknown fields are checked against.
 
 /// Every field of [`Config`] with its documentation, in declaration order.
-pub const FIELD_DOCS: [(&str, &str); 37] = [
+pub const FIELD_DOCS: [(&str, &str); 41] = [
     (
         "env",
         "Robot: `pointmass2d`, `pointer2d` or `pointmass3d`.",
@@ -134,6 +134,22 @@ pub const FIELD_DOCS: [(&str, &str); 37] = [
     (
         "per_beta",
         "Prioritised replay: the importance-weight exponent at the start, annealed linearly to 1 at the end of training.",
+    ),
+    (
+        "policy_layer_norm",
+        "A LayerNorm in each hidden layer of the policy (the reference: false).",
+    ),
+    (
+        "policy_activation",
+        "Activation of the policy's hidden layers: `silu` (the reference), `relu`, `tanh` or `selu`.",
+    ),
+    (
+        "sf_layer_norm",
+        "A LayerNorm in each hidden layer of the SF (SAC: Q) networks (the reference: true).",
+    ),
+    (
+        "sf_activation",
+        "Activation of the SF (SAC: Q) networks' hidden layers: `relu` (the reference), `silu`, `tanh` or `selu`.",
     ),
     (
         "reference_compat",

@@ -24,6 +24,7 @@
 
 use crate::learning::learner::TargetAction;
 use serde::{Deserialize, Serialize};
+use sfcomp_core::arch::{Activation, Arch, NetOptions};
 use sfcomp_core::compose::msf_gating;
 use sfcomp_core::task::{feature_dim, EnvId, FeatureSet};
 
@@ -97,6 +98,14 @@ pub struct Config {
     pub per_alpha: f64,
     #[serde(default = "per_beta")]
     pub per_beta: f64,
+    #[serde(default)]
+    pub policy_layer_norm: bool,
+    #[serde(default = "policy_activation")]
+    pub policy_activation: Activation,
+    #[serde(default = "sf_layer_norm")]
+    pub sf_layer_norm: bool,
+    #[serde(default = "sf_activation")]
+    pub sf_activation: Activation,
     pub reference_compat: bool,
     pub sync_every: usize,
     pub threads: usize,
@@ -116,6 +125,20 @@ fn per_alpha() -> f64 {
 
 fn per_beta() -> f64 {
     0.4
+}
+
+// Run folders written before the architecture switches existed trained the
+// reference's networks.
+fn policy_activation() -> Activation {
+    NetOptions::POLICY_REFERENCE.activation
+}
+
+fn sf_layer_norm() -> bool {
+    NetOptions::SF_REFERENCE.layer_norm
+}
+
+fn sf_activation() -> Activation {
+    NetOptions::SF_REFERENCE.activation
 }
 
 impl Default for Config {
@@ -156,6 +179,10 @@ impl Default for Config {
             prioritized_replay: false,
             per_alpha: per_alpha(),
             per_beta: per_beta(),
+            policy_layer_norm: NetOptions::POLICY_REFERENCE.layer_norm,
+            policy_activation: policy_activation(),
+            sf_layer_norm: sf_layer_norm(),
+            sf_activation: sf_activation(),
             reference_compat: false,
             sync_every: 1,
             threads: 0,
@@ -173,6 +200,20 @@ impl Config {
     /// Feature dimension d.
     pub fn feature_dim(&self) -> usize {
         feature_dim(self.env, self.features).unwrap_or(0)
+    }
+
+    /// The networks' LayerNorm and activation switches.
+    pub fn arch(&self) -> Arch {
+        Arch {
+            policy: NetOptions {
+                layer_norm: self.policy_layer_norm,
+                activation: self.policy_activation,
+            },
+            sf: NetOptions {
+                layer_norm: self.sf_layer_norm,
+                activation: self.sf_activation,
+            },
+        }
     }
 
     /// The entropy target of every head.

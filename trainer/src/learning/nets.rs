@@ -19,8 +19,9 @@
 //!
 //! ```
 //! use candle_core::{Device, Tensor};
+//! use sfcomp_core::arch::NetOptions;
 //! use sfcomp_trainer::learning::nets::SfNet;
-//! let net = SfNet::new(7, 2, 6, 6, 0).unwrap();
+//! let net = SfNet::new(7, 2, 6, 6, NetOptions::SF_REFERENCE, 0).unwrap();
 //! let s = Tensor::zeros((3, 7), candle_core::DType::F32, &Device::Cpu).unwrap();
 //! let a = Tensor::zeros((3, 2), candle_core::DType::F32, &Device::Cpu).unwrap();
 //! assert_eq!(net.forward(&s, &a).unwrap().dims(), &[3, 36]);
@@ -29,8 +30,8 @@
 use crate::learning::kernels::{mix64, tensor, to_vec};
 use candle_core::{Result, Tensor, Var, D};
 use sfcomp_core::arch::{
-    Activation, Layer, PolicyArch, SfArch, LAYER_NORM_EPS, LOG_STD_MAX, LOG_STD_MIN,
-    POLICY_TENSORS, SEQUENTIAL_SUFFIXES,
+    Activation, Layer, NetOptions, PolicyArch, SfArch, LAYER_NORM_EPS, LOG_STD_MAX, LOG_STD_MIN,
+    SELU_ALPHA, SELU_LAMBDA,
 };
 use sfcomp_core::rng::{seeded, uniform, DefaultRng};
 
@@ -140,6 +141,19 @@ fn widths(layers: &[Layer]) -> (Vec<(usize, usize)>, Vec<usize>) {
     (linear, norm)
 }
 
+/// The two hidden layers' LayerNorms of widths `norms` (none, or one per
+/// hidden layer).
+fn two_norms(norms: &[usize]) -> Result<[Option<LayerNorm>; 2]> {
+    match *norms {
+        [] => Ok([None, None]),
+        [a, b] => Ok([Some(LayerNorm::new(a)?), Some(LayerNorm::new(b)?)]),
+        _ => Err(candle_core::Error::Msg(format!(
+            "nets: a network has no LayerNorm or one per hidden layer, the architecture {}",
+            norms.len()
+        ))),
+    }
+}
+
 /// `layers` applied to `x`, taking the Linear and LayerNorm modules in order.
 fn run(layers: &[Layer], linear: &[&Linear], norm: &[&LayerNorm], x: Tensor) -> Result<Tensor> {
     let (mut li, mut ni) = (linear.iter(), norm.iter());
@@ -152,6 +166,9 @@ fn run(layers: &[Layer], linear: &[&Linear], norm: &[&LayerNorm], x: Tensor) -> 
             Layer::Act(Activation::Relu) => h.relu()?,
             Layer::Act(Activation::Silu) => candle_nn::ops::silu(&h)?,
             Layer::Act(Activation::Tanh) => h.tanh()?,
+            Layer::Act(Activation::Selu) => {
+                (h.elu(f64::from(SELU_ALPHA))? * f64::from(SELU_LAMBDA))?
+            }
         };
     }
     Ok(h)
@@ -181,6 +198,8 @@ pub struct SfGrads {
     /// Output Linear's bias (`6.bias`).
     pub fc6_b: Vec<f32>,
 }
+// Without LayerNorm the `ln*` fields stay empty and the Linear layers are
+// `0.`, `2.` and `4.` (the names come from the core's table).
 
 /// Gradients of a [`GaussianPolicy`], one field per parameter.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -197,6 +216,14 @@ pub struct PolicyGrads {
     pub fc3_w: Vec<f32>,
     /// `fc3.bias`.
     pub fc3_b: Vec<f32>,
+    /// `ln1.weight` (empty without LayerNorm).
+    pub ln1_w: Vec<f32>,
+    /// `ln1.bias`.
+    pub ln1_b: Vec<f32>,
+    /// `ln2.weight`.
+    pub ln2_w: Vec<f32>,
+    /// `ln2.bias`.
+    pub ln2_b: Vec<f32>,
 }
 
 /// Elementwise `acc += x` over the fields of two gradient structs (any order,
@@ -246,10 +273,19 @@ impl PolicyGrads {
             fc2_b,
             fc3_w,
             fc3_b,
+            ln1_w,
+            ln1_b,
+            ln2_w,
+            ln2_b,
         } = self;
         add_fields(
-            &mut [fc1_w, fc1_b, fc2_w, fc2_b, fc3_w, fc3_b],
-            &[&o.fc1_w, &o.fc1_b, &o.fc2_w, &o.fc2_b, &o.fc3_w, &o.fc3_b],
+            &mut [
+                fc1_w, fc1_b, fc2_w, fc2_b, fc3_w, fc3_b, ln1_w, ln1_b, ln2_w, ln2_b,
+            ],
+            &[
+                &o.fc1_w, &o.fc1_b, &o.fc2_w, &o.fc2_b, &o.fc3_w, &o.fc3_b, &o.ln1_w, &o.ln1_b,
+                &o.ln2_w, &o.ln2_b,
+            ],
         );
     }
 }
@@ -259,14 +295,16 @@ impl PolicyGrads {
 pub struct SfNet {
     /// Input Linear (`0.`).
     pub fc0: Linear,
-    /// First LayerNorm (`1.`).
-    pub ln1: LayerNorm,
-    /// Hidden Linear (`3.`).
+    /// First LayerNorm (`1.`), when the network has norms.
+    pub ln1: Option<LayerNorm>,
+    /// Hidden Linear (`3.`; `2.` without norms).
     pub fc3: Linear,
-    /// Second LayerNorm (`4.`).
-    pub ln4: LayerNorm,
-    /// Output Linear (`6.`).
+    /// Second LayerNorm (`4.`), when the network has norms.
+    pub ln4: Option<LayerNorm>,
+    /// Output Linear (`6.`; `4.` without norms).
     pub fc6: Linear,
+    /// LayerNorm and activation of the hidden layers.
+    pub opts: NetOptions,
     /// S.
     pub obs_dim: usize,
     /// A.
@@ -278,36 +316,41 @@ pub struct SfNet {
 }
 
 impl SfNet {
-    /// A freshly initialised network; `seed` fixes its weights.
+    /// A freshly initialised network with the switches `opts`; `seed` fixes
+    /// its weights.
     ///
     /// # Errors
-    /// candle's; an architecture other than three Linear and two LayerNorm layers.
+    /// candle's; an architecture other than three Linear layers (and none or
+    /// two LayerNorm layers).
     pub fn new(
         obs_dim: usize,
         act_dim: usize,
         heads: usize,
         features: usize,
+        opts: NetOptions,
         seed: u64,
     ) -> Result<Self> {
         let arch = SfArch {
             inputs: obs_dim + act_dim,
             outputs: heads * features,
+            opts,
         };
         let (linear, norm) = widths(&arch.layers());
-        let (&[l0, l3, l6], &[n1, n4]) = (&linear[..], &norm[..]) else {
+        let (&[l0, l3, l6], norms) = (&linear[..], &norm[..]) else {
             return Err(candle_core::Error::Msg(format!(
-                "nets: SfNet holds 3 Linear and 2 LayerNorm layers, the architecture {} and {}",
-                linear.len(),
-                norm.len()
+                "nets: SfNet holds 3 Linear layers, the architecture {}",
+                linear.len()
             )));
         };
+        let [ln1, ln4] = two_norms(norms)?;
         let mut rng = seeded(seed);
         Ok(Self {
             fc0: Linear::new(l0.0, l0.1, &mut rng)?,
-            ln1: LayerNorm::new(n1)?,
+            ln1,
             fc3: Linear::new(l3.0, l3.1, &mut rng)?,
-            ln4: LayerNorm::new(n4)?,
+            ln4,
             fc6: Linear::new(l6.0, l6.1, &mut rng)?,
+            opts,
             obs_dim,
             act_dim,
             heads,
@@ -320,6 +363,7 @@ impl SfNet {
         SfArch {
             inputs: self.obs_dim + self.act_dim,
             outputs: self.heads * self.features,
+            opts: self.opts,
         }
     }
 
@@ -328,40 +372,41 @@ impl SfNet {
     /// # Errors
     /// candle's (shape mismatch).
     pub fn forward(&self, s: &Tensor, a: &Tensor) -> Result<Tensor> {
+        let norms: Vec<&LayerNorm> = self.ln1.iter().chain(&self.ln4).collect();
         run(
             &self.arch().layers(),
             &[&self.fc0, &self.fc3, &self.fc6],
-            &[&self.ln1, &self.ln4],
+            &norms,
             Tensor::cat(&[s, a], 1)?,
         )
     }
 
     /// Each parameter with its gradient in `g`, in blob order
-    /// ([`SEQUENTIAL_SUFFIXES`]): the one place where SF gradients meet their
+    /// ([`SfArch::suffixes`]): the one place where SF gradients meet their
     /// variables.
-    pub fn with_grads<'a, 'g>(&'a self, g: &'g SfGrads) -> [(&'a Var, &'g [f32]); 10] {
-        [
-            (&self.fc0.weight, &g.fc0_w),
-            (&self.fc0.bias, &g.fc0_b),
-            (&self.ln1.weight, &g.ln1_w),
-            (&self.ln1.bias, &g.ln1_b),
-            (&self.fc3.weight, &g.fc3_w),
-            (&self.fc3.bias, &g.fc3_b),
-            (&self.ln4.weight, &g.ln4_w),
-            (&self.ln4.bias, &g.ln4_b),
-            (&self.fc6.weight, &g.fc6_w),
-            (&self.fc6.bias, &g.fc6_b),
-        ]
+    pub fn with_grads<'a, 'g>(&'a self, g: &'g SfGrads) -> Vec<(&'a Var, &'g [f32])> {
+        let mut out = vec![(&self.fc0.weight, &g.fc0_w[..]), (&self.fc0.bias, &g.fc0_b)];
+        if let Some(ln) = &self.ln1 {
+            out.extend([(&ln.weight, &g.ln1_w[..]), (&ln.bias, &g.ln1_b)]);
+        }
+        out.extend([(&self.fc3.weight, &g.fc3_w[..]), (&self.fc3.bias, &g.fc3_b)]);
+        if let Some(ln) = &self.ln4 {
+            out.extend([(&ln.weight, &g.ln4_w[..]), (&ln.bias, &g.ln4_b)]);
+        }
+        out.extend([(&self.fc6.weight, &g.fc6_w[..]), (&self.fc6.bias, &g.fc6_b)]);
+        out
     }
 
-    /// The ten parameters in blob order (see [`SEQUENTIAL_SUFFIXES`]).
-    pub fn vars(&self) -> [&Var; 10] {
-        self.with_grads(&SfGrads::default()).map(|(v, _)| v)
+    /// The parameters in blob order (see [`SfArch::suffixes`]).
+    pub fn vars(&self) -> Vec<&Var> {
+        let none = SfGrads::default();
+        self.with_grads(&none).into_iter().map(|(v, _)| v).collect()
     }
 
-    /// `(prefix + suffix, var)` for the ten parameters.
+    /// `(prefix + suffix, var)` for the parameters.
     pub fn named(&self, prefix: &str) -> Vec<(String, &Var)> {
-        SEQUENTIAL_SUFFIXES
+        self.arch()
+            .suffixes()
             .iter()
             .zip(self.vars())
             .map(|(s, v)| (format!("{prefix}{s}"), v))
@@ -378,6 +423,12 @@ pub struct GaussianPolicy {
     pub fc2: Linear,
     /// Output Linear (`fc3`), means then log-stds.
     pub fc3: Linear,
+    /// LayerNorm after `fc1` (`ln1`), when the network has norms.
+    pub ln1: Option<LayerNorm>,
+    /// LayerNorm after `fc2` (`ln2`).
+    pub ln2: Option<LayerNorm>,
+    /// LayerNorm and activation of the hidden layers.
+    pub opts: NetOptions,
     /// S.
     pub obs_dim: usize,
     /// A.
@@ -387,28 +438,41 @@ pub struct GaussianPolicy {
 }
 
 impl GaussianPolicy {
-    /// A freshly initialised policy; `seed` fixes its weights.
+    /// A freshly initialised policy with the switches `opts`; `seed` fixes
+    /// its weights.
     ///
     /// # Errors
-    /// candle's; an architecture other than three Linear layers.
-    pub fn new(obs_dim: usize, act_dim: usize, heads: usize, seed: u64) -> Result<Self> {
+    /// candle's; an architecture other than three Linear layers (and none or
+    /// two LayerNorm layers).
+    pub fn new(
+        obs_dim: usize,
+        act_dim: usize,
+        heads: usize,
+        opts: NetOptions,
+        seed: u64,
+    ) -> Result<Self> {
         let arch = PolicyArch {
             obs: obs_dim,
             action: act_dim,
             heads,
+            opts,
         };
-        let (linear, _) = widths(&arch.layers());
+        let (linear, norm) = widths(&arch.layers());
         let &[l1, l2, l3] = &linear[..] else {
             return Err(candle_core::Error::Msg(format!(
                 "nets: GaussianPolicy holds 3 Linear layers, the architecture {}",
                 linear.len()
             )));
         };
+        let [ln1, ln2] = two_norms(&norm)?;
         let mut rng = seeded(seed);
         Ok(Self {
             fc1: Linear::new(l1.0, l1.1, &mut rng)?,
             fc2: Linear::new(l2.0, l2.1, &mut rng)?,
             fc3: Linear::new(l3.0, l3.1, &mut rng)?,
+            ln1,
+            ln2,
+            opts,
             obs_dim,
             act_dim,
             heads,
@@ -421,6 +485,7 @@ impl GaussianPolicy {
             obs: self.obs_dim,
             action: self.act_dim,
             heads: self.heads,
+            opts: self.opts,
         }
     }
 
@@ -429,10 +494,11 @@ impl GaussianPolicy {
     /// # Errors
     /// candle's (shape mismatch).
     pub fn forward(&self, s: &Tensor) -> Result<(Tensor, Tensor)> {
+        let norms: Vec<&LayerNorm> = self.ln1.iter().chain(&self.ln2).collect();
         let out = run(
             &self.arch().layers(),
             &[&self.fc1, &self.fc2, &self.fc3],
-            &[],
+            &norms,
             s.clone(),
         )?;
         let ha = self.heads * self.act_dim;
@@ -448,27 +514,38 @@ impl GaussianPolicy {
     }
 
     /// Each parameter with its gradient in `g`, in blob order
-    /// ([`POLICY_TENSORS`]): the one place where policy gradients meet their
-    /// variables.
-    pub fn with_grads<'a, 'g>(&'a self, g: &'g PolicyGrads) -> [(&'a Var, &'g [f32]); 6] {
-        [
-            (&self.fc1.weight, &g.fc1_w),
+    /// ([`PolicyArch::tensors`]): the one place where policy gradients meet
+    /// their variables.
+    pub fn with_grads<'a, 'g>(&'a self, g: &'g PolicyGrads) -> Vec<(&'a Var, &'g [f32])> {
+        let mut out = vec![
+            (&self.fc1.weight, &g.fc1_w[..]),
             (&self.fc1.bias, &g.fc1_b),
             (&self.fc2.weight, &g.fc2_w),
             (&self.fc2.bias, &g.fc2_b),
             (&self.fc3.weight, &g.fc3_w),
             (&self.fc3.bias, &g.fc3_b),
-        ]
+        ];
+        if let (Some(l1), Some(l2)) = (&self.ln1, &self.ln2) {
+            out.extend([
+                (&l1.weight, &g.ln1_w[..]),
+                (&l1.bias, &g.ln1_b),
+                (&l2.weight, &g.ln2_w),
+                (&l2.bias, &g.ln2_b),
+            ]);
+        }
+        out
     }
 
-    /// The six parameters in blob order.
-    pub fn vars(&self) -> [&Var; 6] {
-        self.with_grads(&PolicyGrads::default()).map(|(v, _)| v)
+    /// The parameters in blob order.
+    pub fn vars(&self) -> Vec<&Var> {
+        let none = PolicyGrads::default();
+        self.with_grads(&none).into_iter().map(|(v, _)| v).collect()
     }
 
-    /// `(policy.fcN.weight|bias, var)` for the six parameters.
+    /// `(policy.<tensor>, var)` for the parameters.
     pub fn named(&self) -> Vec<(String, &Var)> {
-        POLICY_TENSORS
+        self.arch()
+            .tensors()
             .iter()
             .zip(self.vars())
             .map(|(n, v)| ((*n).to_string(), v))
@@ -493,9 +570,10 @@ impl TwinSf {
         act_dim: usize,
         heads: usize,
         features: usize,
+        opts: NetOptions,
         seed: u64,
     ) -> Result<Self> {
-        let net = |t| SfNet::new(obs_dim, act_dim, heads, features, stream(seed, t));
+        let net = |t| SfNet::new(obs_dim, act_dim, heads, features, opts, stream(seed, t));
         Ok(Self {
             nets: [net(0)?, net(1)?],
         })
@@ -522,7 +600,7 @@ impl TwinSf {
                 l.weight = Var::from_tensor(&l.weight.as_tensor().copy()?)?;
                 l.bias = Var::from_tensor(&l.bias.as_tensor().copy()?)?;
             }
-            for l in [&mut net.ln1, &mut net.ln4] {
+            for l in [&mut net.ln1, &mut net.ln4].into_iter().flatten() {
                 l.weight = Var::from_tensor(&l.weight.as_tensor().copy()?)?;
                 l.bias = Var::from_tensor(&l.bias.as_tensor().copy()?)?;
             }
@@ -554,31 +632,45 @@ pub fn values(v: &Var) -> Result<Vec<f32>> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use candle_core::Device;
 
+    use sfcomp_core::arch::Arch;
+
+    /// Every architecture switch, the same on both networks.
+    pub(crate) fn every_arch() -> Vec<Arch> {
+        NetOptions::ALL.map(|o| Arch { policy: o, sf: o }).to_vec()
+    }
+
     #[test]
     fn shapes_follow_the_core_tables() {
-        let pol = GaussianPolicy::new(7, 2, 6, 1).unwrap();
-        let sf = TwinSf::new(7, 2, 6, 6, 2).unwrap();
-        let table =
-            sfcomp_core::arch::model_table(sfcomp_core::arch::ModelKind::Composition, 7, 2, 6);
-        let mut named = pol.named();
-        named.extend(sf.nets[0].named("sf1.SF."));
-        named.extend(sf.nets[1].named("sf2.SF."));
-        assert_eq!(named.len(), table.len());
-        for ((n, v), (tn, [r, c])) in named.iter().zip(table.iter()) {
-            assert_eq!(n, tn);
-            let numel: usize = v.dims().iter().product();
-            assert_eq!(numel, (*r * *c) as usize, "{n}");
-            assert_eq!(v.dims()[0], *r as usize, "{n}");
+        for arch in every_arch() {
+            let pol = GaussianPolicy::new(7, 2, 6, arch.policy, 1).unwrap();
+            let sf = TwinSf::new(7, 2, 6, 6, arch.sf, 2).unwrap();
+            let table = sfcomp_core::arch::model_table(
+                sfcomp_core::arch::ModelKind::Composition,
+                7,
+                2,
+                6,
+                arch,
+            );
+            let mut named = pol.named();
+            named.extend(sf.nets[0].named("sf1.SF."));
+            named.extend(sf.nets[1].named("sf2.SF."));
+            assert_eq!(named.len(), table.len());
+            for ((n, v), (tn, [r, c])) in named.iter().zip(table.iter()) {
+                assert_eq!(n, tn);
+                let numel: usize = v.dims().iter().product();
+                assert_eq!(numel, (*r * *c) as usize, "{n}");
+                assert_eq!(v.dims()[0], *r as usize, "{n}");
+            }
         }
     }
 
     #[test]
     fn policy_outputs_are_bounded() {
-        let pol = GaussianPolicy::new(7, 2, 6, 1).unwrap();
+        let pol = GaussianPolicy::new(7, 2, 6, NetOptions::POLICY_REFERENCE, 1).unwrap();
         let s = Tensor::randn(0f32, 3.0, (5, 7), &Device::Cpu).unwrap();
         let (m, ls) = pol.forward(&s).unwrap();
         assert_eq!(m.dims(), &[5, 6, 2]);
@@ -592,7 +684,7 @@ mod tests {
 
     #[test]
     fn deep_clone_is_independent() {
-        let sf = TwinSf::new(7, 2, 2, 2, 3).unwrap();
+        let sf = TwinSf::new(7, 2, 2, 2, NetOptions::SF_REFERENCE, 3).unwrap();
         let t = sf.deep_clone().unwrap();
         let w = &t.nets[0].fc0.bias;
         w.set(&Tensor::ones(w.dims(), candle_core::DType::F32, &Device::Cpu).unwrap())

@@ -353,7 +353,11 @@ mod tests {
                 "lr_alpha",
                 "lr_policy",
                 "lr_sf",
+                "policy_activation",
+                "policy_layer_norm",
                 "prioritized_replay",
+                "sf_activation",
+                "sf_layer_norm",
                 "target_entropy",
                 "tau"
             ]
@@ -367,6 +371,10 @@ mod tests {
         assert_eq!(json[5]["kind"], "float");
         assert_eq!(json[5]["low"], 1e-4);
         assert_eq!(json[2]["choices"], serde_json::json!([true, false]));
+        assert_eq!(
+            json[9]["choices"],
+            serde_json::json!(["relu", "silu", "tanh", "selu"])
+        );
     }
 
     #[test]
@@ -402,6 +410,7 @@ mod tests {
         // The config's own checks reach the endpoints and the choices.
         assert!(err("[batch_size]\nchoices = [0, 64]").contains("[batch_size] value 0"));
         assert!(err("[entropy_tuning]\nchoices = [1, 2]").contains("true or false"));
+        assert!(err("[sf_activation]\nchoices = [\"relu\", \"gelu\"]").contains("gelu"));
         assert!(err("tau = 3").contains("must be a table"));
         assert!(err("").contains("has no parameter"));
         assert!(err("[tau\n").contains("search space s.toml"));

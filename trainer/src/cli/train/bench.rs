@@ -41,6 +41,10 @@ pub struct BenchTrainArgs {
     /// Worker threads (0: one per core).
     #[arg(long, default_value_t = 0, value_parser = crate::cli::bench::parse_threads)]
     pub threads: usize,
+    /// Override a config field of the measured learner, KEY=VALUE (repeatable;
+    /// e.g. `--set sf_layer_norm=false --set sf_activation=selu`).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
 }
 
 /// What `sfcomp bench train` measured.
@@ -70,7 +74,7 @@ pub fn bench_train(args: &BenchTrainArgs) -> Result<TrainBenchReport, Box<dyn st
         .max()
         .unwrap_or(256)
         .max(args.loop_batch);
-    let o = vec![
+    let mut o = vec![
         ("env".to_string(), args.env.name().to_string()),
         ("agent".to_string(), args.agent.name().to_string()),
         ("features".to_string(), args.features.name().to_string()),
@@ -82,6 +86,9 @@ pub fn bench_train(args: &BenchTrainArgs) -> Result<TrainBenchReport, Box<dyn st
         ),
         ("threads".to_string(), args.threads.to_string()),
     ];
+    for kv in &args.set {
+        o.push(config::parse_override(kv)?);
+    }
     let cfg = config::resolve("paper", &o)?;
     if !(args.seconds > 0.0 && args.seconds <= 3600.0) {
         return Err(CliError::Seconds(args.seconds).into());

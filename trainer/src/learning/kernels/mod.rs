@@ -34,7 +34,9 @@ use rayon::prelude::*;
 use sfcomp_core::arch::LAYER_NORM_EPS;
 use sfcomp_core::mlp::vectorised;
 
+mod block;
 mod tensors;
+pub use block::{block_bwd, block_fwd, Block, BlockCache};
 pub use tensors::{not_cpu, tensor, to_vec, with_f32, with_f32_2};
 
 /// Rows per rayon task: enough work (8 K values at H = 128) to amortise a task.
@@ -318,6 +320,25 @@ impl PreAct<'_> {
             }
         }
     }
+}
+
+/// The pre-activation rows `[rows, H]` of `z` (before the bias), written out:
+/// the input of [`block_fwd`], which takes plain rows.
+pub fn pre_rows(z: PreAct<'_>, rows: usize) -> Vec<f32> {
+    let mut out = vec![[0.0f32; H]; rows];
+    for (r, v) in out.iter_mut().enumerate() {
+        z.fill(r, v);
+    }
+    out.into_flattened()
+}
+
+/// The output-gradient rows `[rows, H]` of `dy`, written out (for [`block_bwd`]).
+pub fn grad_rows(dy: GradIn<'_>, rows: usize) -> Vec<f32> {
+    let mut out = vec![[0.0f32; H]; rows];
+    for (r, g) in out.iter_mut().enumerate() {
+        dy.fill(r, g);
+    }
+    out.into_flattened()
 }
 
 /// Bias, dropout, LayerNorm and ReLU of `rows` rows (one chunk, sequential: the

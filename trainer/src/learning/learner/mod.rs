@@ -46,6 +46,7 @@ use crate::learning::adam::{Adam, AdamParams};
 use crate::learning::kernels;
 use crate::learning::nets::{role, stream, GaussianPolicy, PolicyGrads, SfGrads, TwinSf};
 use candle_core::{Result, Var};
+use sfcomp_core::arch::Arch;
 
 /// Keeps `log(1 - a^2 + eps)` finite where `tanh` saturates (`spec/method.md` section 5).
 const LOG_PI_EPS: f32 = 1e-6;
@@ -95,6 +96,8 @@ pub struct LearnerConfig {
     pub entropy_tuning: bool,
     /// Dropout after each hidden Linear of the SF nets (0 = off).
     pub dropout: f32,
+    /// The networks' LayerNorm and activation switches.
+    pub arch: Arch,
     /// Seed of the initial weights (one stream per network, see
     /// [`crate::learning::nets::stream`]) and of the learner's noise.
     pub seed: u64,
@@ -202,8 +205,15 @@ impl Learner {
     pub fn new(cfg: LearnerConfig) -> Result<Self> {
         kernels::prime_allocator();
         let (s, a, n) = (cfg.obs_dim, cfg.act_dim, cfg.heads);
-        let policy = GaussianPolicy::new(s, a, n, stream(cfg.seed, role::POLICY))?;
-        let sf = TwinSf::new(s, a, n, cfg.features, stream(cfg.seed, role::SF))?;
+        let policy = GaussianPolicy::new(s, a, n, cfg.arch.policy, stream(cfg.seed, role::POLICY))?;
+        let sf = TwinSf::new(
+            s,
+            a,
+            n,
+            cfg.features,
+            cfg.arch.sf,
+            stream(cfg.seed, role::SF),
+        )?;
         let sf_target = sf.deep_clone()?;
         let opt_sf = Adam::new(cfg.sf_adam, &sizes(&sf.vars()));
         let opt_policy = Adam::new(cfg.policy_adam, &sizes(&policy.vars()));

@@ -8,28 +8,30 @@
 //! parts of each layer (bias, dropout, LayerNorm, activation and their
 //! derivatives) are the fused kernels of [`crate::learning::kernels`].
 //!
-//! The passes are written for the layer sequence of the core's description
-//! ([`SfArch::layers`], [`PolicyArch::layers`]) and the widths it gives
-//! (the kernels' row width [`kernels::H`] is `SF_HIDDEN`); the `const` checks
-//! below stop the build if that description changes shape under them.
+//! The passes follow the core's description of the layers
+//! ([`sfcomp_core::arch::SfArch::layers`], [`sfcomp_core::arch::PolicyArch::layers`]):
+//! the reference's layer sequences run on fused kernels (the kernels' row
+//! width [`kernels::H`] is `SF_HIDDEN`), every other architecture switch on
+//! the generic layer [`kernels::block_fwd`], which is checked against them.
 
 use super::{HALF_LOG_2PI, LOG_PI_EPS};
 use crate::learning::kernels::{
-    self, bias_silu_fwd, col_sums, ln_relu_bwd, ln_relu_fwd, row, silu_bwd, tensor, with_f32,
-    with_f32_2, Dropout, GradIn, LnCache, LnGrads, LnParams, PreAct, Row,
+    self, bias_silu_fwd, block_bwd, block_fwd, col_sums, ln_relu_bwd, ln_relu_fwd, row, silu_bwd,
+    tensor, with_f32, with_f32_2, Block, BlockCache, Dropout, GradIn, LnCache, LnGrads, LnParams,
+    PreAct, Row,
 };
-use crate::learning::nets::{values, GaussianPolicy, PolicyGrads, SfNet};
+use crate::learning::nets::{values, GaussianPolicy, LayerNorm, PolicyGrads, SfNet};
 use candle_core::{Result, Tensor};
 use rayon::prelude::*;
-use sfcomp_core::arch::{
-    Activation, Layer, PolicyArch, SfArch, LOG_STD_MAX, LOG_STD_MIN, POLICY_HIDDEN, SF_HIDDEN,
-};
+use sfcomp_core::arch::{Activation, Layer, LOG_STD_MAX, LOG_STD_MIN, POLICY_HIDDEN, SF_HIDDEN};
 
 pub(super) const H: usize = kernels::H;
 
-/// Whether `l` is the SF sequence the fused passes implement:
-/// `Linear -> LayerNorm(H) -> ReLU -> Linear(H, H) -> LayerNorm(H) -> ReLU -> Linear(H, _)`.
-const fn fits_sf_passes(l: [Layer; 7]) -> bool {
+/// Whether `l` is the SF sequence the fused kernels implement (the
+/// reference's): `Linear -> LayerNorm(H) -> ReLU -> Linear(H, H) ->
+/// LayerNorm(H) -> ReLU -> Linear(H, _)`. Any other switch takes the generic
+/// layer ([`kernels::block_fwd`]).
+fn fits_fused_sf(l: &[Layer]) -> bool {
     matches!(
         l,
         [
@@ -53,9 +55,10 @@ const fn fits_sf_passes(l: [Layer; 7]) -> bool {
     )
 }
 
-/// Whether `l` is the policy sequence [`policy_forward`] implements:
-/// `Linear -> SiLU -> Linear -> SiLU -> Linear -> tanh`, hidden width `POLICY_HIDDEN`.
-const fn fits_policy_passes(l: [Layer; 6]) -> bool {
+/// Whether `l` is the policy sequence of the fused SiLU kernels (the
+/// reference's): `Linear -> SiLU -> Linear -> SiLU -> Linear -> tanh`, hidden
+/// width `POLICY_HIDDEN`.
+fn fits_fused_policy(l: &[Layer]) -> bool {
     matches!(
         l,
         [
@@ -77,22 +80,6 @@ const fn fits_policy_passes(l: [Layer; 6]) -> bool {
         ]
     )
 }
-
-const _: () = assert!(fits_sf_passes(
-    SfArch {
-        inputs: 9,
-        outputs: 36
-    }
-    .layers()
-));
-const _: () = assert!(fits_policy_passes(
-    PolicyArch {
-        obs: 7,
-        action: 2,
-        heads: 6
-    }
-    .layers()
-));
 
 /// Rows per chunk of the SF passes. Each chunk runs all layers of a net for its
 /// rows while they are in cache (about 256 KiB per activation array), and the
@@ -132,11 +119,12 @@ pub(super) struct NetView {
     /// The output layer's weight `[n d, H]`.
     pub(super) w6: Tensor,
     b0: Row,
-    g1: Row,
-    be1: Row,
     b3: Row,
-    g4: Row,
-    be4: Row,
+    /// The two hidden LayerNorms' `(gamma, beta)`, when the net has them.
+    norms: Option<[(Row, Row); 2]>,
+    act: Activation,
+    /// The reference's layers: the fused kernels apply.
+    fused: bool,
     /// The output layer's bias `[n d]`.
     pub(super) b6: Vec<f32>,
     w6_vals: Vec<f32>,
@@ -147,6 +135,15 @@ impl NetView {
     pub(super) fn of(net: &SfNet) -> Result<Self> {
         let (s, a) = (net.obs_dim, net.act_dim);
         let w0_act = net.fc0.weight.narrow(1, s, a)?;
+        let norm = |ln: &Option<LayerNorm>| -> Result<Option<(Row, Row)>> {
+            ln.as_ref()
+                .map(|l| Ok((row(&values(&l.weight)?)?, row(&values(&l.bias)?)?)))
+                .transpose()
+        };
+        let norms = match (norm(&net.ln1)?, norm(&net.ln4)?) {
+            (Some(n1), Some(n4)) => Some([n1, n4]),
+            _ => None,
+        };
         Ok(Self {
             w0_t: kernels::to_vec(&net.fc0.weight.t()?)?,
             w0_obs: net.fc0.weight.narrow(1, 0, s)?,
@@ -156,11 +153,10 @@ impl NetView {
             w3: net.fc3.weight.as_tensor().clone(),
             w6: net.fc6.weight.as_tensor().clone(),
             b0: row(&values(&net.fc0.bias)?)?,
-            g1: row(&values(&net.ln1.weight)?)?,
-            be1: row(&values(&net.ln1.bias)?)?,
             b3: row(&values(&net.fc3.bias)?)?,
-            g4: row(&values(&net.ln4.weight)?)?,
-            be4: row(&values(&net.ln4.bias)?)?,
+            norms,
+            act: net.opts.activation,
+            fused: fits_fused_sf(&net.arch().layers()),
             b6: values(&net.fc6.bias)?,
             w6_vals: values(&net.fc6.weight)?,
             features: net.features,
@@ -173,6 +169,28 @@ impl NetView {
         kernels::to_vec(&obs.matmul(&self.w0_obs.t()?)?)
     }
 
+    /// Hidden layer `i`'s parameters for the generic layer.
+    fn block(&self, i: usize) -> Block<'_> {
+        Block {
+            bias: if i == 0 { &self.b0 } else { &self.b3 },
+            norm: self.norms.as_ref().map(|n| (&n[i].0[..], &n[i].1[..])),
+            act: self.act,
+        }
+    }
+
+    /// Hidden layer `i`'s parameters for the fused LayerNorm + ReLU kernel
+    /// (an error unless the net has norms).
+    fn ln_params(&self, i: usize) -> Result<LnParams<'_>> {
+        let n = self.norms.as_ref().ok_or_else(|| {
+            candle_core::Error::Msg("passes: the fused kernel needs the LayerNorms".into())
+        })?;
+        Ok(LnParams {
+            bias: if i == 0 { &self.b0 } else { &self.b3 },
+            gamma: &n[i].0,
+            beta: &n[i].1,
+        })
+    }
+
     /// Row `i d + j` of the output layer and its bias: head `i`'s feature `j`.
     pub(super) fn out_row(&self, i: usize, j: usize) -> Result<(Row, f32)> {
         let r = i * self.features + j;
@@ -180,13 +198,21 @@ impl NetView {
     }
 }
 
+/// What one hidden layer's forward keeps for its backward.
+enum LayerCache {
+    /// The fused LayerNorm + ReLU kernel's.
+    Fused(LnCache),
+    /// The generic layer's.
+    Generic(BlockCache),
+}
+
 /// Hidden activations of one chunk (and the backward caches).
 pub(super) struct Hidden {
     pub(super) h1: Tensor,
-    c1: LnCache,
+    c1: LayerCache,
     /// The last hidden layer's activations `[len, H]` (input of the output layer).
     pub(super) h2: Tensor,
-    c2: LnCache,
+    c2: LayerCache,
 }
 
 /// What the input layer of a chunk starts from.
@@ -221,37 +247,31 @@ pub(super) fn hidden(
             w_act: &v.w_act_t,
         },
     };
-    let (h1, c1) = ln_relu_fwd(
-        pre,
-        len,
-        LnParams {
-            bias: &v.b0,
-            gamma: &v.g1,
-            beta: &v.be1,
-        },
-        drop[0],
-        cache,
-    );
+    if !v.fused {
+        let z0 = kernels::pre_rows(pre, len);
+        let (h1, c1) = block_fwd(&z0, H, v.block(0), drop[0], cache);
+        let h1 = tensor(h1, &[len, H])?;
+        let z3 = h1.matmul(&v.w3.t()?)?;
+        let (h2, c2) = with_f32(&z3, |z3| block_fwd(z3, H, v.block(1), drop[1], cache))?;
+        return Ok(Hidden {
+            h1,
+            c1: LayerCache::Generic(c1.unwrap_or_default()),
+            h2: tensor(h2, &[len, H])?,
+            c2: LayerCache::Generic(c2.unwrap_or_default()),
+        });
+    }
+    let (h1, c1) = ln_relu_fwd(pre, len, v.ln_params(0)?, drop[0], cache);
     let h1 = tensor(h1, &[len, H])?;
     let z3 = h1.matmul(&v.w3.t()?)?;
+    let p1 = v.ln_params(1)?;
     let (h2, c2) = with_f32(&z3, |z3| {
-        ln_relu_fwd(
-            PreAct::Rows(z3),
-            len,
-            LnParams {
-                bias: &v.b3,
-                gamma: &v.g4,
-                beta: &v.be4,
-            },
-            drop[1],
-            cache,
-        )
+        ln_relu_fwd(PreAct::Rows(z3), len, p1, drop[1], cache)
     })?;
     Ok(Hidden {
         h1,
-        c1: c1.unwrap_or_default(),
+        c1: LayerCache::Fused(c1.unwrap_or_default()),
         h2: tensor(h2, &[len, H])?,
-        c2: c2.unwrap_or_default(),
+        c2: LayerCache::Fused(c2.unwrap_or_default()),
     })
 }
 
@@ -276,27 +296,52 @@ pub(super) fn hidden_backward(
     drop: [Option<Dropout>; 2],
     param_grads: bool,
 ) -> Result<(Tensor, Option<HiddenGrads>)> {
-    let (dz3, g4) = with_f32(&hid.h2, |h2| {
-        ln_relu_bwd(dy, h2, &hid.c2, &v.g4, len, drop[1], param_grads)
-    })?;
-    let dz3 = tensor(dz3, &[len, H])?;
-    let dw3 = if param_grads {
-        Some(kernels::to_vec(&dz3.t()?.matmul(&hid.h1)?)?)
-    } else {
-        None
+    let dw3 = |dz3: &Tensor| -> Result<Option<Vec<f32>>> {
+        if param_grads {
+            Ok(Some(kernels::to_vec(&dz3.t()?.matmul(&hid.h1)?)?))
+        } else {
+            Ok(None)
+        }
     };
-    let dh1 = dz3.matmul(&v.w3)?;
-    let (dz0, g1) = with_f32_2(&dh1, &hid.h1, |dh1, h1| {
-        ln_relu_bwd(
-            GradIn::Rows(dh1),
-            h1,
-            &hid.c1,
-            &v.g1,
-            len,
-            drop[0],
-            param_grads,
-        )
-    })?;
+    let (dz0, dw3, g4, g1) = match (&hid.c1, &hid.c2) {
+        (LayerCache::Fused(c1), LayerCache::Fused(c2)) => {
+            let (g1_gamma, g4_gamma) = (v.ln_params(0)?.gamma, v.ln_params(1)?.gamma);
+            let (dz3, g4) = with_f32(&hid.h2, |h2| {
+                ln_relu_bwd(dy, h2, c2, g4_gamma, len, drop[1], param_grads)
+            })?;
+            let dz3 = tensor(dz3, &[len, H])?;
+            let dw3 = dw3(&dz3)?;
+            let dh1 = dz3.matmul(&v.w3)?;
+            let (dz0, g1) = with_f32_2(&dh1, &hid.h1, |dh1, h1| {
+                ln_relu_bwd(
+                    GradIn::Rows(dh1),
+                    h1,
+                    c1,
+                    g1_gamma,
+                    len,
+                    drop[0],
+                    param_grads,
+                )
+            })?;
+            (dz0, dw3, g4, g1)
+        }
+        (LayerCache::Generic(c1), LayerCache::Generic(c2)) => {
+            let dy = kernels::grad_rows(dy, len);
+            let (dz3, g4) = block_bwd(&dy, c2, H, v.block(1), drop[1], param_grads);
+            let dz3 = tensor(dz3, &[len, H])?;
+            let dw3 = dw3(&dz3)?;
+            let dh1 = dz3.matmul(&v.w3)?;
+            let (dz0, g1) = with_f32(&dh1, |dh1| {
+                block_bwd(dh1, c1, H, v.block(0), drop[0], param_grads)
+            })?;
+            (dz0, dw3, g4, g1)
+        }
+        _ => {
+            return Err(candle_core::Error::Msg(
+                "passes: the hidden layers' caches come from two kinds of kernel".into(),
+            ))
+        }
+    };
     let dz0 = tensor(dz0, &[len, H])?;
     Ok((
         dz0,
@@ -412,13 +457,88 @@ struct PolicyPass {
     /// `tanh` outputs of the log-std half before the clamp (for the clamp mask).
     ls_raw: Vec<f32>,
     h1: Tensor,
-    pre1: Vec<f32>,
+    c1: PolicyCache,
     h2: Tensor,
-    pre2: Vec<f32>,
+    c2: PolicyCache,
+}
+
+/// What one hidden layer of the policy keeps for its backward.
+enum PolicyCache {
+    /// The fused SiLU kernel's pre-activations.
+    Silu(Vec<f32>),
+    /// The generic layer's.
+    Generic(BlockCache),
+}
+
+/// The policy's hidden layer `i` for the generic layer, over `bias` and the
+/// values of its LayerNorm (if any).
+fn policy_block<'a>(
+    p: &GaussianPolicy,
+    bias: &'a [f32],
+    norm: &'a Option<(Vec<f32>, Vec<f32>)>,
+) -> Block<'a> {
+    Block {
+        bias,
+        norm: norm.as_ref().map(|(g, b)| (&g[..], &b[..])),
+        act: p.opts.activation,
+    }
+}
+
+/// A LayerNorm's `(weight, bias)` values, if the layer has one.
+fn norm_values(ln: &Option<LayerNorm>) -> Result<Option<(Vec<f32>, Vec<f32>)>> {
+    ln.as_ref()
+        .map(|l| Ok((values(&l.weight)?, values(&l.bias)?)))
+        .transpose()
+}
+
+/// One hidden layer of the policy on the product `z` `[b, hd]`.
+fn policy_layer(
+    p: &GaussianPolicy,
+    z: &Tensor,
+    bias: &[f32],
+    norm: &Option<(Vec<f32>, Vec<f32>)>,
+) -> Result<(Tensor, PolicyCache)> {
+    let (b, hd) = (z.dims()[0], POLICY_HIDDEN);
+    let (h, c) = if fits_fused_policy(&p.arch().layers()) {
+        let (h, pre) = with_f32(z, |z| bias_silu_fwd(z, bias, hd))?;
+        (h, PolicyCache::Silu(pre))
+    } else {
+        let blk = policy_block(p, bias, norm);
+        let (h, c) = with_f32(z, |z| block_fwd(z, hd, blk, None, true))?;
+        (h, PolicyCache::Generic(c.unwrap_or_default()))
+    };
+    Ok((tensor(h, &[b, hd])?, c))
+}
+
+/// Backward of [`policy_layer`]: `dz` and the gradients of the bias and of
+/// the LayerNorm (empty without one).
+fn policy_layer_backward(
+    p: &GaussianPolicy,
+    dh: &Tensor,
+    c: &PolicyCache,
+    bias: &[f32],
+    norm: &Option<(Vec<f32>, Vec<f32>)>,
+) -> Result<(Tensor, LnGrads)> {
+    let (b, hd) = (dh.dims()[0], POLICY_HIDDEN);
+    let (dz, g) = match c {
+        PolicyCache::Silu(pre) => {
+            let (dz, db) = with_f32(dh, |d| silu_bwd(d, pre, hd))?;
+            let g = LnGrads {
+                bias: db,
+                gamma: Vec::new(),
+                beta: Vec::new(),
+            };
+            (dz, g)
+        }
+        PolicyCache::Generic(c) => {
+            let blk = policy_block(p, bias, norm);
+            with_f32(dh, |d| block_bwd(d, c, hd, blk, None, true))?
+        }
+    };
+    Ok((tensor(dz, &[b, hd])?, g))
 }
 
 fn policy_forward(p: &GaussianPolicy, obs: &Tensor) -> Result<PolicyPass> {
-    let hd = POLICY_HIDDEN;
     let b = obs.dims()[0];
     let ha = p.heads * p.act_dim;
     let (b1, b2, b3) = (
@@ -426,12 +546,11 @@ fn policy_forward(p: &GaussianPolicy, obs: &Tensor) -> Result<PolicyPass> {
         values(&p.fc2.bias)?,
         values(&p.fc3.bias)?,
     );
+    let (n1, n2) = (norm_values(&p.ln1)?, norm_values(&p.ln2)?);
     let z1 = obs.matmul(&p.fc1.weight.t()?)?;
-    let (h1, pre1) = with_f32(&z1, |z| bias_silu_fwd(z, &b1, hd))?;
-    let h1 = tensor(h1, &[b, hd])?;
+    let (h1, c1) = policy_layer(p, &z1, &b1, &n1)?;
     let z2 = h1.matmul(&p.fc2.weight.t()?)?;
-    let (h2, pre2) = with_f32(&z2, |z| bias_silu_fwd(z, &b2, hd))?;
-    let h2 = tensor(h2, &[b, hd])?;
+    let (h2, c2) = policy_layer(p, &z2, &b2, &n2)?;
     let z3 = kernels::to_vec(&h2.matmul(&p.fc3.weight.t()?)?)?;
     let mut mean = vec![0.0; b * ha];
     let mut log_std = vec![0.0; b * ha];
@@ -449,9 +568,9 @@ fn policy_forward(p: &GaussianPolicy, obs: &Tensor) -> Result<PolicyPass> {
         log_std,
         ls_raw,
         h1,
-        pre1,
+        c1,
         h2,
-        pre2,
+        c2,
     })
 }
 
@@ -463,7 +582,6 @@ fn policy_backward(
     dmean: &[f32],
     dls: &[f32],
 ) -> Result<PolicyGrads> {
-    let hd = POLICY_HIDDEN;
     let b = obs.dims()[0];
     let ha = p.heads * p.act_dim;
     let mut dz3 = vec![0.0; b * 2 * ha];
@@ -484,20 +602,24 @@ fn policy_backward(
     let dz3 = tensor(dz3, &[b, 2 * ha])?;
     let dw3 = kernels::to_vec(&dz3.t()?.matmul(&pass.h2)?)?;
     let dh2 = dz3.matmul(p.fc3.weight.as_tensor())?;
-    let (dz2, db2) = with_f32(&dh2, |d| silu_bwd(d, &pass.pre2, hd))?;
-    let dz2 = tensor(dz2, &[b, hd])?;
+    let (b1, b2) = (values(&p.fc1.bias)?, values(&p.fc2.bias)?);
+    let (n1, n2) = (norm_values(&p.ln1)?, norm_values(&p.ln2)?);
+    let (dz2, g2) = policy_layer_backward(p, &dh2, &pass.c2, &b2, &n2)?;
     let dw2 = kernels::to_vec(&dz2.t()?.matmul(&pass.h1)?)?;
     let dh1 = dz2.matmul(p.fc2.weight.as_tensor())?;
-    let (dz1, db1) = with_f32(&dh1, |d| silu_bwd(d, &pass.pre1, hd))?;
-    let dz1 = tensor(dz1, &[b, hd])?;
+    let (dz1, g1) = policy_layer_backward(p, &dh1, &pass.c1, &b1, &n1)?;
     let dw1 = kernels::to_vec(&dz1.t()?.matmul(obs)?)?;
     Ok(PolicyGrads {
         fc1_w: dw1,
-        fc1_b: db1,
+        fc1_b: g1.bias,
         fc2_w: dw2,
-        fc2_b: db2,
+        fc2_b: g2.bias,
         fc3_w: dw3,
         fc3_b: db3,
+        ln1_w: g1.gamma,
+        ln1_b: g1.beta,
+        ln2_w: g2.gamma,
+        ln2_b: g2.beta,
     })
 }
 

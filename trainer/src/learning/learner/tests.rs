@@ -24,6 +24,7 @@ fn cfg(action: TargetAction, bonus: bool) -> LearnerConfig {
         target_entropy_bonus: bonus,
         entropy_tuning: true,
         dropout: 0.0,
+        arch: Arch::REFERENCE,
         seed: 5,
     }
 }
@@ -183,6 +184,11 @@ fn check_sac_shape(action: TargetAction, bonus: bool, b: usize) {
 }
 
 fn check_learner(l: Learner, b: usize) {
+    check_learner_within(l, b, 1e-4);
+}
+
+/// [`check_learner`] with the gradients' tolerance `tol`.
+fn check_learner_within(l: Learner, b: usize, tol: f32) {
     let c = l.cfg.clone();
     let (n, a, f) = (c.heads, c.act_dim, c.features);
     let d = data(b, &c);
@@ -213,7 +219,7 @@ fn check_learner(l: Learner, b: usize) {
         let grads = loss.backward().unwrap();
         for (j, (v, mine)) in net.with_grads(&g.sf[k]).iter().enumerate() {
             let gr = kernels::to_vec(grads.get(v).unwrap()).unwrap();
-            close(&format!("sf twin {k} param {j}"), mine, &gr, 1e-4);
+            close(&format!("sf twin {k} param {j}"), mine, &gr, tol);
         }
     }
 
@@ -254,7 +260,7 @@ fn check_learner(l: Learner, b: usize) {
     let grads = loss.backward().unwrap();
     for (j, (v, mine)) in l.policy.with_grads(&g.policy).iter().enumerate() {
         let gr = kernels::to_vec(grads.get(v).unwrap()).unwrap();
-        close(&format!("policy param {j}"), mine, &gr, 1e-4);
+        close(&format!("policy param {j}"), mine, &gr, tol);
     }
 
     // Temperatures: d/dlog_alpha_i of -mean(log_alpha_i (log pi + target)).
@@ -285,6 +291,24 @@ fn sac_shape_gradients_match_candle_autograd() {
     check_sac_shape(TargetAction::Sample, true, 6);
     check_sac_shape(TargetAction::Sample, false, CHUNK_ROWS + 123);
     check_sac_shape(TargetAction::Mean, false, 7);
+}
+
+/// Every LayerNorm and activation switch, on both networks, through the
+/// generic layer: targets, SF (Q) and policy gradients as candle's autograd
+/// gives them, composition and SAC shapes.
+#[test]
+fn every_architecture_switch_matches_candle_autograd() {
+    for arch in crate::learning::nets::tests::every_arch() {
+        let mut c = cfg(TargetAction::Sample, true);
+        c.arch = arch;
+        // Without norms the randomised nets' SFs are large, and the sums of
+        // their gradients round differently in the two implementations.
+        let tol = if arch.sf.layer_norm { 1e-4 } else { 5e-4 };
+        check_learner_within(learner_of(c.clone()), 9, tol);
+        c.heads = 1;
+        c.features = 1;
+        check_learner_within(learner_of(c), 7, tol);
+    }
 }
 
 #[test]
@@ -423,7 +447,21 @@ fn an_update_moves_every_parameter_group() {
 
 #[test]
 fn dropout_gradient_matches_finite_differences() {
+    dropout_gradient_matches_finite_differences_with(Arch::REFERENCE);
+    // The generic layer's dropout: no norms, SELU.
+    let plain = sfcomp_core::arch::NetOptions {
+        layer_norm: false,
+        activation: sfcomp_core::arch::Activation::Selu,
+    };
+    dropout_gradient_matches_finite_differences_with(Arch {
+        sf: plain,
+        ..Arch::REFERENCE
+    });
+}
+
+fn dropout_gradient_matches_finite_differences_with(arch: Arch) {
     let mut c = cfg(TargetAction::Mean, false);
+    c.arch = arch;
     c.dropout = 0.2;
     c.heads = 2;
     c.features = 2;

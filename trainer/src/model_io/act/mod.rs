@@ -140,6 +140,8 @@ pub struct ActOutput {
     /// The core's matrix kernel that computed the rows (`portable`, `avx2`,
     /// `avx512`: chosen for this CPU at run time, see `sfcomp_core::Kernel`).
     pub kernel: &'static str,
+    /// The networks' LayerNorm and activation switches, from the blob's header.
+    pub networks: sfcomp_core::arch::Arch,
     /// `actions[row][action]`.
     pub actions: Vec<Vec<f32>>,
     /// `q[row][candidate][head]` (SF-GPI, SFCPI, DAC, DAC-GPI) or `q[row]` (SAC).
@@ -401,6 +403,7 @@ pub fn act(blob_bytes: &[u8], input: &ActInput, opts: &ActOptions) -> Result<Act
         reference_compat: opts.reference_compat,
         sequence: opts.sequence,
         kernel: sfcomp_core::Kernel::active().name(),
+        networks: h.arch,
         ..ActOutput::default()
     };
     let shape = Shape::of(env, features).ok_or(BlobError::BadEnv { env, features })?;

@@ -29,6 +29,9 @@ pub fn table(out: &ActOutput) -> String {
             "each row a fresh robot"
         }
     );
+    if out.networks != sfcomp_core::arch::Arch::REFERENCE {
+        let _ = writeln!(s, "networks: {} (not the reference's)", out.networks);
+    }
     let extra = match out.rule {
         "sfgpi" => "candidate  max q",
         "dacgpi" => "heads      max kappa",

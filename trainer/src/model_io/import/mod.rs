@@ -45,7 +45,7 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use clap::{Args, ValueEnum};
-use sfcomp_core::arch::model_table;
+use sfcomp_core::arch::{model_table, Arch};
 use sfcomp_core::blob::writer::{write_model, BlobMeta, WriteError};
 use sfcomp_core::blob::{Blob, ModelKind};
 use sfcomp_core::task::{feature_dim, EnvId, FeatureSet};
@@ -413,9 +413,11 @@ fn undo_dropout_indices(tensors: &mut BTreeMap<String, Named>) {
     }
 }
 
-/// The blob's expected tensor table for a kind and shape.
+/// The blob's expected tensor table for a kind and shape: the published
+/// configuration's networks (its state_dict says nothing of the activation,
+/// so other switches cannot be told apart).
 fn table(kind: ModelKind, env: EnvId, d: usize) -> sfcomp_core::arch::Table {
-    model_table(kind, env.obs_dim(), env.action_dim(), d)
+    model_table(kind, env.obs_dim(), env.action_dim(), d, Arch::REFERENCE)
 }
 
 fn shape_fits(found: &[usize], expected: [u32; 2]) -> bool {

@@ -52,7 +52,7 @@ fn dropout_layout_is_renamed() {
 #[test]
 fn fitting_shapes_finds_the_env() {
     let mut t = BTreeMap::new();
-    for (name, [r, c]) in model_table(ModelKind::Composition, 10, 2, 5) {
+    for (name, [r, c]) in model_table(ModelKind::Composition, 10, 2, 5, Arch::REFERENCE) {
         let shape = if is_vector(name) {
             vec![r as usize]
         } else {

@@ -66,6 +66,7 @@ pub fn learner_config(cfg: &Config) -> LearnerConfig {
         target_entropy_bonus: cfg.target_entropy_bonus,
         entropy_tuning: cfg.entropy_tuning,
         dropout: cfg.dropout as f32,
+        arch: cfg.arch(),
         seed: cfg.seed,
     }
 }
@@ -78,6 +79,7 @@ pub fn learner_config(cfg: &Config) -> LearnerConfig {
 pub fn blob_meta(cfg: &Config) -> Result<BlobMeta, TrainError> {
     let (env, features) = (cfg.env, cfg.features);
     let mut meta = model_meta(model_kind(cfg.agent), env, features)?;
+    meta.arch = cfg.arch();
     let task = |t: crate::config::TaskName| t.task(env, features).map_err(TrainError::from);
     if let Task::Fixed(w) = task(cfg.train_task)? {
         meta.train = w.as_slice().to_vec();
