@@ -164,14 +164,11 @@ pub fn version_for(arch: &Arch) -> u16 {
 /// The header as stored: the postcard-encoded [`Header`], then, from version
 /// 3, its [`Arch`]. The encoding holds nothing else.
 fn decode_header(bytes: &[u8], version: u16) -> Option<Header> {
-    let (mut h, rest) = postcard::take_from_bytes::<Header>(bytes).ok()?;
+    let (mut h, mut rest) = postcard::take_from_bytes::<Header>(bytes).ok()?;
     if version >= 3 {
-        let (arch, rest) = postcard::take_from_bytes::<Arch>(rest).ok()?;
-        h.arch = arch;
-        rest.is_empty().then_some(h)
-    } else {
-        rest.is_empty().then_some(h)
+        (h.arch, rest) = postcard::take_from_bytes::<Arch>(rest).ok()?;
     }
+    rest.is_empty().then_some(h)
 }
 
 impl Header {

@@ -27,23 +27,14 @@ use sfcomp_core::mlp::vectorised;
 /// each loop is compiled (and vectorised) for one activation.
 macro_rules! per_activation {
     ($act:expr, |$f:ident| $body:expr) => {
+        per_activation!(@arms $act, $f, $body, Silu, Relu, Tanh, Selu)
+    };
+    (@arms $act:expr, $f:ident, $body:expr, $($v:ident),*) => {
         match $act {
-            Activation::Silu => {
-                let $f = Activation::Silu;
+            $(Activation::$v => {
+                let $f = Activation::$v;
                 $body
-            }
-            Activation::Relu => {
-                let $f = Activation::Relu;
-                $body
-            }
-            Activation::Tanh => {
-                let $f = Activation::Tanh;
-                $body
-            }
-            Activation::Selu => {
-                let $f = Activation::Selu;
-                $body
-            }
+            })*
         }
     };
 }
