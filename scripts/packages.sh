@@ -55,3 +55,20 @@ ensure_packages() {
   fi
   rm -f "$log"
 }
+
+# `sfcomp_binary`: sets and exports $SFCOMP, the sfcomp binary a script runs:
+# $SFCOMP itself where the caller names one (.ci/run passes the binary its
+# test step built, so that no script builds the trainer again in another
+# feature set), else this tree's `cargo build -p sfcomp-trainer --bin sfcomp`.
+sfcomp_binary() {
+  if [[ -n ${SFCOMP:-} ]]; then
+    if [[ ! -x $SFCOMP ]]; then
+      echo "SFCOMP=$SFCOMP is not an executable file (unset it to build sfcomp here)" >&2
+      exit 2
+    fi
+  else
+    cargo build -q -p sfcomp-trainer --bin sfcomp
+    SFCOMP=$ROOT/target/debug/sfcomp
+  fi
+  export SFCOMP
+}

@@ -22,6 +22,7 @@
 #      `slot: CASE -> OUTCOME`, failing unless QEMU's boot report equals the
 #      host's and the expected one.
 # Build outputs go to target/cortex-m4/. docs/embedded.md explains the figures.
+# SFCOMP=PATH runs that sfcomp binary instead of building one.
 #
 # Usage: bash scripts/qemu-m4.sh [--install]
 #        bash scripts/qemu-m4.sh --packages   (prints the Debian packages it needs)
@@ -72,8 +73,9 @@ ensure_packages qemu-m4.sh "${PACKAGES[@]}"
 # --- 2. models and slot images ---------------------------------------------
 step "models (golden weights of the published reference, random ones) and their slot images (sfcomp export)"
 mkdir -p "$OUT/blobs" "$OUT/slots" "$OUT/plugin"
-cargo run -q -p sfcomp-tests --example golden_blob -- pm2d_regular "$OUT/blobs/pm2d.sfc"
-cargo run -q -p sfcomp-tests --example golden_blob -- ptr2d_regular "$OUT/blobs/ptr2d.sfc"
+sfcomp_binary
+cargo run -q -p sfcomp-tests --bin golden_blob -- pm2d_regular "$OUT/blobs/pm2d.sfc"
+cargo run -q -p sfcomp-tests --bin golden_blob -- ptr2d_regular "$OUT/blobs/ptr2d.sfc"
 # Same robot, other weights; and a robot this firmware does not fly.
 cargo run -q -p sfcomp-firmware-sim --example m4_reference -- --random-blob pointmass2d regular 11 "$OUT/blobs/pm2d-new.sfc"
 cargo run -q -p sfcomp-firmware-sim --example m4_reference -- --random-blob pointmass3d regular 12 "$OUT/blobs/pm3d.sfc"
@@ -81,11 +83,11 @@ cargo run -q -p sfcomp-firmware-sim --example m4_reference -- --random-blob poin
 cargo run -q -p sfcomp-firmware-sim --example m4_reference -- --random-blob pointmass2d regular 13 "$OUT/blobs/pm2d-arch.sfc" ln-tanh selu
 export_slot() { # BLOB GENERATION NAME: the slot image NAME.bin and NAME.BOARD.SLOT.hex for each board and slot
   local blob=$1 gen=$2 name=$3
-  cargo run -q -p sfcomp-trainer --bin sfcomp -- export --blob "$blob" --format bin --generation "$gen" \
+  "$SFCOMP" export --blob "$blob" --format bin --generation "$gen" \
     -o "$OUT/slots/$name.bin" >/dev/null
   for board in "${BOARDS[@]}"; do
     for slot in a b; do
-      cargo run -q -p sfcomp-trainer --bin sfcomp -- export --blob "$blob" --format ihex --board "$board" \
+      "$SFCOMP" export --blob "$blob" --format ihex --board "$board" \
         --slot "$slot" --generation "$gen" -o "$OUT/slots/$name.$board.$slot.hex" >/dev/null
     done
   done

@@ -4,7 +4,7 @@
 #   1. checks for the Debian packages (PostgreSQL, Slurm, MUNGE) and installs
 #      missing ones only with your consent (asked on a terminal, or --install /
 #      SFCOMP_INSTALL=yes); pip installs Optuna into target/tune/venv,
-#   2. builds `sfcomp` (the tests' profile),
+#   2. builds `sfcomp` (the tests' profile), or runs the binary SFCOMP names,
 #   3. runs scripts/tune-test.py: refusals before any training (a missing
 #      package, bad or unreachable storage, a bad search space), a 6-trial
 #      study on SQLite with 2 workers, a study whose training fails, 2 workers
@@ -46,8 +46,8 @@ check_install tune-test.sh
 # shellcheck disable=SC2086
 ensure_packages tune-test.sh $PACKAGES
 
-echo "== tune: sfcomp (the tests' profile: optimised, as \`cargo test\` builds it)"
-cargo build -q --profile test --workspace --exclude sfcomp-firmware-sim --bins
+echo "== tune: sfcomp (optimised: the dev profile is the tests')"
+sfcomp_binary
 
 echo "== tune: Optuna into $OUT/venv (pip), and a venv without it"
 mkdir -p "$OUT"
@@ -58,4 +58,4 @@ if [[ ! -x $OUT/venv/bin/python ]] || ! "$OUT/venv/bin/python" -c 'import optuna
 fi
 [[ -x $OUT/bare/bin/python ]] || python3 -m venv --without-pip "$OUT/bare"
 
-SFCOMP="$ROOT/target/debug/sfcomp" exec "$OUT/venv/bin/python" "$ROOT/scripts/tune-test.py" "$OUT"
+exec "$OUT/venv/bin/python" "$ROOT/scripts/tune-test.py" "$OUT"

@@ -3,7 +3,8 @@
 #   1. checks for the Debian packages (Chromium, and the WebAssembly
 #      toolchain of build-viewer.sh) and installs missing ones only with your
 #      consent (asked on a terminal, or --install / SFCOMP_INSTALL=yes),
-#   2. builds the module (scripts/build-viewer.sh), `sfcomp`, the native
+#   2. builds the module (scripts/build-viewer.sh), `sfcomp` (or runs the
+#      binary SFCOMP names), the native
 #      reference (viewer/examples/reference.rs, no fused multiply-add) and
 #      the golden blobs; installs Playwright into target/viewer/venv (pip),
 #   3. runs scripts/viewer-test.py: the page's actions against the native
@@ -50,18 +51,18 @@ export SFCOMP_INSTALL=${INSTALL}
 bash "$ROOT/scripts/build-viewer.sh"
 
 echo "== viewer: sfcomp, the native reference (alone: no fused multiply-add), golden blobs"
-cargo build -q -p sfcomp-trainer --bin sfcomp
+sfcomp_binary
 # Built on its own so that no other crate's features reach the core; release,
 # so that its 13,200 robot-steps take seconds.
 cargo build -q --release -p sfcomp-viewer --example reference
 mkdir -p "$OUT/blobs"
-cargo run -q -p sfcomp-tests --example golden_blob -- pm2d_regular "$OUT/blobs/pm2d.sfc"
-cargo run -q -p sfcomp-tests --example golden_blob -- ptr2d_regular "$OUT/blobs/ptr2d.sfc"
+cargo run -q -p sfcomp-tests --bin golden_blob -- pm2d_regular "$OUT/blobs/pm2d.sfc"
+cargo run -q -p sfcomp-tests --bin golden_blob -- ptr2d_regular "$OUT/blobs/ptr2d.sfc"
 
 echo "== viewer: Playwright (pip, into target/viewer/venv)"
 [[ -x $OUT/venv/bin/python ]] || python3 -m venv "$OUT/venv"
 "$OUT/venv/bin/pip" install -q playwright
 
 echo "== viewer: headless Chromium ($(/usr/bin/chromium --version 2>/dev/null))"
-"$OUT/venv/bin/python" "$ROOT/scripts/viewer-test.py" --sfcomp "$ROOT/target/debug/sfcomp" \
+"$OUT/venv/bin/python" "$ROOT/scripts/viewer-test.py" --sfcomp "$SFCOMP" \
   --assets "$OUT" --blobs "$OUT/blobs" --reference "$ROOT/target/release/examples/reference" "${BENCH[@]}"

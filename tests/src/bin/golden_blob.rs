@@ -1,4 +1,6 @@
-//! Writes the blob of a golden weight set: `cargo run -p sfcomp-tests --example golden_blob -- pm2d_regular out.sfc`.
+//! Writes the blob of a golden weight set: `cargo run -p sfcomp-tests --bin golden_blob -- pm2d_regular out.sfc`.
+//! A binary, not an example: examples get the package's dev-dependencies (the
+//! trainer and the firmware simulator), which this needs none of.
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let (Some(set), Some(out)) = (args.get(1), args.get(2)) else {
