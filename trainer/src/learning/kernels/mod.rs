@@ -6,20 +6,9 @@
 //! through a dozen such ops per layer. These kernels do one layer's bias, dropout,
 //! LayerNorm and activation (forward) or their derivatives (backward) in one pass
 //! per row, over rayon's pool, and are checked against candle's autograd in
-//! `learner`'s tests.
-//!
-//! LayerNorm + ReLU, per row of width `H` (PyTorch `LayerNorm(H)`, eps
-//! `arch::LAYER_NORM_EPS`):
-//!
-//! ```text
-//! forward:  v = z + b (then v *= mask / (1 - p) under dropout)
-//!           mu = mean(v), rstd = 1 / sqrt(var(v) + eps), xhat = (v - mu) rstd
-//!           y = relu(gamma xhat + beta)
-//! backward: g = dy [y > 0],  dgamma += g xhat,  dbeta += g
-//!           dxhat = g gamma
-//!           dv = rstd (dxhat - mean(dxhat) - xhat mean(dxhat xhat))
-//!           dz = dv (mask / (1 - p) under dropout),  dbias += dz
-//! ```
+//! `learner`'s tests. One file per layer kind: `layer_norm` (the SF networks'
+//! LayerNorm + ReLU), `silu` (the policy's), `block` (any other switch), and
+//! `heads` (one output per row).
 //!
 //! Dropout masks are never stored: element `(row, col)` of pass `seed` is kept
 //! when a hash of the three is at least `p`, so the backward pass recomputes
@@ -31,12 +20,17 @@
 #![allow(clippy::needless_range_loop)]
 
 use rayon::prelude::*;
-use sfcomp_core::arch::LAYER_NORM_EPS;
 use sfcomp_core::mlp::vectorised;
 
 mod block;
+mod heads;
+mod layer_norm;
+mod silu;
 mod tensors;
 pub use block::{block_bwd, block_fwd, Block, BlockCache};
+pub use heads::{add_row_dots, mse_row_dot, mse_row_dot_weighted, row_dot};
+pub use layer_norm::{ln_relu_bwd, ln_relu_fwd, LnCache, LnGrads, LnParams};
+pub use silu::{bias_silu_fwd, silu_bwd};
 pub use tensors::{not_cpu, tensor, to_vec, with_f32, with_f32_2};
 
 /// Rows per rayon task: enough work (8 K values at H = 128) to amortise a task.
@@ -159,94 +153,6 @@ pub fn row(v: &[f32]) -> candle_core::Result<Row> {
         .map_err(|_| candle_core::Error::Msg(format!("expected {H} values, got {}", v.len())))
 }
 
-/// What a LayerNorm forward keeps for the backward pass.
-#[derive(Clone, Debug, Default)]
-pub struct LnCache {
-    /// Normalised rows `[R, H]`.
-    pub xhat: Vec<f32>,
-    /// `1 / sqrt(var + eps)` per row `[R]`.
-    pub rstd: Vec<f32>,
-}
-
-/// LayerNorm parameters and the preceding Linear's bias.
-#[derive(Clone, Copy, Debug)]
-pub struct LnParams<'a> {
-    /// Bias of the Linear layer before the norm.
-    pub bias: &'a Row,
-    /// LayerNorm weight.
-    pub gamma: &'a Row,
-    /// LayerNorm bias.
-    pub beta: &'a Row,
-}
-
-/// Eight lanes: the kernels below work on rows as `H / 8` lane groups with
-/// explicit 8-wide accumulators, a shape LLVM turns into one vector register
-/// per group (plain `iter().sum()` of `f32` stays a sequential chain).
-const L: usize = 8;
-/// Independent accumulators per reduction.
-const U: usize = 4;
-
-#[inline(always)]
-fn lanes_sum(s: &[[f32; L]; U]) -> f32 {
-    let mut t = [0.0f32; L];
-    for su in s {
-        for j in 0..L {
-            t[j] += su[j];
-        }
-    }
-    t.iter().sum()
-}
-
-/// One row: `v = z + bias` (in place), dropout, LayerNorm (`v` becomes `xhat`),
-/// ReLU into `y`; returns `rstd`. Index loops over fixed-size arrays, so that
-/// LLVM vectorises every one of them without bounds checks.
-#[inline(always)]
-fn ln_relu_row(
-    v: &mut Row,
-    row: usize,
-    p: &LnParams<'_>,
-    drop: Option<&Dropout>,
-    y: &mut Row,
-) -> f32 {
-    for c in 0..H {
-        v[c] += p.bias[c];
-    }
-    if let Some(d) = drop {
-        for (c, x) in v.iter_mut().enumerate() {
-            *x *= d.factor(row, c);
-        }
-    }
-    // Four independent 8-wide accumulators per reduction (short dependency chains).
-    let mut s = [[0.0f32; L]; U];
-    for k in 0..H / (U * L) {
-        for (u, su) in s.iter_mut().enumerate() {
-            for j in 0..L {
-                su[j] += v[(k * U + u) * L + j];
-            }
-        }
-    }
-    let mean = lanes_sum(&s) / H as f32;
-    let mut q = [[0.0f32; L]; U];
-    for k in 0..H / (U * L) {
-        for (u, qu) in q.iter_mut().enumerate() {
-            for j in 0..L {
-                let i = (k * U + u) * L + j;
-                let c = v[i] - mean;
-                v[i] = c;
-                qu[j] += c * c;
-            }
-        }
-    }
-    let var = lanes_sum(&q) / H as f32;
-    let rstd = 1.0 / (var + LAYER_NORM_EPS).sqrt();
-    for c in 0..H {
-        let x = v[c] * rstd;
-        v[c] = x;
-        y[c] = (p.gamma[c] * x + p.beta[c]).max(0.0);
-    }
-    rstd
-}
-
 /// Where a layer's pre-activation rows come from.
 #[derive(Clone, Copy, Debug)]
 pub enum PreAct<'a> {
@@ -341,42 +247,6 @@ pub fn grad_rows(dy: GradIn<'_>, rows: usize) -> Vec<f32> {
     out.into_flattened()
 }
 
-/// Bias, dropout, LayerNorm and ReLU of `rows` rows (one chunk, sequential: the
-/// chunks run in parallel). Returns the activations `[rows, H]` and, if `cache`,
-/// what the backward pass needs.
-pub fn ln_relu_fwd(
-    z: PreAct<'_>,
-    rows: usize,
-    p: LnParams<'_>,
-    drop: Option<Dropout>,
-    cache: bool,
-) -> (Vec<f32>, Option<LnCache>) {
-    vectorised(
-        #[inline(always)]
-        || {
-            // Rows are computed in place in the outputs (whole-array moves, no memcpy calls).
-            let mut y = vec![[0.0f32; H]; rows];
-            if cache {
-                let mut xhat = vec![[0.0f32; H]; rows];
-                let mut rstd = Vec::with_capacity(rows);
-                for (r, (yr, v)) in y.iter_mut().zip(xhat.iter_mut()).enumerate() {
-                    z.fill(r, v);
-                    rstd.push(ln_relu_row(v, r, &p, drop.as_ref(), yr));
-                }
-                let xhat = xhat.into_flattened();
-                (y.into_flattened(), Some(LnCache { xhat, rstd }))
-            } else {
-                let mut v = [0.0f32; H];
-                for (r, yr) in y.iter_mut().enumerate() {
-                    z.fill(r, &mut v);
-                    ln_relu_row(&mut v, r, &p, drop.as_ref(), yr);
-                }
-                (y.into_flattened(), None)
-            }
-        },
-    )
-}
-
 /// Where a layer's output gradient rows come from.
 #[derive(Clone, Copy, Debug)]
 pub enum GradIn<'a> {
@@ -408,252 +278,6 @@ impl GradIn<'_> {
             }
         }
     }
-}
-
-/// Parameter gradients of one LayerNorm layer and the bias before it.
-#[derive(Clone, Debug, PartialEq)]
-pub struct LnGrads {
-    /// `dL / d bias` of the Linear before the norm.
-    pub bias: Vec<f32>,
-    /// `dL / d gamma`.
-    pub gamma: Vec<f32>,
-    /// `dL / d beta`.
-    pub beta: Vec<f32>,
-}
-
-/// Backward of [`ln_relu_fwd`] (one chunk, sequential): `dz` `[rows, H]`
-/// (gradient w.r.t. the matrix product's output, before the bias) and, if
-/// `param_grads`, the gradients of the bias, gamma and beta (else empty vectors).
-#[allow(clippy::too_many_arguments)]
-pub fn ln_relu_bwd(
-    dy: GradIn<'_>,
-    y: &[f32],
-    cache: &LnCache,
-    gamma: &Row,
-    rows: usize,
-    drop: Option<Dropout>,
-    param_grads: bool,
-) -> (Vec<f32>, LnGrads) {
-    vectorised(
-        #[inline(always)]
-        || {
-            let mut dz = vec![[0.0f32; H]; rows];
-            let (mut dbias, mut dgamma, mut dbeta) = ([0.0f32; H], [0.0f32; H], [0.0f32; H]);
-            let mut g = [0.0f32; H];
-            let ys = rows_of(y);
-            let xs = rows_of(&cache.xhat);
-            for (((r, yr), xr), d) in ys.enumerate().zip(xs).zip(dz.iter_mut()) {
-                dy.fill(r, &mut g);
-                for c in 0..H {
-                    if yr[c] <= 0.0 {
-                        g[c] = 0.0;
-                    }
-                }
-                if param_grads {
-                    for c in 0..H {
-                        dgamma[c] += g[c] * xr[c];
-                        dbeta[c] += g[c];
-                    }
-                }
-                // dxhat = g gamma (in place) and its two means.
-                let (mut s1, mut s2) = ([[0.0f32; L]; U], [[0.0f32; L]; U]);
-                for k in 0..H / (U * L) {
-                    for u in 0..U {
-                        for j in 0..L {
-                            let c = (k * U + u) * L + j;
-                            let dx = g[c] * gamma[c];
-                            g[c] = dx;
-                            s1[u][j] += dx;
-                            s2[u][j] += dx * xr[c];
-                        }
-                    }
-                }
-                let m1 = lanes_sum(&s1) / H as f32;
-                let m2 = lanes_sum(&s2) / H as f32;
-                let rstd = cache.rstd[r];
-                for c in 0..H {
-                    d[c] = rstd * (g[c] - m1 - xr[c] * m2);
-                }
-                if let Some(dp) = drop.as_ref() {
-                    for (c, dv) in d.iter_mut().enumerate() {
-                        *dv *= dp.factor(r, c);
-                    }
-                }
-                if param_grads {
-                    for c in 0..H {
-                        dbias[c] += d[c];
-                    }
-                }
-            }
-            let dz = dz.into_flattened();
-            let grads = if param_grads {
-                LnGrads {
-                    bias: dbias.to_vec(),
-                    gamma: dgamma.to_vec(),
-                    beta: dbeta.to_vec(),
-                }
-            } else {
-                LnGrads {
-                    bias: Vec::new(),
-                    gamma: Vec::new(),
-                    beta: Vec::new(),
-                }
-            };
-            (dz, grads)
-        },
-    )
-}
-
-/// `q[r] = y[r] . w + b` for every row of `y` `[R, H]`.
-pub fn row_dot(y: &[f32], w: &Row, b: f32) -> Vec<f32> {
-    vectorised(
-        #[inline(always)]
-        || y.chunks_exact(H).map(|yr| dot(yr, w) + b).collect(),
-    )
-}
-
-/// `out[r, k] += x[r] . w[k]` for `x` `[R, H]`, `w` `[K, H]`, `out` `[R, K]`.
-pub fn add_row_dots(x: &[f32], w: &[f32], out: &mut [f32]) {
-    vectorised(
-        #[inline(always)]
-        || {
-            let k = w.len() / H;
-            if k == 0 {
-                return;
-            }
-            for (xr, o) in rows_of(x).zip(out.chunks_exact_mut(k)) {
-                for (ov, wk) in o.iter_mut().zip(rows_of(w)) {
-                    *ov += dot(xr, wk);
-                }
-            }
-        },
-    )
-}
-
-/// The squared error of one output per row, `psi[r] = y[r] . w + b` against
-/// `target[r]`, in one pass over `y` `[R, H]`: returns `dpsi = scale (psi - target)`
-/// and `dw = sum_r dpsi[r] y[r]`, and adds `sum_r (psi - target)^2` to `loss`.
-pub fn mse_row_dot(
-    y: &[f32],
-    w: &Row,
-    b: f32,
-    target: &[f32],
-    scale: f32,
-    loss: &mut f64,
-) -> (Vec<f32>, Vec<f32>) {
-    vectorised(
-        #[inline(always)]
-        || {
-            let mut dw = [0.0f32; H];
-            let mut dpsi = Vec::with_capacity(target.len());
-            for (yr, t) in rows_of(y).zip(target) {
-                let e = dot(yr, w) + b - t;
-                *loss += f64::from(e * e);
-                let d = scale * e;
-                for c in 0..H {
-                    dw[c] += d * yr[c];
-                }
-                dpsi.push(d);
-            }
-            (dpsi, dw.to_vec())
-        },
-    )
-}
-
-/// [`mse_row_dot`] with a weight per row (prioritised replay's importance
-/// weights): the loss sums `w_r e_r^2`, the gradient is `scale w_r e_r`;
-/// returns `(dpsi, dw, |e_r|)`, the last each row's TD error.
-pub fn mse_row_dot_weighted(
-    y: &[f32],
-    w: &Row,
-    b: f32,
-    target: &[f32],
-    scale: f32,
-    weights: &[f32],
-    loss: &mut f64,
-) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-    vectorised(
-        #[inline(always)]
-        || {
-            let mut dw = [0.0f32; H];
-            let mut dpsi = Vec::with_capacity(target.len());
-            let mut errors = Vec::with_capacity(target.len());
-            for ((yr, t), wr) in rows_of(y).zip(target).zip(weights) {
-                let e = dot(yr, w) + b - t;
-                *loss += f64::from(wr * e * e);
-                errors.push(e.abs());
-                let d = scale * wr * e;
-                for c in 0..H {
-                    dw[c] += d * yr[c];
-                }
-                dpsi.push(d);
-            }
-            (dpsi, dw.to_vec(), errors)
-        },
-    )
-}
-
-/// Bias and SiLU of `rows` rows of width `h`: returns `(silu(z + b), z + b)`.
-pub fn bias_silu_fwd(z: &[f32], bias: &[f32], h: usize) -> (Vec<f32>, Vec<f32>) {
-    let mut pre = z.to_vec();
-    let mut out = vec![0.0f32; z.len()];
-    pre.par_chunks_mut(ROWS * h)
-        .zip(out.par_chunks_mut(ROWS * h))
-        .for_each(|(pc, oc)| {
-            vectorised(
-                #[inline(always)]
-                || {
-                    for (pr, or) in pc.chunks_exact_mut(h).zip(oc.chunks_exact_mut(h)) {
-                        for ((p, o), b) in pr.iter_mut().zip(or.iter_mut()).zip(bias) {
-                            *p += b;
-                            // The core's branch-free sigmoid vectorises; libm's expf does not.
-                            *o = *p * sfcomp_core::math::sigmoid(*p);
-                        }
-                    }
-                },
-            )
-        });
-    (out, pre)
-}
-
-/// Backward of SiLU: `dz = dy silu'(pre)`, and the bias gradient (column sums of `dz`).
-pub fn silu_bwd(dy: &[f32], pre: &[f32], h: usize) -> (Vec<f32>, Vec<f32>) {
-    let mut dz = vec![0.0f32; dy.len()];
-    let parts: Vec<Vec<f32>> = dz
-        .par_chunks_mut(ROWS * h)
-        .zip(dy.par_chunks(ROWS * h).zip(pre.par_chunks(ROWS * h)))
-        .map(|(dc, (gc, pc))| {
-            vectorised(
-                #[inline(always)]
-                || silu_bwd_chunk(dc, gc, pc, h),
-            )
-        })
-        .collect();
-    let mut db = vec![0.0f32; h];
-    for p in &parts {
-        for (a, b) in db.iter_mut().zip(p) {
-            *a += b;
-        }
-    }
-    (dz, db)
-}
-
-/// One chunk of [`silu_bwd`]: fills `dc` and returns its bias gradient.
-#[inline(always)]
-fn silu_bwd_chunk(dc: &mut [f32], gc: &[f32], pc: &[f32], h: usize) -> Vec<f32> {
-    let mut db = vec![0.0f32; h];
-    for ((dr, gr), pr) in dc
-        .chunks_exact_mut(h)
-        .zip(gc.chunks_exact(h))
-        .zip(pc.chunks_exact(h))
-    {
-        for (((d, g), p), b) in dr.iter_mut().zip(gr).zip(pr).zip(db.iter_mut()) {
-            let s = sfcomp_core::math::sigmoid(*p);
-            *d = g * s * (1.0 + p * (1.0 - s));
-            *b += *d;
-        }
-    }
-    db
 }
 
 /// Column sums of a `[rows, h]` matrix.
