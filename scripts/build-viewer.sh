@@ -14,30 +14,13 @@
 # Usage: bash scripts/build-viewer.sh [--install]
 #        bash scripts/build-viewer.sh --packages   (prints the Debian packages it needs)
 set -euo pipefail
-INSTALL=${SFCOMP_INSTALL:-}
-for arg in "$@"; do
-  case $arg in
-    --install) INSTALL=yes ;;
-    --packages)
-      echo "rustc-web cargo-web rust-web-src lld-22"
-      exit 0
-      ;;
-    -h | --help)
-      sed -n '2,/^# Usage/p' "$0" | sed 's/^# \{0,1\}//'
-      exit 0
-      ;;
-    *)
-      echo "build-viewer.sh: unknown argument \`$arg' (usage: bash scripts/build-viewer.sh [--install | --packages])" >&2
-      exit 2
-      ;;
-  esac
-done
+# shellcheck source=packages.sh
+source "$(dirname "$0")/packages.sh"
+script_options build-viewer.sh "bash scripts/build-viewer.sh [--install | --packages]" \
+  "rustc-web cargo-web rust-web-src lld-22" "$@"
 cd "$(dirname "$0")/.."
 ROOT=$PWD
 OUT=$ROOT/target/viewer
-# shellcheck source=packages.sh
-source "$ROOT/scripts/packages.sh"
-check_install build-viewer.sh
 # shellcheck disable=SC2046
 ensure_packages build-viewer.sh $(bash "$ROOT/scripts/build-viewer.sh" --packages)
 

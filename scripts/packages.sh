@@ -1,8 +1,39 @@
-# Sourced by the scripts that need Debian packages (qemu-m4.sh,
-# build-viewer.sh, viewer-test.sh): `ensure_packages SCRIPT PACKAGE...`
-# installs the missing ones only with the user's consent. $INSTALL is `yes'
-# (--install or SFCOMP_INSTALL=yes: install without asking) or empty (ask on
+# Sourced first by the scripts that need Debian packages (qemu-m4.sh,
+# build-viewer.sh, viewer-test.sh, tune-test.sh).
+#
+# `script_options SCRIPT USAGE PACKAGES ARG...`: the options they all take.
+# --install sets $INSTALL to `yes' (as SFCOMP_INSTALL=yes does), --packages
+# prints PACKAGES, -h/--help the script's header comment (both exit 0);
+# anything else is refused with USAGE (exit 2).
+#
+# `ensure_packages SCRIPT PACKAGE...` installs the missing ones only with the
+# user's consent. $INSTALL is `yes' (install without asking) or empty (ask on
 # a terminal; without one, print the apt-get command and stop).
+script_options() {
+  local script=$1 usage=$2 packages=$3
+  shift 3
+  INSTALL=${SFCOMP_INSTALL:-}
+  while (($#)); do
+    case $1 in
+      --install) INSTALL=yes ;;
+      --packages)
+        echo "$packages"
+        exit 0
+        ;;
+      -h | --help)
+        sed -n '2,/^# Usage/p' "$0" | sed 's/^# \{0,1\}//'
+        exit 0
+        ;;
+      *)
+        echo "$script: unknown argument \`$1' (usage: $usage)" >&2
+        exit 2
+        ;;
+    esac
+    shift
+  done
+  check_install "$script"
+}
+
 # `check_install SCRIPT`: $INSTALL must be `yes' or empty (exit 2 otherwise).
 check_install() {
   if [[ -n ${INSTALL:-} && $INSTALL != yes ]]; then

@@ -27,22 +27,12 @@
 # Usage: bash scripts/qemu-m4.sh [--install]
 #        bash scripts/qemu-m4.sh --packages   (prints the Debian packages it needs)
 set -euo pipefail
-INSTALL=${SFCOMP_INSTALL:-}
-PRINT_PACKAGES=
-for arg in "$@"; do
-  case $arg in
-    --install) INSTALL=yes ;;
-    --packages) PRINT_PACKAGES=yes ;;
-    -h | --help)
-      sed -n '2,/^# Usage/p' "$0" | sed 's/^# \{0,1\}//'
-      exit 0
-      ;;
-    *)
-      echo "qemu-m4.sh: unknown argument \`$arg' (usage: bash scripts/qemu-m4.sh [--install | --packages])" >&2
-      exit 2
-      ;;
-  esac
-done
+# The Rust toolchain that can build `core` for thumbv7em from source (rustup
+# has no thumb target here), Debian's lld, QEMU, a C compiler for the plugin.
+PACKAGES=(rustc-web cargo-web rust-web-src rust-web-llvm lld-22 qemu-system-arm gcc libc6-dev python3)
+# shellcheck source=packages.sh
+source "$(dirname "$0")/packages.sh"
+script_options qemu-m4.sh "bash scripts/qemu-m4.sh [--install | --packages]" "${PACKAGES[*]}" "$@"
 cd "$(dirname "$0")/.."
 ROOT=$PWD
 OUT=$ROOT/target/cortex-m4
@@ -58,16 +48,6 @@ export CARGO_TERM_COLOR=never
 step() { printf '\n== m4: %s\n' "$*"; }
 
 # --- 1. packages -------------------------------------------------------------
-# The Rust toolchain that can build `core` for thumbv7em from source (rustup
-# has no thumb target here), Debian's lld, QEMU, a C compiler for the plugin.
-PACKAGES=(rustc-web cargo-web rust-web-src rust-web-llvm lld-22 qemu-system-arm gcc libc6-dev python3)
-if [[ -n $PRINT_PACKAGES ]]; then
-  echo "${PACKAGES[*]}"
-  exit 0
-fi
-# shellcheck source=packages.sh
-source "$ROOT/scripts/packages.sh"
-check_install qemu-m4.sh
 ensure_packages qemu-m4.sh "${PACKAGES[@]}"
 
 # --- 2. models and slot images ---------------------------------------------

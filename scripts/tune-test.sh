@@ -16,33 +16,14 @@
 # Usage: bash scripts/tune-test.sh [--install]
 #        bash scripts/tune-test.sh --packages   (prints the Debian packages it needs)
 set -euo pipefail
-INSTALL=${SFCOMP_INSTALL:-}
 PACKAGES="postgresql slurm-wlm munge"
-while (($#)); do
-  case $1 in
-    --install) INSTALL=yes ;;
-    --packages)
-      echo "$PACKAGES"
-      exit 0
-      ;;
-    -h | --help)
-      sed -n '2,/^# Usage/p' "$0" | sed 's/^# \{0,1\}//'
-      exit 0
-      ;;
-    *)
-      echo "tune-test.sh: unknown argument \`$1' (usage: bash scripts/tune-test.sh [--install] | --packages)" >&2
-      exit 2
-      ;;
-  esac
-  shift
-done
+# shellcheck source=packages.sh
+source "$(dirname "$0")/packages.sh"
+script_options tune-test.sh "bash scripts/tune-test.sh [--install] | --packages" "$PACKAGES" "$@"
 cd "$(dirname "$0")/.."
 ROOT=$PWD
 OUT=$ROOT/target/tune
 export CARGO_TERM_COLOR=never
-# shellcheck source=packages.sh
-source "$ROOT/scripts/packages.sh"
-check_install tune-test.sh
 # shellcheck disable=SC2086
 ensure_packages tune-test.sh $PACKAGES
 

@@ -14,38 +14,27 @@
 # Usage: bash scripts/viewer-test.sh [--install] [--bench SECONDS]
 #        bash scripts/viewer-test.sh --packages   (prints the Debian packages it needs)
 set -euo pipefail
-INSTALL=${SFCOMP_INSTALL:-}
+# Its own option first; the rest are every script's.
 BENCH=()
+args=()
 while (($#)); do
-  case $1 in
-    --install) INSTALL=yes ;;
-    --bench)
-      [[ $# -ge 2 ]] || { echo "viewer-test.sh: --bench needs SECONDS" >&2; exit 2; }
-      BENCH=(--bench "$2")
-      shift
-      ;;
-    --packages)
-      echo "chromium $(bash "$(dirname "$0")/build-viewer.sh" --packages)"
-      exit 0
-      ;;
-    -h | --help)
-      sed -n '2,/^# Usage/p' "$0" | sed 's/^# \{0,1\}//'
-      exit 0
-      ;;
-    *)
-      echo "viewer-test.sh: unknown argument \`$1' (usage: bash scripts/viewer-test.sh [--install] [--bench SECONDS] | --packages)" >&2
-      exit 2
-      ;;
-  esac
-  shift
+  if [[ $1 == --bench ]]; then
+    [[ $# -ge 2 ]] || { echo "viewer-test.sh: --bench needs SECONDS" >&2; exit 2; }
+    BENCH=(--bench "$2")
+    shift 2
+  else
+    args+=("$1")
+    shift
+  fi
 done
+# shellcheck source=packages.sh
+source "$(dirname "$0")/packages.sh"
+script_options viewer-test.sh "bash scripts/viewer-test.sh [--install] [--bench SECONDS] | --packages" \
+  "chromium $(bash "$(dirname "$0")/build-viewer.sh" --packages)" "${args[@]}"
 cd "$(dirname "$0")/.."
 ROOT=$PWD
 OUT=$ROOT/target/viewer
 export CARGO_TERM_COLOR=never
-# shellcheck source=packages.sh
-source "$ROOT/scripts/packages.sh"
-check_install viewer-test.sh
 ensure_packages viewer-test.sh chromium
 export SFCOMP_INSTALL=${INSTALL}
 bash "$ROOT/scripts/build-viewer.sh"
