@@ -13,10 +13,7 @@
 use sfcomp_core::env::EPISODE_STEPS;
 use sfcomp_trainer::experiments::plot::{self, CurveFigure, CurvePanel};
 use sfcomp_trainer::experiments::{plan_experiment, Name, Plan};
-use sfcomp_trainer::running::train::Progress;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
-use std::sync::Arc;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let dir = PathBuf::from(
@@ -46,20 +43,8 @@ fn redraw(name: Name, csv: &Path, out: &Path) -> Result<Vec<PathBuf>, Box<dyn st
     let text = std::fs::read_to_string(csv).map_err(|e| format!("{}: {e}", csv.display()))?;
     // The experiment's own plan gives the figure and panel titles.
     let plan = Plan {
-        name,
-        envs: None,
-        agents: None,
-        seeds: 1,
-        preset: "quick".into(),
-        sets: Vec::new(),
-        out: out.to_path_buf(),
-        runs: out.join("runs"),
-        jobs: 1,
         no_train: true,
-        from: None,
-        progress: Progress::Quiet,
-        stop: Arc::new(AtomicBool::new(false)),
-        only_run: None,
+        ..Plan::new(name, out)
     };
     let spec = plan_experiment(name, &plan)?;
     let mut files = Vec::new();

@@ -5,11 +5,9 @@
 use sfcomp_core::task::EnvId;
 use sfcomp_trainer::config::Agent;
 use sfcomp_trainer::experiments::{self, mean_sd, Name, Plan};
-use sfcomp_trainer::running::train::{read_metrics, Progress};
+use sfcomp_trainer::running::train::read_metrics;
 use std::path::Path;
 use std::process::Command;
-use std::sync::atomic::AtomicBool;
-use std::sync::Arc;
 
 mod support;
 use support::tmp;
@@ -17,7 +15,6 @@ use support::tmp;
 fn plan(name: Name, out: &Path, envs: &[EnvId], agents: &[Agent], seeds: usize) -> Plan {
     let set = |k: &str, v: &str| (k.to_string(), v.to_string());
     Plan {
-        name,
         envs: Some(envs.to_vec()),
         agents: Some(agents.to_vec()),
         seeds,
@@ -29,14 +26,8 @@ fn plan(name: Name, out: &Path, envs: &[EnvId], agents: &[Agent], seeds: usize) 
             set("warmup", "64"),
             set("save_buffer", "false"),
         ],
-        out: out.to_path_buf(),
-        runs: out.join("runs"),
         jobs: 2,
-        no_train: false,
-        from: None,
-        progress: Progress::Quiet,
-        stop: Arc::new(AtomicBool::new(false)),
-        only_run: None,
+        ..Plan::new(name, out)
     }
 }
 

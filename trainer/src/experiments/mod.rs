@@ -43,7 +43,7 @@ use output::{write_curves, write_file};
 use pool::{resolve_job, train_all, Job, RunState};
 use serde::Serialize;
 use sfcomp_core::task::EnvId;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Instant;
@@ -294,6 +294,30 @@ pub struct Plan {
     /// Train only this run of the pool (1-based, in [`pool`]'s order; a Slurm
     /// array task) and write no outputs.
     pub only_run: Option<usize>,
+}
+
+impl Plan {
+    /// `sfcomp experiment NAME --out OUT` with no other flags: the
+    /// experiment's own robots and agents, one seed, the `quick` preset, the
+    /// pool in `OUT/runs`, one run at a time, quiet, and a stop flag of its own.
+    pub fn new(name: Name, out: &Path) -> Plan {
+        Plan {
+            name,
+            envs: None,
+            agents: None,
+            seeds: 1,
+            preset: "quick".into(),
+            sets: Vec::new(),
+            out: out.to_path_buf(),
+            runs: out.join("runs"),
+            jobs: 1,
+            no_train: false,
+            from: None,
+            progress: Progress::Quiet,
+            stop: Arc::new(AtomicBool::new(false)),
+            only_run: None,
+        }
+    }
 }
 
 /// The experiment's parts and the runs of its pool, sorted by folder name and

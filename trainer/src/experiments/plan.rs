@@ -486,9 +486,6 @@ mod tests {
             .to_string();
         assert!(e.contains("single.toml") && e.contains("curve"), "{e}");
     }
-    use crate::running::train::Progress;
-    use std::sync::atomic::AtomicBool;
-    use std::sync::Arc;
 
     #[test]
     fn run_names_say_what_was_trained() {
@@ -509,20 +506,9 @@ mod tests {
     #[test]
     fn the_suite_shares_runs_between_experiments() {
         let plan = Plan {
-            name: Name::Suite,
-            envs: None,
-            agents: None,
             seeds: 5,
-            preset: "quick".into(),
-            sets: Vec::new(),
-            out: PathBuf::from("unused"),
-            runs: PathBuf::from("unused"),
-            jobs: 1,
             no_train: true,
-            from: None,
-            progress: Progress::Quiet,
-            stop: Arc::new(AtomicBool::new(false)),
-            only_run: None,
+            ..Plan::new(Name::Suite, std::path::Path::new("unused"))
         };
         let mut all: Vec<String> = Vec::new();
         let mut per_part = 0;

@@ -352,26 +352,15 @@ mod tests {
     use crate::config::TaskName;
     use crate::experiments::Name;
     use sfcomp_core::task::{EnvId, FeatureSet};
-    use std::sync::atomic::AtomicBool;
 
     #[test]
     fn folders_naming_the_default_bootstrap_action_are_the_same_run() {
         let root = std::env::temp_dir().join(format!("sfcomp-pool-{}", std::process::id()));
         let plan = Plan {
-            name: Name::Single,
-            envs: None,
-            agents: None,
-            seeds: 1,
             preset: "tiny".into(),
-            sets: Vec::new(),
-            out: root.clone(),
             runs: root.clone(),
-            jobs: 1,
             no_train: true,
-            from: None,
-            progress: Progress::Quiet,
-            stop: Arc::new(AtomicBool::new(false)),
-            only_run: None,
+            ..Plan::new(Name::Single, &root)
         };
         let spec = RunSpec {
             agent: Agent::Sac,
