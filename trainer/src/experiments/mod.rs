@@ -297,9 +297,11 @@ pub struct Plan {
 }
 
 impl Plan {
-    /// `sfcomp experiment NAME --out OUT` with no other flags: the
-    /// experiment's own robots and agents, one seed, the `quick` preset, the
-    /// pool in `OUT/runs`, one run at a time, quiet, and a stop flag of its own.
+    /// A plan for callers of the library (tests, examples): the experiment's
+    /// own robots and agents, one seed, the `quick` preset, the pool in
+    /// `OUT/runs`, one run at a time, no progress display, and a stop flag of
+    /// its own. (The command line's defaults differ: 5 seeds, one run per
+    /// core, progress by terminal.)
     pub fn new(name: Name, out: &Path) -> Plan {
         Plan {
             name,
