@@ -14,15 +14,15 @@
 # Usage: bash scripts/build-viewer.sh [--install]
 #        bash scripts/build-viewer.sh --packages   (prints the Debian packages it needs)
 set -euo pipefail
+PACKAGES="rustc-web cargo-web rust-web-src lld-22"
 # shellcheck source=packages.sh
 source "$(dirname "$0")/packages.sh"
-script_options build-viewer.sh "bash scripts/build-viewer.sh [--install | --packages]" \
-  "rustc-web cargo-web rust-web-src lld-22" "$@"
+script_options build-viewer.sh "bash scripts/build-viewer.sh [--install | --packages]" "$PACKAGES" "$@"
 cd "$(dirname "$0")/.."
 ROOT=$PWD
 OUT=$ROOT/target/viewer
-# shellcheck disable=SC2046
-ensure_packages build-viewer.sh $(bash "$ROOT/scripts/build-viewer.sh" --packages)
+# shellcheck disable=SC2086
+ensure_packages build-viewer.sh $PACKAGES
 
 echo "== viewer: sfcomp-viewer for wasm32-unknown-unknown ($(/usr/bin/rustc --version))"
 mkdir -p "$OUT"
