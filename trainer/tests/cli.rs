@@ -44,6 +44,65 @@ fn bench_env_prints_robot_steps_per_second() {
     }
 }
 
+/// `bench train` states each update's multiply-adds and their share of the
+/// FMA peak it measured in the same run, consistently with its update rate.
+#[test]
+fn bench_train_states_the_share_of_the_fma_peak() {
+    let out = text(
+        &sfcomp_ok(&[
+            "bench",
+            "train",
+            "--agent",
+            "dac",
+            "--robots",
+            "8",
+            "--batch-sizes",
+            "64",
+            "--loop-batch",
+            "64",
+            "--seconds",
+            "0.05",
+            "--threads",
+            "1",
+        ])
+        .stdout,
+    );
+    // The number in `line` between `after` and `until` (the line's end if empty).
+    let number = |line: &str, after: &str, until: &str| -> f64 {
+        let rest = &line[line.find(after).expect(line) + after.len()..];
+        let end = if until.is_empty() {
+            rest.len()
+        } else {
+            rest.find(until).expect(line)
+        };
+        rest[..end].trim().parse().expect(line)
+    };
+    let line = |prefix: &str| {
+        out.lines()
+            .find(|l| l.starts_with(prefix))
+            .unwrap_or_else(|| panic!("no line `{prefix}...` in\n{out}"))
+            .to_string()
+    };
+    let peak = number(&line("FMA peak, 1 thread: "), ": ", " GMAC/s");
+    let rate = number(&line("updates/s at mini-batch 64: "), ": ", "");
+    let work = line("multiply-adds per update at mini-batch 64: ");
+    let (m, gmacs, share) = (
+        number(&work, "64: ", " M ("),
+        number(&work, " M (", " GMAC/s"),
+        number(&work, "GMAC/s, ", " % of the FMA peak)"),
+    );
+    assert!(peak > 0.0 && rate > 0.0 && m > 0.0, "{out}");
+    // Printed with 1, 1 and 0 decimals.
+    assert!(
+        (gmacs - m * rate / 1e3).abs() <= 0.05 + 0.01 * gmacs,
+        "{out}"
+    );
+    assert!(
+        (share - 100.0 * m * rate / 1e3 / peak).abs() <= 1.0,
+        "{out}"
+    );
+}
+
 fn scratch(name: &str) -> std::path::PathBuf {
     let p = std::env::temp_dir().join(format!("sfcomp-cli-exit-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&p);

@@ -4,6 +4,7 @@
 use super::Res;
 use crate::cli::error::CliError;
 use crate::config::{self, Agent, Config};
+use crate::learning::kernels;
 use crate::running::progress::count;
 use crate::running::rollout::make_actor;
 use crate::running::train;
@@ -52,6 +53,13 @@ pub struct BenchTrainArgs {
 pub struct TrainBenchReport {
     /// `(mini-batch, updates/s)`.
     pub updates_per_s: Vec<(usize, f64)>,
+    /// `(mini-batch, multiply-adds per update)`: the learner's products,
+    /// counted where they are made.
+    pub multiply_adds_per_update: Vec<(usize, f64)>,
+    /// The CPU's peak in multiply-adds per second over all worker threads at
+    /// once (an FMA loop on every thread, best of the rounds before and after
+    /// the update measurements).
+    pub fma_peak: f64,
     /// Milliseconds to compose the actions of all robots once (explore mode), weight sync excluded.
     pub act_ms: f64,
     /// Milliseconds to export the learner's weights into a blob and load it.
@@ -159,10 +167,13 @@ fn bench_inner(
         Ok(())
     };
     let mut rates = Vec::new();
+    let mut work = Vec::new();
+    let mut fma_peak = pool_fma_peak();
     for &bs in &args.batch_sizes {
         for _ in 0..2 {
             update(&buffer, &mut b, &mut learner, bs, &mut rng)?;
         }
+        let macs = kernels::multiply_adds();
         let t = Instant::now();
         let mut k = 0u64;
         while t.elapsed().as_secs_f64() < args.seconds {
@@ -170,7 +181,9 @@ fn bench_inner(
             k += 1;
         }
         rates.push((bs, k as f64 / t.elapsed().as_secs_f64()));
+        work.push((bs, (kernels::multiply_adds() - macs) as f64 / k as f64));
     }
+    fma_peak = fma_peak.max(pool_fma_peak());
     // Action selection of all robots, and the weight sync before it.
     let meta = train::blob_meta(cfg)?;
     let compose = ComposeConfig {
@@ -228,11 +241,36 @@ fn bench_inner(
     }
     Ok(TrainBenchReport {
         updates_per_s: rates,
+        multiply_adds_per_update: work,
+        fma_peak,
         act_ms,
         sync_ms,
         loop_robot_steps_per_s: (steps * n as u64) as f64 / t.elapsed().as_secs_f64(),
         threads: rayon::current_num_threads(),
     })
+}
+
+/// Multiply-adds per second of the FMA loop run on every thread of the
+/// current pool at once (best of 5 rounds of about 0.1 s): the yardstick of the
+/// learner's share of the hardware, measured in the same run.
+fn pool_fma_peak() -> f64 {
+    const ROUNDS: u64 = 20_000_000;
+    (0..5)
+        .map(|_| {
+            let t = Instant::now();
+            let macs: u64 = rayon::broadcast(|_| {
+                let (v, macs) = sfcomp_core::mlp::fma_loop(
+                    std::hint::black_box(ROUNDS),
+                    std::hint::black_box(0.5),
+                );
+                std::hint::black_box(v);
+                macs
+            })
+            .iter()
+            .sum();
+            macs as f64 / t.elapsed().as_secs_f64()
+        })
+        .fold(0.0, f64::max)
 }
 
 /// `sfcomp bench train`.
@@ -252,8 +290,20 @@ pub fn run_bench_train(args: &BenchTrainArgs) -> Res {
         count(args.robots as u64, "robot", "robots"),
         kernel.arithmetic(),
     );
-    for (bs, u) in &r.updates_per_s {
+    println!(
+        "FMA peak, {}: {:.1} GMAC/s",
+        count(r.threads as u64, "thread", "threads"),
+        r.fma_peak / 1e9
+    );
+    for ((bs, u), (_, macs)) in r.updates_per_s.iter().zip(&r.multiply_adds_per_update) {
         println!("updates/s at mini-batch {bs}: {u:.1}");
+        let rate = u * macs;
+        println!(
+            "multiply-adds per update at mini-batch {bs}: {:.1} M ({:.1} GMAC/s, {:.0} % of the FMA peak)",
+            macs / 1e6,
+            rate / 1e9,
+            100.0 * rate / r.fma_peak
+        );
     }
     println!(
         "action selection for {} robots: {:.2} ms per vector step",

@@ -19,7 +19,7 @@
 //! ([`Activation::apply`], [`Activation::derivative`]), so a trained network
 //! is the network the core flies.
 
-use super::{Dropout, LnGrads};
+use super::{Dropout, LnGrads, RowSet};
 use sfcomp_core::arch::{Activation, LAYER_NORM_EPS};
 use sfcomp_core::mlp::vectorised;
 
@@ -150,21 +150,23 @@ fn block_fwd_here(
     (y, cache.then_some(c))
 }
 
-/// Backward of [`block_fwd`] from `dy` `[R, width]`: `dz` (the gradient of the
-/// product, before the bias) and, if `param_grads`, the gradients of the bias
-/// and of the LayerNorm's weight and bias (empty without LayerNorm, or
+/// Backward of [`block_fwd`] on the rows `rows` of the forward's cache `c`,
+/// from `dy` `[rows.len(), width]`: `dz` (the gradient of the product, before
+/// the bias, indexed like `dy`) and, if `param_grads`, the gradients of the
+/// bias and of the LayerNorm's weight and bias (empty without LayerNorm, or
 /// without `param_grads`).
 pub fn block_bwd(
     dy: &[f32],
     c: &BlockCache,
     width: usize,
+    rows: RowSet<'_>,
     blk: Block<'_>,
     drop: Option<Dropout>,
     param_grads: bool,
 ) -> (Vec<f32>, LnGrads) {
     vectorised(
         #[inline(always)]
-        || block_bwd_here(dy, c, width, blk, drop, param_grads),
+        || block_bwd_here(dy, c, width, rows, blk, drop, param_grads),
     )
 }
 
@@ -173,24 +175,31 @@ fn block_bwd_here(
     dy: &[f32],
     c: &BlockCache,
     width: usize,
+    rows: RowSet<'_>,
     blk: Block<'_>,
     drop: Option<Dropout>,
     param_grads: bool,
 ) -> (Vec<f32>, LnGrads) {
-    let rows = dy.len() / width.max(1);
-    let mut dz = vec![0.0f32; dy.len()];
+    let n_out = (dy.len() / width.max(1)).min(rows.len());
+    let mut dz = vec![0.0f32; n_out * width];
     let (mut dbias, mut dgamma, mut dbeta) = (
         vec![0.0f32; width],
         vec![0.0f32; width],
         vec![0.0f32; width],
     );
     let mut g = vec![0.0f32; width];
-    for r in 0..rows {
+    for k_out in 0..n_out {
+        let r = rows.source(k_out);
+        let out_span = k_out * width..(k_out + 1) * width;
         let span = r * width..(r + 1) * width;
-        gate(blk.act, &dy[span.clone()], &c.pre[span.clone()], &mut g);
-        let out = &mut dz[span.clone()];
+        let (Some(pre), Some(out)) = (c.pre.get(span.clone()), dz.get_mut(out_span.clone())) else {
+            break;
+        };
+        gate(blk.act, &dy[out_span], pre, &mut g);
         if let Some((gamma, _)) = blk.norm {
-            let xr = &c.xhat[span.clone()];
+            let Some(xr) = c.xhat.get(span.clone()) else {
+                break;
+            };
             if param_grads {
                 for k in 0..width {
                     dgamma[k] += g[k] * xr[k];
@@ -291,15 +300,45 @@ mod tests {
             &y_fused,
             &cache.unwrap(),
             params.gamma,
-            rows,
+            RowSet::All(rows),
             drop,
             true,
         );
-        let (dz, g) = block_bwd(&dy, &c.unwrap(), H, blk, drop, true);
+        let c = c.unwrap();
+        let (dz, g) = block_bwd(&dy, &c, H, RowSet::All(rows), blk, drop, true);
         close(&dz, &dz_fused, 1e-4, "LayerNorm + ReLU dz");
         close(&g.bias, &g_fused.bias, 1e-4, "bias gradient");
         close(&g.gamma, &g_fused.gamma, 1e-4, "gamma gradient");
         close(&g.beta, &g_fused.beta, 1e-4, "beta gradient");
+        // Picked rows (in another order): each output row is that source row's
+        // gradient, the dropout masks included, on both paths.
+        let picked = [3, 0, 4];
+        let dy_p: Vec<f32> = picked
+            .iter()
+            .flat_map(|&r| dy[r * H..(r + 1) * H].to_vec())
+            .collect();
+        let cache_f = ln_relu_fwd(PreAct::Rows(&z), rows, params, drop, true)
+            .1
+            .unwrap();
+        let (dz_p, _) = ln_relu_bwd(
+            GradIn::Rows(&dy_p),
+            &y_fused,
+            &cache_f,
+            params.gamma,
+            RowSet::Picked(&picked),
+            drop,
+            false,
+        );
+        let (dz_pg, _) = block_bwd(&dy_p, &c, H, RowSet::Picked(&picked), blk, drop, false);
+        for (k, &r) in picked.iter().enumerate() {
+            let want = &dz_fused[r * H..(r + 1) * H];
+            assert_eq!(&dz_p[k * H..(k + 1) * H], want, "fused, picked row {r}");
+            assert_eq!(
+                &dz_pg[k * H..(k + 1) * H],
+                &dz[r * H..(r + 1) * H],
+                "generic, row {r}"
+            );
+        }
 
         let w = 64;
         let z = wave(rows * w, 0.41, 0.2);
@@ -314,7 +353,7 @@ mod tests {
         close(&y, &y_fused, 1e-6, "SiLU forward");
         let dy = wave(rows * w, 0.23, 0.4);
         let (dz_fused, db_fused) = silu_bwd(&dy, &pre, w);
-        let (dz, g) = block_bwd(&dy, &c.unwrap(), w, blk, None, true);
+        let (dz, g) = block_bwd(&dy, &c.unwrap(), w, RowSet::All(rows), blk, None, true);
         close(&dz, &dz_fused, 1e-6, "SiLU dz");
         close(&g.bias, &db_fused, 1e-5, "SiLU bias gradient");
         assert!(g.gamma.is_empty() && g.beta.is_empty());

@@ -17,7 +17,7 @@
 // Fixed-size rows in index loops, as in the parent module (why: see there).
 #![allow(clippy::needless_range_loop)]
 
-use super::{rows_of, Dropout, GradIn, PreAct, Row, H};
+use super::{row_at, Dropout, GradIn, PreAct, Row, RowSet, H};
 use sfcomp_core::arch::LAYER_NORM_EPS;
 use sfcomp_core::mlp::vectorised;
 
@@ -119,6 +119,7 @@ pub fn ln_relu_fwd(
     drop: Option<Dropout>,
     cache: bool,
 ) -> (Vec<f32>, Option<LnCache>) {
+    super::count_multiply_adds(rows * z.multiply_adds_per_row());
     vectorised(
         #[inline(always)]
         || {
@@ -156,29 +157,33 @@ pub struct LnGrads {
     pub beta: Vec<f32>,
 }
 
-/// Backward of [`ln_relu_fwd`] (one chunk, sequential): `dz` `[rows, H]`
-/// (gradient w.r.t. the matrix product's output, before the bias) and, if
-/// `param_grads`, the gradients of the bias, gamma and beta (else empty vectors).
+/// Backward of [`ln_relu_fwd`] (one chunk, sequential) on the rows `rows` of
+/// the forward's `y` and `cache`: `dz` `[rows.len(), H]` (gradient w.r.t. the
+/// matrix product's output, before the bias) and, if `param_grads`, the
+/// gradients of the bias, gamma and beta (else empty vectors). `dy` is indexed
+/// like `dz`.
 #[allow(clippy::too_many_arguments)]
 pub fn ln_relu_bwd(
     dy: GradIn<'_>,
     y: &[f32],
     cache: &LnCache,
     gamma: &Row,
-    rows: usize,
+    rows: RowSet<'_>,
     drop: Option<Dropout>,
     param_grads: bool,
 ) -> (Vec<f32>, LnGrads) {
     vectorised(
         #[inline(always)]
         || {
-            let mut dz = vec![[0.0f32; H]; rows];
+            let mut dz = vec![[0.0f32; H]; rows.len()];
             let (mut dbias, mut dgamma, mut dbeta) = ([0.0f32; H], [0.0f32; H], [0.0f32; H]);
             let mut g = [0.0f32; H];
-            let ys = rows_of(y);
-            let xs = rows_of(&cache.xhat);
-            for (((r, yr), xr), d) in ys.enumerate().zip(xs).zip(dz.iter_mut()) {
-                dy.fill(r, &mut g);
+            for (k, d) in dz.iter_mut().enumerate() {
+                let r = rows.source(k);
+                let (Some(yr), Some(xr)) = (row_at(y, r), row_at(&cache.xhat, r)) else {
+                    break;
+                };
+                dy.fill(k, &mut g);
                 for c in 0..H {
                     if yr[c] <= 0.0 {
                         g[c] = 0.0;

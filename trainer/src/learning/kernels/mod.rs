@@ -31,7 +31,9 @@ pub use block::{block_bwd, block_fwd, Block, BlockCache};
 pub use heads::{add_row_dots, mse_row_dot, mse_row_dot_weighted, row_dot};
 pub use layer_norm::{ln_relu_bwd, ln_relu_fwd, LnCache, LnGrads, LnParams};
 pub use silu::{bias_silu_fwd, silu_bwd};
-pub use tensors::{not_cpu, tensor, to_vec, with_f32, with_f32_2};
+pub use tensors::{
+    count_multiply_adds, matmul, multiply_adds, not_cpu, tensor, to_vec, with_f32, with_f32_2,
+};
 
 /// Rows per rayon task: enough work (8 K values at H = 128) to amortise a task.
 const ROWS: usize = 64;
@@ -188,6 +190,16 @@ pub enum PreAct<'a> {
 }
 
 impl PreAct<'_> {
+    /// Multiply-adds of [`fill`](Self::fill) for one row (the input layer's
+    /// product where it is fused here).
+    pub fn multiply_adds_per_row(&self) -> usize {
+        match *self {
+            PreAct::Rows(_) => 0,
+            PreAct::StateAction { w_act, .. } => w_act.len(),
+            PreAct::Input { w_t, .. } => w_t.len(),
+        }
+    }
+
     #[inline(always)]
     fn fill(&self, r: usize, v: &mut Row) {
         match *self {
@@ -231,6 +243,7 @@ impl PreAct<'_> {
 /// The pre-activation rows `[rows, H]` of `z` (before the bias), written out:
 /// the input of [`block_fwd`], which takes plain rows.
 pub fn pre_rows(z: PreAct<'_>, rows: usize) -> Vec<f32> {
+    count_multiply_adds(rows * z.multiply_adds_per_row());
     let mut out = vec![[0.0f32; H]; rows];
     for (r, v) in out.iter_mut().enumerate() {
         z.fill(r, v);
@@ -245,6 +258,45 @@ pub fn grad_rows(dy: GradIn<'_>, rows: usize) -> Vec<f32> {
         dy.fill(r, g);
     }
     out.into_flattened()
+}
+
+/// The rows of a chunk that a backward pass runs on: all `len` of them, or
+/// a picked subset. The policy loss takes the smaller of the two twins' values
+/// per row, so each row's gradient goes through one twin only; the other
+/// twin's pass on that row would carry exact zeros. Output row `k` of a
+/// backward kernel is source row [`source`](Self::source)`(k)` of the forward
+/// caches (and of the dropout masks); its input gradients are indexed by `k`.
+#[derive(Clone, Copy, Debug)]
+pub enum RowSet<'a> {
+    /// Rows `0..len`.
+    All(usize),
+    /// These rows, in this order.
+    Picked(&'a [usize]),
+}
+
+impl RowSet<'_> {
+    /// Output rows.
+    #[inline(always)]
+    pub fn len(&self) -> usize {
+        match *self {
+            RowSet::All(n) => n,
+            RowSet::Picked(p) => p.len(),
+        }
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The forward row of output row `k`.
+    #[inline(always)]
+    pub fn source(&self, k: usize) -> usize {
+        match *self {
+            RowSet::All(_) => k,
+            RowSet::Picked(p) => p[k],
+        }
+    }
 }
 
 /// Where a layer's output gradient rows come from.

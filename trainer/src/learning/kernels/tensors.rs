@@ -1,7 +1,39 @@
 //! The learner's bridge to candle: borrowing a tensor's values without a copy,
-//! and making a tensor from a `Vec` without one.
+//! making a tensor from a `Vec` without one, and the matrix product that
+//! counts its multiply-adds.
 
 use candle_core::{Device, Storage, Tensor};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Multiply-adds of the learner's products since the process started: the
+/// work `sfcomp bench train` divides by the time (and by the CPU's peak) to
+/// say how close to the hardware an update runs. Counted where the products
+/// are made, so the figure cannot drift from the passes.
+static MULTIPLY_ADDS: AtomicU64 = AtomicU64::new(0);
+
+/// Adds `n` multiply-adds to [`multiply_adds`].
+#[inline]
+pub fn count_multiply_adds(n: usize) {
+    MULTIPLY_ADDS.fetch_add(n as u64, Ordering::Relaxed);
+}
+
+/// Multiply-adds of the learner's matrix products (and of the input layer's
+/// fused product) in this process so far, over every thread.
+pub fn multiply_adds() -> u64 {
+    MULTIPLY_ADDS.load(Ordering::Relaxed)
+}
+
+/// `a b` for `a` `[m, k]` and `b` `[k, n]` (candle's product), counting its
+/// `m k n` multiply-adds.
+///
+/// # Errors
+/// candle's (shapes that do not match, a tensor that is not 2-D).
+pub fn matmul(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+    let (m, k) = a.dims2()?;
+    let (_, n) = b.dims2()?;
+    count_multiply_adds(m * k * n);
+    a.matmul(b)
+}
 
 /// Error of a kernel: a tensor that is not a contiguous f32 CPU tensor.
 pub fn not_cpu(what: &str) -> candle_core::Error {

@@ -18,7 +18,7 @@
 
 use super::passes::{chunks, drops, hidden, hidden_backward, NetView, Obs, H};
 use super::{BatchRef, Learner};
-use crate::learning::kernels::{self, col_sums, tensor, with_f32, Dropout, GradIn};
+use crate::learning::kernels::{self, col_sums, tensor, with_f32, Dropout, GradIn, RowSet};
 use crate::learning::nets::{SfGrads, SfNet};
 use candle_core::{Result, Tensor};
 use rayon::prelude::*;
@@ -128,13 +128,13 @@ impl Learner {
                         &v,
                         &hid,
                         GradIn::Scalar { dq: &dpsi, w: &w },
-                        len,
+                        RowSet::All(len),
                         drop,
                         true,
                     )?;
                     (dz0, g, dw6, db6)
                 } else {
-                    let psi = kernels::to_vec(&hid.h2.matmul(&v.w6.t()?)?)?;
+                    let psi = kernels::to_vec(&kernels::matmul(&hid.h2, &v.w6.t()?)?)?;
                     let dpsi: Vec<f32> = psi
                         .iter()
                         .zip(yc)
@@ -163,17 +163,17 @@ impl Learner {
                     }
                     let db6 = col_sums(&dpsi, nd);
                     let dpsi = tensor(dpsi, &[len, nd])?;
-                    let dw6 = kernels::to_vec(&dpsi.t()?.matmul(&hid.h2)?)?;
-                    let dh2 = dpsi.matmul(&v.w6)?;
+                    let dw6 = kernels::to_vec(&kernels::matmul(&dpsi.t()?, &hid.h2)?)?;
+                    let dh2 = kernels::matmul(&dpsi, &v.w6)?;
                     let (dz0, g) = with_f32(&dh2, |dh2| {
-                        hidden_backward(&v, &hid, GradIn::Rows(dh2), len, drop, true)
+                        hidden_backward(&v, &hid, GradIn::Rows(dh2), RowSet::All(len), drop, true)
                     })??;
                     (dz0, g, dw6, db6)
                 };
                 let hg = g.ok_or_else(|| candle_core::Error::Msg("no grads".into()))?;
                 let obs_c = obs.narrow(0, b0, len)?;
                 let x = Tensor::cat(&[&obs_c, &tensor(act.to_vec(), &[len, a])?], 1)?;
-                let dw0 = kernels::to_vec(&dz0.t()?.matmul(&x)?)?;
+                let dw0 = kernels::to_vec(&kernels::matmul(&dz0.t()?, &x)?)?;
                 Ok((
                     loss,
                     errors,

@@ -18,7 +18,7 @@ use super::{HALF_LOG_2PI, LOG_PI_EPS};
 use crate::learning::kernels::{
     self, bias_silu_fwd, block_bwd, block_fwd, col_sums, ln_relu_bwd, ln_relu_fwd, row, silu_bwd,
     tensor, with_f32, with_f32_2, Block, BlockCache, Dropout, GradIn, LnCache, LnGrads, LnParams,
-    PreAct, Row,
+    PreAct, Row, RowSet,
 };
 use crate::learning::nets::{values, GaussianPolicy, LayerNorm, PolicyGrads, SfNet};
 use candle_core::{Result, Tensor};
@@ -166,7 +166,7 @@ impl NetView {
     /// `s W_s^T` for all states `[B, H]`: the observation part of the input
     /// layer once per state, shared by the `n` heads (worth it for `n > 1`).
     pub(super) fn base(&self, obs: &Tensor) -> Result<Vec<f32>> {
-        kernels::to_vec(&obs.matmul(&self.w0_obs.t()?)?)
+        kernels::to_vec(&kernels::matmul(obs, &self.w0_obs.t()?)?)
     }
 
     /// Hidden layer `i`'s parameters for the generic layer.
@@ -251,7 +251,7 @@ pub(super) fn hidden(
         let z0 = kernels::pre_rows(pre, len);
         let (h1, c1) = block_fwd(&z0, H, v.block(0), drop[0], cache);
         let h1 = tensor(h1, &[len, H])?;
-        let z3 = h1.matmul(&v.w3.t()?)?;
+        let z3 = kernels::matmul(&h1, &v.w3.t()?)?;
         let (h2, c2) = with_f32(&z3, |z3| block_fwd(z3, H, v.block(1), drop[1], cache))?;
         return Ok(Hidden {
             h1,
@@ -262,7 +262,7 @@ pub(super) fn hidden(
     }
     let (h1, c1) = ln_relu_fwd(pre, len, v.ln_params(0)?, drop[0], cache);
     let h1 = tensor(h1, &[len, H])?;
-    let z3 = h1.matmul(&v.w3.t()?)?;
+    let z3 = kernels::matmul(&h1, &v.w3.t()?)?;
     let p1 = v.ln_params(1)?;
     let (h2, c2) = with_f32(&z3, |z3| {
         ln_relu_fwd(PreAct::Rows(z3), len, p1, drop[1], cache)
@@ -285,20 +285,31 @@ pub(super) struct HiddenGrads {
     pub(super) ln1: LnGrads,
 }
 
-/// Backward through both hidden layers from `dL/dh2` (given by `dy`): returns
-/// `dL/dz0` `[len, H]` (before the input layer's bias) and, if `param_grads`,
-/// the hidden layers' parameter gradients.
+/// Backward through both hidden layers on the rows `rows` of the forward `hid`,
+/// from `dL/dh2` of those rows (given by `dy`, indexed like the output):
+/// returns `dL/dz0` `[rows.len(), H]` (before the input layer's bias) and, if
+/// `param_grads`, the hidden layers' parameter gradients (all rows only: the
+/// weight gradient `dz3^T h1` is a product over the chunk's rows).
 pub(super) fn hidden_backward(
     v: &NetView,
     hid: &Hidden,
     dy: GradIn<'_>,
-    len: usize,
+    rows: RowSet<'_>,
     drop: [Option<Dropout>; 2],
     param_grads: bool,
 ) -> Result<(Tensor, Option<HiddenGrads>)> {
+    let len = rows.len();
+    if param_grads && matches!(rows, RowSet::Picked(_)) {
+        return Err(candle_core::Error::Msg(
+            "passes: parameter gradients need every row of the chunk".into(),
+        ));
+    }
     let dw3 = |dz3: &Tensor| -> Result<Option<Vec<f32>>> {
         if param_grads {
-            Ok(Some(kernels::to_vec(&dz3.t()?.matmul(&hid.h1)?)?))
+            Ok(Some(kernels::to_vec(&kernels::matmul(
+                &dz3.t()?,
+                &hid.h1,
+            )?)?))
         } else {
             Ok(None)
         }
@@ -307,18 +318,18 @@ pub(super) fn hidden_backward(
         (LayerCache::Fused(c1), LayerCache::Fused(c2)) => {
             let (g1_gamma, g4_gamma) = (v.ln_params(0)?.gamma, v.ln_params(1)?.gamma);
             let (dz3, g4) = with_f32(&hid.h2, |h2| {
-                ln_relu_bwd(dy, h2, c2, g4_gamma, len, drop[1], param_grads)
+                ln_relu_bwd(dy, h2, c2, g4_gamma, rows, drop[1], param_grads)
             })?;
             let dz3 = tensor(dz3, &[len, H])?;
             let dw3 = dw3(&dz3)?;
-            let dh1 = dz3.matmul(&v.w3)?;
+            let dh1 = kernels::matmul(&dz3, &v.w3)?;
             let (dz0, g1) = with_f32_2(&dh1, &hid.h1, |dh1, h1| {
                 ln_relu_bwd(
                     GradIn::Rows(dh1),
                     h1,
                     c1,
                     g1_gamma,
-                    len,
+                    rows,
                     drop[0],
                     param_grads,
                 )
@@ -327,12 +338,12 @@ pub(super) fn hidden_backward(
         }
         (LayerCache::Generic(c1), LayerCache::Generic(c2)) => {
             let dy = kernels::grad_rows(dy, len);
-            let (dz3, g4) = block_bwd(&dy, c2, H, v.block(1), drop[1], param_grads);
+            let (dz3, g4) = block_bwd(&dy, c2, H, rows, v.block(1), drop[1], param_grads);
             let dz3 = tensor(dz3, &[len, H])?;
             let dw3 = dw3(&dz3)?;
-            let dh1 = dz3.matmul(&v.w3)?;
+            let dh1 = kernels::matmul(&dz3, &v.w3)?;
             let (dz0, g1) = with_f32(&dh1, |dh1| {
-                block_bwd(dh1, c1, H, v.block(0), drop[0], param_grads)
+                block_bwd(dh1, c1, H, rows, v.block(0), drop[0], param_grads)
             })?;
             (dz0, dw3, g4, g1)
         }
@@ -532,7 +543,7 @@ fn policy_layer_backward(
         }
         PolicyCache::Generic(c) => {
             let blk = policy_block(p, bias, norm);
-            with_f32(dh, |d| block_bwd(d, c, hd, blk, None, true))?
+            with_f32(dh, |d| block_bwd(d, c, hd, RowSet::All(b), blk, None, true))?
         }
     };
     Ok((tensor(dz, &[b, hd])?, g))
@@ -547,11 +558,11 @@ fn policy_forward(p: &GaussianPolicy, obs: &Tensor) -> Result<PolicyPass> {
         values(&p.fc3.bias)?,
     );
     let (n1, n2) = (norm_values(&p.ln1)?, norm_values(&p.ln2)?);
-    let z1 = obs.matmul(&p.fc1.weight.t()?)?;
+    let z1 = kernels::matmul(obs, &p.fc1.weight.t()?)?;
     let (h1, c1) = policy_layer(p, &z1, &b1, &n1)?;
-    let z2 = h1.matmul(&p.fc2.weight.t()?)?;
+    let z2 = kernels::matmul(&h1, &p.fc2.weight.t()?)?;
     let (h2, c2) = policy_layer(p, &z2, &b2, &n2)?;
-    let z3 = kernels::to_vec(&h2.matmul(&p.fc3.weight.t()?)?)?;
+    let z3 = kernels::to_vec(&kernels::matmul(&h2, &p.fc3.weight.t()?)?)?;
     let mut mean = vec![0.0; b * ha];
     let mut log_std = vec![0.0; b * ha];
     let mut ls_raw = vec![0.0; b * ha];
@@ -600,15 +611,15 @@ fn policy_backward(
     }
     let db3 = col_sums(&dz3, 2 * ha);
     let dz3 = tensor(dz3, &[b, 2 * ha])?;
-    let dw3 = kernels::to_vec(&dz3.t()?.matmul(&pass.h2)?)?;
-    let dh2 = dz3.matmul(p.fc3.weight.as_tensor())?;
+    let dw3 = kernels::to_vec(&kernels::matmul(&dz3.t()?, &pass.h2)?)?;
+    let dh2 = kernels::matmul(&dz3, p.fc3.weight.as_tensor())?;
     let (b1, b2) = (values(&p.fc1.bias)?, values(&p.fc2.bias)?);
     let (n1, n2) = (norm_values(&p.ln1)?, norm_values(&p.ln2)?);
     let (dz2, g2) = policy_layer_backward(p, &dh2, &pass.c2, &b2, &n2)?;
-    let dw2 = kernels::to_vec(&dz2.t()?.matmul(&pass.h1)?)?;
-    let dh1 = dz2.matmul(p.fc2.weight.as_tensor())?;
+    let dw2 = kernels::to_vec(&kernels::matmul(&dz2.t()?, &pass.h1)?)?;
+    let dh1 = kernels::matmul(&dz2, p.fc2.weight.as_tensor())?;
     let (dz1, g1) = policy_layer_backward(p, &dh1, &pass.c1, &b1, &n1)?;
-    let dw1 = kernels::to_vec(&dz1.t()?.matmul(obs)?)?;
+    let dw1 = kernels::to_vec(&kernels::matmul(&dz1.t()?, obs)?)?;
     Ok(PolicyGrads {
         fc1_w: dw1,
         fc1_b: g1.bias,

@@ -15,7 +15,7 @@ use super::passes::{
     policy_forward_batch, sample, NetView, Obs, H,
 };
 use super::{BatchRef, Learner, LOG_PI_EPS};
-use crate::learning::kernels::{self, row_dot, tensor, with_f32, GradIn};
+use crate::learning::kernels::{self, row_dot, tensor, with_f32, GradIn, RowSet};
 use crate::learning::nets::PolicyGrads;
 use candle_core::{Result, Tensor};
 use rayon::prelude::*;
@@ -142,31 +142,40 @@ impl Learner {
                     for (t, (hid, qt, drop)) in fw.iter().enumerate() {
                         let other = &fw[1 - t].1;
                         // The min passes its gradient to the smaller twin only (on an
-                        // exact tie, to twin 1).
-                        let dq: Vec<f32> = qt
+                        // exact tie, to twin 1): each twin's backward runs on its own
+                        // rows, the other rows' gradients being exact zeros.
+                        let mine: Vec<usize> = qt
                             .iter()
                             .zip(other)
-                            .map(|(x, y)| {
-                                let mine = if t == 0 { x <= y } else { x < y };
-                                if mine {
-                                    -inv
-                                } else {
-                                    0.0
-                                }
-                            })
+                            .enumerate()
+                            .filter(|(_, (x, y))| if t == 0 { x <= y } else { x < y })
+                            .map(|(r, _)| r)
                             .collect();
+                        if mine.is_empty() {
+                            continue;
+                        }
+                        let dq = vec![-inv; mine.len()];
                         let v = &views[t];
                         let (w, _) = v.out_row(i, i)?;
                         let (dz0, _) = hidden_backward(
                             v,
                             hid,
                             GradIn::Scalar { dq: &dq, w: &w },
-                            len,
+                            RowSet::Picked(&mine),
                             *drop,
                             false,
                         )?;
-                        // dL/da = dz0 W_a (A columns: dot products, no matrix product).
-                        with_f32(&dz0, |dz0| kernels::add_row_dots(dz0, &v.w_act_t, &mut da))?;
+                        // dL/da = dz0 W_a (A columns: dot products, no matrix product),
+                        // into the picked rows.
+                        let mut da_t = vec![0.0f32; mine.len() * a];
+                        with_f32(&dz0, |dz0| {
+                            kernels::add_row_dots(dz0, &v.w_act_t, &mut da_t)
+                        })?;
+                        for (&r, d) in mine.iter().zip(da_t.chunks_exact(a)) {
+                            for (o, x) in da[r * a..(r + 1) * a].iter_mut().zip(d) {
+                                *o += x;
+                            }
+                        }
                     }
                     Ok((i, b0, q, da))
                 },

@@ -68,7 +68,7 @@ impl Learner {
                         with_f32(&hid.h2, |h2| row_dot(h2, &w, bias))?
                     } else {
                         let w6 = v.w6.narrow(0, i * d, d)?;
-                        let out = kernels::to_vec(&hid.h2.matmul(&w6.t()?)?)?;
+                        let out = kernels::to_vec(&kernels::matmul(&hid.h2, &w6.t()?)?)?;
                         let bias = &v.b6[i * d..(i + 1) * d];
                         out.chunks_exact(d)
                             .flat_map(|r| r.iter().zip(bias).map(|(x, y)| x + y))
