@@ -92,13 +92,15 @@ fn bench_train_states_the_share_of_the_fma_peak() {
         number(&work, "GMAC/s, ", " % of the FMA peak)"),
     );
     assert!(peak > 0.0 && rate > 0.0 && m > 0.0, "{out}");
-    // Printed with 1, 1 and 0 decimals.
+    // Each printed figure is rounded (1, 1 and 0 decimals): half a unit of its
+    // last digit, carried through the products.
+    let rel = 0.05 / m + 0.05 / rate;
     assert!(
-        (gmacs - m * rate / 1e3).abs() <= 0.05 + 0.01 * gmacs,
+        (gmacs - m * rate / 1e3).abs() <= 0.05 + gmacs * rel + 1e-9,
         "{out}"
     );
     assert!(
-        (share - 100.0 * m * rate / 1e3 / peak).abs() <= 1.0,
+        (share - 100.0 * m * rate / 1e3 / peak).abs() <= 0.5 + share * (rel + 0.05 / peak) + 1e-9,
         "{out}"
     );
 }

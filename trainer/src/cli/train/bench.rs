@@ -176,7 +176,7 @@ fn bench_inner(
         let macs = kernels::multiply_adds();
         let t = Instant::now();
         let mut k = 0u64;
-        while t.elapsed().as_secs_f64() < args.seconds {
+        while k == 0 || t.elapsed().as_secs_f64() < args.seconds {
             update(&buffer, &mut b, &mut learner, bs, &mut rng)?;
             k += 1;
         }
@@ -222,7 +222,7 @@ fn bench_inner(
     // The whole loop: sync, act, step, store, one update at the loop's mini-batch.
     let t = Instant::now();
     let mut steps = 0u64;
-    while t.elapsed().as_secs_f64() < args.seconds {
+    while steps == 0 || t.elapsed().as_secs_f64() < args.seconds {
         actor.load(crate::model_io::export::export_blob(
             &meta,
             &learner.policy,

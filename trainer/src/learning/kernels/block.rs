@@ -155,6 +155,10 @@ fn block_fwd_here(
 /// the bias, indexed like `dy`) and, if `param_grads`, the gradients of the
 /// bias and of the LayerNorm's weight and bias (empty without LayerNorm, or
 /// without `param_grads`).
+///
+/// # Panics
+/// If `rows` names a row that `c` does not have (the learner's
+/// `hidden_backward` checks this first and returns an error).
 pub fn block_bwd(
     dy: &[f32],
     c: &BlockCache,
@@ -193,12 +197,12 @@ fn block_bwd_here(
         let out_span = k_out * width..(k_out + 1) * width;
         let span = r * width..(r + 1) * width;
         let (Some(pre), Some(out)) = (c.pre.get(span.clone()), dz.get_mut(out_span.clone())) else {
-            break;
+            panic!("block_bwd: row {r} is not a row of the forward pass");
         };
         gate(blk.act, &dy[out_span], pre, &mut g);
         if let Some((gamma, _)) = blk.norm {
             let Some(xr) = c.xhat.get(span.clone()) else {
-                break;
+                panic!("block_bwd: row {r} is not a row of the forward pass");
             };
             if param_grads {
                 for k in 0..width {

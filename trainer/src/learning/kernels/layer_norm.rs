@@ -162,6 +162,10 @@ pub struct LnGrads {
 /// matrix product's output, before the bias) and, if `param_grads`, the
 /// gradients of the bias, gamma and beta (else empty vectors). `dy` is indexed
 /// like `dz`.
+///
+/// # Panics
+/// If `rows` names a row that `y` and `cache` do not have (the learner's
+/// `hidden_backward` checks this first and returns an error).
 #[allow(clippy::too_many_arguments)]
 pub fn ln_relu_bwd(
     dy: GradIn<'_>,
@@ -178,12 +182,12 @@ pub fn ln_relu_bwd(
             let mut dz = vec![[0.0f32; H]; rows.len()];
             let (mut dbias, mut dgamma, mut dbeta) = ([0.0f32; H], [0.0f32; H], [0.0f32; H]);
             let mut g = [0.0f32; H];
-            for (k, d) in dz.iter_mut().enumerate() {
-                let r = rows.source(k);
+            for (k_out, d) in dz.iter_mut().enumerate() {
+                let r = rows.source(k_out);
                 let (Some(yr), Some(xr)) = (row_at(y, r), row_at(&cache.xhat, r)) else {
-                    break;
+                    panic!("ln_relu_bwd: row {r} is not a row of the forward pass");
                 };
-                dy.fill(k, &mut g);
+                dy.fill(k_out, &mut g);
                 for c in 0..H {
                     if yr[c] <= 0.0 {
                         g[c] = 0.0;

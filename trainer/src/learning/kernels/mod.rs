@@ -314,6 +314,14 @@ pub enum GradIn<'a> {
 }
 
 impl GradIn<'_> {
+    /// Rows of gradient it holds.
+    pub fn rows(&self) -> usize {
+        match *self {
+            GradIn::Rows(d) => d.len() / H,
+            GradIn::Scalar { dq, .. } => dq.len(),
+        }
+    }
+
     #[inline(always)]
     fn fill(&self, r: usize, g: &mut Row) {
         match *self {

@@ -304,6 +304,22 @@ pub(super) fn hidden_backward(
             "passes: parameter gradients need every row of the chunk".into(),
         ));
     }
+    let forward = hid.h2.dims()[0];
+    let outside = match rows {
+        RowSet::All(n) => (n > forward).then_some(n - 1),
+        RowSet::Picked(p) => p.iter().copied().find(|&r| r >= forward),
+    };
+    if let Some(r) = outside {
+        return Err(candle_core::Error::Msg(format!(
+            "passes: row {r} is not one of the forward pass's {forward} rows"
+        )));
+    }
+    if dy.rows() < len {
+        return Err(candle_core::Error::Msg(format!(
+            "passes: {} gradient rows for {len} rows",
+            dy.rows()
+        )));
+    }
     let dw3 = |dz3: &Tensor| -> Result<Option<Vec<f32>>> {
         if param_grads {
             Ok(Some(kernels::to_vec(&kernels::matmul(

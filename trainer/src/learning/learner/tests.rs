@@ -1,9 +1,9 @@
 //! The learner's gradients against candle's autograd on `crate::learning::nets`' modules,
 //! its targets on a hand-made batch, and the order of an update's steps.
 
-use super::passes::{drops, H};
+use super::passes::{drops, hidden, hidden_backward, NetView, Obs, H};
 use super::*;
-use crate::learning::kernels::tensor;
+use crate::learning::kernels::{tensor, GradIn, RowSet};
 use crate::learning::nets::values;
 use candle_core::{Device, Tensor, D};
 
@@ -308,6 +308,66 @@ fn every_architecture_switch_matches_candle_autograd() {
         c.heads = 1;
         c.features = 1;
         check_learner_within(learner_of(c), 7, tol);
+    }
+}
+
+/// The policy loss runs each twin's backward on the rows where it is the
+/// smaller twin (`RowSet::Picked`): those rows' gradients are the all-rows
+/// pass's in which the other rows carry zeros, dropout masks included, on the
+/// fused kernels and on the generic layer; the other rows of the all-rows
+/// pass are exact zeros. Parameter gradients need every row.
+#[test]
+fn picked_rows_backward_equals_the_all_rows_backward() {
+    let generic = Arch {
+        sf: sfcomp_core::arch::NetOptions {
+            layer_norm: true,
+            activation: sfcomp_core::arch::Activation::Selu,
+        },
+        ..Arch::REFERENCE
+    };
+    for arch in [Arch::REFERENCE, generic] {
+        let mut c = cfg(TargetAction::Sample, false);
+        c.arch = arch;
+        let l = learner_of(c.clone());
+        let len = 37;
+        let d = data(len, &c);
+        let v = NetView::of(&l.sf.nets[1]).unwrap();
+        let drop = drops(0.25, 77);
+        let hid = hidden(&v, Obs::Rows(&d.obs), &d.act, len, drop, true).unwrap();
+        let (w, _) = v.out_row(1, 1).unwrap();
+        let picked: Vec<usize> = (0..len).filter(|r| r % 3 != 1 && r % 7 != 2).collect();
+        let dq_of = |r: usize| 0.3 - 0.02 * r as f32;
+        let dq_all: Vec<f32> = (0..len)
+            .map(|r| if picked.contains(&r) { dq_of(r) } else { 0.0 })
+            .collect();
+        let dq_picked: Vec<f32> = picked.iter().map(|&r| dq_of(r)).collect();
+        let back = |dq: &[f32], rows: RowSet<'_>| {
+            let g = GradIn::Scalar { dq, w: &w };
+            let (dz0, _) = hidden_backward(&v, &hid, g, rows, drop, false).unwrap();
+            crate::learning::kernels::to_vec(&dz0).unwrap()
+        };
+        let all = back(&dq_all, RowSet::All(len));
+        let some = back(&dq_picked, RowSet::Picked(&picked));
+        assert_eq!(some.len(), picked.len() * H);
+        for (k, &r) in picked.iter().enumerate() {
+            let want = &all[r * H..(r + 1) * H];
+            close(&format!("row {r}"), &some[k * H..(k + 1) * H], want, 1e-6);
+            assert!(want.iter().any(|x| *x != 0.0), "row {r} has a gradient");
+        }
+        for r in (0..len).filter(|r| !picked.contains(r)) {
+            assert!(all[r * H..(r + 1) * H].iter().all(|x| *x == 0.0), "row {r}");
+        }
+        let g = GradIn::Scalar {
+            dq: &dq_picked,
+            w: &w,
+        };
+        assert!(hidden_backward(&v, &hid, g, RowSet::Picked(&picked), drop, true).is_err());
+        let beyond = [0, len];
+        let g = GradIn::Scalar {
+            dq: &dq_picked[..2],
+            w: &w,
+        };
+        assert!(hidden_backward(&v, &hid, g, RowSet::Picked(&beyond), drop, false).is_err());
     }
 }
 
