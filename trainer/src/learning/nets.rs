@@ -27,7 +27,7 @@
 //! assert_eq!(net.forward(&s, &a).unwrap().dims(), &[3, 36]);
 //! ```
 
-use crate::learning::kernels::{self, mix64, tensor, to_vec};
+use crate::learning::kernels::{mix64, tensor, to_vec};
 use candle_core::{Result, Tensor, Var, D};
 use sfcomp_core::arch::{
     Activation, Layer, NetOptions, PolicyArch, SfArch, LAYER_NORM_EPS, LOG_STD_MAX, LOG_STD_MIN,
@@ -82,7 +82,7 @@ impl Linear {
     /// # Errors
     /// candle's (shape mismatch).
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        kernels::matmul(x, &self.weight.t()?)?.broadcast_add(&self.bias)
+        x.matmul(&self.weight.t()?)?.broadcast_add(&self.bias)
     }
 
     /// Output size.

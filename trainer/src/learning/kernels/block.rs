@@ -184,7 +184,7 @@ fn block_bwd_here(
     drop: Option<Dropout>,
     param_grads: bool,
 ) -> (Vec<f32>, LnGrads) {
-    let n_out = (dy.len() / width.max(1)).min(rows.len());
+    let n_out = rows.len();
     let mut dz = vec![0.0f32; n_out * width];
     let (mut dbias, mut dgamma, mut dbeta) = (
         vec![0.0f32; width],
@@ -199,7 +199,10 @@ fn block_bwd_here(
         let (Some(pre), Some(out)) = (c.pre.get(span.clone()), dz.get_mut(out_span.clone())) else {
             panic!("block_bwd: row {r} is not a row of the forward pass");
         };
-        gate(blk.act, &dy[out_span], pre, &mut g);
+        let Some(dy_row) = dy.get(out_span) else {
+            panic!("block_bwd: output row {k_out} has no gradient row");
+        };
+        gate(blk.act, dy_row, pre, &mut g);
         if let Some((gamma, _)) = blk.norm {
             let Some(xr) = c.xhat.get(span.clone()) else {
                 panic!("block_bwd: row {r} is not a row of the forward pass");
