@@ -259,7 +259,7 @@ pub(super) fn matmul_acc<const IN: usize>(
     } else {
         0
     };
-    matmul_acc_code(code, m, x, y);
+    matmul_acc_any(code, m, x, y);
 }
 
 /// `y += W x` with the active kernel.
@@ -269,7 +269,89 @@ pub(super) fn matmul_acc_active<const IN: usize>(
     x: &[[f32; IN]],
     y: &mut [f32],
 ) {
-    matmul_acc_code(active_code(), m, x, y);
+    matmul_acc_any(active_code(), m, x, y);
+}
+
+/// In builds with debug assertions (the dev profile, which `cargo test`,
+/// the scripts and the quickstart use): the products for the input widths
+/// of the networks (observations and actions of every
+/// [`Shape`](crate::Shape), the hidden layers), each compiled once, here. A
+/// generic call of another crate then calls this copy instead of compiling
+/// the register tiles of every instruction set for every width again;
+/// without it, every crate that ran a network carried its own copies, a
+/// quarter of the code the trainer generated. Release builds keep the tiles
+/// inlined into the caller's network code, which is faster per control step
+/// (docs/benchmarks.md, "Build time"). Other widths compile where they are
+/// used. The same functions run either way, so the bits are the same.
+macro_rules! compiled_here {
+    ($($width:expr => $name:ident),* $(,)?) => {
+        $(
+            #[cfg(debug_assertions)]
+            fn $name(code: u8, m: &Matrix<'_, { $width }>, x: &[[f32; $width]], y: &mut [f32]) {
+                matmul_acc_code(code, m, x, y);
+            }
+        )*
+
+        /// The widths [`matmul_acc_any`] hands to a copy compiled here.
+        #[cfg(all(test, debug_assertions))]
+        pub(super) const COMPILED_WIDTHS: &[usize] = &[$($width),*];
+
+        /// `matmul_acc_code`, through the copy compiled here where there is
+        /// one. One `if const .. else` chain, so that the generic copy is not
+        /// reachable (hence not compiled) for such a width; `same_width`
+        /// cannot fail inside its branch (IN is the width).
+        #[cfg(debug_assertions)]
+        #[inline(always)]
+        fn matmul_acc_any<const IN: usize>(code: u8, m: &Matrix<'_, IN>, x: &[[f32; IN]], y: &mut [f32]) {
+            $(
+                if const { IN == $width } {
+                    if let Some((m, x)) = same_width::<IN, { $width }>(m, x) {
+                        $name(code, &m, x, y);
+                    }
+                } else
+            )* {
+                matmul_acc_code(code, m, x, y);
+            }
+        }
+    };
+}
+
+/// `matmul_acc_code`, inlined into the caller (see `compiled_here!`).
+#[cfg(not(debug_assertions))]
+#[inline(always)]
+fn matmul_acc_any<const IN: usize>(code: u8, m: &Matrix<'_, IN>, x: &[[f32; IN]], y: &mut [f32]) {
+    matmul_acc_code(code, m, x, y);
+}
+
+compiled_here! {
+    2 => matmul_acc_2,
+    3 => matmul_acc_3,
+    7 => matmul_acc_7,
+    10 => matmul_acc_10,
+    crate::arch::POLICY_HIDDEN => matmul_acc_policy_hidden,
+    crate::arch::SF_HIDDEN => matmul_acc_sf_hidden,
+}
+
+/// `m` and `x` typed with width `N`, where `N` is `IN`.
+#[cfg(debug_assertions)]
+#[inline(always)]
+fn same_width<'m, 'a, const IN: usize, const N: usize>(
+    m: &Matrix<'a, IN>,
+    x: &'m [[f32; IN]],
+) -> Option<(Matrix<'a, N>, &'m [[f32; N]])> {
+    if IN != N {
+        return None;
+    }
+    let (rows, rest) = x.as_flattened().as_chunks::<N>();
+    rest.is_empty().then_some((
+        Matrix {
+            bytes: m.bytes,
+            stride: m.stride,
+            col_offset: m.col_offset,
+            out: m.out,
+        },
+        rows,
+    ))
 }
 
 /// `code` is 0 or that of a supported kernel (see [`active_code`]).

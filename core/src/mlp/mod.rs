@@ -60,6 +60,24 @@ mod tests {
         bytes(&t)
     }
 
+    #[cfg(debug_assertions)]
+    #[test]
+    fn every_network_width_has_a_product_compiled_in_the_core() {
+        use crate::arch::{POLICY_HIDDEN, SF_HIDDEN};
+        let widths = dispatch::COMPILED_WIDTHS;
+        for shape in crate::Shape::ALL {
+            for w in [shape.obs_dim(), shape.action_dim()] {
+                assert!(
+                    widths.contains(&w),
+                    "{shape:?}: width {w} is not in {widths:?}"
+                );
+            }
+        }
+        for w in [POLICY_HIDDEN, SF_HIDDEN] {
+            assert!(widths.contains(&w), "hidden width {w} is not in {widths:?}");
+        }
+    }
+
     #[test]
     fn linear_matches_hand_computation_all_tile_paths() {
         // OUT = 21 exercises the 16-wide, 4-wide and 1-wide tiles; 6 rows the 4 + 1 row tiles.
