@@ -280,9 +280,11 @@ pub(super) fn matmul_acc_active<const IN: usize>(
 /// the register tiles of every instruction set for every width again;
 /// without it, every crate that ran a network carried its own copies, a
 /// quarter of the code the trainer generated. Release builds keep the tiles
-/// inlined into the caller's network code, which is faster per control step
-/// (docs/benchmarks.md, "Build time"). Other widths compile where they are
-/// used. The same functions run either way, so the bits are the same.
+/// inlined into the caller's network code, as before: out-of-line products
+/// might cost a few percent per control step (docs/benchmarks.md, "Build
+/// time: the products compiled once in the core"). Other widths compile
+/// where they are used. The same functions run either way, so the bits are
+/// the same.
 macro_rules! compiled_here {
     ($($width:expr => $name:ident),* $(,)?) => {
         $(
