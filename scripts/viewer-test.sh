@@ -43,7 +43,7 @@ echo "== viewer: sfcomp, the native reference (alone: no fused multiply-add), go
 sfcomp_binary
 # Built on its own so that no other crate's features reach the core; release,
 # so that its 13,200 robot-steps take seconds.
-cargo build -q --release -p sfcomp-viewer --example reference
+cargo build -q -p sfcomp-viewer --example reference
 mkdir -p "$OUT/blobs"
 cargo run -q -p sfcomp-tests --bin golden_blob -- pm2d_regular "$OUT/blobs/pm2d.sfc"
 cargo run -q -p sfcomp-tests --bin golden_blob -- ptr2d_regular "$OUT/blobs/ptr2d.sfc"
@@ -54,4 +54,4 @@ echo "== viewer: Playwright (pip, into target/viewer/venv)"
 
 echo "== viewer: headless Chromium ($(/usr/bin/chromium --version 2>/dev/null))"
 "$OUT/venv/bin/python" "$ROOT/scripts/viewer-test.py" --sfcomp "$SFCOMP" \
-  --assets "$OUT" --blobs "$OUT/blobs" --reference "$ROOT/target/release/examples/reference" "${BENCH[@]}"
+  --assets "$OUT" --blobs "$OUT/blobs" --reference "$ROOT/target/debug/examples/reference" "${BENCH[@]}"
