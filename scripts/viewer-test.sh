@@ -41,8 +41,9 @@ bash "$ROOT/scripts/build-viewer.sh"
 
 echo "== viewer: sfcomp, the native reference (alone: no fused multiply-add), golden blobs"
 sfcomp_binary
-# Built on its own so that no other crate's features reach the core; release,
-# so that its 13,200 robot-steps take seconds.
+# Built on its own so that no other crate's features reach the core; in the
+# optimised dev profile (it checks bits and times nothing), where its
+# 13,200 robot-steps still take seconds.
 cargo build -q -p sfcomp-viewer --example reference
 mkdir -p "$OUT/blobs"
 cargo run -q -p sfcomp-tests --bin golden_blob -- pm2d_regular "$OUT/blobs/pm2d.sfc"
