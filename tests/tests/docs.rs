@@ -11,9 +11,9 @@
 //!   repository, with `sfcomp` and `sfcomp-firmware-sim` on `PATH`.
 //!
 //! The binaries are taken from `$SFCOMP_BIN_DIR` if set, else from this test's
-//! own profile folder (`cargo test --workspace` builds them there), else from
-//! `target/release` (`cargo build --release -p sfcomp-trainer -p
-//! sfcomp-firmware-sim`, what the README's set-up does).
+//! own profile folder (`cargo test --workspace` and the README's set-up,
+//! `./scripts/quickstart.sh`, build them there), else from `target/release`
+//! (`cargo build --release -p sfcomp-trainer -p sfcomp-firmware-sim`).
 
 use std::collections::BTreeSet;
 use std::fs;
@@ -432,8 +432,8 @@ fn bin_dir() -> PathBuf {
     }
     panic!(
         "sfcomp and sfcomp-firmware-sim are not built: run \
-         `cargo build --release -p sfcomp-trainer -p sfcomp-firmware-sim` \
-         (or `cargo test --workspace`), or set SFCOMP_BIN_DIR"
+         `cargo build -p sfcomp-firmware-sim && cargo build -p sfcomp-trainer` \
+         (what ./scripts/quickstart.sh builds), or set SFCOMP_BIN_DIR"
     );
 }
 
