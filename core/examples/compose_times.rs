@@ -1,8 +1,11 @@
 //! One control step of every rule and mode, timed as the best of 40 blocks of
 //! 2000 calls: on a shared machine the minimum is far steadier than criterion's
-//! median, so two builds can be compared by running them alternately.
-//! `cargo run --release -p sfcomp-core --example compose_times`
-//! (prints `shape rule mode microseconds`; see docs/benchmarks.md). Rule names
+//! median, so two builds can be compared by running them alternately. Then
+//! 5000 calls timed one by one, for the statistics the reference's harness
+//! reports (per-call minimum and median), so that a ratio to it compares like
+//! with like. `cargo run --release -p sfcomp-core --example compose_times`
+//! (prints `shape rule mode best-block-us per-call-min-us per-call-median-us`;
+//! see docs/benchmarks.md). Rule names
 //! as arguments time only those rules, e.g. `-- msf dac`. Lines starting with
 //! `#` name the kernel and the FMA peak measured before and after (`fma_loop`).
 use sfcomp_core::blob::writer::{random_model, BlobMeta};
@@ -44,7 +47,23 @@ fn shape<const S: usize, const D: usize>(env: EnvId, label: &str) {
                 }
                 best = best.min(s.elapsed().as_secs_f64() / n as f64 * 1e6);
             }
-            println!("{label} {} {:?} {best:.3}", rule.name(), mode);
+            let mut calls: Vec<f64> = (0..5000)
+                .map(|_| {
+                    let s = Instant::now();
+                    black_box(
+                        c.compose(&model, black_box(&obs), black_box(&w), rule, mode, &mut rng)
+                            .unwrap(),
+                    );
+                    s.elapsed().as_secs_f64() * 1e6
+                })
+                .collect();
+            calls.sort_by(f64::total_cmp);
+            let (min, median) = (calls[0], calls[calls.len() / 2]);
+            println!(
+                "{label} {} {:?} {best:.3} {min:.3} {median:.3}",
+                rule.name(),
+                mode
+            );
         }
     }
 }

@@ -62,15 +62,22 @@ fn layer_norm_relu_rows_here<const K: usize, const N: usize>(
     b: &[f32; N],
 ) {
     let n = N as f32;
-    let mean: [f32; K] = core::array::from_fn(|k| tree_sum(&x[k]) / n);
-    let inv: [f32; K] = core::array::from_fn(|k| {
+    // Plain loops, not `core::array::from_fn`: that one was not inlined, so
+    // the means and deviations ran in an out-of-line copy compiled for the
+    // baseline instruction set (SSE, 4 lanes) whatever the active kernel.
+    let mut mean = [0.0f32; K];
+    for (m, row) in mean.iter_mut().zip(x.iter()) {
+        *m = tree_sum(row) / n;
+    }
+    let mut inv = [0.0f32; K];
+    for ((s, row), m) in inv.iter_mut().zip(x.iter_mut()).zip(mean) {
         let mut q = [0.0f32; N];
-        for (q, v) in q.iter_mut().zip(x[k].iter_mut()) {
-            *v -= mean[k];
+        for (q, v) in q.iter_mut().zip(row.iter_mut()) {
+            *v -= m;
             *q = *v * *v;
         }
-        1.0 / math::sqrt(tree_sum(&q) / n + LAYER_NORM_EPS)
-    });
+        *s = 1.0 / math::sqrt(tree_sum(&q) / n + LAYER_NORM_EPS);
+    }
     for (row, inv) in x.iter_mut().zip(inv) {
         for i in 0..N {
             row[i] = (g[i] * (row[i] * inv) + b[i]).max(0.0);
