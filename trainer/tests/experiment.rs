@@ -249,4 +249,5 @@ fn only_run_trains_one_run_of_the_pool_in_its_order() {
         r[0].runs
     );
     assert!(out.join("final.csv").is_file());
+    let _ = std::fs::remove_dir_all(&out);
 }

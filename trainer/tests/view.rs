@@ -10,9 +10,38 @@ use std::net::TcpStream;
 use std::process::{Child, Command, Stdio};
 use support::{sfcomp, text, tmp};
 
+/// A scratch folder, removed when the test is done with it (declared
+/// before the server, so dropped after it).
+struct Scratch(std::path::PathBuf);
+
+impl Scratch {
+    fn new(name: &str) -> Self {
+        Self(tmp(name))
+    }
+}
+
+impl std::ops::Deref for Scratch {
+    type Target = std::path::PathBuf;
+    fn deref(&self) -> &std::path::PathBuf {
+        &self.0
+    }
+}
+
+impl AsRef<std::path::Path> for Scratch {
+    fn as_ref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
 /// A scratch asset folder with a module file, and a valid blob.
-fn setup(name: &str) -> (std::path::PathBuf, Vec<u8>) {
-    let dir = tmp(name);
+fn setup(name: &str) -> (Scratch, Vec<u8>) {
+    let dir = Scratch::new(name);
     std::fs::create_dir_all(&dir).unwrap();
     // The server hands the module out byte for byte; any bytes show that.
     std::fs::write(dir.join("sfcomp_viewer.wasm"), b"\0asm\x01\0\0\0module").unwrap();
@@ -131,7 +160,7 @@ fn without_a_model_the_page_asks_for_one() {
 #[test]
 fn a_missing_module_or_model_or_a_refused_blob_is_a_clear_error() {
     let (dir, blob) = setup("view-errors");
-    let empty = tmp("view-errors-empty");
+    let empty = Scratch::new("view-errors-empty");
     std::fs::create_dir_all(&empty).unwrap();
     let out = sfcomp(&["view", "--port", "0", "--assets", empty.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(2));
