@@ -35,25 +35,25 @@ fn shape<const S: usize, const D: usize>(env: EnvId, label: &str) {
         for mode in [Mode::Exploit, Mode::Explore] {
             let mut c = Composer::<S, 2, D>::new(ComposeConfig::default());
             let mut rng = sfcomp_core::rng::seeded(3);
+            let mut step = || {
+                black_box(
+                    c.compose(&model, black_box(&obs), black_box(&w), rule, mode, &mut rng)
+                        .unwrap(),
+                );
+            };
             let mut best = f64::MAX;
             for _ in 0..40 {
                 let n = 2000;
                 let s = Instant::now();
                 for _ in 0..n {
-                    black_box(
-                        c.compose(&model, black_box(&obs), black_box(&w), rule, mode, &mut rng)
-                            .unwrap(),
-                    );
+                    step();
                 }
                 best = best.min(s.elapsed().as_secs_f64() / n as f64 * 1e6);
             }
             let mut calls: Vec<f64> = (0..5000)
                 .map(|_| {
                     let s = Instant::now();
-                    black_box(
-                        c.compose(&model, black_box(&obs), black_box(&w), rule, mode, &mut rng)
-                            .unwrap(),
-                    );
+                    step();
                     s.elapsed().as_secs_f64() * 1e6
                 })
                 .collect();

@@ -8,38 +8,10 @@ use sfcomp_core::{EnvId, FeatureSet, ModelKind};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
 use std::process::{Child, Command, Stdio};
-use support::{sfcomp, text, tmp};
+use support::{sfcomp, text, Scratch};
 
-/// A scratch folder, removed when the test is done with it (declared
-/// before the server, so dropped after it).
-struct Scratch(std::path::PathBuf);
-
-impl Scratch {
-    fn new(name: &str) -> Self {
-        Self(tmp(name))
-    }
-}
-
-impl std::ops::Deref for Scratch {
-    type Target = std::path::PathBuf;
-    fn deref(&self) -> &std::path::PathBuf {
-        &self.0
-    }
-}
-
-impl AsRef<std::path::Path> for Scratch {
-    fn as_ref(&self) -> &std::path::Path {
-        &self.0
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-/// A scratch asset folder with a module file, and a valid blob.
+/// A scratch asset folder with a module file, and a valid blob (declared
+/// before the server in each test, so removed after it stops).
 fn setup(name: &str) -> (Scratch, Vec<u8>) {
     let dir = Scratch::new(name);
     std::fs::create_dir_all(&dir).unwrap();

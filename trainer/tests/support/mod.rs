@@ -4,7 +4,7 @@
 #![allow(dead_code)]
 
 use std::ffi::OsStr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 /// Runs the `sfcomp` binary of this build with `args` and waits for it.
@@ -43,4 +43,34 @@ pub fn tmp(name: &str) -> PathBuf {
     let p = std::env::temp_dir().join(format!("sfcomp-test-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&p);
     p
+}
+
+/// A [`tmp`] folder that is removed when the guard is dropped, for tests
+/// that should leave nothing behind however they end.
+pub struct Scratch(PathBuf);
+
+impl Scratch {
+    /// The folder [`tmp`] names for `name` (not created).
+    pub fn new(name: &str) -> Self {
+        Self(tmp(name))
+    }
+}
+
+impl std::ops::Deref for Scratch {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for Scratch {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
 }
