@@ -113,3 +113,36 @@ fn toml_of_json(v: &serde_json::Value) -> Option<toml::Value> {
         _ => None,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::toml_of_json;
+
+    /// Optuna's values reach best.toml through JSON: each must arrive as the
+    /// same f64 (serde_json's default float parser can be one ulp off) and
+    /// survive the TOML round trip that `sfcomp train --preset` makes.
+    #[test]
+    fn a_trial_value_keeps_every_bit_from_json_to_toml() {
+        for text in [
+            "0.0018367954511949779",
+            "0.1",
+            "3e-4",
+            "1.2345678901234567e-5",
+        ] {
+            let want: f64 = text.parse().unwrap();
+            let json: serde_json::Value = serde_json::from_str(text).unwrap();
+            let Some(toml::Value::Float(got)) = toml_of_json(&json) else {
+                panic!("{text}: not a float");
+            };
+            assert_eq!(got.to_bits(), want.to_bits(), "{text} from JSON");
+            let mut table = toml::Table::new();
+            table.insert("lr_sf".into(), toml::Value::Float(got));
+            let back: toml::Table = toml::from_str(&toml::to_string(&table).unwrap()).unwrap();
+            assert_eq!(
+                back["lr_sf"].as_float().map(f64::to_bits),
+                Some(want.to_bits()),
+                "{text} through TOML"
+            );
+        }
+    }
+}
