@@ -13,6 +13,7 @@ import socket
 import subprocess
 import sys
 import time
+import tomllib
 
 import optuna
 
@@ -169,9 +170,13 @@ def sqlite_study():
                 "--set", "episodes=1", "--out", run, "--progress", "quiet")
     check(r5.returncode == 0, f"best.toml does not train: {r5.stderr}")
     cfg = open(os.path.join(run, "config.toml")).read()
-    check(f"lr_sf = {best['params']['lr_sf']!r}" in cfg, f"best.toml's lr_sf {best['params']['lr_sf']} not in the run:\n{cfg}")
+    # Compared as TOML values: the same float, to the last bit, however each
+    # side spells it (Python writes 1e-05 where Rust writes 0.00001).
+    run_cfg = tomllib.loads(cfg)
+    check(run_cfg.get("lr_sf") == best["params"]["lr_sf"],
+          f"best.toml's lr_sf {best['params']['lr_sf']!r} not in the run (lr_sf = {run_cfg.get('lr_sf')!r}):\n{cfg}")
     act = best["params"]["sf_activation"]
-    check(f'sf_activation = "{act}"' in cfg, f"best.toml's sf_activation {act} not in the run:\n{cfg}")
+    check(run_cfg.get("sf_activation") == act, f"best.toml's sf_activation {act} not in the run:\n{cfg}")
     # The run's model carries the tuned networks.
     info = sfcomp("act", "--model", os.path.join(run, "model.sfc"), "--rule", "dacgpi",
                   "--input", os.path.join(ROOT, "docs", "examples", "act-input.json"), "--json")

@@ -525,15 +525,9 @@ pub fn info(args: &InfoArgs) -> Result<String, CliError> {
         return Ok(serde_json::to_string_pretty(&v).unwrap_or_default() + "\n");
     }
     Ok(format!(
-        "{}: {} model for {}/{} (S={} A={} d={} heads={}), {} tensors, {} bytes, crc32 {}\n  train    w = {:?}\n  eval nav w = {:?}\n  eval hov w = {:?}\n  mixture switch at {} m\n  networks: {}\n",
+        "{}: {}, {} tensors, {} bytes, crc32 {}\n  train    w = {:?}\n  eval nav w = {:?}\n  eval hov w = {:?}\n  mixture switch at {} m\n  networks: {}\n",
         m.path,
-        m.kind,
-        m.env,
-        m.features,
-        m.obs_dim,
-        m.action_dim,
-        m.feature_dim,
-        m.n_heads,
+        m.shape_text(),
         blob.header().tensors.len(),
         m.bytes,
         m.crc32,

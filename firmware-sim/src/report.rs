@@ -39,6 +39,23 @@ pub struct ModelSummary {
     pub n_heads: usize,
 }
 
+impl ModelSummary {
+    /// `composition pointmass2d/regular (S=7 A=2 d=6 heads=6)`: what the blob
+    /// is, in `info`'s first line and the report's model line alike.
+    pub fn shape_text(&self) -> String {
+        format!(
+            "{} {}/{} (S={} A={} d={} heads={})",
+            self.kind,
+            self.env,
+            self.features,
+            self.obs_dim,
+            self.action_dim,
+            self.feature_dim,
+            self.n_heads
+        )
+    }
+}
+
 /// The settings of the run.
 #[derive(Clone, Debug, Serialize)]
 pub struct RunConfig {
@@ -350,15 +367,9 @@ impl Report {
         let c = &self.config;
         let _ = writeln!(
             s,
-            "model    {}: {} {}/{} (S={} A={} d={} heads={}), {} bytes, crc32 {}",
+            "model    {}: {}, {} bytes, crc32 {}",
             m.path,
-            m.kind,
-            m.env,
-            m.features,
-            m.obs_dim,
-            m.action_dim,
-            m.feature_dim,
-            m.n_heads,
+            m.shape_text(),
             m.bytes,
             m.crc32
         );

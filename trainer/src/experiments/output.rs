@@ -137,10 +137,7 @@ pub(super) fn write_curves(
             let mut curves = Vec::new();
             for c in &p.curves {
                 let (points, metrics) = aggregate(c, &plan.runs);
-                let measure = match &c.measure {
-                    Measure::Eval => "eval_return".to_string(),
-                    Measure::Also(t) => format!("eval_also.{}", t.name()),
-                };
+                let measure = c.measure.column();
                 for q in &points {
                     let _ = writeln!(
                         csv,
@@ -208,10 +205,9 @@ pub(super) fn write_curves(
                     exp.name.name(),
                     fig.stem,
                     p.id,
-                    match p.curves.first().map(|c| &c.measure) {
-                        Some(Measure::Also(t)) => format!("eval_also.{}", t.name()),
-                        _ => "eval_return".to_string(),
-                    }
+                    p.curves
+                        .first()
+                        .map_or_else(|| Measure::Eval.column(), |c| c.measure.column())
                 );
                 finals.push(FinalRow {
                     figure: fig.stem.clone(),

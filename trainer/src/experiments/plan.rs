@@ -80,6 +80,17 @@ pub enum Measure {
     Also(TaskName),
 }
 
+impl Measure {
+    /// The name of the measure in the tables (`measure` of curves.csv):
+    /// `eval_return` or `eval_also.<task>`.
+    pub fn column(&self) -> String {
+        match self {
+            Measure::Eval => "eval_return".to_string(),
+            Measure::Also(t) => format!("eval_also.{}", t.name()),
+        }
+    }
+}
+
 /// One curve: a label and the runs (one per seed) it averages.
 #[derive(Clone, Debug)]
 pub struct CurveSpec {

@@ -4,7 +4,7 @@
 //!
 //! Every line built here fits in [`MAX_COLUMNS`] for the values a run can have.
 
-use crate::config::TaskName;
+use crate::config::{Config, TaskName};
 use crate::running::train::Metrics;
 use sfcomp_core::env::EPISODE_STEPS;
 use sfcomp_core::returns::{return_scale, ScaleText, ScoredTask};
@@ -54,6 +54,17 @@ pub fn eval_over(robots: usize, seed: u64, task: TaskName) -> String {
 pub fn eval_scale(env: EnvId, features: FeatureSet, task: TaskName) -> String {
     let scale = ScoredTask::from_name(task.name()).and_then(|t| return_scale(env, features, t));
     format!("scale: {} (docs/robots.md)", ScaleText(scale, true))
+}
+
+/// The two notes under a run's evaluation result, one per line: what it is a
+/// mean over ([`eval_over`], for the `robots` that ran) and the return scale
+/// of its task ([`eval_scale`]).
+pub fn eval_notes(robots: usize, cfg: &Config) -> String {
+    format!(
+        "{}\n{}",
+        eval_over(robots, cfg.eval_seed, cfg.eval_task),
+        eval_scale(cfg.env, cfg.features, cfg.eval_task)
+    )
 }
 
 /// The rate and the estimated time left of a run, measured from the first

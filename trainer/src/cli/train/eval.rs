@@ -117,14 +117,7 @@ pub fn run_eval(args: &EvalArgs) -> Res {
                 100.0 * r.failure_rate
             );
         }
-        println!(
-            "{}",
-            progress::eval_over(res.robots, cfg.eval_seed, cfg.eval_task)
-        );
-        println!(
-            "{}",
-            progress::eval_scale(cfg.env, cfg.features, cfg.eval_task)
-        );
+        println!("{}", progress::eval_notes(res.robots, &cfg));
     }
     Ok(())
 }

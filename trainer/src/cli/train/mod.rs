@@ -229,26 +229,18 @@ pub fn run_train(args: &TrainArgs) -> Res {
                 100.0 * m.eval_failure_rate,
                 out.join("model.sfc").display()
             );
-            println!(
-                "{}",
-                progress::eval_over(cfg.eval_robots, cfg.eval_seed, cfg.eval_task)
-            );
-            println!(
-                "{}",
-                progress::eval_scale(cfg.env, cfg.features, cfg.eval_task)
-            );
+            println!("{}", progress::eval_notes(cfg.eval_robots, &cfg));
             return Ok(());
         }
     }
     let summary = train::train(&cfg, &out, args.resume, &opts)?;
     let eval_lines = |e: Option<EvalResult>| match e {
         Some(e) => println!(
-            "last eval return {:.1} (std {:.1} over robots; {:.0}% of robots failed)\n{}\n{}",
+            "last eval return {:.1} (std {:.1} over robots; {:.0}% of robots failed)\n{}",
             e.mean_return,
             e.std_return,
             100.0 * e.failure_rate,
-            progress::eval_over(e.robots, cfg.eval_seed, cfg.eval_task),
-            progress::eval_scale(cfg.env, cfg.features, cfg.eval_task)
+            progress::eval_notes(e.robots, &cfg)
         ),
         None => println!("no evaluation this session"),
     };

@@ -159,6 +159,20 @@ fn train_loop(
     let (env_id, features) = (cfg.env, cfg.features);
     let (s_dim, a_dim, d) = (env_id.obs_dim(), env_id.action_dim(), cfg.feature_dim());
     let kind = model_kind(cfg.agent);
+    // A checkpoint of the whole state: at a stop between evaluations, and at
+    // the end where no evaluation wrote one.
+    let save =
+        |learner: &Learner, state: &TrainState, buffer: &ReplayBuffer, best: Option<&[u8]>| {
+            checkpoint::save(
+                run,
+                cfg,
+                kind,
+                learner,
+                state,
+                cfg.save_buffer.then_some(buffer),
+                best,
+            )
+        };
     let cfg_path = run.join("config.toml");
     let metrics_path = run.join("metrics.jsonl");
     let best_path = run.join("best.sfc");
@@ -483,15 +497,7 @@ fn train_loop(
             )?);
         } else if stop {
             state.wall_secs = wall_before + session_start.elapsed().as_secs_f64();
-            checkpoint::save(
-                run,
-                cfg,
-                kind,
-                &learner,
-                &state,
-                cfg.save_buffer.then_some(&buffer),
-                best_blob.as_deref(),
-            )?;
+            save(&learner, &state, &buffer, best_blob.as_deref())?;
         }
         if stop && state.steps < total {
             outcome = Outcome::Stopped;
@@ -504,15 +510,7 @@ fn train_loop(
         let blob = export_blob(&meta, &learner.policy, &learner.sf)?;
         checkpoint::write_atomic(&run.join("model.sfc"), &blob)?;
         if !checkpoint::exists(run) {
-            checkpoint::save(
-                run,
-                cfg,
-                kind,
-                &learner,
-                &state,
-                cfg.save_buffer.then_some(&buffer),
-                best_blob.as_deref(),
-            )?;
+            save(&learner, &state, &buffer, best_blob.as_deref())?;
         }
     }
     Ok(Summary {
