@@ -559,3 +559,72 @@ fn best_sfc_follows_the_checkpoint_and_export_best_refuses_another_runs() {
         std::fs::remove_dir_all(&d).ok();
     }
 }
+
+#[test]
+fn eval_and_resume_check_the_finished_runs_files_they_read() {
+    let run = tmp("finished-files");
+    let c = cfg(&[("agent", "dacgpi")]);
+    let quiet = TrainOptions {
+        progress: Progress::Quiet,
+        ..TrainOptions::default()
+    };
+    assert_eq!(
+        train::train(&c, &run, false, &quiet).unwrap().outcome,
+        Outcome::Finished
+    );
+    let (sac, _) = stopped_run("finished-files-sac", &[("agent", "sac")], 20);
+    let r = s(&run);
+    sfcomp_ok(&["eval", "--run", &r]);
+    let before = snapshot(&run);
+    // A config.toml that is not the run's (empty: every default) would score
+    // the model under other settings: refused, as by export and resume.
+    let cfg_path = run.join("config.toml");
+    std::fs::write(&cfg_path, b"").unwrap();
+    refused(
+        EXIT_USAGE,
+        &["eval", "--run", &r],
+        &["config.toml disagrees with the checkpoint", "robots"],
+    );
+    std::fs::write(&cfg_path, &before[&cfg_path]).unwrap();
+    // Another kind of model copied in as model.sfc or best.sfc.
+    for name in ["model.sfc", "best.sfc"] {
+        let p = run.join(name);
+        std::fs::copy(sac.join("best.sfc"), &p).unwrap();
+        let mut a = vec!["eval", "--run", &r];
+        if name == "best.sfc" {
+            a.push("--best");
+        }
+        refused(EXIT_USAGE, &a, &[name, "sac model", "dacgpi"]);
+        std::fs::write(&p, &before[&p]).unwrap();
+    }
+    unchanged(&run, &before, "eval's refusals");
+    // A damaged line of the history: the resume refuses it, naming the line,
+    // and rewinds nothing (it used to drop the line and every one after it).
+    let metrics = run.join("metrics.jsonl");
+    let good = before[&metrics].clone();
+    let first_end = good.iter().position(|&b| b == b'\n').unwrap();
+    let mut damaged = b"garbage".to_vec();
+    damaged.extend_from_slice(&good[first_end..]);
+    std::fs::write(&metrics, &damaged).unwrap();
+    let before_damaged = snapshot(&run);
+    refused(
+        EXIT_USAGE,
+        &["train", "--resume", "--out", &r, "--progress", "quiet"],
+        &["metrics.jsonl line 1", "not a metrics record"],
+    );
+    unchanged(&run, &before_damaged, "damaged metrics.jsonl");
+    // A last line cut short by a crash (no newline) is what a resume rewinds past.
+    let mut torn = good.clone();
+    torn.extend_from_slice(b"{\"step\":");
+    std::fs::write(&metrics, &torn).unwrap();
+    let out = resume_quietly(&r, &[]);
+    assert!(
+        text(&out.stdout).contains("already finished"),
+        "{}",
+        text(&out.stdout)
+    );
+    std::fs::write(&metrics, &good).unwrap();
+    for d in [run, sac] {
+        std::fs::remove_dir_all(&d).ok();
+    }
+}

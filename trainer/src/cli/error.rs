@@ -163,12 +163,13 @@ pub fn train_exit_code(t: &crate::running::train::TrainError) -> u8 {
     match t {
         T::Config(_)
         | T::Read(..)
+        | T::BadMetrics { .. }
         | T::RunExists(_)
         | T::NotEmpty { .. }
         | T::Locked { .. }
         | T::ConfigMismatch { .. }
         | T::TooMuchMemory { .. }
-        | T::NotThisRunsBest { .. }
+        | T::NotThisRunsModel { .. }
         | T::NoCheckpoint(_)
         | T::Task(_) => EXIT_USAGE,
         T::BestRefused(..) => EXIT_REFUSED,

@@ -38,6 +38,20 @@ pub enum ConfigError {
         /// The closest known field, if any.
         suggestion: Option<String>,
     },
+    /// A preset table `[envs.<name>]` or `[agents.<name>]` for a robot or agent
+    /// that does not exist: its fields would never apply.
+    #[error(
+        "unknown {kind} `{name}` in preset {origin}: its table [{kind}s.{name}] would never apply{}",
+        table_hint(kind, name)
+    )]
+    UnknownTable {
+        /// `env` or `agent`.
+        kind: &'static str,
+        /// The table's name.
+        name: String,
+        /// The preset.
+        origin: String,
+    },
     /// A `--set` argument without `=`.
     #[error("override `{0}` is not of the form key=value")]
     BadOverride(String),
@@ -56,4 +70,21 @@ pub(super) fn field_err(field: &str, message: impl Into<String>) -> ConfigError 
         field: field.into(),
         message: message.into(),
     }
+}
+
+/// The valid names of a preset table's `kind` (`env`, `agent`) and the nearest
+/// to `name`: ` (the envs are ...; did you mean `x`?)`.
+fn table_hint(kind: &str, name: &str) -> String {
+    let known: Vec<&str> = match kind {
+        "env" => sfcomp_core::task::EnvId::ALL.map(|e| e.name()).to_vec(),
+        _ => super::Agent::ALL.map(super::Agent::name).to_vec(),
+    };
+    let near = known
+        .iter()
+        .map(|n| (strsim::levenshtein(name, n), *n))
+        .filter(|(d, _)| *d <= 3)
+        .min()
+        .map(|(_, n)| format!("; did you mean `{n}`?"))
+        .unwrap_or_default();
+    format!(" (the {kind}s are {}{near})", known.join(", "))
 }

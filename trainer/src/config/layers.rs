@@ -2,8 +2,9 @@
 //! fields, then `[envs.<env>]`, then `[agents.<agent>]`), then overrides; every
 //! value checked against the field's type, every field name against the known ones.
 
-use super::{field_err, Config, ConfigError, FIELD_DOCS, PRESETS};
+use super::{field_err, Agent, Config, ConfigError, FIELD_DOCS, PRESETS};
 use serde::Deserialize;
+use sfcomp_core::task::EnvId;
 use std::path::Path;
 
 /// The fields of [`Config`] with their default values, as a TOML table.
@@ -156,10 +157,32 @@ fn parse_preset(source: &str, text: &str) -> Result<PresetLayers, ConfigError> {
     };
     let envs = take("envs")?;
     let agents = take("agents")?;
+    let env_names = EnvId::ALL.map(EnvId::name);
+    let agent_names = Agent::ALL.map(Agent::name);
+    check_tables(&envs, "env", &env_names, source)?;
+    check_tables(&agents, "agent", &agent_names, source)?;
     for (k, _) in base.iter() {
         check_known(k, &format!("preset {source}"))?;
     }
     Ok(PresetLayers { base, envs, agents })
+}
+
+/// Every table of `tables` is named after one of `known` (a typo such as
+/// `[envs.pointmas2d]` would otherwise drop its fields without a word).
+fn check_tables(
+    tables: &toml::Table,
+    kind: &'static str,
+    known: &[&'static str],
+    source: &str,
+) -> Result<(), ConfigError> {
+    match tables.keys().find(|k| !known.contains(&k.as_str())) {
+        None => Ok(()),
+        Some(name) => Err(ConfigError::UnknownTable {
+            kind,
+            name: name.clone(),
+            origin: source.into(),
+        }),
+    }
 }
 
 fn apply(dst: &mut toml::Table, layer: &toml::Table, source: &str) -> Result<(), ConfigError> {

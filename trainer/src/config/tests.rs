@@ -141,6 +141,24 @@ fn preset_files_are_checked_too() {
         s.contains("unknown field `lr_sff`") && s.contains("[agents.sac]"),
         "{s}"
     );
+    // A table for a robot or agent that does not exist would never apply.
+    for (text, want) in [
+        (
+            "[envs.pointmas2d]\nrobots = 16\n",
+            "unknown env `pointmas2d`",
+        ),
+        ("[envs.mars]\nrobots = 16\n", "unknown env `mars`"),
+        ("[agents.dac-gpi]\nrobots = 16\n", "unknown agent `dac-gpi`"),
+    ] {
+        std::fs::write(&p, text).unwrap();
+        let s = resolve(p.to_str().unwrap(), &[set("agent", "sac")])
+            .unwrap_err()
+            .to_string();
+        assert!(s.contains(want), "{s}");
+    }
+    std::fs::write(&p, "[envs.pointmas2d]\nrobots = 16\n").unwrap();
+    let s = resolve(p.to_str().unwrap(), &[]).unwrap_err().to_string();
+    assert!(s.contains("did you mean `pointmass2d`?"), "{s}");
     std::fs::write(&p, "robots = [").unwrap();
     assert!(resolve(p.to_str().unwrap(), &[])
         .unwrap_err()

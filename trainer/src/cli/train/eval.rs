@@ -46,6 +46,8 @@ pub struct EvalArgs {
 pub fn run_eval(args: &EvalArgs) -> Res {
     train::prefer_sequential_matmul();
     let cfg = config::load(&args.run.join("config.toml"))?;
+    // Before the command line's overrides, which may differ from the run's.
+    train::check_run_config(&cfg, &args.run)?;
     let mut o = Vec::new();
     if let Some(r) = args.robots {
         o.push(("eval_robots".to_string(), r.to_string()));
@@ -58,12 +60,9 @@ pub fn run_eval(args: &EvalArgs) -> Res {
     }
     let cfg = config::with_overrides(&cfg, &o)?;
     let model = args.run.join("model.sfc");
-    let best = args.run.join("best.sfc");
     let (blob, source) = if args.best {
-        (
-            std::fs::read(&best).map_err(|e| CliError::Read(best.clone(), e))?,
-            "best.sfc",
-        )
+        // The same checks as `export --best`: this run's recorded best, no other file.
+        (train::best_of_run(&cfg, &args.run)?, "best.sfc")
     } else if args.checkpoint || !model.is_file() {
         (train::export_run(&cfg, &args.run)?, "checkpoint")
     } else {
@@ -75,7 +74,9 @@ pub fn run_eval(args: &EvalArgs) -> Res {
     if source != "checkpoint" {
         // A damaged file is the loader's refusal (exit 3), not a failed evaluation.
         let path = args.run.join(source);
-        sfcomp_core::blob::Blob::parse(&blob).map_err(|e| CliError::BadBlob(path, e))?;
+        let parsed = sfcomp_core::blob::Blob::parse(&blob)
+            .map_err(|e| CliError::BadBlob(path.clone(), e))?;
+        train::of_this_run(&cfg, &path, &parsed)?;
     }
     let setup = train::eval_setup(&cfg)?;
     let res = train::evaluate_blob(&cfg, &setup, blob, train::actor_policy(cfg.agent))?;

@@ -148,12 +148,18 @@ fn stop_flag() -> Arc<AtomicBool> {
 
 /// The last metrics line of a run folder whose run is complete under `cfg`
 /// (its model.sfc written, its last evaluation at or past `cfg`'s last step).
-fn finished_run(cfg: &Config, out: &Path) -> Option<train::Metrics> {
+fn finished_run(cfg: &Config, out: &Path) -> Result<Option<train::Metrics>, train::TrainError> {
     if !out.join("model.sfc").is_file() {
-        return None;
+        return Ok(None);
     }
-    let last = train::read_metrics(out).ok()?.pop()?;
-    (last.step >= cfg.total_steps()).then_some(last)
+    // A damaged history is an error here: read as "not finished", the resume
+    // would rewind the metrics file past the damage and lose its lines.
+    let last = match train::read_metrics(out) {
+        Ok(mut m) => m.pop(),
+        Err(train::TrainError::Read(..)) => None,
+        Err(e) => return Err(e),
+    };
+    Ok(last.filter(|m| m.step >= cfg.total_steps()))
 }
 
 /// `sfcomp train`.
@@ -211,7 +217,7 @@ pub fn run_train(args: &TrainArgs) -> Res {
         force: args.force,
     };
     if args.resume {
-        if let Some(m) = finished_run(&cfg, &out) {
+        if let Some(m) = finished_run(&cfg, &out)? {
             println!(
                 "already finished: {} has trained its {} ({}); nothing to resume",
                 out.display(),

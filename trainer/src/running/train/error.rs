@@ -17,6 +17,18 @@ pub enum TrainError {
     /// A file of the run folder that the command reads (metrics, best.sfc) could not be read.
     #[error("{}: {}", .0.display(), .1)]
     Read(PathBuf, #[source] std::io::Error),
+    /// A line of the run's `metrics.jsonl` that is not a metrics record (a
+    /// torn last line, cut short by a crash, is dropped instead: the resume
+    /// rewinds past it).
+    #[error("{} line {line}: not a metrics record ({reason}); the run's history is damaged: repair or remove that line, or train the run again", .path.display())]
+    BadMetrics {
+        /// The file.
+        path: PathBuf,
+        /// The line, from 1.
+        line: usize,
+        /// The parser's message.
+        reason: String,
+    },
     /// A new run asked for in a folder that already holds one.
     #[error("{} already holds a run; use --resume to continue it or another --out", .0.display())]
     RunExists(PathBuf),
@@ -54,9 +66,9 @@ pub enum TrainError {
         /// The estimate's parts.
         detail: String,
     },
-    /// `export --best` of a best.sfc that is not this run's.
+    /// A model file of the run folder (best.sfc, model.sfc) that is not this run's.
     #[error("{}: {reason}", .path.display())]
-    NotThisRunsBest {
+    NotThisRunsModel {
         /// The file.
         path: PathBuf,
         /// What does not match.

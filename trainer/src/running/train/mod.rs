@@ -51,8 +51,8 @@ pub use memory::{
 };
 pub use options::{Metrics, Outcome, Progress, Summary, TrainOptions};
 pub use run_folder::{
-    best_of_run, export_run, fixed_diff, load_learner, read_metrics, RunLock, CHANGEABLE_ON_RESUME,
-    LOCK_FILE,
+    best_of_run, check_run_config, export_run, fixed_diff, load_learner, of_this_run, read_metrics,
+    RunLock, CHANGEABLE_ON_RESUME, LOCK_FILE,
 };
 use run_folder::{io, some_file, truncate_metrics};
 pub use setup::{
@@ -198,7 +198,10 @@ fn train_loop(
         best_blob = verified.files.get("best.sfc").cloned();
         drop(verified);
         state.resumes += 1;
-        // Every check passed: now the folder may change.
+        // Every check passed: now the folder may change. The metrics first:
+        // rewinding them is also their last check (a damaged line refuses the
+        // resume before anything else is written).
+        truncate_metrics(&metrics_path, state.steps)?;
         checkpoint::write_atomic(&cfg_path, cfg.to_toml().as_bytes())?;
         if let Some(b) = &best_blob {
             // best.sfc is the checkpoint's best (a crash may have left an older or newer one).
@@ -206,7 +209,6 @@ fn train_loop(
                 checkpoint::write_atomic(&best_path, b)?;
             }
         }
-        truncate_metrics(&metrics_path, state.steps)?;
     } else {
         checkpoint::write_atomic(&cfg_path, cfg.to_toml().as_bytes())?;
         if metrics_path.exists() {

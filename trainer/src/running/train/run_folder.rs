@@ -113,33 +113,95 @@ pub(super) fn some_file(run: &Path) -> Result<Option<PathBuf>, TrainError> {
 }
 
 /// Keeps the metrics lines up to `step` (a resumed run rewinds to its checkpoint).
+///
+/// # Errors
+/// [`TrainError::BadMetrics`] for a damaged line (nothing is rewritten then),
+/// [`TrainError::Io`] if the file cannot be written.
 pub(super) fn truncate_metrics(path: &Path, step: u64) -> Result<(), TrainError> {
-    let Ok(text) = std::fs::read_to_string(path) else {
-        return Ok(());
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(TrainError::Read(path.to_path_buf(), e)),
     };
-    let kept: Vec<&str> = text
-        .lines()
-        .filter(|l| serde_json::from_str::<Metrics>(l).is_ok_and(|m| m.step <= step))
-        .collect();
-    let mut out = kept.join("\n");
-    if !out.is_empty() {
-        out.push('\n');
+    let mut out = String::new();
+    for (line, m) in metrics_lines(path, &text)? {
+        if m.step <= step {
+            out.push_str(line);
+            out.push('\n');
+        }
     }
     checkpoint::write_atomic(path, out.as_bytes())?;
     Ok(())
 }
 
+/// The records of a `metrics.jsonl` text with their lines. Every line must be
+/// a record, but for a last line without its newline that does not parse: the
+/// write that a crash cut short (the evaluation after the last checkpoint).
+fn metrics_lines<'a>(path: &Path, text: &'a str) -> Result<Vec<(&'a str, Metrics)>, TrainError> {
+    let torn = !text.is_empty() && !text.ends_with('\n');
+    let lines: Vec<&str> = text.lines().collect();
+    let mut out = Vec::with_capacity(lines.len());
+    for (i, l) in lines.iter().enumerate() {
+        if l.trim().is_empty() {
+            continue;
+        }
+        match serde_json::from_str::<Metrics>(l) {
+            Ok(m) => out.push((*l, m)),
+            Err(_) if torn && i + 1 == lines.len() => {}
+            Err(e) => {
+                return Err(TrainError::BadMetrics {
+                    path: path.to_path_buf(),
+                    line: i + 1,
+                    reason: e.to_string(),
+                })
+            }
+        }
+    }
+    Ok(out)
+}
+
 /// Reads every line of a run's `metrics.jsonl`.
 ///
 /// # Errors
-/// [`TrainError::Read`] if the file cannot be read.
+/// [`TrainError::Read`] if the file cannot be read, [`TrainError::BadMetrics`]
+/// for a line that is not a record.
 pub fn read_metrics(run: &Path) -> Result<Vec<Metrics>, TrainError> {
     let path = run.join("metrics.jsonl");
     let text = std::fs::read_to_string(&path).map_err(|e| TrainError::Read(path.clone(), e))?;
-    Ok(text
-        .lines()
-        .filter_map(|l| serde_json::from_str(l).ok())
+    Ok(metrics_lines(&path, &text)?
+        .into_iter()
+        .map(|(_, m)| m)
         .collect())
+}
+
+/// `cfg` (the run's config.toml) agrees with the checkpoint's config `ck` in
+/// every field that cannot change on resume.
+fn agrees(ck: &Config, cfg: &Config, run: &Path) -> Result<(), TrainError> {
+    let d = fixed_diff(ck, cfg);
+    if d.is_empty() {
+        Ok(())
+    } else {
+        Err(TrainError::ConfigMismatch {
+            what: run.join("config.toml").display().to_string(),
+            fields: d,
+        })
+    }
+}
+
+/// Whether `cfg` (read from the run's config.toml) is the run's config, where
+/// the run has a checkpoint to tell: a damaged or edited config.toml would
+/// otherwise evaluate a model under other settings (robots, seed, task).
+/// Reads the checkpoint's manifest only (no checksums of its files).
+///
+/// # Errors
+/// [`TrainError::ConfigMismatch`], or an unreadable manifest.
+pub fn check_run_config(cfg: &Config, run: &Path) -> Result<(), TrainError> {
+    if !checkpoint::exists(run) {
+        return Ok(());
+    }
+    let m = checkpoint::read_manifest(run)?;
+    let ck = m.config(&checkpoint::dir(run).join(checkpoint::MANIFEST))?;
+    agrees(&ck, cfg, run)
 }
 
 /// The learner of a run folder, restored from its checkpoint.
@@ -154,49 +216,61 @@ pub fn load_learner(cfg: &Config, run: &Path) -> Result<(Learner, TrainState), T
     let ck = verified
         .manifest
         .config(&checkpoint::dir(run).join(checkpoint::MANIFEST))?;
-    let d = fixed_diff(&ck, cfg);
-    if !d.is_empty() {
-        return Err(TrainError::ConfigMismatch {
-            what: run.join("config.toml").display().to_string(),
-            fields: d,
-        });
-    }
+    agrees(&ck, cfg, run)?;
     let mut learner = Learner::new(learner_config(cfg))?;
     let state = checkpoint::load(&verified, model_kind(cfg.agent), &mut learner, None)?;
     Ok((learner, state))
 }
 
-/// The run's best.sfc, checked to be the best model its checkpoint recorded
-/// (same bytes as the checkpoint's copy, same agent and blob kind).
+/// Whether a model of the run folder at `path` is of the run's kind, robot and
+/// features (a file copied in from another run would be scored as this one's).
 ///
 /// # Errors
-/// [`TrainError::NotThisRunsBest`], [`TrainError::BestRefused`] for a file the
-/// loader refuses, or an unverifiable checkpoint.
-pub fn best_of_run(cfg: &Config, run: &Path) -> Result<Vec<u8>, TrainError> {
-    let path = run.join("best.sfc");
-    let b = std::fs::read(&path).map_err(|e| TrainError::Read(path.clone(), e))?;
-    let not = |reason: String| TrainError::NotThisRunsBest {
-        path: path.clone(),
+/// [`TrainError::NotThisRunsModel`] naming what differs.
+pub fn of_this_run(
+    cfg: &Config,
+    path: &Path,
+    blob: &sfcomp_core::blob::Blob<'_>,
+) -> Result<(), TrainError> {
+    let not = |reason: String| TrainError::NotThisRunsModel {
+        path: path.to_path_buf(),
         reason,
     };
-    let blob =
-        sfcomp_core::blob::Blob::parse(&b).map_err(|e| TrainError::BestRefused(path.clone(), e))?;
-    let (kind, want) = (blob.header().kind, model_kind(cfg.agent));
-    if kind != want {
+    let h = blob.header();
+    let want = model_kind(cfg.agent);
+    if h.kind != want {
         return Err(not(format!(
             "a {} model, but the run's agent {} makes {} models",
-            kind.name(),
+            h.kind.name(),
             cfg.agent,
             want.name()
         )));
     }
-    let h = blob.header();
     if (h.env, h.features) != (cfg.env, cfg.features) {
         return Err(not(format!(
             "a model of {}/{}, but the run is on {}/{}",
             h.env, h.features, cfg.env, cfg.features
         )));
     }
+    Ok(())
+}
+
+/// The run's best.sfc, checked to be the best model its checkpoint recorded
+/// (same bytes as the checkpoint's copy, same agent and blob kind).
+///
+/// # Errors
+/// [`TrainError::NotThisRunsModel`], [`TrainError::BestRefused`] for a file the
+/// loader refuses, or an unverifiable checkpoint.
+pub fn best_of_run(cfg: &Config, run: &Path) -> Result<Vec<u8>, TrainError> {
+    let path = run.join("best.sfc");
+    let b = std::fs::read(&path).map_err(|e| TrainError::Read(path.clone(), e))?;
+    let not = |reason: String| TrainError::NotThisRunsModel {
+        path: path.clone(),
+        reason,
+    };
+    let blob =
+        sfcomp_core::blob::Blob::parse(&b).map_err(|e| TrainError::BestRefused(path.clone(), e))?;
+    of_this_run(cfg, &path, &blob)?;
     let m = checkpoint::read_manifest(run)?;
     if m.agent != cfg.agent.name() {
         return Err(not(format!(
