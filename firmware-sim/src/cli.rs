@@ -29,12 +29,15 @@ use sfcomp_core::task::FeatureMap;
 use sfcomp_core::{with_shape, Policy, PolicyError, Shape};
 
 use crate::faults::{flip_bit, Fault, FaultSet};
-use crate::onboard::{Actor, Controller, PolicyActor};
+use crate::onboard::{Actor, Controller, Phase, PolicyActor, TaskPlan, TaskSpec};
 use crate::report::{ModelSummary, Report, RunConfig};
-use crate::schedule::{build_plan, Schedule};
-use crate::sim::{fly_sampled, hold_for_rate, onboard_rng, SimConfig, PLANT_HZ};
-use crate::tasks::check_rule;
-use crate::trace::TraceWriter;
+use crate::schedule::{build_plan, Schedule, SegmentInfo};
+use crate::sim::{
+    fly_sampled, hold_for_rate, onboard_rng, plant_rng, probe_weights, FlightLog, ProbeError,
+    SimConfig, PLANT_HZ,
+};
+use crate::tasks::{check_rule, weights_text};
+use crate::trace::{TraceFile, TraceWriter};
 
 /// The exit-status table, the same for `sfcomp` and `sfcomp-firmware-sim`:
 /// `docs/exit-status.txt`, the one text both binaries include (and the README's
@@ -410,7 +413,7 @@ fn fly_actor<
     const A: usize,
     const D: usize,
     Rb: Robot<S, A>,
-    Ac: Actor<S, A, D>,
+    Ac: Actor<S, A, D> + Clone,
 >(
     actor: Ac,
     info: &ModelInfo<D>,
@@ -438,6 +441,7 @@ fn fly_actor<
             map.dim()
         )));
     }
+    check_flyable::<S, A, D, Rb, Ac>(&actor, &plan, &segments, &map, a.seed)?;
     let mut controller = Controller::<S, A, D, Ac>::new(actor, plan, onboard_rng(a.seed))
         .map_err(|e| CliError::Usage(e.to_string()))?;
     let cfg = SimConfig {
@@ -446,26 +450,33 @@ fn fly_actor<
         hold: ctx.hold,
         faults: ctx.faults.clone(),
     };
-    let log = match &a.trace {
+    // An error return drops `trace` uncommitted, which removes its temporary:
+    // no half-written trace is left behind, whatever stopped the run.
+    let (log, trace) = match &a.trace {
         Some(path) => {
             let io = |e: std::io::Error| CliError::Io(format!("trace {}: {e}", path.display()));
-            let file = File::create(path).map_err(io)?;
+            let mut trace = TraceFile::create(path).map_err(io)?;
+            let file: File = trace.take().map_err(io)?;
             let mut tw = TraceWriter::new::<S, A, D>(BufWriter::new(file)).map_err(io)?;
             let log =
                 fly_sampled::<S, A, D, Rb, _, _>(&mut controller, &map, &cfg, |r| tw.write(r))
                     .map_err(io)?;
-            tw.finish().map_err(io)?;
-            log
+            drop(tw.finish().map_err(io)?);
+            (log, Some((trace, io)))
         }
         None => {
             let done =
                 fly_sampled::<S, A, D, Rb, _, Infallible>(&mut controller, &map, &cfg, |_| Ok(()));
             match done {
-                Ok(log) => log,
+                Ok(log) => (log, None),
                 Err(never) => match never {},
             }
         }
     };
+    check_returns(&log, &segments)?;
+    if let Some((trace, io)) = trace {
+        trace.commit().map_err(io)?;
+    }
     let config = RunConfig {
         policy: rule.map_or("sac", |r| r.name()).into(),
         mode: match a.mode {
@@ -485,6 +496,98 @@ fn fly_actor<
         faults: ctx.faults.faults().iter().map(Fault::spec).collect(),
     };
     Ok(Report::build(ctx.model.clone(), config, &segments, &log))
+}
+
+/// Refuses, before flying, a task the loop could only fly as safe actions: every
+/// weight vector of every plan segment (both of a mixture's) gets one on-board
+/// tick on the first episode's robot at its reset, through the controller the
+/// loop runs, and the vector that tick acts under also has the reward of its
+/// first plant step checked. For that vector this is the flight's own first
+/// tick (fault-free), so it refuses nothing that tick would have flown; for the
+/// others, `Psi . w` overflowing f32 takes weights near 1e38 / |Psi|, which
+/// overflow on every tick, so a task failing every tick cannot get through.
+fn check_flyable<const S: usize, const A: usize, const D: usize, Rb, Ac>(
+    actor: &Ac,
+    plan: &TaskPlan<D>,
+    segments: &[SegmentInfo],
+    map: &FeatureMap,
+    seed: u64,
+) -> Result<(), CliError>
+where
+    Rb: Robot<S, A>,
+    Ac: Actor<S, A, D> + Clone,
+{
+    let robot = Rb::sampled(&mut plant_rng(seed));
+    let first = plan.select(0, &robot.observe());
+    let first_k = usize::from(first.phase == Phase::Hov);
+    for (i, seg) in segments.iter().enumerate().take(plan.len()) {
+        let Some((_, task)) = plan.segment(i) else {
+            continue;
+        };
+        let mixture = matches!(task, TaskSpec::Mixture(_));
+        for (k, w) in task.weight_vectors().into_iter().enumerate() {
+            let Some(w) = w else { continue };
+            let score = i == first.segment && k == first_k && first.phase != Phase::Unknown;
+            if let Err(e) =
+                probe_weights::<S, A, D, Rb, Ac>(actor.clone(), &robot, map, w, seed, score)
+            {
+                return Err(unflyable(seg, mixture, k, w, &e));
+            }
+        }
+    }
+    Ok(())
+}
+
+fn unflyable<const D: usize>(
+    seg: &SegmentInfo,
+    mixture: bool,
+    k: usize,
+    w: &[f32; D],
+    e: &ProbeError,
+) -> CliError {
+    let preset = match (seg.label.as_str(), mixture, k) {
+        (_, true, 0) | ("nav", false, _) => Some("eval_nav"),
+        (_, true, _) | ("hov", false, _) => Some("eval_hov"),
+        ("train", false, _) => Some("train"),
+        _ => None,
+    };
+    let what = match (mixture, k) {
+        (true, 0) => "its nav weights",
+        (true, _) => "its hover weights",
+        _ => "its weights",
+    };
+    let list = weights_text(w);
+    let advice = match preset {
+        Some(p) => format!(
+            "; the blob's {p} preset is unusable: fly another task (--task w=..., or a schedule), or export the blob again"
+        ),
+        None => String::new(),
+    };
+    CliError::Usage(format!(
+        "{} cannot be flown: {what} w={list} fail on the first tick, on the first episode's robot at reset: {e}{advice}",
+        seg.origin
+    ))
+}
+
+/// The last guard of the report: a return that overflowed (a reward
+/// `phi(s') . w` beyond f32 somewhere in the flight) is refused, naming the
+/// episode and the segment, instead of being printed as `inf` or `null`.
+fn check_returns(log: &FlightLog, segments: &[SegmentInfo]) -> Result<(), CliError> {
+    for e in &log.episodes {
+        let bad_segment = e.segment_returns.iter().position(|r| !r.is_finite());
+        if e.ret.is_finite() && bad_segment.is_none() {
+            continue;
+        }
+        let seg = bad_segment.and_then(|i| segments.get(i));
+        let under = seg.map_or_else(String::new, |s| {
+            format!(" under {} ({})", s.origin, s.description)
+        });
+        return Err(CliError::Usage(format!(
+            "episode {}: the return{under} is not finite: the reward phi(s') . w overflowed (task weights too large: scale w down)",
+            e.index
+        )));
+    }
+    Ok(())
 }
 
 fn check_shape<const S: usize, const A: usize, const D: usize>(

@@ -155,8 +155,10 @@ pub struct SegmentReport {
     pub task: String,
     /// The weights it resolved to.
     pub weights: String,
-    /// Mean return within the segment over the episodes that reached it.
-    pub mean_return: f64,
+    /// Mean return within the segment over the episodes that reached it;
+    /// `None` (JSON `null`) when no episode reached it: a mean of nothing is
+    /// no number, and 0.0 would read as a measured return.
+    pub mean_return: Option<f64>,
     /// Episodes that reached it.
     pub episodes_reached: usize,
 }
@@ -315,11 +317,8 @@ impl Report {
                     start_tick: s.start_tick,
                     task: s.label.clone(),
                     weights: s.description.clone(),
-                    mean_return: if reached.is_empty() {
-                        0.0
-                    } else {
-                        reached.iter().sum::<f64>() / reached.len() as f64
-                    },
+                    mean_return: (!reached.is_empty())
+                        .then(|| reached.iter().sum::<f64>() / reached.len() as f64),
                     episodes_reached: reached.len(),
                 }
             })
@@ -451,12 +450,19 @@ impl Report {
                 "segments (return per schedule segment, mean over the episodes that reached it)"
             );
             for g in &self.segments {
-                let _ =
-                    writeln!(
+                let mean = g
+                    .mean_return
+                    .map_or_else(|| "-".to_string(), |m| format!("{m:.2}"));
+                let _ = writeln!(
                     s,
-                    "  {:>2}  from {:>6.3} s (tick {:>3})  {:<12}  mean return {:>10.2}  ({})  {}",
-                    g.index, g.start_s, g.start_tick, g.task, g.mean_return,
-                    count(g.episodes_reached as u64, "episode", "episodes"), g.weights
+                    "  {:>2}  from {:>6.3} s (tick {:>3})  {:<12}  mean return {:>10}  ({})  {}",
+                    g.index,
+                    g.start_s,
+                    g.start_tick,
+                    g.task,
+                    mean,
+                    count(g.episodes_reached as u64, "episode", "episodes"),
+                    g.weights
                 );
             }
         }

@@ -15,8 +15,9 @@
 //! Rules: at least one segment, at most [`MAX_SEGMENTS`] in all; `at` finite,
 //! `>= 0`, strictly increasing, and before the end of an episode; each segment
 //! has exactly one of `task` and `w`; no other keys. A segment starts at the
-//! first control tick at or after `at`. If the first segment starts after 0,
-//! the `--task` task flies until then.
+//! first control tick at or after `at`, which must be a tick an episode has
+//! (at most 499 at 60 Hz, 8 at 1 Hz; [`build_plan`] checks it at the rate).
+//! If the first segment starts after 0, the `--task` task flies until then.
 
 use std::path::Path;
 
@@ -25,6 +26,7 @@ use sfcomp_core::env::{DT, EPISODE_STEPS};
 use sfcomp_core::nets::ModelInfo;
 
 use crate::onboard::{TaskPlan, TaskSpec, MAX_SEGMENTS};
+use crate::sim::PLANT_HZ;
 use crate::tasks::{parse_task, parse_weights};
 
 #[derive(Deserialize)]
@@ -150,6 +152,9 @@ pub struct SegmentInfo {
     pub label: String,
     /// The resolved task.
     pub description: String,
+    /// Where the task came from, for messages: `--task nav` or
+    /// `schedule segment 2 (at 4 s)`.
+    pub origin: String,
 }
 
 fn resolve<const D: usize>(
@@ -188,20 +193,36 @@ pub fn build_plan<const D: usize>(
         start_tick: 0,
         label: task.trim().to_string(),
         description: crate::tasks::describe(&first),
+        origin: format!("--task {}", task.trim()),
     }];
     let Some(schedule) = schedule else {
         return Ok((plan, segments));
     };
+    // The episode's last control tick, as the plant loop counts them: a segment
+    // is checked against it in ticks, since `at` before the episode's end in
+    // seconds can still round up to a tick that never comes (8.33 s at 60 Hz).
+    let rate = rate_hz.max(1);
+    let hold = (PLANT_HZ / rate).max(1);
+    let last_tick = EPISODE_STEPS.div_ceil(hold).saturating_sub(1);
     for (i, e) in schedule.entries.iter().enumerate() {
         let (spec, label) =
             resolve::<D>(&e.task, info).map_err(|m| format!("schedule segment {i}: {m}"))?;
         // First tick at or after `at` (a little slack for decimal times).
-        let start_tick = (e.at_s * f64::from(rate_hz) - 1e-9).ceil().max(0.0) as u32;
+        let start_tick = (e.at_s * f64::from(rate) - 1e-9).ceil().max(0.0) as u32;
+        if start_tick > last_tick {
+            return Err(format!(
+                "schedule segment {i} (at {} s) would start on control tick {start_tick}, but an episode's last tick at {rate} Hz is tick {last_tick} ({:.3} s): it would never fly; give it an `at` of at most {:.3} s",
+                e.at_s,
+                f64::from(last_tick) / f64::from(rate),
+                f64::from(last_tick) / f64::from(rate),
+            ));
+        }
         let seg = SegmentInfo {
             start_s: e.at_s,
             start_tick,
             label,
             description: crate::tasks::describe(&spec),
+            origin: format!("schedule segment {i} (at {} s)", e.at_s),
         };
         if start_tick == 0 {
             plan.set_first(spec)
@@ -292,5 +313,38 @@ mod tests {
             let e = build_plan::<6>("mixture", Some(&s), &info(), 60).expect_err(text);
             assert!(e.contains(want), "{text:?}: {e}");
         }
+    }
+
+    #[test]
+    fn a_segment_past_the_last_tick_is_refused() {
+        let late = |at: f64| {
+            Schedule::parse(
+                &format!(
+                    "[[segment]]\nat = 0\ntask = \"hov\"\n[[segment]]\nat = {at}\ntask = \"nav\"\n"
+                ),
+                "t",
+            )
+            .unwrap()
+        };
+        // Ticks 0..=499 at 60 Hz: 8.3 s is tick 498, 8.33 s rounds up to tick 500.
+        assert_eq!(
+            build_plan::<6>("mixture", Some(&late(8.3)), &info(), 60)
+                .unwrap()
+                .1[1]
+                .start_tick,
+            498
+        );
+        let e = build_plan::<6>("mixture", Some(&late(8.33)), &info(), 60).unwrap_err();
+        assert!(
+            e.contains("segment 1") && e.contains("tick 500") && e.contains("tick 499"),
+            "{e}"
+        );
+        // At 1 Hz the ticks are 0..=8 (the last at 8 s); 8.3 s would be tick 9.
+        let e = build_plan::<6>("mixture", Some(&late(8.3)), &info(), 1).unwrap_err();
+        assert!(
+            e.contains("tick 9") && e.contains("tick 8 (8.000 s)"),
+            "{e}"
+        );
+        assert!(build_plan::<6>("mixture", Some(&late(8.0)), &info(), 1).is_ok());
     }
 }

@@ -31,7 +31,10 @@ use sfcomp_core::rng::{seeded, DefaultRng};
 use sfcomp_core::task::{goal_distance, success, FeatureMap};
 
 use crate::faults::{actuate, FaultCounts, FaultSet, SensorPath};
-use crate::onboard::{safe_action, Actor, Command, Controller, OnboardCounters};
+use crate::onboard::{
+    safe_action, Actor, Command, Controller, OnboardCounters, PlanError, SafeReason, TaskPlan,
+    TaskSpec,
+};
 
 /// Plant rate (Hz): the robot models step 1/60 s.
 pub const PLANT_HZ: u32 = 60;
@@ -293,6 +296,83 @@ where
         |_, rng| Rb::sampled(rng),
         observe,
     )
+}
+
+/// Why [`probe_weights`] found a weight vector that cannot be flown.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ProbeError {
+    /// The one-segment plan of the weights was refused.
+    Plan(PlanError),
+    /// The on-board tick commanded the safe action.
+    Safe(SafeReason),
+    /// The reward of the first plant step is not finite.
+    Reward(f32),
+}
+
+impl std::fmt::Display for ProbeError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ProbeError::Plan(e) => write!(f, "{e}"),
+            ProbeError::Safe(SafeReason::Compose(e)) => write!(f, "{e}"),
+            ProbeError::Safe(SafeReason::NonFiniteCommand) => {
+                write!(f, "the composed action is not finite (scale w down)")
+            }
+            ProbeError::Safe(SafeReason::NonFiniteReading { index }) => {
+                write!(f, "reading component {index} is not finite")
+            }
+            ProbeError::Reward(r) => write!(
+                f,
+                "the reward phi(s') . w of the first plant step is {r} (task weights too large: scale w down)"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for ProbeError {}
+
+/// One on-board tick of weights `w` on `robot` (the first episode's, fresh from
+/// its reset): the very controller the loop runs, with a one-segment plan, the
+/// true observation as its reading and the firmware stream of `seed`. With
+/// `score`, also the reward of the plant step that follows.
+///
+/// A task that fails here fails on the flight's first tick, and a composition
+/// that overflows (`Psi . w` beyond f32) does so on every tick, so the loop
+/// would fly nothing but safe actions; refusing up front says so instead.
+///
+/// # Errors
+/// What made the tick or the reward unusable.
+pub fn probe_weights<const S: usize, const A: usize, const D: usize, Rb, Ac>(
+    actor: Ac,
+    robot: &Rb,
+    features: &FeatureMap,
+    w: &[f32; D],
+    seed: u64,
+    score: bool,
+) -> Result<(), ProbeError>
+where
+    Rb: Robot<S, A>,
+    Ac: Actor<S, A, D>,
+{
+    let plan = TaskPlan::new(features.env(), TaskSpec::Fixed(*w)).map_err(ProbeError::Plan)?;
+    let mut controller =
+        Controller::<S, A, D, Ac>::new(actor, plan, onboard_rng(seed)).map_err(ProbeError::Plan)?;
+    controller.start_episode();
+    let obs = robot.observe();
+    let command = controller.tick(&obs);
+    if let Some(reason) = command.safe {
+        return Err(ProbeError::Safe(reason));
+    }
+    if score {
+        let mut next = robot.clone();
+        if next.step(&command.action).is_err() {
+            let _ = next.step(&safe_action());
+        }
+        let r = features.reward(&next.observe(), w).unwrap_or(f32::NAN);
+        if !r.is_finite() {
+            return Err(ProbeError::Reward(r));
+        }
+    }
+    Ok(())
 }
 
 /// Min / median / p99 / max / mean of tick compute times, in microseconds.

@@ -52,7 +52,12 @@ pub fn parse_weights<const D: usize>(
     env: EnvId,
     set: FeatureSet,
 ) -> Result<[f32; D], String> {
-    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    // `"".split(',')` yields one empty part: an empty list must count as 0 values.
+    let parts: Vec<&str> = if text.trim().is_empty() {
+        Vec::new()
+    } else {
+        text.split(',').map(str::trim).collect()
+    };
     let names = feature_names(env, set);
     if parts.len() != D {
         return Err(format!(
@@ -101,14 +106,27 @@ pub fn parse_task<const D: usize>(text: &str, info: &ModelInfo<D>) -> Result<Tas
     }
 }
 
+/// One weight for reports and messages: the exponent form for huge values,
+/// which Display would spell out in up to 39 digits (`3e38`).
+pub fn weight_text(v: f32) -> String {
+    if v.abs() >= 1e7 {
+        format!("{v:e}")
+    } else {
+        v.to_string()
+    }
+}
+
+/// Weights as `v1,...,vD` ([`weight_text`] each).
+pub fn weights_text(w: &[f32]) -> String {
+    w.iter()
+        .map(|&v| weight_text(v))
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
 /// A short text of a task for reports.
 pub fn describe<const D: usize>(task: &TaskSpec<D>) -> String {
-    let list = |w: &[f32; D]| {
-        w.iter()
-            .map(|v| v.to_string())
-            .collect::<Vec<_>>()
-            .join(",")
-    };
+    let list = |w: &[f32; D]| weights_text(w);
     match task {
         TaskSpec::Fixed(w) => format!("w={}", list(w)),
         TaskSpec::Mixture(m) => format!(
@@ -196,6 +214,9 @@ mod tests {
             assert!(!e.is_empty());
         }
         assert!(parse_task("w=1,2", &i).unwrap_err().contains("px, py"));
+        assert!(parse_task("w=", &i).unwrap_err().ends_with("got 0"));
+        assert!(parse_task("w= ", &i).unwrap_err().ends_with("got 0"));
+        assert!(parse_task("w=1,", &i).unwrap_err().ends_with("got 2"));
     }
 
     #[test]

@@ -21,7 +21,9 @@
 //! Floats are written in Rust's shortest round-trip form (`NaN` for a NaN reading).
 
 use std::fmt::Write as _;
+use std::fs::{File, OpenOptions};
 use std::io::{self, Write};
+use std::path::{Path, PathBuf};
 
 use crate::sim::StepRecord;
 
@@ -135,4 +137,113 @@ impl<W: Write> TraceWriter<W> {
         self.out.flush()?;
         Ok(self.out)
     }
+}
+
+/// The file a trace is written to, and how it gets to its path.
+///
+/// A regular file (or a path with nothing there yet) is written as a temporary
+/// file in the same folder and renamed over the path by [`TraceFile::commit`],
+/// so a failed run (full disk, refused flight) never leaves a half-written
+/// trace nor clobbers an earlier one; dropping it uncommitted removes the
+/// temporary. Anything else at the path is written through, as a plain open
+/// would: a device node (`/dev/null`), a FIFO, or a symlink (`/dev/stdout`),
+/// which renaming would replace by a regular file.
+pub struct TraceFile {
+    file: Option<File>,
+    path: PathBuf,
+    temp: Option<PathBuf>,
+}
+
+impl TraceFile {
+    /// Opens the trace output for `path`.
+    ///
+    /// # Errors
+    /// The path is a directory (or ends in `/`), or the file cannot be created.
+    pub fn create(path: &Path) -> io::Result<Self> {
+        let is_dir_path = path.as_os_str().as_encoded_bytes().ends_with(b"/");
+        let existing = match std::fs::symlink_metadata(path) {
+            Ok(m) => Some(m),
+            Err(e) if e.kind() == io::ErrorKind::NotFound && !is_dir_path => None,
+            Err(e) => return Err(e),
+        };
+        match existing {
+            Some(m) if m.is_dir() || is_dir_path => {
+                Err(io::Error::other("is a directory, not a file"))
+            }
+            Some(m) if !m.file_type().is_file() => Ok(Self {
+                file: Some(File::create(path)?),
+                path: path.to_path_buf(),
+                temp: None,
+            }),
+            regular => {
+                let (file, temp) = create_temp(path)?;
+                // The replacement keeps the permissions of the file it replaces.
+                if let Some(m) = regular {
+                    let _ = file.set_permissions(m.permissions());
+                }
+                Ok(Self {
+                    file: Some(file),
+                    path: path.to_path_buf(),
+                    temp: Some(temp),
+                })
+            }
+        }
+    }
+
+    /// The file to write to (once).
+    ///
+    /// # Errors
+    /// Called a second time.
+    pub fn take(&mut self) -> io::Result<File> {
+        self.file
+            .take()
+            .ok_or_else(|| io::Error::other("trace file already taken"))
+    }
+
+    /// Puts the written trace at its path: the temporary (closed, all written)
+    /// renamed into place, or nothing to do for a file written through.
+    ///
+    /// # Errors
+    /// The rename failed (the temporary is then removed).
+    pub fn commit(mut self) -> io::Result<()> {
+        drop(self.file.take());
+        match self.temp.take() {
+            Some(temp) => std::fs::rename(&temp, &self.path).inspect_err(|_| {
+                let _ = std::fs::remove_file(&temp);
+            }),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for TraceFile {
+    fn drop(&mut self) {
+        drop(self.file.take());
+        if let Some(temp) = self.temp.take() {
+            let _ = std::fs::remove_file(temp);
+        }
+    }
+}
+
+/// A new file beside `path`, named after it and this process, never an
+/// existing one (`create_new`).
+fn create_temp(path: &Path) -> io::Result<(File, PathBuf)> {
+    let name = path
+        .file_name()
+        .ok_or_else(|| io::Error::other("names no file"))?
+        .to_string_lossy();
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let mut last = None;
+    for n in 0..100u32 {
+        let temp = dir.join(format!(".{name}.{}-{n}.tmp", std::process::id()));
+        match OpenOptions::new().write(true).create_new(true).open(&temp) {
+            Ok(f) => return Ok((f, temp)),
+            Err(e) if e.kind() == io::ErrorKind::AlreadyExists => last = Some(e),
+            Err(e) => return Err(e),
+        }
+    }
+    Err(last.unwrap_or_else(|| io::Error::other("no free temporary name")))
 }

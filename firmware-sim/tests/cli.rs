@@ -371,3 +371,355 @@ fn trace_onto_an_input_is_refused() {
     );
     assert_eq!(std::fs::read(&model).unwrap(), before);
 }
+
+/// Runs `run --model <model> <extra…>`, which must fail with `code`, and
+/// returns its stderr.
+#[track_caller]
+fn run_fails(model: &Path, extra: &[&str], code: i32) -> String {
+    let mut args = vec!["run", "--model", model.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let out = sim(&args);
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(code), "{args:?}: {err}");
+    assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
+    assert!(out.stdout.is_empty(), "{args:?}: stdout not empty");
+    err
+}
+
+/// A fresh, empty folder for one test's files.
+fn fresh_dir(name: &str) -> PathBuf {
+    let dir = tmp(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The names of the files in `dir`, sorted.
+fn listing(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    names
+}
+
+/// Task weights that are finite but so large that `Psi . w` (or the reward)
+/// overflows f32 would make every tick fly the safe action and the returns
+/// `inf`/`null`: refused before flying, exit 2, naming the task or segment,
+/// with no trace written. A large weight that still composes flies.
+#[test]
+fn tasks_that_overflow_are_refused_before_flying() {
+    let model = pm2d();
+    let dir = fresh_dir("overflow");
+    let trace = dir.join("t.csv");
+    let t = trace.to_str().unwrap();
+    let err = run_fails(
+        &model,
+        &[
+            "--episodes",
+            "1",
+            "--task",
+            "w=1,1,0,3e38,0,10",
+            "--trace",
+            t,
+        ],
+        2,
+    );
+    assert_has_all(
+        &err,
+        &[
+            "--task w=1,1,0,3e38,0,10 cannot be flown",
+            "w=1,1,0,3e38,0,10",
+            "non-finite q",
+            "scale w down",
+        ],
+    );
+    assert!(listing(&dir).is_empty(), "{:?}", listing(&dir));
+
+    let sched = dir.join("huge.toml");
+    std::fs::write(
+        &sched,
+        "[[segment]]\nat = 0\ntask = \"nav\"\n[[segment]]\nat = 4.0\nw = [1, 1, 0, 3e38, 0, 10]\n",
+    )
+    .unwrap();
+    let err = run_fails(
+        &model,
+        &["--episodes", "1", "--schedule", sched.to_str().unwrap()],
+        2,
+    );
+    assert_has_all(
+        &err,
+        &[
+            "schedule segment 1 (at 4 s) cannot be flown",
+            "scale w down",
+        ],
+    );
+
+    // SAC ignores w when acting; the reward phi(s') . w still overflows.
+    let sac = blob(
+        ModelKind::Sac,
+        EnvId::Pointmass2d,
+        FeatureSet::Regular,
+        "overflow-sac.sfc",
+    );
+    let err = run_fails(
+        &sac,
+        &["--episodes", "1", "--task", "w=3e38,0,0,0,0,0", "--json"],
+        2,
+    );
+    assert_has_all(&err, &["--task w=3e38,0,0,0,0,0 cannot be flown", "reward"]);
+
+    // A blob that passes the loader (finite presets, valid CRC) but whose
+    // navigation preset can never be composed: the mixture names it.
+    let mut meta = BlobMeta::new(
+        ModelKind::Composition,
+        EnvId::Pointmass2d,
+        FeatureSet::Regular,
+    )
+    .unwrap();
+    meta.eval_nav[3] = -1.7e38;
+    let bad = tmp("bad-preset.sfc");
+    std::fs::write(&bad, random_model(&meta, 11).unwrap()).unwrap();
+    assert!(sim(&["info", "--model", bad.to_str().unwrap()])
+        .status
+        .success());
+    let err = run_fails(&bad, &["--episodes", "1", "--json"], 2);
+    assert_has_all(
+        &err,
+        &[
+            "--task mixture cannot be flown",
+            "nav weights",
+            "-1.7e38",
+            "eval_nav preset is unusable",
+        ],
+    );
+    // Its other presets still fly.
+    let v = run_json(&bad, &["--episodes", "1", "--task", "hov"]);
+    assert!(v["summary"]["mean_return"].as_f64().unwrap().is_finite());
+
+    // Large but composable weights are no reason to refuse.
+    let v = run_json(&model, &["--episodes", "1", "--task", "w=1,1,0,1e6,0,10"]);
+    assert!(v["summary"]["mean_return"].as_f64().unwrap().is_finite());
+}
+
+/// A reward that overflows only later in the flight (the first step is
+/// finite) is refused after it, naming the episode and the task, instead of
+/// being reported as `inf` / `null` with exit 0; the trace is not left behind.
+#[test]
+fn a_return_that_overflows_in_flight_is_refused() {
+    let sac = blob(
+        ModelKind::Sac,
+        EnvId::Pointmass2d,
+        FeatureSet::Regular,
+        "overflow-late-sac.sfc",
+    );
+    let dir = fresh_dir("overflow-late");
+    let trace = dir.join("t.csv");
+    let err = run_fails(
+        &sac,
+        &[
+            "--episodes",
+            "2",
+            "--task",
+            "w=0,0,0,0,2e37,0",
+            "--trace",
+            trace.to_str().unwrap(),
+        ],
+        2,
+    );
+    assert_has_all(
+        &err,
+        &[
+            "episode 0: the return under --task w=0,0,0,0,2e37,0",
+            "not finite",
+            "scale w down",
+        ],
+    );
+    assert!(listing(&dir).is_empty(), "{:?}", listing(&dir));
+}
+
+/// `w=` and a schedule's `w = []` give no values: the message counts 0.
+#[test]
+fn an_empty_weight_list_counts_zero_values() {
+    let model = pm2d();
+    let m = model.to_str().unwrap();
+    fails_with(&["run", "--model", m, "--task", "w="], 2, "6 values");
+    let out = sim(&["run", "--model", m, "--task", "w="]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("got 0"), "{err}");
+    let sched = tmp("wempty.toml");
+    std::fs::write(&sched, "[[segment]]\nat = 0.0\nw = []\n").unwrap();
+    let out = sim(&["run", "--model", m, "--schedule", sched.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_has_all(&err, &["schedule segment 0", "6 values", "got 0"]);
+}
+
+/// A segment whose `at` rounds up to a tick after the episode's last one can
+/// never fly: refused by ticks, not seconds, at the rate given.
+#[test]
+fn a_segment_after_the_last_tick_is_refused() {
+    let model = pm2d();
+    let late60 = tmp("late60.toml");
+    std::fs::write(
+        &late60,
+        "[[segment]]\nat = 0.0\ntask = \"hov\"\n[[segment]]\nat = 8.33\ntask = \"nav\"\n",
+    )
+    .unwrap();
+    let err = run_fails(
+        &model,
+        &["--episodes", "1", "--schedule", late60.to_str().unwrap()],
+        2,
+    );
+    assert_has_all(
+        &err,
+        &[
+            "schedule segment 1 (at 8.33 s)",
+            "tick 500",
+            "last tick at 60 Hz is tick 499 (8.317 s)",
+        ],
+    );
+    let late = tmp("late.toml");
+    std::fs::write(&late, "[[segment]]\nat = 8.3\ntask = \"nav\"\n").unwrap();
+    let l = late.to_str().unwrap();
+    let err = run_fails(
+        &model,
+        &["--episodes", "1", "--schedule", l, "--rate", "1"],
+        2,
+    );
+    assert_has_all(
+        &err,
+        &[
+            "schedule segment 0 (at 8.3 s)",
+            "tick 9",
+            "last tick at 1 Hz is tick 8 (8.000 s)",
+        ],
+    );
+    // At 60 Hz the same 8.3 s is tick 498, which flies.
+    let v = run_json(&model, &["--episodes", "1", "--schedule", l]);
+    assert_eq!(v["segments"][1]["start_tick"], 498);
+}
+
+/// A segment no episode reached (each failed before it starts) has no mean
+/// return: `null` in JSON and `-` in text, never a made-up 0.0.
+#[test]
+fn a_segment_no_episode_reached_has_no_mean() {
+    let model = pm2d();
+    let sched = tmp("unreached.toml");
+    std::fs::write(
+        &sched,
+        "[[segment]]\nat = 0.0\ntask = \"nav\"\n[[segment]]\nat = 8.0\ntask = \"hov\"\n",
+    )
+    .unwrap();
+    let s = sched.to_str().unwrap();
+    let v = run_json(&model, &["--episodes", "2", "--schedule", s]);
+    assert!(
+        v["episodes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|e| e["outcome"] == "failure" && e["steps"].as_u64().unwrap() < 480),
+        "the test needs episodes that fail before 8 s: {}",
+        v["episodes"]
+    );
+    let seg = &v["segments"][1];
+    assert_eq!(seg["episodes_reached"], 0);
+    assert!(seg["mean_return"].is_null(), "{seg}");
+    assert!(v["segments"][0]["mean_return"]
+        .as_f64()
+        .unwrap()
+        .is_finite());
+    let text =
+        String::from_utf8(run_ok(&model, &["--episodes", "2", "--schedule", s]).stdout).unwrap();
+    let line = text
+        .lines()
+        .find(|l| l.contains("from  8.000 s"))
+        .unwrap_or_else(|| panic!("{text}"));
+    assert!(
+        line.contains("mean return          -  (0 episodes)"),
+        "{line}"
+    );
+}
+
+/// A trace that cannot be written completely (here: over the file-size limit,
+/// as on a full disk) fails with exit 1 and leaves neither a partial trace nor
+/// a temporary behind; an older trace at the path is kept as it was.
+#[test]
+fn a_failed_trace_write_leaves_no_partial_file() {
+    let model = pm2d();
+    let dir = fresh_dir("trace-fsize");
+    let trace = dir.join("t.csv");
+    let limited = |trace: &Path| {
+        // SIGXFSZ ignored: a write past the limit fails with EFBIG instead.
+        Command::new("sh")
+            .arg("-c")
+            .arg("trap '' XFSZ; ulimit -f 8; exec \"$0\" \"$@\"")
+            .arg(env!("CARGO_BIN_EXE_sfcomp-firmware-sim"))
+            .args(["run", "--model", model.to_str().unwrap(), "--episodes", "3"])
+            .arg("--trace")
+            .arg(trace)
+            .output()
+            .unwrap()
+    };
+    let out = limited(&trace);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("trace"), "{err}");
+    assert!(listing(&dir).is_empty(), "{:?}", listing(&dir));
+
+    std::fs::write(&trace, "an earlier trace\n").unwrap();
+    let out = limited(&trace);
+    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(
+        std::fs::read_to_string(&trace).unwrap(),
+        "an earlier trace\n"
+    );
+    assert_eq!(listing(&dir), ["t.csv"]);
+
+    // Without the limit the same run replaces it with the whole trace.
+    run_ok(
+        &model,
+        &["--episodes", "3", "--trace", trace.to_str().unwrap()],
+    );
+    let csv = std::fs::read_to_string(&trace).unwrap();
+    assert!(csv.starts_with("episode,tick,"), "{csv}");
+    assert_eq!(listing(&dir), ["t.csv"]);
+}
+
+/// A trace onto a device node or through a symlink writes through it: the node
+/// or link is never replaced by a regular file.
+#[test]
+fn a_trace_writes_through_devices_and_symlinks() {
+    use std::os::unix::fs::FileTypeExt;
+    let model = pm2d();
+    run_ok(&model, &["--episodes", "1", "--trace", "/dev/null"]);
+    let meta = std::fs::symlink_metadata("/dev/null").unwrap();
+    assert!(meta.file_type().is_char_device());
+
+    let dir = fresh_dir("trace-link");
+    let target = dir.join("target.csv");
+    std::fs::write(&target, "old\n").unwrap();
+    let link = dir.join("link.csv");
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    run_ok(
+        &model,
+        &["--episodes", "1", "--trace", link.to_str().unwrap()],
+    );
+    assert!(std::fs::symlink_metadata(&link)
+        .unwrap()
+        .file_type()
+        .is_symlink());
+    assert!(std::fs::read_to_string(&target)
+        .unwrap()
+        .starts_with("episode,tick,"));
+    assert_eq!(listing(&dir), ["link.csv", "target.csv"]);
+
+    // A folder is refused before flying.
+    let err = run_fails(
+        &model,
+        &["--episodes", "1", "--trace", dir.to_str().unwrap()],
+        1,
+    );
+    assert!(err.contains("directory"), "{err}");
+}
