@@ -17,7 +17,12 @@ fn tmp(name: &str) -> PathBuf {
 fn blob(kind: ModelKind, env: EnvId, features: FeatureSet, name: &str) -> PathBuf {
     let meta = BlobMeta::new(kind, env, features).unwrap();
     let path = tmp(name);
-    std::fs::write(&path, random_model(&meta, 11).unwrap()).unwrap();
+    // Tests run in parallel and share these files: each writes its own
+    // temporary and renames it into place, so that another test's binary never
+    // reads a file half-written (the bytes are the same every time).
+    let part = tmp(&format!("{name}.{:?}.part", std::thread::current().id()));
+    std::fs::write(&part, random_model(&meta, 11).unwrap()).unwrap();
+    std::fs::rename(&part, &path).unwrap();
     path
 }
 
