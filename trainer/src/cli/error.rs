@@ -28,7 +28,7 @@ pub enum CliError {
     Seconds(f64),
     /// An output path that is one of the command's inputs.
     #[error("{} is an input of this command (it reads {}); refusing to write over it", .0.display(), .1)]
-    OutputIsInput(PathBuf, &'static str),
+    OutputIsInput(PathBuf, String),
     /// `sfcomp export` flags that do not go together.
     #[error("{0}")]
     ExportFlags(String),
@@ -205,6 +205,6 @@ pub fn checkpoint_exit_code(c: &crate::running::checkpoint::CheckpointError) -> 
         | C::Damaged { .. }
         | C::Legacy(_)
         | C::Config(..) => EXIT_USAGE,
-        C::Io(..) | C::Safetensors(..) | C::State(..) | C::Candle(_) => EXIT_FAILURE,
+        C::Io(..) | C::Write(..) | C::Safetensors(..) | C::State(..) | C::Candle(_) => EXIT_FAILURE,
     }
 }

@@ -5,3 +5,4 @@ pub mod act;
 pub mod export;
 pub mod flash;
 pub mod import;
+pub mod output;

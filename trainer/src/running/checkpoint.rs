@@ -140,9 +140,13 @@ pub struct TrainState {
 /// Why a checkpoint could not be written or read.
 #[derive(Debug, Error)]
 pub enum CheckpointError {
-    /// File system, writing a checkpoint (or any file through [`write_atomic`]).
+    /// File system, writing a checkpoint.
     #[error("checkpoint {}: {}", .0.display(), .1)]
     Io(PathBuf, #[source] std::io::Error),
+    /// A file given to [`write_atomic`] could not be written; the path is the
+    /// one the caller named, not the temporary beside it.
+    #[error("cannot write {}: {}", .0.display(), .1)]
+    Write(PathBuf, #[source] std::io::Error),
     /// A file of the checkpoint (its manifest or a file it lists) could not be read.
     #[error("checkpoint {}: {}", .0.display(), .1)]
     Read(PathBuf, #[source] std::io::Error),
@@ -205,48 +209,107 @@ pub enum CheckpointError {
     Config(PathBuf, #[source] crate::config::ConfigError),
 }
 
-/// Writes `bytes` to `path` atomically: a temporary file in the same folder,
-/// fsynced, renamed over `path`, then the folder fsynced.
+/// Writes `bytes` to `path` so that no reader ever sees part of them: a
+/// temporary file beside the file, fsynced, renamed over it, then the folder
+/// fsynced; the temporary is removed again on any failure. A symlink is
+/// followed and its target replaced (renaming over the link would leave the
+/// file the user named untouched). A device node or FIFO is written through:
+/// renaming over it would replace, say, `/dev/null` with a regular file.
 ///
 /// # Errors
-/// [`CheckpointError::Io`].
+/// [`CheckpointError::Write`], naming `path`: a directory (or a path ending
+/// in `/`), or the write, rename or fsync failed.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
-    let tmp = path.with_extension(format!(
-        "{}.tmp",
-        path.extension().and_then(|e| e.to_str()).unwrap_or("")
-    ));
-    let io = |e| CheckpointError::Io(path.to_path_buf(), e);
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(io)?;
+    let fail = |e| CheckpointError::Write(path.to_path_buf(), e);
+    let is_dir = || std::io::Error::new(std::io::ErrorKind::IsADirectory, "it is a directory");
+    if path.as_os_str().as_encoded_bytes().ends_with(b"/") || path.file_name().is_none() {
+        return Err(fail(std::io::Error::new(
+            std::io::ErrorKind::IsADirectory,
+            "it names a directory; give a file name",
+        )));
     }
-    write_synced(&tmp, bytes)?;
-    std::fs::rename(&tmp, path).map_err(io)?;
-    sync_dir(path.parent().unwrap_or(Path::new(".")))
+    // `metadata` follows links, also the kernel's magic ones (`/dev/stdout`
+    // onto a pipe), which `read_link` cannot resolve to a path.
+    match std::fs::metadata(path) {
+        Ok(m) if m.is_dir() => return Err(fail(is_dir())),
+        Ok(m) if !m.is_file() => return write_through(path, bytes).map_err(fail),
+        _ => {}
+    }
+    let target = resolve_links(path).map_err(fail)?;
+    let (Some(name), dir) = (target.file_name(), target.parent()) else {
+        return Err(fail(is_dir()));
+    };
+    let dir = dir
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(fail)?;
+    let mut tmp_name = name.to_os_string();
+    tmp_name.push(".tmp");
+    let tmp = dir.join(tmp_name);
+    let written = write_file_synced(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, &target));
+    if let Err(e) = written {
+        // Also when the write itself failed: a full disk leaves part of the file.
+        let _ = std::fs::remove_file(&tmp);
+        return Err(fail(e));
+    }
+    sync_dir_io(dir).map_err(fail)
+}
+
+/// `path` with every symlink of its last component followed (a dangling one
+/// too: its target is the file to create).
+fn resolve_links(path: &Path) -> std::io::Result<PathBuf> {
+    let mut p = path.to_path_buf();
+    // Linux's own limit (MAXSYMLINKS) for a cycle of links.
+    for _ in 0..40 {
+        match std::fs::symlink_metadata(&p) {
+            Ok(m) if m.file_type().is_symlink() => {
+                let to = std::fs::read_link(&p)?;
+                p = match p.parent() {
+                    Some(d) if to.is_relative() => d.join(to),
+                    _ => to,
+                };
+            }
+            _ => return Ok(p),
+        }
+    }
+    Err(std::io::Error::other("too many levels of symbolic links"))
+}
+
+/// Writes into an existing special file (a device, a FIFO) as any program
+/// would, so that `/dev/full` reports its error and `/dev/null` stays a node.
+fn write_through(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new().write(true).open(path)?;
+    f.write_all(bytes)?;
+    f.flush()
 }
 
 /// Writes `bytes` to `path` (created or truncated) and fsyncs it.
 fn write_synced(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+    write_file_synced(path, bytes).map_err(|e| CheckpointError::Io(path.to_path_buf(), e))
+}
+
+fn write_file_synced(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     use std::io::Write;
-    let io = |e| CheckpointError::Io(path.to_path_buf(), e);
-    let mut f = std::fs::File::create(path).map_err(io)?;
-    f.write_all(bytes).map_err(io)?;
-    f.sync_all().map_err(io)
+    let mut f = std::fs::File::create(path)?;
+    f.write_all(bytes)?;
+    f.sync_all()
 }
 
 /// Fsyncs a folder (its entries: new names and renames). Only where the
 /// platform allows opening a folder (Unix); elsewhere a no-op.
 pub fn sync_dir(dir: &Path) -> Result<(), CheckpointError> {
+    sync_dir_io(dir).map_err(|e| CheckpointError::Io(dir.to_path_buf(), e))
+}
+
+fn sync_dir_io(dir: &Path) -> std::io::Result<()> {
     let dir = if dir.as_os_str().is_empty() {
         Path::new(".")
     } else {
         dir
     };
     if cfg!(unix) {
-        let io = |e| CheckpointError::Io(dir.to_path_buf(), e);
-        std::fs::File::open(dir)
-            .map_err(io)?
-            .sync_all()
-            .map_err(io)?;
+        std::fs::File::open(dir)?.sync_all()?;
     }
     Ok(())
 }

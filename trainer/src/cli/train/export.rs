@@ -5,6 +5,7 @@ use super::Res;
 use crate::cli::error::CliError;
 use crate::config;
 use crate::model_io::flash;
+use crate::model_io::output::refuse_overwrite;
 use crate::running::checkpoint;
 use crate::running::train;
 use clap::{Args, ValueEnum};
@@ -138,7 +139,8 @@ pub fn run_export(args: &ExportArgs) -> Res {
     let output = args.output.clone().unwrap_or_else(|| default_output(args));
     let (blob, what) = match (&args.blob, &args.run) {
         (Some(path), _) => {
-            refuse_overwrite(&output, &[(path.clone(), "the blob")])?;
+            let what = format!("the blob {}", path.display());
+            refuse_overwrite(&output, &[(path.clone(), what)], &[])?;
             let bytes = std::fs::read(path).map_err(|e| CliError::Read(path.clone(), e))?;
             // The loader's checks here, not on the board.
             let owned = sfcomp_core::blob::OwnedBlob::parse(&bytes)
@@ -196,27 +198,31 @@ pub fn run_export(args: &ExportArgs) -> Res {
     Ok(())
 }
 
-/// No command writes to a path it also reads.
-fn refuse_overwrite(output: &Path, inputs: &[(PathBuf, &'static str)]) -> Result<(), CliError> {
-    let Some(o) = canon(output) else {
-        return Ok(());
-    };
-    for (p, what) in inputs {
-        if canon(p).as_ref() == Some(&o) {
-            return Err(CliError::OutputIsInput(output.to_path_buf(), what));
-        }
-    }
-    Ok(())
-}
-
-fn canon(p: &Path) -> Option<PathBuf> {
-    p.canonicalize().ok().or_else(|| {
-        let dir = match p.parent() {
-            Some(d) if !d.as_os_str().is_empty() => d.canonicalize().ok()?,
-            _ => std::env::current_dir().ok()?,
-        };
-        Some(dir.join(p.file_name()?))
-    })
+/// The files of a run folder that `export --run` must not write over: the
+/// ones it reads (config.toml, the checkpoint, best.sfc), and every other
+/// file there (metrics.jsonl, model.sfc), which `eval` and `train --resume`
+/// read in turn. Named even before they exist, as a run writes them later.
+fn run_files(run: &Path) -> Vec<(PathBuf, String)> {
+    let mut names: Vec<std::ffi::OsString> =
+        ["config.toml", "metrics.jsonl", "model.sfc", "best.sfc"]
+            .map(Into::into)
+            .into();
+    let present: Vec<_> = std::fs::read_dir(run)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(|e| e.file_type().is_ok_and(|t| !t.is_dir()))
+        .map(|e| e.file_name())
+        .filter(|n| !names.contains(n))
+        .collect();
+    names.extend(present);
+    names
+        .into_iter()
+        .map(|n| {
+            let what = format!("the run's {}", n.to_string_lossy());
+            (run.join(n), what)
+        })
+        .collect()
 }
 
 /// The blob of a run: its latest checkpoint's networks, or its best.sfc.
@@ -227,18 +233,9 @@ fn run_blob(
 ) -> Result<(Vec<u8>, String), Box<dyn std::error::Error>> {
     refuse_overwrite(
         output,
-        &[
-            (run.join("config.toml"), "the run's config.toml"),
-            (run.join("best.sfc"), "the run's best.sfc"),
-        ],
+        &run_files(run),
+        &[(checkpoint::dir(run), "the run's checkpoint".into())],
     )?;
-    if let (Some(o), Some(c)) = (canon(output), canon(&checkpoint::dir(run))) {
-        if o.starts_with(c) {
-            return Err(
-                CliError::OutputIsInput(output.to_path_buf(), "the run's checkpoint").into(),
-            );
-        }
-    }
     let cfg = config::load(&run.join("config.toml"))?;
     let blob = if args.best {
         // Refuse a damaged or foreign file here rather than on the robot.

@@ -658,10 +658,19 @@ impl ImportArgs {
 /// Whatever [`import`] refuses, or the output cannot be written.
 pub fn run(args: &ImportArgs) -> Result<(), Box<dyn std::error::Error>> {
     let cfg = args.config();
+    let inputs: Vec<(PathBuf, String)> = cfg
+        .sources
+        .iter()
+        .map(|(role, p)| {
+            let flag = role.map_or("--weights", Role::flag);
+            (p.clone(), format!("{flag} {}", p.display()))
+        })
+        .collect();
+    crate::model_io::output::refuse_overwrite(&args.output, &inputs, &[])?;
     let imported = import(&cfg)?;
-    // An output that cannot be written is no bad input: a plain error (exit 1).
-    std::fs::write(&args.output, &imported.blob)
-        .map_err(|error| format!("{}: {error}", args.output.display()))?;
+    // Atomic, as a full disk must leave neither a truncated blob nor a
+    // destroyed older file; a failure is no bad input (exit 1).
+    crate::running::checkpoint::write_atomic(&args.output, &imported.blob)?;
     eprintln!(
         "wrote {}: {} model, {}/{}, {} tensors, {} bytes",
         args.output.display(),

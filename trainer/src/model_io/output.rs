@@ -1,0 +1,58 @@
+//! The checks every command that writes `-o PATH` makes before it writes.
+
+use crate::cli::error::CliError;
+use std::path::{Path, PathBuf};
+
+/// No command writes to a path it also reads: refuses `output` when it is the
+/// same file as one of `files` (through a link or a second name too), or lies
+/// inside one of `folders` (whose files the command reads). Each input comes
+/// with what the command reads it as, for the message.
+///
+/// # Errors
+/// [`CliError::OutputIsInput`], naming `output` and the input's role.
+pub fn refuse_overwrite(
+    output: &Path,
+    files: &[(PathBuf, String)],
+    folders: &[(PathBuf, String)],
+) -> Result<(), CliError> {
+    let refuse = |what: &String| Err(CliError::OutputIsInput(output.to_path_buf(), what.clone()));
+    for (p, what) in files {
+        if same_file(output, p) {
+            return refuse(what);
+        }
+    }
+    let Some(o) = canon(output) else {
+        return Ok(());
+    };
+    for (d, what) in folders {
+        if canon(d).is_some_and(|d| o.starts_with(d)) {
+            return refuse(what);
+        }
+    }
+    Ok(())
+}
+
+fn same_file(a: &Path, b: &Path) -> bool {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        if let (Ok(x), Ok(y)) = (std::fs::metadata(a), std::fs::metadata(b)) {
+            // A hard link has another name but the same inode.
+            return (x.dev(), x.ino()) == (y.dev(), y.ino());
+        }
+    }
+    // Neither exists yet (a run's model.sfc before its first save): by name.
+    matches!((canon(a), canon(b)), (Some(x), Some(y)) if x == y)
+}
+
+/// `p` with links and `..` resolved; for a file not there yet, its folder's
+/// canonical path joined with its name.
+fn canon(p: &Path) -> Option<PathBuf> {
+    p.canonicalize().ok().or_else(|| {
+        let dir = match p.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d.canonicalize().ok()?,
+            _ => std::env::current_dir().ok()?,
+        };
+        Some(dir.join(p.file_name()?))
+    })
+}
