@@ -838,7 +838,8 @@ fn act_refuses_bad_input_with_a_clear_message() {
     let doc = |obs: &str, w: &str| format!(r#"{{"obs": {obs}, "w": {w}}}"#);
     let good = doc(obs7, w6);
     // (file, its text, extra flags, what stderr must contain)
-    let cases: [(&str, String, &[&str], &[&str]); 11] = [
+    let long_key = "k".repeat(1_000_000);
+    let cases: [(&str, String, &[&str], &[&str]); 14] = [
         (
             "nan.json",
             doc("[[NaN, 0, 0, 0, 0, 0, 0]]", w6),
@@ -885,6 +886,29 @@ fn act_refuses_bad_input_with_a_clear_message() {
             &["not valid JSON"],
         ),
         ("norule.json", good.clone(), &[], &["needs --rule"]),
+        // A key given twice: which one was meant is unknown, so neither is used.
+        (
+            "dupw.json",
+            format!(r#"{{"obs": {obs7}, "w": {w6}, "w": [0, 0, 0, 0, 0, 1]}}"#),
+            dac,
+            &["key \"w\" is given twice"],
+        ),
+        (
+            "dupobs.json",
+            format!(r#"{{"obs": {obs7}, "w": {w6}, "obs": {obs7}}}"#),
+            dac,
+            &["key \"obs\" is given twice"],
+        ),
+        // A huge unknown key is quoted cut, with its size.
+        (
+            "longkey.json",
+            format!(r#"{{"obs": {obs7}, "w": {w6}, "{long_key}": 1}}"#),
+            dac,
+            &[&format!(
+                "unknown key \"{}...\" (1000000 bytes)",
+                &long_key[..40]
+            )],
+        ),
         (
             "env.json",
             good.clone(),
@@ -911,6 +935,7 @@ fn act_refuses_bad_input_with_a_clear_message() {
     for (name, text, extra, wants) in cases {
         let e = run(name, &text, extra);
         assert!(wants.iter().all(|w| e.contains(w)), "{name}: {e}");
+        assert!(e.len() < 500, "{name}: a message of {} bytes", e.len());
     }
     // A file that is no blob: refused by the loader (exit 3).
     let torch = golden_dir("pm2d_regular").join("torch/policy");

@@ -11,23 +11,106 @@ use serde_json::Value;
 /// Invalid JSON (with line and column; `NaN` / `Infinity` named as such),
 /// missing or unknown keys, non-numbers, empty or ragged arrays.
 pub fn parse_input(text: &str) -> Result<ActInput, ActError> {
-    let v: Value = serde_json::from_str(text).map_err(|e| json_error(text, &e))?;
-    let Value::Object(map) = v else {
+    let Top(entries) = serde_json::from_str(text).map_err(|e| json_error(text, &e))?;
+    let Some(entries) = entries else {
         return Err(ActError::Input(
             "expected an object {\"obs\": [[...], ...], \"w\": [[...], ...]}".into(),
         ));
     };
-    if let Some(k) = map.keys().find(|k| !matches!(k.as_str(), "obs" | "w")) {
+    if let Some((k, _)) = entries
+        .iter()
+        .find(|(k, _)| !matches!(k.as_str(), "obs" | "w"))
+    {
         return Err(ActError::Input(format!(
-            "unknown key \"{k}\" (expected \"obs\" and \"w\")"
+            "unknown key {} (expected \"obs\" and \"w\")",
+            quoted(k)
         )));
     }
-    let obs = map
-        .get("obs")
-        .ok_or_else(|| ActError::Input("no \"obs\": expected \"obs\": [[...], ...]".into()))?;
-    let obs = rows("obs", obs)?;
-    let w = map.get("w").map(|w| rows("w", w)).transpose()?;
+    let mut obs = None;
+    let mut w = None;
+    for (k, v) in entries {
+        let slot = if k == "obs" { &mut obs } else { &mut w };
+        if slot.replace(v).is_some() {
+            // serde_json's map keeps the last one: which one was meant is unknown.
+            return Err(ActError::Input(format!(
+                "key \"{k}\" is given twice (give it once)"
+            )));
+        }
+    }
+    let obs =
+        obs.ok_or_else(|| ActError::Input("no \"obs\": expected \"obs\": [[...], ...]".into()))?;
+    let obs = rows("obs", &obs)?;
+    let w = w.map(|w| rows("w", &w)).transpose()?;
     Ok(ActInput { obs, w })
+}
+
+/// The top level of the input: an object's entries in order, duplicates
+/// kept (`Value`'s map drops all but the last), or `None` for any other value.
+struct Top(Option<Vec<(String, Value)>>);
+
+impl<'de> serde::Deserialize<'de> for Top {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        d.deserialize_any(TopVisitor)
+    }
+}
+
+struct TopVisitor;
+
+impl<'de> serde::de::Visitor<'de> for TopVisitor {
+    type Value = Top;
+
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str("a JSON value")
+    }
+
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<Top, A::Error> {
+        let mut entries = Vec::new();
+        while let Some(entry) = map.next_entry::<String, Value>()? {
+            entries.push(entry);
+        }
+        Ok(Top(Some(entries)))
+    }
+
+    fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Top, A::Error> {
+        while seq.next_element::<serde::de::IgnoredAny>()?.is_some() {}
+        Ok(Top(None))
+    }
+
+    fn visit_bool<E>(self, _: bool) -> Result<Top, E> {
+        Ok(Top(None))
+    }
+
+    fn visit_i64<E>(self, _: i64) -> Result<Top, E> {
+        Ok(Top(None))
+    }
+
+    fn visit_u64<E>(self, _: u64) -> Result<Top, E> {
+        Ok(Top(None))
+    }
+
+    fn visit_f64<E>(self, _: f64) -> Result<Top, E> {
+        Ok(Top(None))
+    }
+
+    fn visit_str<E>(self, _: &str) -> Result<Top, E> {
+        Ok(Top(None))
+    }
+
+    fn visit_unit<E>(self) -> Result<Top, E> {
+        Ok(Top(None))
+    }
+}
+
+/// Longest text of the input quoted whole in a message; a longer one is cut
+/// so that a huge key still gives a readable error line.
+const QUOTE_MAX: usize = 40;
+
+/// `s` in double quotes, cut after [`QUOTE_MAX`] characters (then its size).
+pub(super) fn quoted(s: &str) -> String {
+    match s.char_indices().nth(QUOTE_MAX) {
+        None => format!("\"{s}\""),
+        Some((cut, _)) => format!("\"{}...\" ({} bytes)", &s[..cut], s.len()),
+    }
 }
 
 /// serde_json's message, naming a NaN / Infinity token where that is the cause.

@@ -135,3 +135,26 @@ fn fresh_rows_do_not_depend_on_their_neighbours() {
         "rows draw from their own streams"
     );
 }
+
+#[test]
+fn parse_refuses_a_key_given_twice() {
+    let msg = |t: &str| parse_input(t).unwrap_err().to_string();
+    assert!(msg(r#"{"obs": [1], "w": [1], "w": [2]}"#).contains("key \"w\" is given twice"));
+    assert!(msg(r#"{"obs": [1], "obs": [1]}"#).contains("key \"obs\" is given twice"));
+}
+
+#[test]
+fn long_keys_are_quoted_cut_at_a_character_boundary() {
+    let key = "é".repeat(100);
+    let m = parse_input(&format!(r#"{{"obs": [1], "{key}": 1}}"#))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        m.contains(&format!("\"{}...\" (200 bytes)", "é".repeat(40))),
+        "{m}"
+    );
+    assert!(parse_input(r#"{"obs": [1], "ob": 1}"#)
+        .unwrap_err()
+        .to_string()
+        .contains("unknown key \"ob\" (expected"));
+}
