@@ -112,8 +112,8 @@ pub enum ExperimentError {
     /// A folder or file that could not be created or read.
     #[error("{}: {}", .0.display(), .1)]
     Io(PathBuf, #[source] std::io::Error),
-    /// An output file that could not be written.
-    #[error("{}: {}", .0.display(), .1)]
+    /// An output file that could not be written (the writer's message names it).
+    #[error("{}", .1)]
     Write(PathBuf, #[source] CheckpointError),
     /// The evaluation of a run's config could not be set up.
     #[error(transparent)]
