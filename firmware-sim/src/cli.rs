@@ -474,6 +474,7 @@ fn fly_actor<
         }
     };
     check_returns(&log, &segments)?;
+    check_composed(&log, &ctx.faults)?;
     if let Some((trace, io)) = trace {
         trace.commit().map_err(io)?;
     }
@@ -588,6 +589,21 @@ fn check_returns(log: &FlightLog, segments: &[SegmentInfo]) -> Result<(), CliErr
         )));
     }
     Ok(())
+}
+
+/// With no fault injected, a tick the actor refuses can only come from the
+/// task: weights that overflow the composition at states the first tick's check
+/// did not see. The safe action it flies instead is the fault handling, not a
+/// flight of the task, so such a run is refused rather than reported.
+fn check_composed(log: &FlightLog, faults: &FaultSet) -> Result<(), CliError> {
+    let c = log.onboard;
+    if !faults.faults().is_empty() || c.compose_errors == 0 {
+        return Ok(());
+    }
+    Err(CliError::Usage(format!(
+        "the composition failed on {} of {} control ticks with no fault injected (q not finite at some states: the task weights are too large): scale w down",
+        c.compose_errors, c.ticks
+    )))
 }
 
 fn check_shape<const S: usize, const A: usize, const D: usize>(

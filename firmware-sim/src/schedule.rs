@@ -175,6 +175,13 @@ fn resolve<const D: usize>(
     }
 }
 
+/// The latest `at`, in milliseconds rounded down, that still starts on
+/// `last_tick`: the hint of the refusal, which must itself be accepted (8.317 s,
+/// rounded to nearest, lands on tick 500 at 60 Hz; 8.316 s on tick 499).
+fn latest_at(last_tick: u32, rate: u32) -> f64 {
+    (f64::from(last_tick) * 1000.0 / f64::from(rate)).floor() / 1000.0
+}
+
 /// The on-board plan for `--task` (and the schedule, if any), with the first
 /// tick of each segment at a control rate of `rate_hz`.
 ///
@@ -214,7 +221,7 @@ pub fn build_plan<const D: usize>(
                 "schedule segment {i} (at {} s) would start on control tick {start_tick}, but an episode's last tick at {rate} Hz is tick {last_tick} ({:.3} s): it would never fly; give it an `at` of at most {:.3} s",
                 e.at_s,
                 f64::from(last_tick) / f64::from(rate),
-                f64::from(last_tick) / f64::from(rate),
+                latest_at(last_tick, rate),
             ));
         }
         let seg = SegmentInfo {

@@ -508,6 +508,31 @@ fn tasks_that_overflow_are_refused_before_flying() {
     assert!(v["summary"]["mean_return"].as_f64().unwrap().is_finite());
 }
 
+/// Weights that pass the first tick's check but overflow the composition at
+/// states met later (this blob: the last feature at 8e37) leave the robot on
+/// safe actions for most of the flight: with no fault injected, that is no
+/// flight of the task, so the run is refused after it instead of reported.
+#[test]
+fn a_composition_that_fails_in_flight_without_faults_is_refused() {
+    let model = pm2d();
+    let err = run_fails(
+        &model,
+        &["--episodes", "2", "--task", "w=0,0,0,0,0,8e37"],
+        2,
+    );
+    assert_has_all(
+        &err,
+        &[
+            "the composition failed on",
+            "no fault injected",
+            "scale w down",
+        ],
+    );
+    // The same blob with ordinary weights flies, composing on every tick.
+    let v = run_json(&model, &["--episodes", "2", "--task", "w=0,0,0,0,0,10"]);
+    assert_eq!(v["faults"]["compose_errors"], 0, "{v}");
+}
+
 /// A reward that overflows only later in the flight (the first step is
 /// finite) is refused after it, naming the episode and the task, instead of
 /// being reported as `inf` / `null` with exit 0; the trace is not left behind.
@@ -604,6 +629,49 @@ fn a_segment_after_the_last_tick_is_refused() {
     // At 60 Hz the same 8.3 s is tick 498, which flies.
     let v = run_json(&model, &["--episodes", "1", "--schedule", l]);
     assert_eq!(v["segments"][1]["start_tick"], 498);
+    // The latest `at` each refusal suggests is itself accepted, on the last tick.
+    for (rate, last) in [("60", 499), ("15", 124), ("6", 49), ("1", 8)] {
+        let e = run_fails(
+            &model,
+            &[
+                "--episodes",
+                "1",
+                "--schedule",
+                late60.to_str().unwrap(),
+                "--rate",
+                rate,
+            ],
+            2,
+        );
+        let hint = e
+            .split("an `at` of at most ")
+            .nth(1)
+            .and_then(|t| t.split(' ').next())
+            .unwrap_or_else(|| panic!("no hint in: {e}"));
+        let ok = tmp(&format!("latest{rate}.toml"));
+        std::fs::write(
+            &ok,
+            format!(
+                "[[segment]]\nat = 0.0\ntask = \"hov\"\n[[segment]]\nat = {hint}\ntask = \"nav\"\n"
+            ),
+        )
+        .unwrap();
+        let v = run_json(
+            &model,
+            &[
+                "--episodes",
+                "1",
+                "--schedule",
+                ok.to_str().unwrap(),
+                "--rate",
+                rate,
+            ],
+        );
+        assert_eq!(
+            v["segments"][1]["start_tick"], last,
+            "rate {rate}, at {hint}"
+        );
+    }
 }
 
 /// A segment no episode reached (each failed before it starts) has no mean

@@ -391,3 +391,67 @@ fn export_never_writes_over_a_file_of_the_run_it_reads() {
         std::fs::read(run.join("model.sfc")).unwrap().len()
     );
 }
+
+#[test]
+fn the_temporary_is_always_a_new_file() {
+    let dir = Scratch::new("out-temp-name");
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("x.sfc");
+    // What a fixed temporary name (`x.sfc.tmp`) would have written over: a
+    // file of the user's, and a symlink planted at that name.
+    let mine = dir.join("x.sfc.tmp");
+    std::fs::write(&mine, b"mine").unwrap();
+    let victim = dir.join("victim.txt");
+    std::fs::write(&victim, b"untouched").unwrap();
+    let planted = dir.join("y.sfc.tmp");
+    std::os::unix::fs::symlink(&victim, &planted).unwrap();
+    for o in [&out, &dir.join("y.sfc")] {
+        let r = sfcomp(&import_args(&golden_weights(), o));
+        assert!(r.status.success(), "{}", text(&r.stderr));
+        let r = sfcomp(&export_args("bin", o));
+        assert!(r.status.success(), "{}", text(&r.stderr));
+    }
+    assert_eq!(std::fs::read(&mine).unwrap(), b"mine");
+    assert_eq!(std::fs::read(&victim).unwrap(), b"untouched");
+    assert!(std::fs::symlink_metadata(&planted)
+        .unwrap()
+        .file_type()
+        .is_symlink());
+    // An input named like the temporary of the output.
+    let input = dir.join("in.sfc.tmp");
+    std::fs::copy(golden_blob(), &input).unwrap();
+    let mut a: Vec<std::ffi::OsString> = ["export", "--blob"].map(Into::into).into();
+    a.push(input.clone().into());
+    a.extend(
+        [
+            "--format",
+            "bin",
+            "--board",
+            "netduinoplus2",
+            "--generation",
+            "1",
+            "-o",
+        ]
+        .map(Into::into),
+    );
+    a.push(dir.join("in.sfc").into());
+    let r = sfcomp(&a);
+    assert!(r.status.success(), "{}", text(&r.stderr));
+    assert_eq!(
+        std::fs::read(&input).unwrap(),
+        std::fs::read(golden_blob()).unwrap()
+    );
+    assert_eq!(
+        names(&dir),
+        [
+            "in.sfc",
+            "in.sfc.tmp",
+            "victim.txt",
+            "x.sfc",
+            "x.sfc.tmp",
+            "y.sfc",
+            "y.sfc.tmp"
+        ],
+        "no temporary left"
+    );
+}

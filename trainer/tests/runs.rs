@@ -575,6 +575,12 @@ fn eval_and_resume_check_the_finished_runs_files_they_read() {
     let (sac, _) = stopped_run("finished-files-sac", &[("agent", "sac")], 20);
     let r = s(&run);
     sfcomp_ok(&["eval", "--run", &r]);
+    // eval's own settings are not the run's fixed fields, whatever it scores.
+    for source in [&[][..], &["--checkpoint"][..], &["--best"][..]] {
+        let mut a = vec!["eval", "--run", &r, "--robots", "2", "--seed", "7"];
+        a.extend_from_slice(source);
+        sfcomp_ok(&a);
+    }
     let before = snapshot(&run);
     // A config.toml that is not the run's (empty: every default) would score
     // the model under other settings: refused, as by export and resume.
@@ -613,6 +619,46 @@ fn eval_and_resume_check_the_finished_runs_files_they_read() {
         &["metrics.jsonl line 1", "not a metrics record"],
     );
     unchanged(&run, &before_damaged, "damaged metrics.jsonl");
+    // The config check holds for a finished run too: its answer must not
+    // describe other settings (edited config.toml, or a fixed field on the
+    // command line).
+    let edited = String::from_utf8(before[&cfg_path].clone())
+        .unwrap()
+        .replace("eval_robots = 4", "eval_robots = 5");
+    assert_ne!(edited.as_bytes(), &before[&cfg_path][..]);
+    std::fs::write(&cfg_path, &edited).unwrap();
+    refused(
+        EXIT_USAGE,
+        &["train", "--resume", "--out", &r, "--progress", "quiet"],
+        &["config.toml disagrees", "eval_robots"],
+    );
+    std::fs::write(&cfg_path, &before[&cfg_path]).unwrap();
+    refused(
+        EXIT_USAGE,
+        &[
+            "train",
+            "--resume",
+            "--out",
+            &r,
+            "--set",
+            "robots=8",
+            "--progress",
+            "quiet",
+        ],
+        &["robots"],
+    );
+    unchanged(&run, &before, "a finished run's refused resumes");
+    // The final evaluation's line cut off (no newline): the checkpoint says the
+    // run is finished, so nothing is rewound and the answer says what is missing.
+    let cut = &good[..good.len() - 10];
+    std::fs::write(&metrics, cut).unwrap();
+    let out = resume_quietly(&r, &[]);
+    let said = text(&out.stdout);
+    assert!(
+        said.contains("already finished") && said.contains("no record of the final evaluation"),
+        "{said}"
+    );
+    assert_eq!(std::fs::read(&metrics).unwrap(), cut, "nothing rewound");
     // A last line cut short by a crash (no newline) is what a resume rewinds past.
     let mut torn = good.clone();
     torn.extend_from_slice(b"{\"step\":");

@@ -243,10 +243,8 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
         .filter(|d| !d.as_os_str().is_empty())
         .unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir).map_err(fail)?;
-    let mut tmp_name = name.to_os_string();
-    tmp_name.push(".tmp");
-    let tmp = dir.join(tmp_name);
-    let written = write_file_synced(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, &target));
+    let (file, tmp) = create_temp(dir, name).map_err(fail)?;
+    let written = fill_synced(file, bytes).and_then(|()| std::fs::rename(&tmp, &target));
     if let Err(e) = written {
         // Also when the write itself failed: a full disk leaves part of the file.
         let _ = std::fs::remove_file(&tmp);
@@ -290,10 +288,37 @@ fn write_synced(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
 }
 
 fn write_file_synced(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    fill_synced(std::fs::File::create(path)?, bytes)
+}
+
+fn fill_synced(mut f: std::fs::File, bytes: &[u8]) -> std::io::Result<()> {
     use std::io::Write;
-    let mut f = std::fs::File::create(path)?;
     f.write_all(bytes)?;
     f.sync_all()
+}
+
+/// A new file in `dir` named after `name` and this process
+/// (`.<name>.<pid>-<n>.tmp`), created exclusively: never an existing file (a
+/// user's `x.sfc.tmp`, or the very input being exported), and never through a
+/// symlink planted at that name, which `create_new` refuses to follow.
+fn create_temp(dir: &Path, name: &std::ffi::OsStr) -> std::io::Result<(std::fs::File, PathBuf)> {
+    let mut last = None;
+    for n in 0..100u32 {
+        let mut tmp = std::ffi::OsString::from(".");
+        tmp.push(name);
+        tmp.push(format!(".{}-{n}.tmp", std::process::id()));
+        let tmp = dir.join(tmp);
+        match std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&tmp)
+        {
+            Ok(f) => return Ok((f, tmp)),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => last = Some(e),
+            Err(e) => return Err(e),
+        }
+    }
+    Err(last.unwrap_or_else(|| std::io::Error::other("no free temporary name")))
 }
 
 /// Fsyncs a folder (its entries: new names and renames). Only where the

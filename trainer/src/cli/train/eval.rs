@@ -58,13 +58,15 @@ pub fn run_eval(args: &EvalArgs) -> Res {
     if let Some(t) = args.task {
         o.push(("eval_task".to_string(), format!("\"{}\"", t.name())));
     }
-    let cfg = config::with_overrides(&cfg, &o)?;
+    // The checkpoint is checked against the run's own config; `--robots`,
+    // `--seed` and `--task` shape this evaluation only.
+    let (run_cfg, cfg) = (cfg.clone(), config::with_overrides(&cfg, &o)?);
     let model = args.run.join("model.sfc");
     let (blob, source) = if args.best {
         // The same checks as `export --best`: this run's recorded best, no other file.
         (train::best_of_run(&cfg, &args.run)?, "best.sfc")
     } else if args.checkpoint || !model.is_file() {
-        (train::export_run(&cfg, &args.run)?, "checkpoint")
+        (train::export_run(&run_cfg, &args.run)?, "checkpoint")
     } else {
         (
             std::fs::read(&model).map_err(|e| CliError::Read(model.clone(), e))?,

@@ -146,20 +146,33 @@ fn stop_flag() -> Arc<AtomicBool> {
     crate::cli::signals::listen()
 }
 
-/// The last metrics line of a run folder whose run is complete under `cfg`
-/// (its model.sfc written, its last evaluation at or past `cfg`'s last step).
-fn finished_run(cfg: &Config, out: &Path) -> Result<Option<train::Metrics>, train::TrainError> {
-    if !out.join("model.sfc").is_file() {
+/// A run that needs no more training.
+struct Finished {
+    /// The step of its checkpoint.
+    steps: u64,
+    /// Its last evaluation, where metrics.jsonl still records it.
+    last: Option<train::Metrics>,
+}
+
+/// Whether the run in `out` is complete under `cfg`: its model.sfc written and
+/// its checkpoint at or past `cfg`'s last step. The checkpoint decides, not the
+/// metrics: with its last line cut off, the history would say "not finished"
+/// and the resume would rewind it further, losing the final evaluation.
+fn finished_run(cfg: &Config, out: &Path) -> Result<Option<Finished>, train::TrainError> {
+    if !out.join("model.sfc").is_file() || !checkpoint::exists(out) {
         return Ok(None);
     }
-    // A damaged history is an error here: read as "not finished", the resume
-    // would rewind the metrics file past the damage and lose its lines.
+    let steps = checkpoint::read_manifest(out)?.step;
+    if steps < cfg.total_steps() {
+        return Ok(None);
+    }
+    // A damaged line is an error here as in a resume.
     let last = match train::read_metrics(out) {
-        Ok(mut m) => m.pop(),
+        Ok(mut m) => m.pop().filter(|m| m.step >= cfg.total_steps()),
         Err(train::TrainError::Read(..)) => None,
         Err(e) => return Err(e),
     };
-    Ok(last.filter(|m| m.step >= cfg.total_steps()))
+    Ok(Some(Finished { steps, last }))
 }
 
 /// `sfcomp train`.
@@ -217,25 +230,37 @@ pub fn run_train(args: &TrainArgs) -> Res {
         force: args.force,
     };
     if args.resume {
-        if let Some(m) = finished_run(&cfg, &out)? {
+        // The same config check as a resume that trains: a finished run's
+        // answer (its evaluation notes) must not describe other settings.
+        train::check_run_config(&cfg, &out)?;
+        if let Some(f) = finished_run(&cfg, &out)? {
             println!(
                 "already finished: {} has trained its {} ({}); nothing to resume",
                 out.display(),
                 count(cfg.episodes as u64, "episode", "episodes"),
-                count(m.step, "step", "steps"),
+                count(f.steps, "step", "steps"),
             );
             println!(
                 "(train longer with --resume --episodes N, N > {})",
                 cfg.episodes
             );
-            println!(
-                "last eval return {:.1} (std {:.1} over robots; {:.0}% of robots failed), model {}",
-                m.eval_return,
-                m.eval_return_std,
-                100.0 * m.eval_failure_rate,
-                out.join("model.sfc").display()
-            );
-            println!("{}", progress::eval_notes(cfg.eval_robots, &cfg));
+            match f.last {
+                Some(m) => {
+                    println!(
+                        "last eval return {:.1} (std {:.1} over robots; {:.0}% of robots failed), model {}",
+                        m.eval_return,
+                        m.eval_return_std,
+                        100.0 * m.eval_failure_rate,
+                        out.join("model.sfc").display()
+                    );
+                    println!("{}", progress::eval_notes(cfg.eval_robots, &cfg));
+                }
+                None => println!(
+                    "{} holds no record of the final evaluation (its last line is missing); model {}",
+                    out.join("metrics.jsonl").display(),
+                    out.join("model.sfc").display()
+                ),
+            }
             return Ok(());
         }
     }

@@ -105,11 +105,14 @@ impl<'de> serde::de::Visitor<'de> for TopVisitor {
 /// so that a huge key still gives a readable error line.
 const QUOTE_MAX: usize = 40;
 
-/// `s` in double quotes, cut after [`QUOTE_MAX`] characters (then its size).
+/// `s` in double quotes, cut after [`QUOTE_MAX`] characters (then its size),
+/// with control characters, quotes and backslashes escaped as Rust writes them
+/// (`\u{1b}`, `\0`, `\"`): a key is the user's text, and raw it could clear
+/// the terminal, forge a log line, or hide behind a NUL.
 pub(super) fn quoted(s: &str) -> String {
     match s.char_indices().nth(QUOTE_MAX) {
-        None => format!("\"{s}\""),
-        Some((cut, _)) => format!("\"{}...\" ({} bytes)", &s[..cut], s.len()),
+        None => format!("\"{}\"", s.escape_debug()),
+        Some((cut, _)) => format!("\"{}...\" ({} bytes)", s[..cut].escape_debug(), s.len()),
     }
 }
 

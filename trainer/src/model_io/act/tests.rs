@@ -158,3 +158,12 @@ fn long_keys_are_quoted_cut_at_a_character_boundary() {
         .to_string()
         .contains("unknown key \"ob\" (expected"));
 }
+
+#[test]
+fn control_characters_of_a_key_are_escaped_in_the_message() {
+    let m = parse_input(r#"{"obs": [1], "\u001b[2J\u0000w\n": 1}"#)
+        .unwrap_err()
+        .to_string();
+    assert!(m.contains(r#""\u{1b}[2J\0w\n""#), "{m}");
+    assert!(!m.contains(['\u{1b}', '\0', '\n']), "{m:?}");
+}
