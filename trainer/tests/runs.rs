@@ -553,7 +553,7 @@ fn best_sfc_follows_the_checkpoint_and_export_best_refuses_another_runs() {
             "-o",
             &s(&sac.join("config.toml").join("x.sfc")),
         ],
-        &["config.toml"],
+        &["config.toml is a file, not a folder"],
     );
     for d in [dacgpi, sac, dac] {
         std::fs::remove_dir_all(&d).ok();
@@ -591,6 +591,13 @@ fn eval_and_resume_check_the_finished_runs_files_they_read() {
         &["eval", "--run", &r],
         &["config.toml disagrees with the checkpoint", "robots"],
     );
+    let exported = tmp("finished-files-best.sfc");
+    refused(
+        EXIT_USAGE,
+        &["export", "--run", &r, "--best", "-o", &s(&exported)],
+        &["config.toml disagrees with the checkpoint"],
+    );
+    assert!(!exported.exists());
     std::fs::write(&cfg_path, &before[&cfg_path]).unwrap();
     // Another kind of model copied in as model.sfc or best.sfc.
     for name in ["model.sfc", "best.sfc"] {
@@ -619,6 +626,7 @@ fn eval_and_resume_check_the_finished_runs_files_they_read() {
         &["metrics.jsonl line 1", "not a metrics record"],
     );
     unchanged(&run, &before_damaged, "damaged metrics.jsonl");
+    std::fs::write(&metrics, &good).unwrap();
     // The config check holds for a finished run too: its answer must not
     // describe other settings (edited config.toml, or a fixed field on the
     // command line).

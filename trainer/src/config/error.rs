@@ -82,7 +82,8 @@ fn table_hint(kind: &str, name: &str) -> String {
     let near = known
         .iter()
         .map(|n| (strsim::levenshtein(name, n), *n))
-        .filter(|(d, _)| *d <= 3)
+        // A third of the name's letters at most: `foo` is no typo of `dac`.
+        .filter(|(d, _)| *d <= (name.len() / 3).max(1))
         .min()
         .map(|(_, n)| format!("; did you mean `{n}`?"))
         .unwrap_or_default();

@@ -159,6 +159,12 @@ fn preset_files_are_checked_too() {
     std::fs::write(&p, "[envs.pointmas2d]\nrobots = 16\n").unwrap();
     let s = resolve(p.to_str().unwrap(), &[]).unwrap_err().to_string();
     assert!(s.contains("did you mean `pointmass2d`?"), "{s}");
+    std::fs::write(&p, "[agents.foo]\nrobots = 16\n").unwrap();
+    let s = resolve(p.to_str().unwrap(), &[]).unwrap_err().to_string();
+    assert!(!s.contains("did you mean"), "{s}");
+    std::fs::write(&p, "[agents.dac-gpi]\nrobots = 16\n").unwrap();
+    let s = resolve(p.to_str().unwrap(), &[]).unwrap_err().to_string();
+    assert!(s.contains("did you mean `dacgpi`?"), "{s}");
     std::fs::write(&p, "robots = [").unwrap();
     assert!(resolve(p.to_str().unwrap(), &[])
         .unwrap_err()

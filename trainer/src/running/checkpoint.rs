@@ -242,7 +242,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
     let dir = dir
         .filter(|d| !d.as_os_str().is_empty())
         .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).map_err(fail)?;
+    std::fs::create_dir_all(dir).map_err(|e| fail(not_a_folder(dir).unwrap_or(e)))?;
     let (file, tmp) = create_temp(dir, name).map_err(fail)?;
     let written = fill_synced(file, bytes).and_then(|()| std::fs::rename(&tmp, &target));
     if let Err(e) = written {
@@ -251,6 +251,18 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
         return Err(fail(e));
     }
     sync_dir_io(dir).map_err(fail)
+}
+
+/// Where a folder of `dir` is a file, the error that says which: the OS's
+/// own ("File exists", "Not a directory") names neither that file nor the cause.
+fn not_a_folder(dir: &Path) -> Option<std::io::Error> {
+    let file = dir
+        .ancestors()
+        .find(|a| std::fs::metadata(a).is_ok_and(|m| !m.is_dir()))?;
+    Some(std::io::Error::new(
+        std::io::ErrorKind::NotADirectory,
+        format!("{} is a file, not a folder", file.display()),
+    ))
 }
 
 /// `path` with every symlink of its last component followed (a dangling one

@@ -238,7 +238,10 @@ fn run_blob(
     )?;
     let cfg = config::load(&run.join("config.toml"))?;
     let blob = if args.best {
-        // Refuse a damaged or foreign file here rather than on the robot.
+        // Refuse a damaged or foreign file here rather than on the robot, and a
+        // config.toml that is not the run's (the blob's tasks come from it), as
+        // `eval --best` does.
+        train::check_run_config(&cfg, run)?;
         train::best_of_run(&cfg, run)?
     } else {
         train::export_run(&cfg, run)?

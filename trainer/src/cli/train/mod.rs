@@ -230,10 +230,10 @@ pub fn run_train(args: &TrainArgs) -> Res {
         force: args.force,
     };
     if args.resume {
-        // The same config check as a resume that trains: a finished run's
-        // answer (its evaluation notes) must not describe other settings.
-        train::check_run_config(&cfg, &out)?;
         if let Some(f) = finished_run(&cfg, &out)? {
+            // The same config check as a resume that trains: the answer (its
+            // evaluation notes) must not describe other settings.
+            train::check_resume(&cfg, &out)?;
             println!(
                 "already finished: {} has trained its {} ({}); nothing to resume",
                 out.display(),

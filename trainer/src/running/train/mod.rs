@@ -121,6 +121,17 @@ pub fn train(
     pool.install(|| train_loop(cfg, run, resume, opts))
 }
 
+/// [`check_resume_config`] against the run's current checkpoint (its manifest
+/// only), for a resume that may train nothing: a finished run's answer must
+/// not describe other settings than the run's.
+///
+/// # Errors
+/// [`TrainError::ConfigMismatch`] naming config.toml or the command line, or
+/// an unreadable manifest.
+pub fn check_resume(cfg: &Config, run: &Path) -> Result<(), TrainError> {
+    check_resume_config(cfg, run, &checkpoint::read_manifest(run)?)
+}
+
 /// Refuses a resume whose config.toml or command line disagree with the
 /// checkpoint's config outside [`CHANGEABLE_ON_RESUME`].
 fn check_resume_config(
