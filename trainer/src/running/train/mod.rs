@@ -170,8 +170,8 @@ fn train_loop(
     let (env_id, features) = (cfg.env, cfg.features);
     let (s_dim, a_dim, d) = (env_id.obs_dim(), env_id.action_dim(), cfg.feature_dim());
     let kind = model_kind(cfg.agent);
-    // A checkpoint of the whole state: at a stop between evaluations, and at
-    // the end where no evaluation wrote one.
+    // A checkpoint of the whole state: at each evaluation, at a stop between
+    // them, and at the end where no evaluation wrote one.
     let save =
         |learner: &Learner, state: &TrainState, buffer: &ReplayBuffer, best: Option<&[u8]>| {
             checkpoint::save(
@@ -362,15 +362,7 @@ fn train_loop(
         display.line(&eval_line(&m));
         // The checkpoint (which holds the best networks) first, then best.sfc: a
         // crash between the two is repaired by the resume.
-        checkpoint::save(
-            run,
-            cfg,
-            kind,
-            learner,
-            state,
-            cfg.save_buffer.then_some(buffer),
-            best_blob.as_deref(),
-        )?;
+        save(learner, state, buffer, best_blob.as_deref())?;
         if improved {
             checkpoint::write_atomic(&best_path, &blob)?;
         }
