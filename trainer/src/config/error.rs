@@ -72,20 +72,36 @@ pub(super) fn field_err(field: &str, message: impl Into<String>) -> ConfigError 
     }
 }
 
-/// The valid names of a preset table's `kind` (`env`, `agent`) and the nearest
-/// to `name`: ` (the envs are ...; did you mean `x`?)`.
-fn table_hint(kind: &str, name: &str) -> String {
-    let known: Vec<&str> = match kind {
+/// The names a preset table of `kind` (`env`, `agent`) may have.
+pub(super) fn table_names(kind: &str) -> Vec<&'static str> {
+    match kind {
         "env" => sfcomp_core::task::EnvId::ALL.map(|e| e.name()).to_vec(),
         _ => super::Agent::ALL.map(super::Agent::name).to_vec(),
-    };
-    let near = known
-        .iter()
-        .map(|n| (strsim::levenshtein(name, n), *n))
-        // A third of the name's letters at most: `foo` is no typo of `dac`.
-        .filter(|(d, _)| *d <= (name.len() / 3).max(1))
+    }
+}
+
+/// The name of `known` nearest to `name` (edit distance), if it is at most
+/// `max` edits away: the `did you mean` of the config's messages.
+pub(super) fn nearest<'a>(
+    name: &str,
+    known: impl IntoIterator<Item = &'a str>,
+    max: usize,
+) -> Option<&'a str> {
+    known
+        .into_iter()
+        .map(|n| (strsim::levenshtein(name, n), n))
+        .filter(|(d, _)| *d <= max)
         .min()
-        .map(|(_, n)| format!("; did you mean `{n}`?"))
+        .map(|(_, n)| n)
+}
+
+/// The valid names of a preset table's `kind` and the nearest to `name`:
+/// ` (the envs are ...; did you mean `x`?)`.
+fn table_hint(kind: &str, name: &str) -> String {
+    let known = table_names(kind);
+    // A third of the name's letters at most: `foo` is no typo of `dac`.
+    let near = nearest(name, known.iter().copied(), (name.len() / 3).max(1))
+        .map(|n| format!("; did you mean `{n}`?"))
         .unwrap_or_default();
     format!(" (the {kind}s are {}{near})", known.join(", "))
 }

@@ -2,9 +2,9 @@
 //! fields, then `[envs.<env>]`, then `[agents.<agent>]`), then overrides; every
 //! value checked against the field's type, every field name against the known ones.
 
-use super::{field_err, Agent, Config, ConfigError, FIELD_DOCS, PRESETS};
+use super::error::{nearest, table_names};
+use super::{field_err, Config, ConfigError, FIELD_DOCS, PRESETS};
 use serde::Deserialize;
-use sfcomp_core::task::EnvId;
 use std::path::Path;
 
 /// The fields of [`Config`] with their default values, as a TOML table.
@@ -16,12 +16,7 @@ fn check_known(field: &str, source: &str) -> Result<(), ConfigError> {
     if FIELD_DOCS.iter().any(|(n, _)| *n == field) {
         return Ok(());
     }
-    let suggestion = FIELD_DOCS
-        .iter()
-        .map(|(n, _)| (strsim::levenshtein(field, n), *n))
-        .filter(|(d, _)| *d <= 3)
-        .min()
-        .map(|(_, n)| n.to_string());
+    let suggestion = nearest(field, FIELD_DOCS.iter().map(|(n, _)| *n), 3).map(str::to_string);
     Err(ConfigError::UnknownField {
         field: field.into(),
         origin: source.into(),
@@ -157,10 +152,8 @@ fn parse_preset(source: &str, text: &str) -> Result<PresetLayers, ConfigError> {
     };
     let envs = take("envs")?;
     let agents = take("agents")?;
-    let env_names = EnvId::ALL.map(EnvId::name);
-    let agent_names = Agent::ALL.map(Agent::name);
-    check_tables(&envs, "env", &env_names, source)?;
-    check_tables(&agents, "agent", &agent_names, source)?;
+    check_tables(&envs, "env", source)?;
+    check_tables(&agents, "agent", source)?;
     for (k, _) in base.iter() {
         check_known(k, &format!("preset {source}"))?;
     }
@@ -169,12 +162,8 @@ fn parse_preset(source: &str, text: &str) -> Result<PresetLayers, ConfigError> {
 
 /// Every table of `tables` is named after one of `known` (a typo such as
 /// `[envs.pointmas2d]` would otherwise drop its fields without a word).
-fn check_tables(
-    tables: &toml::Table,
-    kind: &'static str,
-    known: &[&'static str],
-    source: &str,
-) -> Result<(), ConfigError> {
+fn check_tables(tables: &toml::Table, kind: &'static str, source: &str) -> Result<(), ConfigError> {
+    let known = table_names(kind);
     match tables.keys().find(|k| !known.contains(&k.as_str())) {
         None => Ok(()),
         Some(name) => Err(ConfigError::UnknownTable {

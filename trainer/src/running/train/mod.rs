@@ -50,11 +50,11 @@ pub use memory::{
     bytes, check_memory, mem_available, memory_estimate, worker_threads, MemoryEstimate,
 };
 pub use options::{Metrics, Outcome, Progress, Summary, TrainOptions};
+use run_folder::{agrees, io, some_file, truncate_metrics};
 pub use run_folder::{
     best_of_run, check_run_config, export_run, fixed_diff, load_learner, of_this_run, read_metrics,
     RunLock, CHANGEABLE_ON_RESUME, LOCK_FILE,
 };
-use run_folder::{io, some_file, truncate_metrics};
 pub use setup::{
     actor_policy, blob_meta, eval_setup, evaluate_blob, learner_config, model_kind,
     prefer_sequential_matmul,
@@ -140,15 +140,7 @@ fn check_resume_config(
     m: &checkpoint::Manifest,
 ) -> Result<(), TrainError> {
     let ck = m.config(&checkpoint::dir(run).join(checkpoint::MANIFEST))?;
-    let path = run.join("config.toml");
-    let saved = crate::config::load(&path)?;
-    let d = fixed_diff(&ck, &saved);
-    if !d.is_empty() {
-        return Err(TrainError::ConfigMismatch {
-            what: path.display().to_string(),
-            fields: d,
-        });
-    }
+    agrees(&ck, &crate::config::load(&run.join("config.toml"))?, run)?;
     let d = fixed_diff(&ck, cfg);
     if !d.is_empty() {
         return Err(TrainError::ConfigMismatch {

@@ -176,7 +176,7 @@ pub fn read_metrics(run: &Path) -> Result<Vec<Metrics>, TrainError> {
 
 /// `cfg` (the run's config.toml) agrees with the checkpoint's config `ck` in
 /// every field that cannot change on resume.
-fn agrees(ck: &Config, cfg: &Config, run: &Path) -> Result<(), TrainError> {
+pub(super) fn agrees(ck: &Config, cfg: &Config, run: &Path) -> Result<(), TrainError> {
     let d = fixed_diff(ck, cfg);
     if d.is_empty() {
         Ok(())
