@@ -14,14 +14,23 @@ fn tmp(name: &str) -> PathBuf {
     dir.join(name)
 }
 
+/// A [`tmp`] file holding `text` (a schedule, a damaged blob).
+fn written(name: &str, text: impl AsRef<[u8]>) -> PathBuf {
+    let path = tmp(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
 fn blob(kind: ModelKind, env: EnvId, features: FeatureSet, name: &str) -> PathBuf {
     let meta = BlobMeta::new(kind, env, features).unwrap();
     let path = tmp(name);
     // Tests run in parallel and share these files: each writes its own
     // temporary and renames it into place, so that another test's binary never
     // reads a file half-written (the bytes are the same every time).
-    let part = tmp(&format!("{name}.{:?}.part", std::thread::current().id()));
-    std::fs::write(&part, random_model(&meta, 11).unwrap()).unwrap();
+    let part = written(
+        &format!("{name}.{:?}.part", std::thread::current().id()),
+        random_model(&meta, 11).unwrap(),
+    );
     std::fs::rename(&part, &path).unwrap();
     path
 }
@@ -263,10 +272,8 @@ fn help_has_examples_the_other_binary_and_the_exit_table() {
 fn bad_inputs_fail_cleanly() {
     let model = pm2d();
     let m = model.to_str().unwrap();
-    let garbage = tmp("garbage.sfc");
-    std::fs::write(&garbage, b"definitely not a blob").unwrap();
-    let bad_toml = tmp("bad.toml");
-    std::fs::write(&bad_toml, "[[segment]]\nat = 0\ntask = \"warp\"\n").unwrap();
+    let garbage = written("garbage.sfc", b"definitely not a blob");
+    let bad_toml = written("bad.toml", "[[segment]]\nat = 0\ntask = \"warp\"\n");
     let g = garbage.to_str().unwrap();
     let s = bad_toml.to_str().unwrap();
     fails_with(&["run", "--model", m, "--task", "fly"], 2, "unknown task");
@@ -366,8 +373,7 @@ fn trace_onto_an_input_is_refused() {
         2,
         "--model",
     );
-    let sched = tmp("trace-self.toml");
-    std::fs::write(&sched, "").unwrap();
+    let sched = written("trace-self.toml", "");
     let s = sched.to_str().unwrap();
     fails_with(
         &["run", "--model", m, "--schedule", s, "--trace", s],
@@ -484,8 +490,7 @@ fn tasks_that_overflow_are_refused_before_flying() {
     )
     .unwrap();
     meta.eval_nav[3] = -1.7e38;
-    let bad = tmp("bad-preset.sfc");
-    std::fs::write(&bad, random_model(&meta, 11).unwrap()).unwrap();
+    let bad = written("bad-preset.sfc", random_model(&meta, 11).unwrap());
     assert!(sim(&["info", "--model", bad.to_str().unwrap()])
         .status
         .success());
@@ -578,8 +583,7 @@ fn an_empty_weight_list_counts_zero_values() {
     let out = sim(&["run", "--model", m, "--task", "w="]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("got 0"), "{err}");
-    let sched = tmp("wempty.toml");
-    std::fs::write(&sched, "[[segment]]\nat = 0.0\nw = []\n").unwrap();
+    let sched = written("wempty.toml", "[[segment]]\nat = 0.0\nw = []\n");
     let out = sim(&["run", "--model", m, "--schedule", sched.to_str().unwrap()]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{err}");
@@ -591,12 +595,10 @@ fn an_empty_weight_list_counts_zero_values() {
 #[test]
 fn a_segment_after_the_last_tick_is_refused() {
     let model = pm2d();
-    let late60 = tmp("late60.toml");
-    std::fs::write(
-        &late60,
+    let late60 = written(
+        "late60.toml",
         "[[segment]]\nat = 0.0\ntask = \"hov\"\n[[segment]]\nat = 8.33\ntask = \"nav\"\n",
-    )
-    .unwrap();
+    );
     let err = run_fails(
         &model,
         &["--episodes", "1", "--schedule", late60.to_str().unwrap()],
@@ -610,8 +612,7 @@ fn a_segment_after_the_last_tick_is_refused() {
             "last tick at 60 Hz is tick 499 (8.317 s)",
         ],
     );
-    let late = tmp("late.toml");
-    std::fs::write(&late, "[[segment]]\nat = 8.3\ntask = \"nav\"\n").unwrap();
+    let late = written("late.toml", "[[segment]]\nat = 8.3\ntask = \"nav\"\n");
     let l = late.to_str().unwrap();
     let err = run_fails(
         &model,
@@ -648,14 +649,12 @@ fn a_segment_after_the_last_tick_is_refused() {
             .nth(1)
             .and_then(|t| t.split(' ').next())
             .unwrap_or_else(|| panic!("no hint in: {e}"));
-        let ok = tmp(&format!("latest{rate}.toml"));
-        std::fs::write(
-            &ok,
+        let ok = written(
+            &format!("latest{rate}.toml"),
             format!(
                 "[[segment]]\nat = 0.0\ntask = \"hov\"\n[[segment]]\nat = {hint}\ntask = \"nav\"\n"
             ),
-        )
-        .unwrap();
+        );
         let v = run_json(
             &model,
             &[
@@ -679,12 +678,10 @@ fn a_segment_after_the_last_tick_is_refused() {
 #[test]
 fn a_segment_no_episode_reached_has_no_mean() {
     let model = pm2d();
-    let sched = tmp("unreached.toml");
-    std::fs::write(
-        &sched,
+    let sched = written(
+        "unreached.toml",
         "[[segment]]\nat = 0.0\ntask = \"nav\"\n[[segment]]\nat = 8.0\ntask = \"hov\"\n",
-    )
-    .unwrap();
+    );
     let s = sched.to_str().unwrap();
     let v = run_json(&model, &["--episodes", "2", "--schedule", s]);
     assert!(
