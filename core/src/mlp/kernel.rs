@@ -49,9 +49,11 @@ pub fn sum(x: &[f32]) -> f32 {
 
 /// Pairwise sum of a fixed-size array ([`pairwise`]). Every LayerNorm path
 /// (forward, batched, JVP) takes its mean and variance from here, so they agree
-/// bit for bit; [`sum`] and [`dot`] end their `LANES` partial sums with it too.
+/// bit for bit; [`sum`] and [`dot`] end their `LANES` partial sums with it too,
+/// and the trainer's LayerNorm rows take theirs from here (its first levels add
+/// contiguous halves, which vectorise as whole vector additions).
 #[inline(always)]
-pub(crate) fn tree_sum<const N: usize>(x: &[f32; N]) -> f32 {
+pub fn tree_sum<const N: usize>(x: &[f32; N]) -> f32 {
     pairwise(x, |a, b| *a += b).unwrap_or(0.0)
 }
 

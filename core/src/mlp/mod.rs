@@ -36,7 +36,7 @@ pub use crate::arch::LAYER_NORM_EPS;
 pub use dispatch::fma_loop;
 pub(crate) use dispatch::with_active_kernel;
 pub use dispatch::{arithmetic, vectorised, Kernel, KernelError};
-pub use kernel::{decode_le, dot, sum, Arithmetic, Matrix};
+pub use kernel::{decode_le, dot, sum, tree_sum, Arithmetic, Matrix};
 pub use layers::{Activation, HeadLinear, LayerNorm, Linear, Vector};
 
 #[cfg(test)]

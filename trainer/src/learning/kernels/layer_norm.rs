@@ -19,7 +19,7 @@
 
 use super::{row_at, Dropout, GradIn, PreAct, Row, RowSet, H};
 use sfcomp_core::arch::LAYER_NORM_EPS;
-use sfcomp_core::mlp::vectorised;
+use sfcomp_core::mlp::{tree_sum, vectorised};
 
 /// What a LayerNorm forward keeps for the backward pass.
 #[derive(Clone, Debug, Default)]
@@ -41,70 +41,40 @@ pub struct LnParams<'a> {
     pub beta: &'a Row,
 }
 
-/// Eight lanes: the kernels below work on rows as `H / 8` lane groups with
-/// explicit 8-wide accumulators, a shape LLVM turns into one vector register
-/// per group (plain `iter().sum()` of `f32` stays a sequential chain).
-const L: usize = 8;
-/// Independent accumulators per reduction.
-const U: usize = 4;
-
-#[inline(always)]
-fn lanes_sum(s: &[[f32; L]; U]) -> f32 {
-    let mut t = [0.0f32; L];
-    for su in s {
-        for j in 0..L {
-            t[j] += su[j];
-        }
-    }
-    t.iter().sum()
-}
-
-/// One row: `v = z + bias` (in place), dropout, LayerNorm (`v` becomes `xhat`),
-/// ReLU into `y`; returns `rstd`. Index loops over fixed-size arrays, so that
-/// LLVM vectorises every one of them without bounds checks.
+/// One row: `v = z + bias`, dropout, LayerNorm into `xhat`, ReLU into `y`;
+/// returns `rstd`. The means are the core's pairwise [`tree_sum`]s: their
+/// levels add contiguous halves of a row, which LLVM turns into whole vector
+/// additions (sequential lane accumulators were compiled to scalar adds through
+/// the stack; docs/benchmarks.md, "The learner's LayerNorm rows").
 #[inline(always)]
 fn ln_relu_row(
-    v: &mut Row,
+    z: &Row,
     row: usize,
     p: &LnParams<'_>,
     drop: Option<&Dropout>,
+    xhat: &mut Row,
     y: &mut Row,
 ) -> f32 {
+    let mut v = [0.0f32; H];
     for c in 0..H {
-        v[c] += p.bias[c];
+        v[c] = z[c] + p.bias[c];
     }
     if let Some(d) = drop {
         for (c, x) in v.iter_mut().enumerate() {
             *x *= d.factor(row, c);
         }
     }
-    // Four independent 8-wide accumulators per reduction (short dependency chains).
-    let mut s = [[0.0f32; L]; U];
-    for k in 0..H / (U * L) {
-        for (u, su) in s.iter_mut().enumerate() {
-            for j in 0..L {
-                su[j] += v[(k * U + u) * L + j];
-            }
-        }
-    }
-    let mean = lanes_sum(&s) / H as f32;
-    let mut q = [[0.0f32; L]; U];
-    for k in 0..H / (U * L) {
-        for (u, qu) in q.iter_mut().enumerate() {
-            for j in 0..L {
-                let i = (k * U + u) * L + j;
-                let c = v[i] - mean;
-                v[i] = c;
-                qu[j] += c * c;
-            }
-        }
-    }
-    let var = lanes_sum(&q) / H as f32;
-    let rstd = 1.0 / (var + LAYER_NORM_EPS).sqrt();
+    let mean = tree_sum(&v) / H as f32;
+    let mut sq = [0.0f32; H];
     for c in 0..H {
-        let x = v[c] * rstd;
-        v[c] = x;
-        y[c] = (p.gamma[c] * x + p.beta[c]).max(0.0);
+        v[c] -= mean;
+        sq[c] = v[c] * v[c];
+    }
+    let rstd = 1.0 / (tree_sum(&sq) / H as f32 + LAYER_NORM_EPS).sqrt();
+    for c in 0..H {
+        let xh = v[c] * rstd;
+        xhat[c] = xh;
+        y[c] = (p.gamma[c] * xh + p.beta[c]).max(0.0);
     }
     rstd
 }
@@ -123,22 +93,22 @@ pub fn ln_relu_fwd(
     vectorised(
         #[inline(always)]
         || {
-            // Rows are computed in place in the outputs (whole-array moves, no memcpy calls).
             let mut y = vec![[0.0f32; H]; rows];
+            let mut tmp = [0.0f32; H];
             if cache {
                 let mut xhat = vec![[0.0f32; H]; rows];
                 let mut rstd = Vec::with_capacity(rows);
-                for (r, (yr, v)) in y.iter_mut().zip(xhat.iter_mut()).enumerate() {
-                    z.fill(r, v);
-                    rstd.push(ln_relu_row(v, r, &p, drop.as_ref(), yr));
+                for (r, (yr, xr)) in y.iter_mut().zip(xhat.iter_mut()).enumerate() {
+                    let zr = z.row(r, &mut tmp);
+                    rstd.push(ln_relu_row(zr, r, &p, drop.as_ref(), xr, yr));
                 }
                 let xhat = xhat.into_flattened();
                 (y.into_flattened(), Some(LnCache { xhat, rstd }))
             } else {
-                let mut v = [0.0f32; H];
+                let mut xr = [0.0f32; H];
                 for (r, yr) in y.iter_mut().enumerate() {
-                    z.fill(r, &mut v);
-                    ln_relu_row(&mut v, r, &p, drop.as_ref(), yr);
+                    let zr = z.row(r, &mut tmp);
+                    ln_relu_row(zr, r, &p, drop.as_ref(), &mut xr, yr);
                 }
                 (y.into_flattened(), None)
             }
@@ -181,17 +151,19 @@ pub fn ln_relu_bwd(
         || {
             let mut dz = vec![[0.0f32; H]; rows.len()];
             let (mut dbias, mut dgamma, mut dbeta) = ([0.0f32; H], [0.0f32; H], [0.0f32; H]);
-            let mut g = [0.0f32; H];
+            let mut tmp = [0.0f32; H];
             for (k_out, d) in dz.iter_mut().enumerate() {
                 let r = rows.source(k_out);
                 let (Some(yr), Some(xr)) = (row_at(y, r), row_at(&cache.xhat, r)) else {
                     panic!("ln_relu_bwd: row {r} is not a row of the forward pass");
                 };
-                dy.fill(k_out, &mut g);
+                let dyr = dy.row(k_out, &mut tmp);
+                // g = dy through the ReLU; dxhat = g gamma and its two means.
+                // (The parameter sums in a loop of their own: inside the
+                // others' loop, LLVM predicated them as masked stores.)
+                let mut g = [0.0f32; H];
                 for c in 0..H {
-                    if yr[c] <= 0.0 {
-                        g[c] = 0.0;
-                    }
+                    g[c] = if yr[c] <= 0.0 { 0.0 } else { dyr[c] };
                 }
                 if param_grads {
                     for c in 0..H {
@@ -199,24 +171,16 @@ pub fn ln_relu_bwd(
                         dbeta[c] += g[c];
                     }
                 }
-                // dxhat = g gamma (in place) and its two means.
-                let (mut s1, mut s2) = ([[0.0f32; L]; U], [[0.0f32; L]; U]);
-                for k in 0..H / (U * L) {
-                    for u in 0..U {
-                        for j in 0..L {
-                            let c = (k * U + u) * L + j;
-                            let dx = g[c] * gamma[c];
-                            g[c] = dx;
-                            s1[u][j] += dx;
-                            s2[u][j] += dx * xr[c];
-                        }
-                    }
+                let (mut dx, mut dxx) = ([0.0f32; H], [0.0f32; H]);
+                for c in 0..H {
+                    dx[c] = g[c] * gamma[c];
+                    dxx[c] = dx[c] * xr[c];
                 }
-                let m1 = lanes_sum(&s1) / H as f32;
-                let m2 = lanes_sum(&s2) / H as f32;
+                let m1 = tree_sum(&dx) / H as f32;
+                let m2 = tree_sum(&dxx) / H as f32;
                 let rstd = cache.rstd[r];
                 for c in 0..H {
-                    d[c] = rstd * (g[c] - m1 - xr[c] * m2);
+                    d[c] = rstd * (dx[c] - m1 - xr[c] * m2);
                 }
                 if let Some(dp) = drop.as_ref() {
                     for (c, dv) in d.iter_mut().enumerate() {

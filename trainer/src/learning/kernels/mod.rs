@@ -200,24 +200,26 @@ impl PreAct<'_> {
         }
     }
 
+    /// Row `r`: a borrow of the product's row, or computed into `tmp` (the
+    /// fused input layer). Borrowing spares a 512-byte copy per row, which LLVM
+    /// makes a `memcpy` call.
     #[inline(always)]
-    fn fill(&self, r: usize, v: &mut Row) {
+    fn row<'b>(&'b self, r: usize, tmp: &'b mut Row) -> &'b Row {
         match *self {
-            PreAct::Rows(z) => {
-                if let Some(zr) = row_at(z, r) {
-                    *v = *zr;
-                }
-            }
+            PreAct::Rows(z) => row_at(z, r).unwrap_or(tmp),
             PreAct::StateAction { base, act, w_act } => {
-                if let Some(br) = row_at(base, r) {
-                    *v = *br;
-                }
                 let a = w_act.len() / H;
-                for (ak, wk) in act[r * a..(r + 1) * a].iter().zip(rows_of(w_act)) {
+                if let Some(br) = row_at(base, r) {
                     for c in 0..H {
-                        v[c] += ak * wk[c];
+                        tmp[c] = br[c];
                     }
                 }
+                for (ak, wk) in act[r * a..(r + 1) * a].iter().zip(rows_of(w_act)) {
+                    for c in 0..H {
+                        tmp[c] += ak * wk[c];
+                    }
+                }
+                tmp
             }
             PreAct::Input {
                 obs,
@@ -226,15 +228,16 @@ impl PreAct<'_> {
                 act_dim,
                 w_t,
             } => {
-                *v = [0.0; H];
+                *tmp = [0.0; H];
                 let x = obs[r * obs_dim..(r + 1) * obs_dim]
                     .iter()
                     .chain(&act[r * act_dim..(r + 1) * act_dim]);
                 for (xk, wk) in x.zip(rows_of(w_t)) {
                     for c in 0..H {
-                        v[c] += xk * wk[c];
+                        tmp[c] += xk * wk[c];
                     }
                 }
+                tmp
             }
         }
     }
@@ -245,8 +248,9 @@ impl PreAct<'_> {
 pub fn pre_rows(z: PreAct<'_>, rows: usize) -> Vec<f32> {
     count_multiply_adds(rows * z.multiply_adds_per_row());
     let mut out = vec![[0.0f32; H]; rows];
+    let mut tmp = [0.0f32; H];
     for (r, v) in out.iter_mut().enumerate() {
-        z.fill(r, v);
+        *v = *z.row(r, &mut tmp);
     }
     out.into_flattened()
 }
@@ -254,8 +258,9 @@ pub fn pre_rows(z: PreAct<'_>, rows: usize) -> Vec<f32> {
 /// The output-gradient rows `[rows, H]` of `dy`, written out (for [`block_bwd`]).
 pub fn grad_rows(dy: GradIn<'_>, rows: usize) -> Vec<f32> {
     let mut out = vec![[0.0f32; H]; rows];
+    let mut tmp = [0.0f32; H];
     for (r, g) in out.iter_mut().enumerate() {
-        dy.fill(r, g);
+        *g = *dy.row(r, &mut tmp);
     }
     out.into_flattened()
 }
@@ -322,19 +327,17 @@ impl GradIn<'_> {
         }
     }
 
+    /// Row `r`: a borrow of the product's row, or `dq[r] w` computed into `tmp`.
     #[inline(always)]
-    fn fill(&self, r: usize, g: &mut Row) {
+    fn row<'b>(&'b self, r: usize, tmp: &'b mut Row) -> &'b Row {
         match *self {
-            GradIn::Rows(d) => {
-                if let Some(dr) = row_at(d, r) {
-                    *g = *dr;
-                }
-            }
+            GradIn::Rows(d) => row_at(d, r).unwrap_or(tmp),
             GradIn::Scalar { dq, w } => {
                 let s = dq[r];
-                for (x, wv) in g.iter_mut().zip(w) {
-                    *x = s * wv;
+                for c in 0..H {
+                    tmp[c] = s * w[c];
                 }
+                tmp
             }
         }
     }
