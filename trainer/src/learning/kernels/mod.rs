@@ -210,9 +210,7 @@ impl PreAct<'_> {
             PreAct::StateAction { base, act, w_act } => {
                 let a = w_act.len() / H;
                 if let Some(br) = row_at(base, r) {
-                    for c in 0..H {
-                        tmp[c] = br[c];
-                    }
+                    *tmp = *br;
                 }
                 for (ak, wk) in act[r * a..(r + 1) * a].iter().zip(rows_of(w_act)) {
                     for c in 0..H {
