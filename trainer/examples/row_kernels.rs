@@ -27,10 +27,20 @@ fn best_us(mut f: impl FnMut()) -> f64 {
 }
 
 fn main() {
-    let rows: usize = std::env::args()
-        .nth(1)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(512);
+    let mut args = std::env::args().skip(1);
+    let rows = match args.next().map(|s| s.parse::<usize>()) {
+        None => 512,
+        Some(Ok(n)) if n > 0 => n,
+        Some(_) => {
+            eprintln!("row_kernels: ROWS must be a whole number above 0 (usage: row_kernels [ROWS] [fwd|bwd])");
+            std::process::exit(2);
+        }
+    };
+    let spin = args.next();
+    if spin.as_deref().is_some_and(|k| k != "fwd" && k != "bwd") {
+        eprintln!("row_kernels: the kernel to spin on is fwd or bwd");
+        std::process::exit(2);
+    }
     sfcomp_trainer::learning::kernels::prime_allocator();
     rayon::ThreadPoolBuilder::new()
         .num_threads(1)
@@ -46,25 +56,16 @@ fn main() {
     };
     let (y, cache) = ln_relu_fwd(PreAct::Rows(&z), rows, p, None, true);
     let cache = cache.expect("cache asked for");
-    let fwd = best_us(|| {
+    let fwd = |with_cache: bool| {
         black_box(ln_relu_fwd(
             PreAct::Rows(black_box(&z)),
             rows,
             p,
             None,
-            true,
+            with_cache,
         ));
-    });
-    let fwd_nc = best_us(|| {
-        black_box(ln_relu_fwd(
-            PreAct::Rows(black_box(&z)),
-            rows,
-            p,
-            None,
-            false,
-        ));
-    });
-    let bwd = best_us(|| {
+    };
+    let bwd = || {
         black_box(ln_relu_bwd(
             GradIn::Rows(black_box(&dy)),
             &y,
@@ -74,32 +75,20 @@ fn main() {
             None,
             true,
         ));
-    });
+    };
     // `row_kernels ROWS fwd|bwd`: only that kernel, for 3 s (to sample with perf).
-    if let Some(k) = std::env::args().nth(2) {
+    if let Some(k) = spin {
         let t = Instant::now();
         while t.elapsed().as_secs() < 3 {
-            match k.as_str() {
-                "fwd" => drop(black_box(ln_relu_fwd(
-                    PreAct::Rows(black_box(&z)),
-                    rows,
-                    p,
-                    None,
-                    false,
-                ))),
-                _ => drop(black_box(ln_relu_bwd(
-                    GradIn::Rows(black_box(&dy)),
-                    &y,
-                    &cache,
-                    &gamma,
-                    RowSet::All(rows),
-                    None,
-                    true,
-                ))),
+            if k == "fwd" {
+                fwd(false)
+            } else {
+                bwd()
             }
         }
         return;
     }
+    let (fwd_c, fwd_nc, bwd) = (best_us(|| fwd(true)), best_us(|| fwd(false)), best_us(bwd));
     let x = tensor(z.clone(), &[rows, H]).expect("tensor");
     let w = tensor(wave(H * H, 0.11, 0.7), &[H, H]).expect("tensor");
     let mm = best_us(|| {
@@ -108,8 +97,8 @@ fn main() {
     let per_row = |us: f64| us * 1e3 / rows as f64;
     println!("rows {rows}, one thread, best of 7 blocks of 20 calls");
     println!(
-        "ln_relu_fwd (cache)   {fwd:9.2} us  {:7.1} ns/row",
-        per_row(fwd)
+        "ln_relu_fwd (cache)   {fwd_c:9.2} us  {:7.1} ns/row",
+        per_row(fwd_c)
     );
     println!(
         "ln_relu_fwd (no cache){fwd_nc:9.2} us  {:7.1} ns/row",
