@@ -29,6 +29,8 @@ pub mod faults;
 pub mod report;
 #[cfg(feature = "host")]
 pub mod schedule;
+#[cfg(all(feature = "host", unix))]
+pub mod signals;
 #[cfg(feature = "host")]
 pub mod sim;
 #[cfg(feature = "host")]

@@ -24,8 +24,31 @@ use std::fmt::Write as _;
 use std::fs::{File, OpenOptions};
 use std::io::{self, Write};
 use std::path::{Path, PathBuf};
+use std::sync::{Mutex, MutexGuard};
 
 use crate::sim::StepRecord;
+
+/// The temporaries of the traces being written. A trace's temporary is added
+/// and removed under this lock, together with its creation and its rename, so
+/// [`remove_temporaries`] (a signal's cleanup) never races them.
+static TEMPORARIES: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
+
+fn temporaries() -> MutexGuard<'static, Vec<PathBuf>> {
+    TEMPORARIES.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Removes the temporary file of every trace still being written, and returns
+/// how many it removed with the registry's lock still held: a caller that
+/// exits the process before releasing it leaves no window in which a new
+/// temporary appears or one is renamed into place.
+pub fn remove_temporaries() -> (usize, MutexGuard<'static, Vec<PathBuf>>) {
+    let mut temps = temporaries();
+    let n = temps
+        .drain(..)
+        .filter(|t| std::fs::remove_file(t).is_ok())
+        .count();
+    (n, temps)
+}
 
 /// The header row.
 pub fn header<const S: usize, const A: usize, const D: usize>() -> String {
@@ -147,7 +170,9 @@ impl<W: Write> TraceWriter<W> {
 /// trace nor clobbers an earlier one; dropping it uncommitted removes the
 /// temporary. Anything else at the path is written through, as a plain open
 /// would: a device node (`/dev/null`), a FIFO, or a symlink (`/dev/stdout`),
-/// which renaming would replace by a regular file.
+/// which renaming would replace by a regular file. A signal that stops the
+/// process removes the temporary too ([`remove_temporaries`], called by the
+/// binary's signal thread).
 pub struct TraceFile {
     file: Option<File>,
     path: PathBuf,
@@ -176,7 +201,9 @@ impl TraceFile {
                 temp: None,
             }),
             regular => {
+                let mut temps = temporaries();
                 let (file, temp) = create_temp(path)?;
+                temps.push(temp.clone());
                 // The replacement keeps the permissions of the file it replaces.
                 if let Some(m) = regular {
                     let _ = file.set_permissions(m.permissions());
@@ -208,9 +235,13 @@ impl TraceFile {
     pub fn commit(mut self) -> io::Result<()> {
         drop(self.file.take());
         match self.temp.take() {
-            Some(temp) => std::fs::rename(&temp, &self.path).inspect_err(|_| {
-                let _ = std::fs::remove_file(&temp);
-            }),
+            Some(temp) => {
+                let mut temps = temporaries();
+                temps.retain(|t| *t != temp);
+                std::fs::rename(&temp, &self.path).inspect_err(|_| {
+                    let _ = std::fs::remove_file(&temp);
+                })
+            }
             None => Ok(()),
         }
     }
@@ -220,6 +251,8 @@ impl Drop for TraceFile {
     fn drop(&mut self) {
         drop(self.file.take());
         if let Some(temp) = self.temp.take() {
+            let mut temps = temporaries();
+            temps.retain(|t| *t != temp);
             let _ = std::fs::remove_file(temp);
         }
     }

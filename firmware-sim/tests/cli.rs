@@ -793,3 +793,70 @@ fn a_trace_writes_through_devices_and_symlinks() {
     );
     assert!(err.contains("directory"), "{err}");
 }
+
+/// A run stopped by SIGINT or SIGTERM while it writes its trace exits 130 or
+/// 143 (128 + the signal, as shells report it), says so, and leaves neither a
+/// partial trace nor the hidden temporary; an earlier trace at the path stays
+/// as it was.
+#[cfg(unix)]
+#[test]
+fn a_signal_mid_run_removes_the_unfinished_trace() {
+    use std::io::Read;
+    use std::process::Stdio;
+    use std::time::{Duration, Instant};
+    let model = pm2d();
+    for (signal, code) in [("INT", 130), ("TERM", 143)] {
+        let dir = fresh_dir(&format!("trace-sig{signal}"));
+        let trace = dir.join("t.csv");
+        std::fs::write(&trace, "an earlier trace\n").unwrap();
+        // 10 000 episodes: far longer than the test waits for the temporary.
+        let mut child = Command::new(env!("CARGO_BIN_EXE_sfcomp-firmware-sim"))
+            .args(["run", "--model", model.to_str().unwrap()])
+            .args(["--episodes", "10000", "--trace"])
+            .arg(&trace)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let pid = child.id().to_string();
+        let deadline = Instant::now() + Duration::from_secs(60);
+        let wait_for = |what: &str, done: &mut dyn FnMut() -> bool| {
+            while !done() {
+                if Instant::now() > deadline {
+                    let _ = Command::new("kill").args(["-KILL", &pid]).status();
+                    panic!("{signal}: {what} within 60 s");
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        };
+        // The flight is under way once its temporary is beside the trace.
+        wait_for("no temporary appeared", &mut || listing(&dir).len() == 2);
+        let sent = Command::new("kill")
+            .args([&format!("-{signal}"), &pid])
+            .status()
+            .unwrap();
+        assert!(sent.success());
+        let mut status = None;
+        wait_for("the run did not stop", &mut || {
+            status = child.try_wait().unwrap();
+            status.is_some()
+        });
+        let mut err = String::new();
+        child
+            .stderr
+            .take()
+            .unwrap()
+            .read_to_string(&mut err)
+            .unwrap();
+        assert_eq!(status.unwrap().code(), Some(code), "{signal}: {err}");
+        assert!(
+            err.contains("the unfinished trace was removed"),
+            "{signal}: {err}"
+        );
+        assert_eq!(listing(&dir), ["t.csv"], "{signal}");
+        assert_eq!(
+            std::fs::read_to_string(&trace).unwrap(),
+            "an earlier trace\n"
+        );
+    }
+}
