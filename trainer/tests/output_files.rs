@@ -246,6 +246,16 @@ fn a_failed_write_leaves_no_part_and_keeps_the_old_file() {
     );
     assert!(err.contains("File too large"), "{err}");
     assert!(names(&dir).is_empty(), "{:?}", names(&dir));
+    // Nor the folders it had to create for it.
+    let nested = dir.join("new").join("deeper").join("n.sfc");
+    for args in [
+        import_args(&golden_weights(), &nested),
+        export_args("bin", &nested),
+    ] {
+        let err = fails_with(&with_file_size_limit(50, &args), 1);
+        assert!(err.contains("File too large"), "{err}");
+        assert!(names(&dir).is_empty(), "{:?}", names(&dir));
+    }
 }
 
 #[test]

@@ -242,13 +242,28 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
     let dir = dir
         .filter(|d| !d.as_os_str().is_empty())
         .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).map_err(|e| fail(not_a_folder(dir).unwrap_or(e)))?;
-    let (file, tmp) = create_temp(dir, name).map_err(fail)?;
+    // The folders this write creates, innermost first: a failed write removes
+    // them again (those still empty), as it removes its temporary.
+    let created: Vec<&Path> = dir
+        .ancestors()
+        .filter(|a| !a.as_os_str().is_empty())
+        .take_while(|a| {
+            matches!(std::fs::symlink_metadata(a), Err(e) if e.kind() == std::io::ErrorKind::NotFound)
+        })
+        .collect();
+    let undo = |e: std::io::Error| {
+        for d in &created {
+            let _ = std::fs::remove_dir(d);
+        }
+        fail(e)
+    };
+    std::fs::create_dir_all(dir).map_err(|e| undo(not_a_folder(dir).unwrap_or(e)))?;
+    let (file, tmp) = create_temp(dir, name).map_err(undo)?;
     let written = fill_synced(file, bytes).and_then(|()| std::fs::rename(&tmp, &target));
     if let Err(e) = written {
         // Also when the write itself failed: a full disk leaves part of the file.
         let _ = std::fs::remove_file(&tmp);
-        return Err(fail(e));
+        return Err(undo(e));
     }
     sync_dir_io(dir).map_err(fail)
 }
