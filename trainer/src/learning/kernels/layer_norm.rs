@@ -294,25 +294,19 @@ pub fn ln_relu_bwd(
                     _ => {}
                 }
             }
-            let (dbias, dgamma, dbeta) = match acc {
-                Some(a) => (a.dbias, a.dgamma, a.dbeta),
-                None => ([0.0; H], [0.0; H], [0.0; H]),
-            };
-            let dz = dz.into_flattened();
-            let grads = if param_grads {
-                LnGrads {
-                    bias: dbias.to_vec(),
-                    gamma: dgamma.to_vec(),
-                    beta: dbeta.to_vec(),
-                }
-            } else {
-                LnGrads {
+            let grads = match acc {
+                Some(a) => LnGrads {
+                    bias: a.dbias.to_vec(),
+                    gamma: a.dgamma.to_vec(),
+                    beta: a.dbeta.to_vec(),
+                },
+                None => LnGrads {
                     bias: Vec::new(),
                     gamma: Vec::new(),
                     beta: Vec::new(),
-                }
+                },
             };
-            (dz, grads)
+            (dz.into_flattened(), grads)
         },
     )
 }
