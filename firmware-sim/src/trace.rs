@@ -37,6 +37,14 @@ fn temporaries() -> MutexGuard<'static, Vec<PathBuf>> {
     TEMPORARIES.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// Takes `temp` off the registry and returns the lock, for the caller to hold
+/// across the rename or removal that follows.
+fn unregister(temp: &Path) -> MutexGuard<'static, Vec<PathBuf>> {
+    let mut temps = temporaries();
+    temps.retain(|t| t != temp);
+    temps
+}
+
 /// Removes the temporary file of every trace still being written, and returns
 /// how many it removed with the registry's lock still held: a caller that
 /// exits the process before releasing it leaves no window in which a new
@@ -236,8 +244,7 @@ impl TraceFile {
         drop(self.file.take());
         match self.temp.take() {
             Some(temp) => {
-                let mut temps = temporaries();
-                temps.retain(|t| *t != temp);
+                let _held = unregister(&temp);
                 std::fs::rename(&temp, &self.path).inspect_err(|_| {
                     let _ = std::fs::remove_file(&temp);
                 })
@@ -251,9 +258,8 @@ impl Drop for TraceFile {
     fn drop(&mut self) {
         drop(self.file.take());
         if let Some(temp) = self.temp.take() {
-            let mut temps = temporaries();
-            temps.retain(|t| *t != temp);
-            let _ = std::fs::remove_file(temp);
+            let _held = unregister(&temp);
+            let _ = std::fs::remove_file(&temp);
         }
     }
 }
