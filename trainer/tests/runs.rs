@@ -610,6 +610,35 @@ fn eval_and_resume_check_the_finished_runs_files_they_read() {
         refused(EXIT_USAGE, &a, &[name, "sac model", "dacgpi"]);
         std::fs::write(&p, &before[&p]).unwrap();
     }
+    // A model of the same kind that is not the one the run finished with:
+    // another run's, or this run's own best.sfc copied over model.sfc.
+    let (other, _) = stopped_run("finished-files-other", &[("agent", "dacgpi")], 20);
+    let model = run.join("model.sfc");
+    let own_best = &before[&run.join("best.sfc")];
+    let mut copies = vec![std::fs::read(other.join("best.sfc")).unwrap()];
+    // (Unless its best evaluation was the final one: then it is the same model.)
+    if own_best != &before[&model] {
+        copies.push(own_best.clone());
+    }
+    for bytes in copies {
+        assert_ne!(
+            bytes, before[&model],
+            "another run's model equals this one's"
+        );
+        std::fs::write(&model, &bytes).unwrap();
+        refused(
+            EXIT_USAGE,
+            &["eval", "--run", &r],
+            &[
+                "model.sfc",
+                "not the model this run finished with",
+                "--checkpoint",
+            ],
+        );
+        // What the refusal points to still works.
+        sfcomp_ok(&["eval", "--run", &r, "--checkpoint", "--robots", "2"]);
+        std::fs::write(&model, &before[&model]).unwrap();
+    }
     unchanged(&run, &before, "eval's refusals");
     // A damaged line of the history: the resume refuses it, naming the line,
     // and rewinds nothing (it used to drop the line and every one after it).
@@ -678,7 +707,7 @@ fn eval_and_resume_check_the_finished_runs_files_they_read() {
         text(&out.stdout)
     );
     std::fs::write(&metrics, &good).unwrap();
-    for d in [run, sac] {
+    for d in [run, sac, other] {
         std::fs::remove_dir_all(&d).ok();
     }
 }

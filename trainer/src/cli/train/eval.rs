@@ -79,6 +79,9 @@ pub fn run_eval(args: &EvalArgs) -> Res {
         let parsed = sfcomp_core::blob::Blob::parse(&blob)
             .map_err(|e| CliError::BadBlob(path.clone(), e))?;
         train::of_this_run(&cfg, &path, &parsed)?;
+        if source == "model.sfc" {
+            train::final_model_of_run(&run_cfg, &args.run, &path, &blob)?;
+        }
     }
     let setup = train::eval_setup(&cfg)?;
     let res = train::evaluate_blob(&cfg, &setup, blob, train::actor_policy(cfg.agent))?;

@@ -255,6 +255,37 @@ pub fn of_this_run(
     Ok(())
 }
 
+/// Whether `blob`, read from the run's model.sfc at `path`, is the model the
+/// run finished with: the export of its checkpoint's networks, byte for byte
+/// (a finished run's last checkpoint holds the networks model.sfc was exported
+/// from). Another run's model of the same kind, or this run's best.sfc copied
+/// over it, would otherwise be scored as this run's. Without a checkpoint
+/// (model.sfc and config.toml copied elsewhere) there is nothing to compare
+/// with, and the kind check of [`of_this_run`] is all there is.
+///
+/// # Errors
+/// [`TrainError::NotThisRunsModel`], or an unverifiable checkpoint.
+pub fn final_model_of_run(
+    cfg: &Config,
+    run: &Path,
+    path: &Path,
+    blob: &[u8],
+) -> Result<(), TrainError> {
+    if !checkpoint::exists(run) {
+        return Ok(());
+    }
+    if export_run(cfg, run)? == blob {
+        return Ok(());
+    }
+    Err(TrainError::NotThisRunsModel {
+        path: path.to_path_buf(),
+        reason: "not the model this run finished with (its checkpoint's networks export to \
+                 other bytes); `sfcomp eval --checkpoint` scores the checkpoint, and \
+                 `sfcomp export` writes its model"
+            .into(),
+    })
+}
+
 /// The run's best.sfc, checked to be the best model its checkpoint recorded
 /// (same bytes as the checkpoint's copy, same agent and blob kind).
 ///
