@@ -170,6 +170,35 @@ impl<W: Write> TraceWriter<W> {
     }
 }
 
+/// Opens an existing special file for writing. Opening a FIFO that no process
+/// reads yet blocks until one does, as for any program; that wait is said on
+/// stderr first rather than left silent. A reader's presence is probed with a
+/// non-blocking open, kept until the real descriptor is open: were it closed
+/// first, a reader such as `cat` would see its writers drop to none (EOF) and
+/// leave, and the real open would then wait for ever.
+fn open_special(path: &Path) -> io::Result<File> {
+    let open = || OpenOptions::new().write(true).open(path);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::{FileTypeExt, OpenOptionsExt};
+        if std::fs::metadata(path).is_ok_and(|m| m.file_type().is_fifo()) {
+            let probe = OpenOptions::new()
+                .write(true)
+                .custom_flags(nix::libc::O_NONBLOCK)
+                .open(path);
+            match probe {
+                Ok(_probe) => return open(),
+                Err(e) if e.raw_os_error() == Some(nix::libc::ENXIO) => eprintln!(
+                    "waiting for a process to read {} (a FIFO; Ctrl-C stops)",
+                    path.display()
+                ),
+                Err(e) => return Err(e),
+            }
+        }
+    }
+    open()
+}
+
 /// The file a trace is written to, and how it gets to its path.
 ///
 /// A regular file (or a path with nothing there yet) is written as a temporary
@@ -178,7 +207,8 @@ impl<W: Write> TraceWriter<W> {
 /// trace nor clobbers an earlier one; dropping it uncommitted removes the
 /// temporary. Anything else at the path is written through, as a plain open
 /// would: a device node (`/dev/null`), a FIFO, or a symlink (`/dev/stdout`),
-/// which renaming would replace by a regular file. A signal that stops the
+/// which renaming would replace by a regular file (a FIFO without a reader:
+/// see [`open_special`]). A signal that stops the
 /// process removes the temporary too ([`remove_temporaries`], called by the
 /// binary's signal thread).
 pub struct TraceFile {
@@ -204,7 +234,7 @@ impl TraceFile {
                 Err(io::Error::other("is a directory, not a file"))
             }
             Some(m) if !m.file_type().is_file() => Ok(Self {
-                file: Some(File::create(path)?),
+                file: Some(open_special(path)?),
                 path: path.to_path_buf(),
                 temp: None,
             }),

@@ -301,12 +301,42 @@ fn resolve_links(path: &Path) -> std::io::Result<PathBuf> {
 }
 
 /// Writes into an existing special file (a device, a FIFO) as any program
-/// would, so that `/dev/full` reports its error and `/dev/null` stays a node.
+/// would, so that `/dev/full` reports its error and `/dev/null` stays a node
+/// (a FIFO without a reader: see [`open_special`]).
 fn write_through(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     use std::io::Write;
-    let mut f = std::fs::OpenOptions::new().write(true).open(path)?;
+    let mut f = open_special(path)?;
     f.write_all(bytes)?;
     f.flush()
+}
+
+/// Opens an existing special file for writing. Opening a FIFO that no process
+/// reads yet blocks until one does, as for any program; that wait is said on
+/// stderr first rather than left silent. A reader's presence is probed with a
+/// non-blocking open, kept until the real descriptor is open: were it closed
+/// first, a reader such as `cat` would see its writers drop to none (EOF) and
+/// leave, and the real open would then wait for ever.
+fn open_special(path: &Path) -> std::io::Result<std::fs::File> {
+    let open = || std::fs::OpenOptions::new().write(true).open(path);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::{FileTypeExt, OpenOptionsExt};
+        if std::fs::metadata(path).is_ok_and(|m| m.file_type().is_fifo()) {
+            let probe = std::fs::OpenOptions::new()
+                .write(true)
+                .custom_flags(nix::libc::O_NONBLOCK)
+                .open(path);
+            match probe {
+                Ok(_probe) => return open(),
+                Err(e) if e.raw_os_error() == Some(nix::libc::ENXIO) => eprintln!(
+                    "waiting for a process to read {} (a FIFO; Ctrl-C stops)",
+                    path.display()
+                ),
+                Err(e) => return Err(e),
+            }
+        }
+    }
+    open()
 }
 
 /// Writes `bytes` to `path` (created or truncated) and fsyncs it.
