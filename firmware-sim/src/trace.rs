@@ -177,7 +177,9 @@ impl<W: Write> TraceWriter<W> {
 /// first, a reader such as `cat` would see its writers drop to none (EOF) and
 /// leave, and the real open would then wait for ever.
 fn open_special(path: &Path) -> io::Result<File> {
-    let open = || OpenOptions::new().write(true).open(path);
+    // `File::create`'s flags: a symlink to a regular file lands here too, and
+    // its target must be truncated, not overwritten from the start.
+    let open = || File::create(path);
     #[cfg(unix)]
     {
         use std::os::unix::fs::{FileTypeExt, OpenOptionsExt};

@@ -769,7 +769,8 @@ fn a_trace_writes_through_devices_and_symlinks() {
 
     let dir = fresh_dir("trace-link");
     let target = dir.join("target.csv");
-    std::fs::write(&target, "old\n").unwrap();
+    // Longer than the new trace: what is left of it would show.
+    std::fs::write(&target, "old\n".repeat(1 << 16)).unwrap();
     let link = dir.join("link.csv");
     std::os::unix::fs::symlink(&target, &link).unwrap();
     run_ok(
@@ -780,9 +781,9 @@ fn a_trace_writes_through_devices_and_symlinks() {
         .unwrap()
         .file_type()
         .is_symlink());
-    assert!(std::fs::read_to_string(&target)
-        .unwrap()
-        .starts_with("episode,tick,"));
+    let csv = std::fs::read_to_string(&target).unwrap();
+    assert!(csv.starts_with("episode,tick,"), "{csv}");
+    assert!(!csv.contains("old"), "the target was not truncated");
     assert_eq!(listing(&dir), ["link.csv", "target.csv"]);
 
     // A folder is refused before flying.
@@ -792,58 +793,6 @@ fn a_trace_writes_through_devices_and_symlinks() {
         1,
     );
     assert!(err.contains("directory"), "{err}");
-}
-
-/// A trace onto a FIFO that no process reads yet waits for a reader, saying
-/// so on stderr first (a silent hang otherwise); the reader then gets the
-/// whole trace.
-#[test]
-fn a_trace_onto_a_fifo_without_a_reader_says_it_waits_for_one() {
-    use std::io::{BufRead, BufReader};
-    let model = pm2d();
-    let dir = fresh_dir("trace-fifo");
-    let fifo = dir.join("pipe");
-    assert!(Command::new("mkfifo")
-        .arg(&fifo)
-        .status()
-        .unwrap()
-        .success());
-    let mut child = Command::new(env!("CARGO_BIN_EXE_sfcomp-firmware-sim"))
-        .args(["run", "--model", model.to_str().unwrap(), "--episodes", "1"])
-        .arg("--trace")
-        .arg(&fifo)
-        .stderr(std::process::Stdio::piped())
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let (tx, rx) = std::sync::mpsc::channel();
-    let stderr = child.stderr.take().unwrap();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            let _ = tx.send(line);
-        }
-    });
-    let said = match rx.recv_timeout(std::time::Duration::from_secs(30)) {
-        Ok(l) => l,
-        Err(e) => {
-            let _ = child.kill();
-            panic!("nothing said on stderr while waiting for a reader: {e}");
-        }
-    };
-    assert!(
-        said.contains("waiting for a process to read") && said.contains("pipe"),
-        "{said}"
-    );
-    assert!(
-        child.try_wait().unwrap().is_none(),
-        "it waits for the reader"
-    );
-    let csv = std::fs::read_to_string(&fifo).unwrap();
-    let status = child.wait().unwrap();
-    assert!(status.success(), "{status}");
-    assert!(csv.starts_with("episode,tick,"), "{csv}");
-    assert!(csv.lines().count() > 2, "{csv}");
-    assert_eq!(listing(&dir), ["pipe"]);
 }
 
 /// A run stopped by SIGINT or SIGTERM while it writes its trace exits 130 or

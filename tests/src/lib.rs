@@ -6,7 +6,7 @@
 #![forbid(unsafe_code)]
 
 use std::collections::HashMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use safetensors::SafeTensors;
 use serde_json::Value;
@@ -134,4 +134,42 @@ pub fn golden_blob_with_presets(set: &str) -> Vec<u8> {
     let (env, features) = golden_shape(set);
     let meta = BlobMeta::new(ModelKind::Composition, env, features).expect("golden shape exists");
     write_model(&meta, |name| tensors.get(name).cloned()).expect("golden weights fit")
+}
+
+/// The folder with the `sfcomp` and `sfcomp-firmware-sim` binaries the tests
+/// run: `SFCOMP_BIN_DIR`, else the test's own profile folder, else `release`.
+///
+/// # Panics
+/// If neither holds both (with what to build).
+pub fn bin_dir() -> PathBuf {
+    let has_both = |d: &Path| d.join("sfcomp").is_file() && d.join("sfcomp-firmware-sim").is_file();
+    if let Some(dir) = std::env::var_os("SFCOMP_BIN_DIR") {
+        let dir = PathBuf::from(dir);
+        assert!(
+            has_both(&dir),
+            "SFCOMP_BIN_DIR={} lacks the binaries",
+            dir.display()
+        );
+        return dir;
+    }
+    // A test runs as target/<profile>/deps/<name>-<hash>.
+    let exe = std::env::current_exe().expect("test executable");
+    let profile = exe.parent().and_then(Path::parent).map(Path::to_path_buf);
+    let target = profile
+        .as_ref()
+        .and_then(|p| p.parent())
+        .map(Path::to_path_buf);
+    for dir in [profile, target.map(|t| t.join("release"))]
+        .into_iter()
+        .flatten()
+    {
+        if has_both(&dir) {
+            return dir;
+        }
+    }
+    panic!(
+        "sfcomp and sfcomp-firmware-sim are not built: run \
+         `cargo build -p sfcomp-firmware-sim && cargo build -p sfcomp-trainer` \
+         (what ./scripts/quickstart.sh builds), or set SFCOMP_BIN_DIR"
+    );
 }

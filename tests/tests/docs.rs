@@ -20,6 +20,8 @@ use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use sfcomp_tests::bin_dir;
+
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .parent()
@@ -401,40 +403,6 @@ fn runnable_commands(readme: &str) -> Vec<String> {
         }
     }
     out
-}
-
-/// The folder with `sfcomp` and `sfcomp-firmware-sim`.
-fn bin_dir() -> PathBuf {
-    let has_both = |d: &Path| d.join("sfcomp").is_file() && d.join("sfcomp-firmware-sim").is_file();
-    if let Some(dir) = std::env::var_os("SFCOMP_BIN_DIR") {
-        let dir = PathBuf::from(dir);
-        assert!(
-            has_both(&dir),
-            "SFCOMP_BIN_DIR={} lacks the binaries",
-            dir.display()
-        );
-        return dir;
-    }
-    // This test runs as target/<profile>/deps/docs-<hash>.
-    let exe = std::env::current_exe().expect("test executable");
-    let profile = exe.parent().and_then(Path::parent).map(Path::to_path_buf);
-    let target = profile
-        .as_ref()
-        .and_then(|p| p.parent())
-        .map(Path::to_path_buf);
-    for dir in [profile, target.map(|t| t.join("release"))]
-        .into_iter()
-        .flatten()
-    {
-        if has_both(&dir) {
-            return dir;
-        }
-    }
-    panic!(
-        "sfcomp and sfcomp-firmware-sim are not built: run \
-         `cargo build -p sfcomp-firmware-sim && cargo build -p sfcomp-trainer` \
-         (what ./scripts/quickstart.sh builds), or set SFCOMP_BIN_DIR"
-    );
 }
 
 /// A scratch folder whose top-level entries link to the repository's, so that

@@ -162,60 +162,6 @@ fn a_fifo_is_written_through() {
     assert_eq!(names(&dir), ["pipe"]);
 }
 
-/// A FIFO that no process reads yet: the open waits for a reader, as for any
-/// program, but says so on stderr first instead of hanging silently; once a
-/// reader comes, it gets the whole image.
-#[test]
-fn a_fifo_without_a_reader_says_it_waits_for_one() {
-    use std::io::{BufRead, BufReader};
-    let dir = Scratch::new("out-fifo-wait");
-    std::fs::create_dir_all(&dir).unwrap();
-    let fifo = dir.join("pipe");
-    assert!(Command::new("mkfifo")
-        .arg(&fifo)
-        .status()
-        .unwrap()
-        .success());
-    let mut child = Command::new(env!("CARGO_BIN_EXE_sfcomp"))
-        .args(export_args("bin", &fifo))
-        .stderr(std::process::Stdio::piped())
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let (tx, rx) = std::sync::mpsc::channel();
-    let stderr = child.stderr.take().unwrap();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            let _ = tx.send(line);
-        }
-    });
-    let first = rx.recv_timeout(std::time::Duration::from_secs(30));
-    let said = match first {
-        Ok(l) => l,
-        Err(e) => {
-            let _ = child.kill();
-            panic!("nothing said on stderr while waiting for a reader: {e}");
-        }
-    };
-    assert!(
-        said.contains("waiting for a process to read") && said.contains("pipe"),
-        "{said}"
-    );
-    assert!(
-        child.try_wait().unwrap().is_none(),
-        "it waits for the reader"
-    );
-    let got = std::fs::read(&fifo).unwrap();
-    let status = child.wait().unwrap();
-    assert!(status.success(), "{status}");
-    let blob = std::fs::metadata(golden_blob()).unwrap().len() as usize;
-    assert_eq!(got.len(), 64 + blob, "slot header + blob");
-    assert!(std::fs::symlink_metadata(&fifo)
-        .unwrap()
-        .file_type()
-        .is_fifo());
-}
-
 #[test]
 fn a_symlink_output_replaces_its_target_and_stays_a_link() {
     let dir = Scratch::new("out-symlink");
