@@ -37,7 +37,7 @@ use crate::sim::{
     SimConfig, PLANT_HZ,
 };
 use crate::tasks::{check_rule, weights_text};
-use crate::trace::{TraceFile, TraceWriter};
+use crate::trace::{stdout_file, TraceFile, TraceWriter};
 
 /// The exit-status table, the same for `sfcomp` and `sfcomp-firmware-sim`:
 /// `docs/exit-status.txt`, the one text both binaries include (and the README's
@@ -226,6 +226,12 @@ where
         }),
         Command::Info(a) => info(a),
     };
+    // A trace onto stdout itself: the report goes to stderr, after the trace.
+    let onto_stdout = match &cli.command {
+        Command::Run(a) => a.trace.as_deref().is_some_and(|t| stdout_file(t).is_some()),
+        Command::Info(_) => false,
+    };
+    let out: &mut dyn Write = if onto_stdout { err } else { out };
     match result {
         Ok(text) => match out.write_all(text.as_bytes()).and_then(|_| out.flush()) {
             Ok(()) => 0,

@@ -201,6 +201,25 @@ fn open_special(path: &Path) -> io::Result<File> {
     open()
 }
 
+/// This process's stdout as a `File` (a duplicate of its descriptor) if
+/// `path` names it: the same file or pipe however named (`/dev/stdout`, or the
+/// file stdout is redirected to).
+pub fn stdout_file(path: &Path) -> Option<File> {
+    #[cfg(unix)]
+    {
+        use std::os::fd::AsFd;
+        use std::os::unix::fs::MetadataExt;
+        let out = File::from(io::stdout().as_fd().try_clone_to_owned().ok()?);
+        let (a, b) = (std::fs::metadata(path).ok()?, out.metadata().ok()?);
+        ((a.dev(), a.ino()) == (b.dev(), b.ino())).then_some(out)
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = path;
+        None
+    }
+}
+
 /// The file a trace is written to, and how it gets to its path.
 ///
 /// A regular file (or a path with nothing there yet) is written as a temporary
@@ -225,6 +244,17 @@ impl TraceFile {
     /// # Errors
     /// The path is a directory (or ends in `/`), or the file cannot be created.
     pub fn create(path: &Path) -> io::Result<Self> {
+        // The process's own stdout (`--trace /dev/stdout`): written through
+        // its descriptor, sharing its offset, so that the trace neither
+        // truncates a `>>` redirect nor is overwritten by the report (which
+        // then goes to stderr, see `cli::run_cli`).
+        if let Some(file) = stdout_file(path) {
+            return Ok(Self {
+                file: Some(file),
+                path: path.to_path_buf(),
+                temp: None,
+            });
+        }
         let is_dir_path = path.as_os_str().as_encoded_bytes().ends_with(b"/");
         let existing = match std::fs::symlink_metadata(path) {
             Ok(m) => Some(m),

@@ -162,6 +162,37 @@ fn a_fifo_is_written_through() {
     assert_eq!(names(&dir), ["pipe"]);
 }
 
+/// stdout is an output too: with its reader gone (`sfcomp ... | head -1`) or
+/// onto a full device, a command says so and exits 1 instead of panicking.
+#[test]
+fn a_stdout_that_cannot_be_written_is_an_error_not_a_panic() {
+    // A pipe whose read end is closed before the command starts.
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let o = Command::new(env!("CARGO_BIN_EXE_sfcomp"))
+        .args(["train", "--help-config"])
+        .stdout(writer)
+        .output()
+        .unwrap();
+    let err = fails_with(&o, 1);
+    assert!(
+        err.contains("cannot write to stdout") && err.contains("Broken pipe"),
+        "{err}"
+    );
+    // /dev/full: the export itself is written, its report line cannot be.
+    let dir = Scratch::new("stdout-full");
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("slot.bin");
+    let o = Command::new(env!("CARGO_BIN_EXE_sfcomp"))
+        .args(export_args("bin", &out))
+        .stdout(std::fs::File::create("/dev/full").unwrap())
+        .output()
+        .unwrap();
+    let err = fails_with(&o, 1);
+    assert!(err.contains("cannot write to stdout"), "{err}");
+    assert!(out.is_file());
+}
+
 #[test]
 fn a_symlink_output_replaces_its_target_and_stays_a_link() {
     let dir = Scratch::new("out-symlink");

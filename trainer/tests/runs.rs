@@ -635,9 +635,16 @@ fn eval_and_resume_check_the_finished_runs_files_they_read() {
                 "--checkpoint",
             ],
         );
-        // What the refusal points to still works.
+        // What the refusal points to works: the checkpoint scores, and a
+        // resume of the finished run writes model.sfc again from it.
         sfcomp_ok(&["eval", "--run", &r, "--checkpoint", "--robots", "2"]);
-        std::fs::write(&model, &before[&model]).unwrap();
+        let out = sfcomp_ok(&["train", "--resume", "--out", &r, "--progress", "quiet"]);
+        let said = text(&out.stdout);
+        assert!(
+            said.contains("written again from the checkpoint") && said.contains("already finished"),
+            "{said}"
+        );
+        assert_eq!(std::fs::read(&model).unwrap(), before[&model]);
     }
     unchanged(&run, &before, "eval's refusals");
     // A damaged line of the history: the resume refuses it, naming the line,
@@ -707,6 +714,23 @@ fn eval_and_resume_check_the_finished_runs_files_they_read() {
         text(&out.stdout)
     );
     std::fs::write(&metrics, &good).unwrap();
+    // An extension stopped before its end: model.sfc is the model of the
+    // run's earlier end, and eval says so and what to do.
+    let mut longer = c.clone();
+    longer.episodes += 2;
+    let stopped = train::train(&longer, &run, true, &stopped_after(1)).unwrap();
+    assert_eq!(stopped.outcome, Outcome::Stopped);
+    refused(
+        EXIT_USAGE,
+        &["eval", "--run", &r],
+        &[
+            "model.sfc",
+            "an earlier end of the run",
+            "--resume",
+            "--checkpoint",
+        ],
+    );
+    sfcomp_ok(&["eval", "--run", &r, "--checkpoint", "--robots", "2"]);
     for d in [run, sac, other] {
         std::fs::remove_dir_all(&d).ok();
     }

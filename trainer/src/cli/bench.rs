@@ -188,6 +188,6 @@ pub fn run_env_cli(args: &EnvBenchArgs) -> Result<(), Box<dyn std::error::Error>
         report.steps,
         report.elapsed.as_secs_f64()
     );
-    println!("robot-steps/s: {:.0}", report.robot_steps_per_sec());
+    crate::outln!("robot-steps/s: {:.0}", report.robot_steps_per_sec());
     Ok(())
 }

@@ -1,6 +1,25 @@
 //! The `sfcomp` command line: one subcommand per job, each a thin layer over the
 //! library.
 
+/// `println!` for the commands' answers on stdout. A stdout that cannot be
+/// written (its reader gone, as in `sfcomp eval ... | head -1`, or a full
+/// disk) ends the process with the error and exit code 1, the exit table's
+/// "output that cannot be written", where `println!` would panic.
+#[macro_export]
+macro_rules! outln {
+    ($($arg:tt)*) => {
+        $crate::cli::write_stdout(format_args!("{}\n", format_args!($($arg)*)))
+    };
+}
+
+/// `print!` for the commands' answers on stdout, as [`outln!`].
+#[macro_export]
+macro_rules! out {
+    ($($arg:tt)*) => {
+        $crate::cli::write_stdout(format_args!($($arg)*))
+    };
+}
+
 pub mod bench;
 pub mod error;
 pub mod signals;
@@ -113,5 +132,17 @@ pub fn main() -> ExitCode {
             eprintln!("error: {e}");
             ExitCode::from(error::exit_code(e.as_ref()))
         }
+    }
+}
+
+/// Writes to stdout for [`outln!`] and [`out!`]: on an error, says so on stderr
+/// and exits with code 1 (the commands print their answers at their end, so
+/// nothing is left half-done; a training's progress goes through its display).
+pub fn write_stdout(args: std::fmt::Arguments<'_>) {
+    use std::io::Write;
+    let mut o = std::io::stdout().lock();
+    if let Err(e) = o.write_fmt(args).and_then(|()| o.flush()) {
+        eprintln!("error: cannot write to stdout: {e}");
+        std::process::exit(i32::from(error::EXIT_FAILURE));
     }
 }

@@ -122,7 +122,7 @@ pub fn run(args: &TuneArgs) -> Result<(), Box<dyn std::error::Error>> {
     if let Some(k) = args.slurm {
         return Ok(write_slurm(args, &spec, k)?);
     }
-    println!(
+    crate::outln!(
         "study {} ({}): {} trials of {} on {} from preset {}, {} worker{}, {} per trial; folder {}",
         spec.study,
         tuning::hide_password(&spec.storage),
@@ -318,19 +318,19 @@ fn report(spec: &Spec, python: &Path) -> Result<(), TuneError> {
     tuning::write_atomic(&driver.script, tuning::driver::DRIVER)?;
     driver.report()?;
     match tuning::write_best_preset(spec)? {
-        Some(p) => println!(
+        Some(p) => crate::outln!(
             "best preset: {}\nfiles: trials.csv, best.json, best.toml, history.png, importances.png in {}",
             p.display(),
             spec.out.display()
         ),
-        None => println!("no complete trial yet: no best.toml"),
+        None => crate::outln!("no complete trial yet: no best.toml"),
     }
     Ok(())
 }
 
 fn write_slurm(args: &TuneArgs, spec: &Spec, k: usize) -> Result<(), TuneError> {
     if spec.storage.starts_with("sqlite") {
-        println!(
+        crate::outln!(
             "note: an SQLite study is for one machine; workers on several nodes need --storage postgresql://..."
         );
     }
@@ -379,15 +379,15 @@ fn write_slurm(args: &TuneArgs, spec: &Spec, k: usize) -> Result<(), TuneError> 
     };
     let path = spec.out.join("slurm").join("tune.sbatch");
     batch.write(&path)?;
-    println!("wrote {} (an array of {k} tuning workers)", path.display());
+    crate::outln!("wrote {} (an array of {k} tuning workers)", path.display());
     if args.submit {
         let job = slurm::submit(&path, None)?;
-        println!(
+        crate::outln!(
             "submitted: job {job}; when it ends, `sfcomp tune --report {}`",
             spec.out.display()
         );
     } else {
-        println!("submit it with: sbatch {}", path.display());
+        crate::outln!("submit it with: sbatch {}", path.display());
     }
     Ok(())
 }

@@ -56,3 +56,22 @@ fn canon(p: &Path) -> Option<PathBuf> {
         Some(dir.join(p.file_name()?))
     })
 }
+
+/// Whether `path` is this process's stdout: the same file or pipe, however
+/// named (`/dev/stdout`, `/proc/self/fd/1`, or the file stdout is redirected
+/// to). The command's "wrote ..." line then goes to stderr, so that it does not
+/// land in the data stream (`sfcomp export -o /dev/stdout | flasher`).
+pub fn is_stdout(path: &Path) -> bool {
+    #[cfg(unix)]
+    {
+        use std::os::fd::AsFd;
+        use std::os::unix::fs::MetadataExt;
+        let fd = std::io::stdout().as_fd().try_clone_to_owned();
+        let me = fd.map(std::fs::File::from).and_then(|f| f.metadata());
+        if let (Ok(a), Ok(b)) = (std::fs::metadata(path), me) {
+            return (a.dev(), a.ino()) == (b.dev(), b.ino());
+        }
+    }
+    let _ = path;
+    false
+}

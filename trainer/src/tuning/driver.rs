@@ -119,7 +119,7 @@ impl Driver {
             .stderr(Stdio::piped())
             .output()
             .map_err(|e| self.start_error(&e))?;
-        print!("{}", String::from_utf8_lossy(&out.stdout));
+        crate::out!("{}", String::from_utf8_lossy(&out.stdout));
         if out.status.success() {
             eprint!("{}", String::from_utf8_lossy(&out.stderr));
             Ok(())

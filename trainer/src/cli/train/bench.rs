@@ -290,29 +290,31 @@ pub fn run_bench_train(args: &BenchTrainArgs) -> Res {
         count(args.robots as u64, "robot", "robots"),
         kernel.arithmetic(),
     );
-    println!(
+    crate::outln!(
         "FMA peak, {}: {:.1} GMAC/s",
         count(r.threads as u64, "thread", "threads"),
         r.fma_peak / 1e9
     );
     for ((bs, u), (_, macs)) in r.updates_per_s.iter().zip(&r.multiply_adds_per_update) {
-        println!("updates/s at mini-batch {bs}: {u:.1}");
+        crate::outln!("updates/s at mini-batch {bs}: {u:.1}");
         let rate = u * macs;
-        println!(
+        crate::outln!(
             "multiply-adds per update at mini-batch {bs}: {:.1} M ({:.1} GMAC/s, {:.0} % of the FMA peak)",
             macs / 1e6,
             rate / 1e9,
             100.0 * rate / r.fma_peak
         );
     }
-    println!(
+    crate::outln!(
         "action selection for {} robots: {:.2} ms per vector step",
-        args.robots, r.act_ms
+        args.robots,
+        r.act_ms
     );
-    println!("weight sync (export + load): {:.2} ms", r.sync_ms);
-    println!(
+    crate::outln!("weight sync (export + load): {:.2} ms", r.sync_ms);
+    crate::outln!(
         "whole loop (sync, act, step, store, 1 update at mini-batch {}): {:.0} robot-steps/s",
-        args.loop_batch, r.loop_robot_steps_per_s
+        args.loop_batch,
+        r.loop_robot_steps_per_s
     );
     Ok(())
 }

@@ -106,9 +106,9 @@ pub fn run_eval(args: &EvalArgs) -> Res {
             "eval": res,
             "random": random,
         });
-        println!("{v}");
+        crate::outln!("{v}");
     } else {
-        println!(
+        crate::outln!(
             "{} ({source}): eval return {:.1} (std {:.1} over robots; {:.0}% of robots failed)",
             cfg.agent,
             res.mean_return,
@@ -116,14 +116,14 @@ pub fn run_eval(args: &EvalArgs) -> Res {
             100.0 * res.failure_rate
         );
         if let Some(r) = random {
-            println!(
+            crate::outln!(
                 "uniform random actions, same robots: eval return {:.1} (std {:.1}; {:.0}% failed)",
                 r.mean_return,
                 r.std_return,
                 100.0 * r.failure_rate
             );
         }
-        println!("{}", progress::eval_notes(res.robots, &cfg));
+        crate::outln!("{}", progress::eval_notes(res.robots, &cfg));
     }
     Ok(())
 }

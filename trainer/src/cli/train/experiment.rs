@@ -174,7 +174,7 @@ fn write_slurm(args: &ExperimentArgs, plan: &crate::experiments::Plan) -> Res {
     let submit_path = dir.join("submit.sh");
     std::fs::write(&submit_path, submit)
         .map_err(|e| crate::slurm::SlurmError::Io(submit_path.clone(), e))?;
-    println!(
+    crate::outln!(
         "wrote {}: an array of {} (one per run, listed in runs.txt) and the aggregation into {}",
         dir.display(),
         count(runs.len() as u64, "run", "runs"),
@@ -183,9 +183,11 @@ fn write_slurm(args: &ExperimentArgs, plan: &crate::experiments::Plan) -> Res {
     if args.submit {
         let job = slurm::submit(&runs_path, None)?;
         let after = slurm::submit(&agg_path, Some(&job))?;
-        println!("submitted: runs job {job}, aggregation job {after} (after every run succeeded)");
+        crate::outln!(
+            "submitted: runs job {job}, aggregation job {after} (after every run succeeded)"
+        );
     } else {
-        println!("submit both with: bash {}", submit_path.display());
+        crate::outln!("submit both with: bash {}", submit_path.display());
     }
     Ok(())
 }
@@ -240,23 +242,25 @@ pub fn run_experiment(args: &ExperimentArgs) -> Res {
     crate::cli::signals::exit_if_signalled();
     let reports = reports?;
     if let Some(i) = args.only_run {
-        println!("run {i} of the pool trained (no outputs: `--no-train` writes them)");
+        crate::outln!("run {i} of the pool trained (no outputs: `--no-train` writes them)");
         return Ok(());
     }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&reports)?);
+        crate::outln!("{}", serde_json::to_string_pretty(&reports)?);
         return Ok(());
     }
     for r in &reports {
-        println!("== {} -> {}", r.experiment.name(), r.out.display());
+        crate::outln!("== {} -> {}", r.experiment.name(), r.out.display());
         if !r.finals.is_empty() {
-            println!("  final / best: each run's last / best eval return, mean +- 2 sd over seeds");
+            crate::outln!(
+                "  final / best: each run's last / best eval return, mean +- 2 sd over seeds"
+            );
         }
         for p in &r.scales {
-            println!("  {}:\n    {}\n    {}", p.panel, p.over, p.scale);
+            crate::outln!("  {}:\n    {}\n    {}", p.panel, p.over, p.scale);
         }
         for f in &r.finals {
-            println!(
+            crate::outln!(
                 "  {:<24} {:<8} final {:>8.1} +- {:<7.1} best {:>8.1} +- {:<7.1} ({}, {:.0} s/run)",
                 f.panel,
                 f.curve,
@@ -269,7 +273,7 @@ pub fn run_experiment(args: &ExperimentArgs) -> Res {
             );
         }
         for p in &r.probes {
-            println!("  {p}");
+            crate::outln!("  {p}");
         }
         // experiment.json is written next to them, after the report is made.
         let names: Vec<String> = r
@@ -278,9 +282,9 @@ pub fn run_experiment(args: &ExperimentArgs) -> Res {
             .map(|f| f.strip_prefix(&r.out).unwrap_or(f).display().to_string())
             .chain(std::iter::once("experiment.json".to_string()))
             .collect();
-        println!("  files: {}", names.join(", "));
+        crate::outln!("  files: {}", names.join(", "));
     }
-    println!(
+    crate::outln!(
         "experiment took {:.1} min",
         t.elapsed().as_secs_f64() / 60.0
     );

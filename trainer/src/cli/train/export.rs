@@ -161,7 +161,8 @@ pub fn run_export(args: &ExportArgs) -> Res {
     };
     let Some(t) = target else {
         checkpoint::write_atomic(&output, &blob)?;
-        println!("wrote {} ({} bytes, {what})", output.display(), blob.len());
+        let said = format!("wrote {} ({} bytes, {what})", output.display(), blob.len());
+        report_written(&output, &said);
         return Ok(());
     };
     // Without --board (bin only) the size is checked against the STM32F405's
@@ -186,7 +187,7 @@ pub fn run_export(args: &ExportArgs) -> Res {
         ),
         None => format!("slot {}", t.slot.name()),
     };
-    println!(
+    let said = format!(
         "wrote {} ({kind}, {at}, generation {}: {} bytes = 64-byte slot header + {} bytes of blob, {what}; {} of the slot's {} bytes free)",
         output.display(),
         t.generation,
@@ -195,7 +196,18 @@ pub fn run_export(args: &ExportArgs) -> Res {
         region.len as usize - image.len(),
         region.len,
     );
+    report_written(&output, &said);
     Ok(())
+}
+
+/// The "wrote ..." line of an output: on stdout, or on stderr when the output
+/// is stdout itself (it would be part of the data).
+fn report_written(output: &Path, said: &str) {
+    if crate::model_io::output::is_stdout(output) {
+        eprintln!("{said}");
+    } else {
+        crate::outln!("{said}");
+    }
 }
 
 /// The files of a run folder that `export --run` must not write over: the

@@ -182,8 +182,8 @@ fn finished_run(cfg: &Config, out: &Path) -> Result<Option<Finished>, train::Tra
 pub fn run_train(args: &TrainArgs) -> Res {
     train::prefer_sequential_matmul();
     if args.help_config {
-        println!("Config fields (set with --set key=value, or in a preset TOML file):\n");
-        print!("{}", config::field_docs());
+        crate::outln!("Config fields (set with --set key=value, or in a preset TOML file):\n");
+        crate::out!("{}", config::field_docs());
         return Ok(());
     }
     let overrides = args.overrides()?;
@@ -215,7 +215,7 @@ pub fn run_train(args: &TrainArgs) -> Res {
         (cfg, out)
     };
     if args.dry_run {
-        print!("{}", cfg.to_toml());
+        crate::out!("{}", cfg.to_toml());
         return Ok(());
     }
     let opts = TrainOptions {
@@ -234,28 +234,42 @@ pub fn run_train(args: &TrainArgs) -> Res {
             // The same config check as a resume that trains: the answer (its
             // evaluation notes) must not describe other settings.
             train::check_resume(&cfg, &out)?;
-            println!(
+            // model.sfc must be the final checkpoint's model: the write after
+            // the final commit may have been cut short (an extension's, over
+            // the model of the run's earlier end), or another file copied in.
+            // Restored from the checkpoint, as best.sfc is.
+            let model = out.join("model.sfc");
+            let fin = train::export_run(&cfg, &out)?;
+            if std::fs::read(&model).map_err(|e| CliError::Read(model.clone(), e))? != fin {
+                checkpoint::write_atomic(&model, &fin).map_err(train::TrainError::from)?;
+                crate::outln!(
+                    "{} was not the model of the final checkpoint (a write cut short, or \
+                     another file copied in): written again from the checkpoint",
+                    model.display()
+                );
+            }
+            crate::outln!(
                 "already finished: {} has trained its {} ({}); nothing to resume",
                 out.display(),
                 count(cfg.episodes as u64, "episode", "episodes"),
                 count(f.steps, "step", "steps"),
             );
-            println!(
+            crate::outln!(
                 "(train longer with --resume --episodes N, N > {})",
                 cfg.episodes
             );
             match f.last {
                 Some(m) => {
-                    println!(
+                    crate::outln!(
                         "last eval return {:.1} (std {:.1} over robots; {:.0}% of robots failed), model {}",
                         m.eval_return,
                         m.eval_return_std,
                         100.0 * m.eval_failure_rate,
                         out.join("model.sfc").display()
                     );
-                    println!("{}", progress::eval_notes(cfg.eval_robots, &cfg));
+                    crate::outln!("{}", progress::eval_notes(cfg.eval_robots, &cfg));
                 }
-                None => println!(
+                None => crate::outln!(
                     "{} holds no record of the final evaluation (its last line is missing); model {}",
                     out.join("metrics.jsonl").display(),
                     out.join("model.sfc").display()
@@ -266,18 +280,18 @@ pub fn run_train(args: &TrainArgs) -> Res {
     }
     let summary = train::train(&cfg, &out, args.resume, &opts)?;
     let eval_lines = |e: Option<EvalResult>| match e {
-        Some(e) => println!(
+        Some(e) => crate::outln!(
             "last eval return {:.1} (std {:.1} over robots; {:.0}% of robots failed)\n{}",
             e.mean_return,
             e.std_return,
             100.0 * e.failure_rate,
             progress::eval_notes(e.robots, &cfg)
         ),
-        None => println!("no evaluation this session"),
+        None => crate::outln!("no evaluation this session"),
     };
     match summary.outcome {
         Outcome::Finished => {
-            println!(
+            crate::outln!(
                 "finished: {} ({} robot-steps, {}) in {:.0} s\nmodel: {}",
                 count(summary.state.steps, "step", "steps"),
                 summary.state.robot_steps,
@@ -287,7 +301,7 @@ pub fn run_train(args: &TrainArgs) -> Res {
             );
             eval_lines(summary.last_eval);
         }
-        Outcome::Stopped => println!(
+        Outcome::Stopped => crate::outln!(
             "stopped at step {} (checkpoint written); continue with: sfcomp train --resume --out {}",
             summary.state.steps,
             out.display()

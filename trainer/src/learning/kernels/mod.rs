@@ -146,6 +146,43 @@ fn rows_of(x: &[f32]) -> impl Iterator<Item = &Row> {
     x.chunks_exact(H).filter_map(|s| s.try_into().ok())
 }
 
+/// `acc += sum_k x_k w_t[k]` over the rows `w_t[k]` of `w_t` `[K, H]`, in `k`
+/// order: the products of an inner dimension too small for a matrix product
+/// (the SF input layer's `K = S + A`, a handful).
+#[inline(always)]
+fn add_products<'a>(acc: &mut Row, x: impl Iterator<Item = &'a f32>, w_t: &[f32]) {
+    for (xk, wk) in x.zip(rows_of(w_t)) {
+        for c in 0..H {
+            acc[c] += xk * wk[c];
+        }
+    }
+}
+
+/// `x W^T` `[R, H]` for `x` `[R, K]` and `w_t = W^T` `[K, H]` with a small `K`
+/// (the observation part of the SF input layer, shared by the heads): `K`
+/// multiply-adds per output as in [`PreAct::Input`], rows over rayon's pool.
+/// (candle's product of this shape ran on one thread, with the other core
+/// idle, and its output was then copied out.)
+pub fn small_inner_product(x: &[f32], k: usize, w_t: &[f32]) -> Vec<f32> {
+    let k = k.max(1);
+    count_multiply_adds(x.len() / k * k * H);
+    // Collected in parallel: no zero-filled array written first on one thread.
+    let rows: Vec<Row> = x
+        .par_chunks_exact(k)
+        .map(|xr| {
+            vectorised(
+                #[inline(always)]
+                || {
+                    let mut o = [0.0f32; H];
+                    add_products(&mut o, xr.iter(), w_t);
+                    o
+                },
+            )
+        })
+        .collect();
+    rows.into_flattened()
+}
+
 /// A `Row` from a slice of exactly `H` values.
 ///
 /// # Errors
@@ -212,11 +249,7 @@ impl PreAct<'_> {
                 if let Some(br) = row_at(base, r) {
                     *tmp = *br;
                 }
-                for (ak, wk) in act[r * a..(r + 1) * a].iter().zip(rows_of(w_act)) {
-                    for c in 0..H {
-                        tmp[c] += ak * wk[c];
-                    }
-                }
+                add_products(tmp, act[r * a..(r + 1) * a].iter(), w_act);
                 tmp
             }
             PreAct::Input {
@@ -230,11 +263,7 @@ impl PreAct<'_> {
                 let x = obs[r * obs_dim..(r + 1) * obs_dim]
                     .iter()
                     .chain(&act[r * act_dim..(r + 1) * act_dim]);
-                for (xk, wk) in x.zip(rows_of(w_t)) {
-                    for c in 0..H {
-                        tmp[c] += xk * wk[c];
-                    }
-                }
+                add_products(tmp, x, w_t);
                 tmp
             }
         }

@@ -109,8 +109,6 @@ pub(super) fn drops(p: f32, seed: u64) -> [Option<Dropout>; 2] {
 pub(super) struct NetView {
     /// `[S + A, H]`: the input layer's weight transposed, for the kernel.
     w0_t: Vec<f32>,
-    /// `[H, S]` observation columns of the input layer.
-    w0_obs: Tensor,
     /// `[A, H]`: the action columns transposed.
     pub(super) w_act_t: Vec<f32>,
     obs_dim: usize,
@@ -146,7 +144,6 @@ impl NetView {
         };
         Ok(Self {
             w0_t: kernels::to_vec(&net.fc0.weight.t()?)?,
-            w0_obs: net.fc0.weight.narrow(1, 0, s)?,
             w_act_t: kernels::to_vec(&w0_act.t()?)?,
             obs_dim: s,
             act_dim: a,
@@ -163,10 +160,12 @@ impl NetView {
         })
     }
 
-    /// `s W_s^T` for all states `[B, H]`: the observation part of the input
-    /// layer once per state, shared by the `n` heads (worth it for `n > 1`).
-    pub(super) fn base(&self, obs: &Tensor) -> Result<Vec<f32>> {
-        kernels::to_vec(&kernels::matmul(obs, &self.w0_obs.t()?)?)
+    /// `s W_s^T` for all states `[B, H]` of `obs` `[B, S]`: the observation part
+    /// of the input layer once per state, shared by the `n` heads (worth it for
+    /// `n > 1`).
+    pub(super) fn base(&self, obs: &[f32]) -> Vec<f32> {
+        let s = self.obs_dim;
+        kernels::small_inner_product(obs, s, &self.w0_t[..s * H])
     }
 
     /// Hidden layer `i`'s parameters for the generic layer.
@@ -653,16 +652,19 @@ fn policy_backward(
 /// Sampled actions `a = tanh(mu + sigma eps)` and `log pi(a|s)` per (state, head):
 /// the Gaussian's log-density of `u = mu + sigma eps` minus the log-Jacobian of
 /// the tanh, `log(1 - a^2 + 1e-6)` (the epsilon keeps it finite at `|a| = 1`).
+///
+/// Elementwise (per row for `log pi`), over rayon's pool: on one thread its
+/// exp, tanh and log left the other core idle.
 pub(super) fn sample(mean: &[f32], log_std: &[f32], eps: &[f32], a: usize) -> (Vec<f32>, Vec<f32>) {
     let act: Vec<f32> = mean
-        .iter()
+        .par_iter()
         .zip(log_std)
         .zip(eps)
         .map(|((m, ls), e)| (m + ls.exp() * e).tanh())
         .collect();
     let logp = act
-        .chunks_exact(a)
-        .zip(log_std.chunks_exact(a).zip(eps.chunks_exact(a)))
+        .par_chunks_exact(a)
+        .zip(log_std.par_chunks_exact(a).zip(eps.par_chunks_exact(a)))
         .map(|(ak, (lk, ek))| {
             ak.iter()
                 .zip(lk.iter().zip(ek))

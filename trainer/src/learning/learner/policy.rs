@@ -61,23 +61,30 @@ impl Learner {
         // Back through a = tanh(u), u = mu + sigma eps, and through log pi, which
         // depends on the parameters twice: through a (its tanh term) and directly
         // through its -log sigma term (eps is fixed: the reparameterisation).
+        // Per state, over rayon's pool (its exp per element on one thread left
+        // the other core idle).
         let mut dmean = vec![0.0f32; b * n * a];
         let mut dls = vec![0.0f32; b * n * a];
-        for bi in 0..b {
-            for (i, al) in alpha.iter().enumerate() {
-                let dlogp = al * inv;
-                for k in 0..a {
-                    let j = (bi * n + i) * a + k;
-                    let av = act[j];
-                    // d/da of -log(1 - a^2 + 1e-6) is 2a / (1 - a^2 + 1e-6).
-                    let da = da_q[j] + dlogp * 2.0 * av / (1.0 - av * av + LOG_PI_EPS);
-                    let du = da * (1.0 - av * av);
-                    dmean[j] = du;
-                    // du/dlog_sigma = sigma eps; the Gaussian's -log sigma adds -1.
-                    dls[j] = du * pass.log_std[j].exp() * eps[j] - dlogp;
+        let row = n * a;
+        dmean
+            .par_chunks_mut(row)
+            .zip(dls.par_chunks_mut(row))
+            .enumerate()
+            .for_each(|(bi, (dm, dl))| {
+                for (i, al) in alpha.iter().enumerate() {
+                    let dlogp = al * inv;
+                    for k in 0..a {
+                        let (jr, j) = (i * a + k, bi * row + i * a + k);
+                        let av = act[j];
+                        // d/da of -log(1 - a^2 + 1e-6) is 2a / (1 - a^2 + 1e-6).
+                        let da = da_q[j] + dlogp * 2.0 * av / (1.0 - av * av + LOG_PI_EPS);
+                        let du = da * (1.0 - av * av);
+                        dm[jr] = du;
+                        // du/dlog_sigma = sigma eps; the Gaussian's -log sigma adds -1.
+                        dl[jr] = du * pass.log_std[j].exp() * eps[j] - dlogp;
+                    }
                 }
-            }
-        }
+            });
         let grads = policy_backward_batch(&self.policy, &pass, &dmean, &dls)?;
         Ok(PolicyLoss {
             loss: (loss * f64::from(inv)) as f32,
@@ -104,7 +111,7 @@ impl Learner {
         ];
         let obs_v = kernels::to_vec(obs)?;
         let bases = if n > 1 {
-            Some([views[0].base(obs)?, views[1].base(obs)?])
+            Some([views[0].base(&obs_v), views[1].base(&obs_v)])
         } else {
             None
         };

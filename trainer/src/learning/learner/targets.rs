@@ -12,7 +12,7 @@
 use super::passes::{chunks, drops, head_actions, hidden, policy_forward_batch, sample};
 use super::passes::{NetView, Obs, H};
 use super::{BatchRef, Learner, TargetAction};
-use crate::learning::kernels::{self, row_dot, tensor, with_f32};
+use crate::learning::kernels::{self, row_dot, with_f32};
 use candle_core::Result;
 use rayon::prelude::*;
 
@@ -37,8 +37,7 @@ impl Learner {
         ];
         let s2v = batch.next_obs;
         let bases = if n > 1 {
-            let s2 = tensor(s2v.to_vec(), &[b, sd])?;
-            Some([views[0].base(&s2)?, views[1].base(&s2)?])
+            Some([views[0].base(s2v), views[1].base(s2v)])
         } else {
             None
         };

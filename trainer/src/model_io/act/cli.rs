@@ -122,9 +122,9 @@ pub fn run(args: &ActArgs) -> Result<(), Box<dyn std::error::Error>> {
         eprintln!("note: SAC models act without a task; \"w\" was checked and not used");
     }
     if args.json {
-        println!("{}", serde_json::to_string(&out)?);
+        crate::outln!("{}", serde_json::to_string(&out)?);
     } else {
-        print!("{}", table(&out));
+        crate::out!("{}", table(&out));
     }
     Ok(())
 }

@@ -277,12 +277,28 @@ pub fn final_model_of_run(
     if export_run(cfg, run)? == blob {
         return Ok(());
     }
+    let step = checkpoint::read_manifest(run)?.step;
+    let reason = if step < cfg.total_steps() {
+        // An extension (`--resume --episodes N`) stopped before its end: the
+        // file is the model of the run's earlier end.
+        format!(
+            "the model of an earlier end of the run, which has been extended and is at \
+             step {step} of {}; `sfcomp train --resume --out {}` finishes it, \
+             `sfcomp eval --checkpoint` scores the checkpoint",
+            cfg.total_steps(),
+            run.display()
+        )
+    } else {
+        format!(
+            "not the model this run finished with (its checkpoint's networks export to \
+             other bytes); `sfcomp train --resume --out {}` writes it again from the \
+             checkpoint, `sfcomp eval --checkpoint` scores the checkpoint",
+            run.display()
+        )
+    };
     Err(TrainError::NotThisRunsModel {
         path: path.to_path_buf(),
-        reason: "not the model this run finished with (its checkpoint's networks export to \
-                 other bytes); `sfcomp eval --checkpoint` scores the checkpoint, and \
-                 `sfcomp export` writes its model"
-            .into(),
+        reason,
     })
 }
 

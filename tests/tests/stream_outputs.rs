@@ -1,8 +1,13 @@
-//! Outputs onto a FIFO that no process reads yet, for both binaries: `sfcomp
-//! export -o FIFO` and `sfcomp-firmware-sim run --trace FIFO`. Opening a FIFO
-//! for writing waits for a reader, as for any program; each binary says so on
-//! stderr first instead of hanging silently, and the reader that comes then
-//! gets the whole output. The FIFO stays a FIFO.
+//! Outputs that are streams rather than files, for both binaries (`sfcomp
+//! export -o`, `sfcomp-firmware-sim run --trace`).
+//!
+//! - A FIFO that no process reads yet: opening it for writing waits for a
+//!   reader, as for any program; each binary says so on stderr first instead
+//!   of hanging silently, and the reader that comes then gets the whole
+//!   output. The FIFO stays a FIFO.
+//! - The process's own stdout (`/dev/stdout`, redirected to a file or a
+//!   pipe): the output is written through stdout's descriptor, and the
+//!   command's own report goes to stderr, so neither corrupts the other.
 
 use std::io::{BufRead, BufReader};
 use std::os::unix::fs::FileTypeExt;
@@ -106,4 +111,64 @@ fn a_trace_onto_a_fifo_without_a_reader_says_it_waits_for_one() {
         .collect();
     assert_eq!(names, ["pipe"], "no temporary beside the FIFO");
     std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn a_trace_onto_stdout_keeps_a_redirect_and_sends_the_report_to_stderr() {
+    let dir = fifo("stdout").parent().unwrap().to_path_buf();
+    let file = dir.join("out.csv");
+    std::fs::write(&file, "PREFIX\n").unwrap();
+    // `>> out.csv`: stdout opened for appending.
+    let append = std::fs::OpenOptions::new()
+        .append(true)
+        .open(&file)
+        .unwrap();
+    let o = Command::new(bin_dir().join("sfcomp-firmware-sim"))
+        .args(["run", "--model"])
+        .arg(blob())
+        .args(["--episodes", "1", "--trace", "/dev/stdout"])
+        .stdout(append)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let got = std::fs::read_to_string(&file).unwrap();
+    assert!(got.starts_with("PREFIX\nepisode,tick,"), "{got}");
+    assert!(
+        !got.contains("model "),
+        "the report went into the trace: {got}"
+    );
+    assert!(err.contains("model ") && err.contains("timing"), "{err}");
+    // Onto a pipe: the trace alone on stdout.
+    let o = Command::new(bin_dir().join("sfcomp-firmware-sim"))
+        .args(["run", "--model"])
+        .arg(blob())
+        .args(["--episodes", "1", "--trace", "/dev/stdout"])
+        .output()
+        .unwrap();
+    let got = String::from_utf8(o.stdout).unwrap();
+    assert!(
+        got.starts_with("episode,tick,") && !got.contains("model "),
+        "{got}"
+    );
+    std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn export_onto_stdout_keeps_its_report_out_of_the_data() {
+    let o = Command::new(bin_dir().join("sfcomp"))
+        .args(["export", "--blob"])
+        .arg(blob())
+        .args("--format ihex --board netduinoplus2 --generation 1 -o /dev/stdout".split(' '))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let hex = String::from_utf8(o.stdout).unwrap();
+    assert!(
+        hex.lines().all(|l| l.starts_with(':')),
+        "not Intel HEX alone"
+    );
+    assert_eq!(hex.lines().last(), Some(":00000001FF"));
+    assert!(err.contains("wrote /dev/stdout (Intel HEX"), "{err}");
 }
