@@ -37,7 +37,7 @@ use crate::sim::{
     SimConfig, PLANT_HZ,
 };
 use crate::tasks::{check_rule, weights_text};
-use crate::trace::{stdout_file, TraceFile, TraceWriter};
+use crate::trace::{TraceFile, TraceWriter};
 
 /// The exit-status table, the same for `sfcomp` and `sfcomp-firmware-sim`:
 /// `docs/exit-status.txt`, the one text both binaries include (and the README's
@@ -216,20 +216,20 @@ where
             return e.exit_code();
         }
     };
-    let result = match &cli.command {
-        Command::Run(a) => run(a).map(|r| {
-            if a.json {
-                r.to_json() + "\n"
-            } else {
-                r.to_text()
-            }
-        }),
-        Command::Info(a) => info(a),
-    };
     // A trace onto stdout itself: the report goes to stderr, after the trace.
-    let onto_stdout = match &cli.command {
-        Command::Run(a) => a.trace.as_deref().is_some_and(|t| stdout_file(t).is_some()),
-        Command::Info(_) => false,
+    let (result, onto_stdout) = match &cli.command {
+        Command::Run(a) => match run(a) {
+            Ok(f) => {
+                let text = if a.json {
+                    f.report.to_json() + "\n"
+                } else {
+                    f.report.to_text()
+                };
+                (Ok(text), f.trace_onto_stdout)
+            }
+            Err(e) => (Err(e), false),
+        },
+        Command::Info(a) => (info(a), false),
     };
     let out: &mut dyn Write = if onto_stdout { err } else { out };
     match result {
@@ -322,11 +322,22 @@ fn rule_for(blob: &Blob<'_>, rule: Rule) -> Option<Rule> {
     }
 }
 
+/// What `run` flew: the report, and where the trace went.
+#[derive(Debug)]
+pub struct Flight {
+    /// The report.
+    pub report: Report,
+    /// Whether `--trace` named this process's own stdout (`/dev/stdout`, or
+    /// the file stdout is redirected to): the trace was written through
+    /// stdout's descriptor, so the report belongs on stderr.
+    pub trace_onto_stdout: bool,
+}
+
 /// `run`: load, fly, report.
 ///
 /// # Errors
 /// See the exit statuses in the module docs.
-pub fn run(args: &RunArgs) -> Result<Report, CliError> {
+pub fn run(args: &RunArgs) -> Result<Flight, CliError> {
     let mut faults = FaultSet::default();
     for f in &args.faults {
         if faults.has(f.kind()) {
@@ -392,7 +403,7 @@ struct RunCtx<'a> {
 fn fly_shape<const S: usize, const A: usize, const D: usize, Rb: Robot<S, A>>(
     blob: &Blob<'_>,
     ctx: &RunCtx<'_>,
-) -> Result<Result<Report, CliError>, BlobError> {
+) -> Result<Result<Flight, CliError>, BlobError> {
     let a = ctx.args;
     let rule = rule_for(blob, a.rule);
     let policy = match Policy::<S, A, D>::from_blob(blob, rule) {
@@ -425,7 +436,7 @@ fn fly_actor<
     info: &ModelInfo<D>,
     ctx: &RunCtx<'_>,
     rule: Option<Rule>,
-) -> Result<Report, CliError> {
+) -> Result<Flight, CliError> {
     let a = ctx.args;
     let (plan, segments) =
         build_plan::<D>(&a.task, ctx.schedule.as_ref(), info, a.rate).map_err(CliError::Usage)?;
@@ -481,6 +492,7 @@ fn fly_actor<
     };
     check_returns(&log, &segments)?;
     check_composed(&log, &ctx.faults)?;
+    let trace_onto_stdout = trace.as_ref().is_some_and(|(t, _)| t.onto_stdout());
     if let Some((trace, io)) = trace {
         trace.commit().map_err(io)?;
     }
@@ -502,7 +514,10 @@ fn fly_actor<
         budget_us: a.budget_us.unwrap_or(1e6 / f64::from(a.rate)),
         faults: ctx.faults.faults().iter().map(Fault::spec).collect(),
     };
-    Ok(Report::build(ctx.model.clone(), config, &segments, &log))
+    Ok(Flight {
+        report: Report::build(ctx.model.clone(), config, &segments, &log),
+        trace_onto_stdout,
+    })
 }
 
 /// Refuses, before flying, a task the loop could only fly as safe actions: every

@@ -236,6 +236,7 @@ pub struct TraceFile {
     file: Option<File>,
     path: PathBuf,
     temp: Option<PathBuf>,
+    onto_stdout: bool,
 }
 
 impl TraceFile {
@@ -253,6 +254,7 @@ impl TraceFile {
                 file: Some(file),
                 path: path.to_path_buf(),
                 temp: None,
+                onto_stdout: true,
             });
         }
         let is_dir_path = path.as_os_str().as_encoded_bytes().ends_with(b"/");
@@ -269,6 +271,7 @@ impl TraceFile {
                 file: Some(open_special(path)?),
                 path: path.to_path_buf(),
                 temp: None,
+                onto_stdout: false,
             }),
             regular => {
                 let mut temps = temporaries();
@@ -282,9 +285,16 @@ impl TraceFile {
                     file: Some(file),
                     path: path.to_path_buf(),
                     temp: Some(temp),
+                    onto_stdout: false,
                 })
             }
         }
+    }
+
+    /// Whether the trace is written onto this process's own stdout (then the
+    /// report goes to stderr, see `cli::run_cli`).
+    pub fn onto_stdout(&self) -> bool {
+        self.onto_stdout
     }
 
     /// The file to write to (once).

@@ -646,6 +646,21 @@ fn eval_and_resume_check_the_finished_runs_files_they_read() {
         );
         assert_eq!(std::fs::read(&model).unwrap(), before[&model]);
     }
+    // The repair writes under the run's lock: while another process holds
+    // it (an extension training there), the resume is refused and model.sfc
+    // is left as it is.
+    let foreign = std::fs::read(other.join("best.sfc")).unwrap();
+    std::fs::write(&model, &foreign).unwrap();
+    let lock = train::RunLock::acquire(&run).unwrap();
+    refused(
+        EXIT_USAGE,
+        &["train", "--resume", "--out", &r, "--progress", "quiet"],
+        &["in use by another sfcomp process"],
+    );
+    assert_eq!(std::fs::read(&model).unwrap(), foreign);
+    drop(lock);
+    sfcomp_ok(&["train", "--resume", "--out", &r, "--progress", "quiet"]);
+    assert_eq!(std::fs::read(&model).unwrap(), before[&model]);
     unchanged(&run, &before, "eval's refusals");
     // A damaged line of the history: the resume refuses it, naming the line,
     // and rewinds nothing (it used to drop the line and every one after it).

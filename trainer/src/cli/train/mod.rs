@@ -237,10 +237,12 @@ pub fn run_train(args: &TrainArgs) -> Res {
             // model.sfc must be the final checkpoint's model: the write after
             // the final commit may have been cut short (an extension's, over
             // the model of the run's earlier end), or another file copied in.
-            // Restored from the checkpoint, as best.sfc is.
+            // Restored from the checkpoint, as best.sfc is, under the run's
+            // lock: a process extending the run at the same time writes it too.
+            let _lock = train::RunLock::acquire(&out)?;
             let model = out.join("model.sfc");
-            let fin = train::export_run(&cfg, &out)?;
-            if std::fs::read(&model).map_err(|e| CliError::Read(model.clone(), e))? != fin {
+            let bytes = std::fs::read(&model).map_err(|e| CliError::Read(model.clone(), e))?;
+            if let Some(fin) = train::final_model_if_other(&cfg, &out, &bytes)? {
                 checkpoint::write_atomic(&model, &fin).map_err(train::TrainError::from)?;
                 crate::outln!(
                     "{} was not the model of the final checkpoint (a write cut short, or \

@@ -52,8 +52,8 @@ pub use memory::{
 pub use options::{Metrics, Outcome, Progress, Summary, TrainOptions};
 use run_folder::{agrees, io, some_file, truncate_metrics};
 pub use run_folder::{
-    best_of_run, check_run_config, export_run, final_model_of_run, fixed_diff, load_learner,
-    of_this_run, read_metrics, RunLock, CHANGEABLE_ON_RESUME, LOCK_FILE,
+    best_of_run, check_run_config, export_run, final_model_if_other, final_model_of_run,
+    fixed_diff, load_learner, of_this_run, read_metrics, RunLock, CHANGEABLE_ON_RESUME, LOCK_FILE,
 };
 pub use setup::{
     actor_policy, blob_meta, eval_setup, evaluate_blob, learner_config, model_kind,

@@ -255,6 +255,26 @@ pub fn of_this_run(
     Ok(())
 }
 
+/// The model the run finished with (the export of its checkpoint's networks)
+/// when `model`, the bytes of its model.sfc, is not that model; `None` when it
+/// is, or when the run has no checkpoint to compare with. The one comparison
+/// behind both [`final_model_of_run`] (eval refuses another file) and the
+/// repair of a finished run's model.sfc on `train --resume`.
+///
+/// # Errors
+/// An unverifiable checkpoint.
+pub fn final_model_if_other(
+    cfg: &Config,
+    run: &Path,
+    model: &[u8],
+) -> Result<Option<Vec<u8>>, TrainError> {
+    if !checkpoint::exists(run) {
+        return Ok(None);
+    }
+    let fin = export_run(cfg, run)?;
+    Ok((fin != model).then_some(fin))
+}
+
 /// Whether `blob`, read from the run's model.sfc at `path`, is the model the
 /// run finished with: the export of its checkpoint's networks, byte for byte
 /// (a finished run's last checkpoint holds the networks model.sfc was exported
@@ -271,10 +291,7 @@ pub fn final_model_of_run(
     path: &Path,
     blob: &[u8],
 ) -> Result<(), TrainError> {
-    if !checkpoint::exists(run) {
-        return Ok(());
-    }
-    if export_run(cfg, run)? == blob {
+    if final_model_if_other(cfg, run, blob)?.is_none() {
         return Ok(());
     }
     let step = checkpoint::read_manifest(run)?.step;
