@@ -19,6 +19,7 @@
 //! (at most 499 at 60 Hz, 8 at 1 Hz; [`build_plan`] checks it at the rate).
 //! If the first segment starts after 0, the `--task` task flies until then.
 
+use std::io::Read;
 use std::path::Path;
 
 use serde::Deserialize;
@@ -135,8 +136,20 @@ impl Schedule {
     /// # Errors
     /// The file cannot be read, or [`Schedule::parse`] fails.
     pub fn load(path: &Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| format!("cannot read schedule {}: {e}", path.display()))?;
+        // Capped: a path to `/dev/zero` or a huge wrong file is refused, not
+        // read until memory runs out.
+        const LIMIT: u64 = 1 << 20;
+        let cannot = |e: String| format!("cannot read schedule {}: {e}", path.display());
+        let mut text = String::new();
+        std::fs::File::open(path)
+            .and_then(|f| f.take(LIMIT + 1).read_to_string(&mut text))
+            .map_err(|e| cannot(e.to_string()))?;
+        if text.len() as u64 > LIMIT {
+            return Err(cannot(format!(
+                "more than {} MiB, the limit for a schedule",
+                LIMIT >> 20
+            )));
+        }
         Self::parse(&text, &path.display().to_string())
     }
 }

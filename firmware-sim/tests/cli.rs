@@ -339,6 +339,18 @@ fn bad_inputs_fail_cleanly() {
         1,
         "trace",
     );
+    // Endless inputs are read up to their limit, then refused (they used to
+    // fill memory until the kernel killed the process).
+    fails_with(
+        &["run", "--model", "/dev/zero"],
+        2,
+        "more than 256 MiB, the limit for a blob",
+    );
+    fails_with(
+        &["run", "--model", m, "--schedule", "/dev/zero"],
+        2,
+        "more than 1 MiB, the limit for a schedule",
+    );
     fails_with(&["run", "--model", g], 3, "not an sfcomp blob");
     fails_with(&["info", "--model", g], 3, "refused by the loader");
     fails_with(

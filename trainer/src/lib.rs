@@ -11,11 +11,13 @@
 //! - [`experiments`]: multi-seed suites, aggregation and figures.
 //! - [`tuning`]: hyper-parameter search with Optuna (`sfcomp tune`).
 //! - [`slurm`]: job arrays for `sfcomp experiment --slurm` and `sfcomp tune --slurm`.
+//! - [`input`]: the user's input files, read with a size limit.
 #![forbid(unsafe_code)]
 
 pub mod cli;
 pub mod config;
 pub mod experiments;
+pub mod input;
 pub mod learning;
 pub mod model_io;
 pub mod running;

@@ -271,3 +271,98 @@ fn bad_arguments_are_explained() {
         "error: env pointer2d has no feature set simple (it has: regular)"
     );
 }
+
+#[test]
+fn endless_or_huge_input_files_are_refused_at_their_limit() {
+    // /dev/zero never ends: each input is read up to its limit, then refused
+    // as bad input, naming the file and the limit (it used to fill memory
+    // until the kernel killed the process).
+    let dir = support::tmp("endless-inputs");
+    std::fs::create_dir_all(&dir).unwrap();
+    let input = dir.join("input.json");
+    std::fs::write(
+        &input,
+        r#"{"obs": [[0, 0, 0, 0, 0, 0, 0]], "w": [[1, 0, 0, 0, 0, 0]]}"#,
+    )
+    .unwrap();
+    let input = input.display().to_string();
+    let model = dir.join("model.sfc");
+    let meta = sfcomp_core::blob::writer::BlobMeta::new(
+        sfcomp_core::blob::ModelKind::Composition,
+        sfcomp_core::task::EnvId::Pointmass2d,
+        sfcomp_core::task::FeatureSet::Regular,
+    )
+    .unwrap();
+    std::fs::write(
+        &model,
+        sfcomp_core::blob::writer::random_model(&meta, 1).unwrap(),
+    )
+    .unwrap();
+    let model = model.display().to_string();
+    let out = dir.join("run").display().to_string();
+    let cases: [(&[&str], &[&str]); 6] = [
+        (
+            &[
+                "act",
+                "--model",
+                &model,
+                "--rule",
+                "dac",
+                "--input",
+                "/dev/zero",
+            ],
+            &["/dev/zero", "more than 16 MiB"],
+        ),
+        (
+            &["act", "--model", "/dev/zero", "--input", &input],
+            &["/dev/zero", "more than 256 MiB"],
+        ),
+        (
+            &["act", "--model", "/dev/zero", "--input", "/dev/zero"],
+            &["more than 256 MiB"],
+        ),
+        (
+            &["train", "--preset", "/dev/zero", "--out", &out],
+            &["/dev/zero", "more than 1 MiB"],
+        ),
+        (
+            &[
+                "export",
+                "--blob",
+                "/dev/zero",
+                "--format",
+                "bin",
+                "--generation",
+                "1",
+                "-o",
+                &out,
+            ],
+            &["/dev/zero", "more than 256 MiB"],
+        ),
+        (
+            &[
+                "experiment",
+                "single",
+                "--env",
+                "pointmass2d",
+                "--agents",
+                "sac",
+                "--seeds",
+                "1",
+                "--preset",
+                "/dev/zero",
+                "--out",
+                &out,
+            ],
+            &["/dev/zero", "more than 1 MiB"],
+        ),
+    ];
+    for (args, wants) in cases {
+        let o = sfcomp(args);
+        let err = text(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(wants.iter().all(|w| err.contains(w)), "{args:?}: {err}");
+    }
+    assert!(!dir.join("run").exists(), "nothing may be written");
+    let _ = std::fs::remove_dir_all(&dir);
+}

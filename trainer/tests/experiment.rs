@@ -251,3 +251,188 @@ fn only_run_trains_one_run_of_the_pool_in_its_order() {
     assert!(out.join("final.csv").is_file());
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// The tiny plan's settings as `--set` flags, plus `extra`.
+fn set_flags(extra: &[&str]) -> Vec<String> {
+    [
+        "robots=8",
+        "eval_robots=4",
+        "batch_size=32",
+        "warmup=64",
+        "save_buffer=false",
+    ]
+    .iter()
+    .chain(extra)
+    .flat_map(|s| ["--set".to_string(), (*s).to_string()])
+    .collect()
+}
+
+#[test]
+fn paths_and_only_run_are_refused_as_bad_input_before_training() {
+    use std::os::unix::ffi::OsStrExt;
+    let dir = tmp("bad-paths");
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("afile");
+    std::fs::write(&file, b"not a folder").unwrap();
+    let not_utf8 = dir.join(std::ffi::OsStr::from_bytes(b"bad\xffname"));
+    let base = [
+        "experiment",
+        "single",
+        "--env",
+        "pointmass2d",
+        "--agents",
+        "sac",
+        "--seeds",
+        "1",
+        "--preset",
+        "tiny",
+        "--progress",
+        "quiet",
+    ];
+    let run = |extra: &[&std::ffi::OsStr]| {
+        Command::new(env!("CARGO_BIN_EXE_sfcomp"))
+            .args(base)
+            .args(set_flags(&["episodes=1"]))
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let os = |s: &str| std::ffi::OsString::from(s);
+    let (o_out, o_runs, o_only) = (os("--out"), os("--runs"), os("--only-run"));
+    for (args, wants) in [
+        (
+            vec![o_out.as_os_str(), not_utf8.as_os_str()],
+            &["--out", "not valid UTF-8"][..],
+        ),
+        (
+            vec![
+                o_out.as_os_str(),
+                dir.join("o").as_os_str(),
+                o_runs.as_os_str(),
+                not_utf8.as_os_str(),
+            ],
+            &["--runs", "not valid UTF-8"],
+        ),
+        (
+            vec![o_out.as_os_str(), file.as_os_str()],
+            &["--out", "afile", "not a folder"],
+        ),
+        (
+            vec![
+                o_out.as_os_str(),
+                dir.join("o").as_os_str(),
+                o_only.as_os_str(),
+                std::ffi::OsStr::new("0"),
+            ],
+            &["--only-run 0", "the pool has 1 runs"],
+        ),
+    ] {
+        let o = run(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(wants.iter().all(|w| err.contains(w)), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    assert!(
+        !not_utf8.exists(),
+        "nothing may be written for a refused path"
+    );
+    assert_eq!(std::fs::read(&file).unwrap(), b"not a folder");
+    assert!(
+        !dir.join("o").join("runs").exists(),
+        "nothing may be trained"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_stopped_experiment_says_how_to_go_on_and_its_partial_runs_are_not_final() {
+    let out = tmp("partial");
+    let args: Vec<String> = [
+        "experiment",
+        "single",
+        "--env",
+        "pointmass2d",
+        "--agents",
+        "sac",
+        "--seeds",
+        "1",
+        "--preset",
+        "tiny",
+        "--progress",
+        "lines",
+        "--out",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .chain([out.display().to_string()])
+    .chain(set_flags(&["episodes=200"]))
+    .collect();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sfcomp"))
+        .args(&args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Stopped once the run has an evaluation (its first metrics line).
+    let started = std::time::Instant::now();
+    let has_eval = || {
+        std::fs::read_dir(out.join("runs"))
+            .into_iter()
+            .flatten()
+            .flatten()
+            .any(|e| {
+                std::fs::read_to_string(e.path().join("metrics.jsonl"))
+                    .is_ok_and(|m| m.contains('\n'))
+            })
+    };
+    while !has_eval() {
+        assert!(
+            started.elapsed().as_secs() < 120,
+            "no evaluation after 120 s"
+        );
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the experiment ended early"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let kill = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(130), "{err}");
+    assert!(
+        err.contains("run the same command again to continue (0 of 1 runs finished)"),
+        "{err}"
+    );
+    // --no-train aggregates what exists: the curve shows the evaluations so
+    // far, but the stopped run's last one is not its final return.
+    let mut again = args.clone();
+    again.push("--no-train".into());
+    let o = Command::new(env!("CARGO_BIN_EXE_sfcomp"))
+        .args(&again)
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{said}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        said.contains("not finished, so not in final / best") && said.contains("(partial (step"),
+        "{said}"
+    );
+    let finals = csv(&out.join("final.csv"));
+    assert!(
+        finals[1..].iter().all(|r| r[3] == "random"),
+        "a partial run reported as final: {finals:?}"
+    );
+    let curves = csv(&out.join("curves.csv"));
+    assert!(curves[1..].iter().any(|r| r[3] != "random"), "{curves:?}");
+    let _ = std::fs::remove_dir_all(&out);
+}

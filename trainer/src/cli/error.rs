@@ -127,7 +127,10 @@ pub fn exit_code(e: &(dyn std::error::Error + 'static)) -> u8 {
             | X::SavedConfig(..)
             | X::OtherConfig { .. }
             | X::ProbeRun { .. }
-            | X::NoProbe(_) => EXIT_USAGE,
+            | X::NoProbe(_)
+            | X::NotUtf8 { .. }
+            | X::NotAFolder { .. }
+            | X::OnlyRun { .. } => EXIT_USAGE,
             X::Blob(..) => EXIT_REFUSED,
             X::Train(t) => exit_code(t),
             _ => EXIT_FAILURE,

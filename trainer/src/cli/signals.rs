@@ -99,6 +99,11 @@ pub fn listen() -> Arc<AtomicBool> {
     s.stop.clone()
 }
 
+/// Whether a stopping signal has come.
+pub fn signalled() -> bool {
+    state().code.load(Ordering::SeqCst) != 0
+}
+
 /// Ends the process with 130 or 143 if a signal came (after the checkpoint).
 pub fn exit_if_signalled() {
     let code = state().code.load(Ordering::SeqCst);

@@ -79,7 +79,7 @@ fn name_of(p: &Path) -> String {
 
 /// The blob, checked by the core's loader before anything is served.
 fn read_model(p: &Path) -> Result<Vec<u8>, Failure> {
-    let bytes = std::fs::read(p)
+    let bytes = crate::input::read_file(p, crate::input::BLOB_BYTES)
         .map_err(|e| Failure::Input(format!("cannot read --model {}: {e}", p.display())))?;
     OwnedBlob::parse(&bytes).map_err(|e| {
         Failure::Refused(format!(

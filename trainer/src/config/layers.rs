@@ -122,9 +122,11 @@ pub fn preset_text(name: &str) -> Result<String, ConfigError> {
     if let Some((_, text)) = PRESETS.iter().find(|(n, _)| *n == name) {
         return Ok((*text).to_string());
     }
-    std::fs::read_to_string(Path::new(name)).map_err(|e| ConfigError::UnknownPreset {
-        name: name.into(),
-        reason: e.to_string(),
+    crate::input::read_text(Path::new(name), crate::input::TOML_BYTES).map_err(|e| {
+        ConfigError::UnknownPreset {
+            name: name.into(),
+            reason: e.to_string(),
+        }
     })
 }
 
@@ -269,9 +271,11 @@ pub fn from_table(table: toml::Table) -> Result<Config, ConfigError> {
 /// # Errors
 /// [`ConfigError`] for an unreadable or invalid file.
 pub fn load(path: &Path) -> Result<Config, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|e| ConfigError::BadToml {
-        origin: path.display().to_string(),
-        message: e.to_string(),
+    let text = crate::input::read_text(path, crate::input::TOML_BYTES).map_err(|e| {
+        ConfigError::BadToml {
+            origin: path.display().to_string(),
+            message: e.to_string(),
+        }
     })?;
     let table: toml::Table = toml::from_str(&text).map_err(|e| ConfigError::BadToml {
         origin: path.display().to_string(),

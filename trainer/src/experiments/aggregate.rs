@@ -44,15 +44,23 @@ pub(super) fn measure_of(m: &Metrics, measure: &Measure) -> Option<f64> {
     }
 }
 
-/// Aggregates a curve's runs: evaluation `k` of every seed that has it.
-pub(super) fn aggregate(curve: &CurveSpec, runs: &Path) -> (Vec<CurvePoint>, Vec<Vec<Metrics>>) {
-    let metrics: Vec<Vec<Metrics>> = curve
+/// Aggregates a curve's runs: evaluation `k` of every seed that has it; also
+/// each readable run's metrics, with its folder name.
+pub(super) fn aggregate(
+    curve: &CurveSpec,
+    runs: &Path,
+) -> (Vec<CurvePoint>, Vec<(String, Vec<Metrics>)>) {
+    let named: Vec<(String, Vec<Metrics>)> = curve
         .runs
         .iter()
-        .filter_map(|r| train::read_metrics(&runs.join(r.dir_name())).ok())
-        .filter(|m| !m.is_empty())
+        .filter_map(|r| {
+            let name = r.dir_name();
+            let m = train::read_metrics(&runs.join(&name)).ok()?;
+            (!m.is_empty()).then_some((name, m))
+        })
         .collect();
-    let len = metrics.iter().map(Vec::len).max().unwrap_or(0);
+    let metrics: Vec<&Vec<Metrics>> = named.iter().map(|(_, m)| m).collect();
+    let len = metrics.iter().map(|m| m.len()).max().unwrap_or(0);
     let points = (0..len)
         .filter_map(|k| {
             let at: Vec<&Metrics> = metrics.iter().filter_map(|m| m.get(k)).collect();
@@ -75,7 +83,7 @@ pub(super) fn aggregate(curve: &CurveSpec, runs: &Path) -> (Vec<CurvePoint>, Vec
             })
         })
         .collect();
-    (points, metrics)
+    (points, named)
 }
 
 /// Final and best returns of a curve over its seeds.

@@ -172,6 +172,22 @@ pub enum ExperimentError {
         /// Runs in all.
         total: usize,
     },
+    /// A path that is not valid UTF-8: experiment.json records paths as text.
+    #[error("{flag} {}: not valid UTF-8 (experiment.json records the paths as text); use another path", .path.display())]
+    NotUtf8 {
+        /// The flag that gave it.
+        flag: &'static str,
+        /// The path.
+        path: PathBuf,
+    },
+    /// An output folder that is something else.
+    #[error("{flag} {}: not a folder (a file or something else is there)", .path.display())]
+    NotAFolder {
+        /// The flag that gave it.
+        flag: &'static str,
+        /// The path.
+        path: PathBuf,
+    },
     /// `--only-run` past the pool.
     #[error("--only-run {got}: the pool has {runs} runs (1 to {runs})")]
     OnlyRun {
@@ -183,6 +199,32 @@ pub enum ExperimentError {
     /// Runs that failed (after the others finished and the outputs were written).
     #[error("{} failed:{}", crate::running::progress::count(.0.len() as u64, "run", "runs"), .0.iter().map(|(r, s)| format!("\n  {r}: {s}")).collect::<String>())]
     RunsFailed(Vec<(String, String)>),
+}
+
+/// Refuses, before anything is trained or written, paths the outputs cannot
+/// record (not UTF-8) and output folders that are files.
+fn check_paths(plan: &Plan) -> Result<(), ExperimentError> {
+    let paths = [
+        ("--out", Some(&plan.out)),
+        ("--runs", Some(&plan.runs)),
+        ("--from", plan.from.as_ref()),
+    ];
+    for (flag, path) in paths {
+        let Some(path) = path else { continue };
+        if path.to_str().is_none() {
+            return Err(ExperimentError::NotUtf8 {
+                flag,
+                path: path.clone(),
+            });
+        }
+        if flag != "--from" && path.exists() && !path.is_dir() {
+            return Err(ExperimentError::NotAFolder {
+                flag,
+                path: path.clone(),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// `--only-run i`: trains run `i` of the pool, nothing else.
@@ -365,6 +407,7 @@ pub fn pool(plan: &Plan) -> Result<(Vec<ExperimentSpec>, Vec<RunSpec>), Experime
 /// finished), or an output that could not be written. A stop (Ctrl-C) returns
 /// an error saying how to continue.
 pub fn run(plan: &Plan) -> Result<Vec<ExperimentReport>, ExperimentError> {
+    check_paths(plan)?;
     let (parts, specs) = pool(plan)?;
     let cores = std::thread::available_parallelism().map_or(1, usize::from);
     let threads = (cores / plan.jobs.max(1)).max(1);
@@ -416,7 +459,8 @@ pub fn run(plan: &Plan) -> Result<Vec<ExperimentReport>, ExperimentError> {
             plan.out.clone()
         };
         std::fs::create_dir_all(&dir).map_err(|e| ExperimentError::Io(dir.clone(), e))?;
-        let (mut files, finals, scales) = write_curves(part, plan, &dir, robots)?;
+        let finished = |run: &str| records.iter().any(|r| r.run == run && r.finished());
+        let (mut files, finals, scales) = write_curves(part, plan, &dir, robots, &finished)?;
         let mut probes = Vec::new();
         for (p, source) in &part.probes {
             let run_dir = match source {

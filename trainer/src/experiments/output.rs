@@ -118,12 +118,17 @@ fn random_return(p: &PanelSpec, runs: &Path) -> Result<Option<f32>, ExperimentEr
 /// What [`write_curves`] wrote: the files, the final rows, each panel's scale.
 pub(super) type Written = (Vec<PathBuf>, Vec<FinalRow>, Vec<PanelScale>);
 
-/// Aggregates and draws the curve figures of `exp` into `dir`.
+/// Aggregates and draws the curve figures of `exp` into `dir`. The curves
+/// show every run's evaluations so far; the final and best returns
+/// (final.csv) come from the runs `finished` says have trained to their end
+/// only, so that a stopped or missing run's last evaluation is never
+/// reported as its final one.
 pub(super) fn write_curves(
     exp: &ExperimentSpec,
     plan: &Plan,
     dir: &Path,
     robots: Option<usize>,
+    finished: &dyn Fn(&str) -> bool,
 ) -> Result<Written, ExperimentError> {
     let mut files = Vec::new();
     let mut finals = Vec::new();
@@ -159,7 +164,11 @@ pub(super) fn write_curves(
                     );
                 }
                 let per_seed = |pick: &dyn Fn(&[Metrics]) -> Option<f64>| -> Vec<f64> {
-                    metrics.iter().filter_map(|m| pick(m)).collect()
+                    metrics
+                        .iter()
+                        .filter(|(run, _)| finished(run))
+                        .filter_map(|(_, m)| pick(m))
+                        .collect()
                 };
                 let last = per_seed(&|m| m.last().and_then(|x| measure_of(x, &c.measure)));
                 let first = per_seed(&|m| m.first().and_then(|x| measure_of(x, &c.measure)));

@@ -135,6 +135,11 @@ impl RunRecord {
         self.status.starts_with("stopped") || self.status.starts_with("not started")
     }
 
+    /// Trained to its end (now or before).
+    pub fn finished(&self) -> bool {
+        matches!(self.status.as_str(), "done" | "trained" | "resumed")
+    }
+
     /// Ended with an error.
     pub(super) fn failed(&self) -> bool {
         self.status.starts_with("failed")

@@ -69,7 +69,8 @@ pub fn run_eval(args: &EvalArgs) -> Res {
         (train::export_run(&run_cfg, &args.run)?, "checkpoint")
     } else {
         (
-            std::fs::read(&model).map_err(|e| CliError::Read(model.clone(), e))?,
+            crate::input::read_file(&model, crate::input::BLOB_BYTES)
+                .map_err(|e| CliError::Read(model.clone(), e))?,
             "model.sfc",
         )
     };

@@ -239,6 +239,12 @@ pub fn run_experiment(args: &ExperimentArgs) -> Res {
     }
     let t = Instant::now();
     let reports = experiments::run(&plan);
+    // Stopped by a signal: say how to go on, then exit with the signal's code.
+    if let Err(e) = &reports {
+        if crate::cli::signals::signalled() {
+            eprintln!("{e}");
+        }
+    }
     crate::cli::signals::exit_if_signalled();
     let reports = reports?;
     if let Some(i) = args.only_run {
@@ -270,6 +276,18 @@ pub fn run_experiment(args: &ExperimentArgs) -> Res {
                 f.best_two_sd,
                 count(f.seeds as u64, "seed", "seeds"),
                 f.wall_s
+            );
+        }
+        let unfinished: Vec<String> = r
+            .runs
+            .iter()
+            .filter(|x| !x.finished())
+            .map(|x| format!("{} ({})", x.run, x.status))
+            .collect();
+        if !unfinished.is_empty() {
+            crate::outln!(
+                "  not finished, so not in final / best (their evaluations so far are in the curves): {}",
+                unfinished.join(", ")
             );
         }
         for p in &r.probes {

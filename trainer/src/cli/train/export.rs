@@ -141,7 +141,8 @@ pub fn run_export(args: &ExportArgs) -> Res {
         (Some(path), _) => {
             let what = format!("the blob {}", path.display());
             refuse_overwrite(&output, &[(path.clone(), what)], &[])?;
-            let bytes = std::fs::read(path).map_err(|e| CliError::Read(path.clone(), e))?;
+            let bytes = crate::input::read_file(path, crate::input::BLOB_BYTES)
+                .map_err(|e| CliError::Read(path.clone(), e))?;
             // The loader's checks here, not on the board.
             let owned = sfcomp_core::blob::OwnedBlob::parse(&bytes)
                 .map_err(|e| CliError::BadBlob(path.clone(), e))?;

@@ -87,10 +87,13 @@ pub trait Figure {
         DB::ErrorType: 'static;
 }
 
-/// Writes `fig` as `<stem>.png` and `<stem>.svg`; returns both paths.
+/// Writes `fig` as `<stem>.png` and `<stem>.svg`; returns both paths. Each
+/// is drawn in memory and then written as a temporary renamed over the path
+/// (`write_atomic`), so a full disk or a stop never leaves a truncated figure
+/// nor clobbers the one before.
 ///
 /// # Errors
-/// A font, drawing or file error, with the file's name.
+/// A font, drawing, encoding or file error, with the file's name.
 pub fn save<F: Figure>(fig: &F, stem: &Path) -> Result<Vec<PathBuf>, Box<dyn Error>> {
     font()?;
     let png = stem.with_extension("png");
@@ -98,15 +101,32 @@ pub fn save<F: Figure>(fig: &F, stem: &Path) -> Result<Vec<PathBuf>, Box<dyn Err
     let named = |p: &Path, e: Box<dyn Error>| -> Box<dyn Error> {
         format!("drawing {}: {e}", p.display()).into()
     };
+    let (w, h) = fig.size();
+    let mut rgb = vec![0u8; w as usize * h as usize * 3];
     {
-        let root = BitMapBackend::new(&png, fig.size()).into_drawing_area();
+        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
         fig.draw(&root).map_err(|e| named(&png, e))?;
         root.present().map_err(|e| named(&png, e.into()))?;
     }
+    let encoded = encode_png(&rgb, w, h).map_err(|e| named(&png, e.into()))?;
+    crate::running::checkpoint::write_atomic(&png, &encoded).map_err(|e| named(&png, e.into()))?;
+    let mut text = String::new();
     {
-        let root = SVGBackend::new(&svg, fig.size()).into_drawing_area();
+        let root = SVGBackend::with_string(&mut text, (w, h)).into_drawing_area();
         fig.draw(&root).map_err(|e| named(&svg, e))?;
         root.present().map_err(|e| named(&svg, e.into()))?;
     }
+    crate::running::checkpoint::write_atomic(&svg, text.as_bytes())
+        .map_err(|e| named(&svg, e.into()))?;
     Ok(vec![png, svg])
+}
+
+/// An 8-bit RGB image as a PNG file's bytes.
+fn encode_png(rgb: &[u8], w: u32, h: u32) -> Result<Vec<u8>, png::EncodingError> {
+    let mut out = Vec::new();
+    let mut enc = png::Encoder::new(&mut out, w, h);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    enc.write_header()?.write_image_data(rgb)?;
+    Ok(out)
 }

@@ -1,6 +1,5 @@
 //! The command line of `sfcomp act`.
 
-use std::io::Read;
 use std::path::PathBuf;
 
 use super::{act, parse_input, table, ActError, ActOptions, RuleChoice};
@@ -88,16 +87,15 @@ pub struct ActArgs {
 /// Unreadable files and everything [`act`] or [`parse_input`] refuses.
 pub fn run(args: &ActArgs) -> Result<(), Box<dyn std::error::Error>> {
     use crate::cli::error::Failure;
-    let blob = std::fs::read(&args.model)
+    use crate::input::{read_file, read_limited, read_text, text, ACT_INPUT_BYTES, BLOB_BYTES};
+    let blob = read_file(&args.model, BLOB_BYTES)
         .map_err(|e| Failure::Input(format!("model {}: {e}", args.model.display())))?;
     let text = if args.input.as_os_str() == "-" {
-        let mut s = String::new();
-        std::io::stdin()
-            .read_to_string(&mut s)
-            .map_err(|e| Failure::Input(format!("standard input: {e}")))?;
-        s
+        read_limited(std::io::stdin().lock(), ACT_INPUT_BYTES)
+            .and_then(text)
+            .map_err(|e| Failure::Input(format!("standard input: {e}")))?
     } else {
-        std::fs::read_to_string(&args.input)
+        read_text(&args.input, ACT_INPUT_BYTES)
             .map_err(|e| Failure::Input(format!("input {}: {e}", args.input.display())))?
     };
     let input =

@@ -78,11 +78,21 @@ pub fn table(out: &ActOutput) -> String {
         }
         let _ = writeln!(s, "{}", line.trim_end());
     }
-    if out.kind == "composition" {
-        let _ = writeln!(
-            s,
-            "(all diagnostics: q, impact, advantage, kappa, gating, composed_std, chosen: --json)"
-        );
+    // The diagnostics this rule gives (the JSON fields that are present).
+    let given: Vec<&str> = [
+        ("q", out.q.is_some()),
+        ("impact", out.impact.is_some()),
+        ("advantage", out.advantage.is_some()),
+        ("kappa", out.kappa.is_some()),
+        ("gating", out.gating.is_some()),
+        ("composed_std", out.composed_std.is_some()),
+        ("chosen", out.chosen.is_some()),
+    ]
+    .into_iter()
+    .filter_map(|(name, present)| present.then_some(name))
+    .collect();
+    if out.kind == "composition" && !given.is_empty() {
+        let _ = writeln!(s, "(all diagnostics: {}: --json)", given.join(", "));
     }
     s
 }

@@ -167,3 +167,40 @@ fn control_characters_of_a_key_are_escaped_in_the_message() {
     assert!(m.contains(r#""\u{1b}[2J\0w\n""#), "{m}");
     assert!(!m.contains(['\u{1b}', '\0', '\n']), "{m:?}");
 }
+
+#[test]
+fn the_table_names_only_the_diagnostics_its_rule_gives() {
+    let b = blob(
+        ModelKind::Composition,
+        EnvId::Pointmass2d,
+        FeatureSet::Simple,
+    );
+    let input = parse_input(r#"{"obs": [0, 0, 0, 0, 0, 0, 0], "w": [1, 1]}"#).unwrap();
+    for rule in Rule::ALL {
+        let out = act(&b, &input, &opts(Some(RuleChoice::Compose(rule)))).unwrap();
+        let json = serde_json::to_value(&out).unwrap();
+        let t = table(&out);
+        let footer = t.lines().last().unwrap();
+        let listed: Vec<&str> = footer
+            .trim_start_matches("(all diagnostics: ")
+            .trim_end_matches(": --json)")
+            .split(", ")
+            .collect();
+        for d in [
+            "q",
+            "impact",
+            "advantage",
+            "kappa",
+            "gating",
+            "composed_std",
+            "chosen",
+        ] {
+            assert_eq!(
+                listed.contains(&d),
+                json.get(d).is_some(),
+                "{}: {d} in {footer:?}",
+                rule.name()
+            );
+        }
+    }
+}

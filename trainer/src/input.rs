@@ -1,0 +1,70 @@
+//! The user's input files, read with a size limit: a path to `/dev/zero`, a
+//! FIFO whose writer never stops, or a mistaken multi-gigabyte file is refused
+//! with an error naming the limit, instead of filling memory until the kernel
+//! kills the process (which then also ignores Ctrl-C, being stuck in the read).
+
+use std::io::{self, Read};
+use std::path::Path;
+
+/// The largest TOML file read (a preset, a config, a search space): 1 MiB, a
+/// thousand times the largest preset.
+pub const TOML_BYTES: u64 = 1 << 20;
+
+/// The largest model blob read: 256 MiB. The format's networks take hundreds
+/// of KiB; the loader caps a blob at 4 GiB, which would only be read to be
+/// refused.
+pub const BLOB_BYTES: u64 = 256 << 20;
+
+/// The largest `sfcomp act` input read: 16 MiB of JSON, about 250 000
+/// observation rows (more go through in several calls). Every row's
+/// diagnostics are held until the answer is printed, about a hundred times
+/// the input's size, so this also bounds the memory an answer takes.
+pub const ACT_INPUT_BYTES: u64 = 16 << 20;
+
+/// All of `r`, unless it holds more than `limit` bytes.
+///
+/// # Errors
+/// The read's, or [`io::ErrorKind::InvalidData`] past the limit.
+pub fn read_limited(r: impl Read, limit: u64) -> io::Result<Vec<u8>> {
+    let mut v = Vec::new();
+    r.take(limit.saturating_add(1)).read_to_end(&mut v)?;
+    if v.len() as u64 > limit {
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidData,
+            format!(
+                "more than {} MiB, the limit for this input (is it the right file?)",
+                limit >> 20
+            ),
+        ));
+    }
+    Ok(v)
+}
+
+/// The file at `path`, unless it holds more than `limit` bytes.
+///
+/// # Errors
+/// As [`read_limited`], or the open's.
+pub fn read_file(path: &Path, limit: u64) -> io::Result<Vec<u8>> {
+    read_limited(std::fs::File::open(path)?, limit)
+}
+
+/// The text file at `path` (UTF-8), unless it holds more than `limit` bytes.
+///
+/// # Errors
+/// As [`read_file`], or [`io::ErrorKind::InvalidData`] for text that is not UTF-8.
+pub fn read_text(path: &Path, limit: u64) -> io::Result<String> {
+    text(read_file(path, limit)?)
+}
+
+/// `bytes` as UTF-8 text.
+///
+/// # Errors
+/// [`io::ErrorKind::InvalidData`], as `std::fs::read_to_string` says it.
+pub fn text(bytes: Vec<u8>) -> io::Result<String> {
+    String::from_utf8(bytes).map_err(|_| {
+        io::Error::new(
+            io::ErrorKind::InvalidData,
+            "stream did not contain valid UTF-8",
+        )
+    })
+}
