@@ -176,6 +176,14 @@ impl fmt::Display for ComposeError {
                 "MSF gating w/||w||_1 needs w >= 0, but w[{index}] < 0 (use reference-compatible mode or another rule)"
             ),
             ComposeError::ZeroTask => write!(f, "MSF gating w/||w||_1 needs w != 0"),
+            // The policy and the SFs do not depend on w: scaling it would not help.
+            ComposeError::NonFinite {
+                stage: stage @ (Stage::Policy | Stage::Psi),
+            } => write!(
+                f,
+                "composition produced a non-finite {}: the model's networks overflow at this observation (weights or observation out of range; w is not used there)",
+                stage.name()
+            ),
             ComposeError::NonFinite { stage } => write!(
                 f,
                 "composition produced a non-finite {} (network outputs out of range, or task weights too large: scale w down)",

@@ -430,3 +430,21 @@ fn policy_means_are_the_forward_means_bit_for_bit() {
     check::<7, 6>(EnvId::Pointmass2d);
     check::<10, 5>(EnvId::Pointer2d);
 }
+
+#[test]
+fn a_non_finite_network_output_does_not_blame_the_task() {
+    use sfcomp_core::compose::{ComposeError, Stage};
+    for stage in [Stage::Policy, Stage::Psi] {
+        let msg = ComposeError::NonFinite { stage }.to_string();
+        assert!(
+            msg.contains(stage.name())
+                && msg.contains("networks overflow")
+                && !msg.contains("scale w down"),
+            "{msg}"
+        );
+    }
+    for stage in [Stage::Q, Stage::Advantage, Stage::Action] {
+        let msg = ComposeError::NonFinite { stage }.to_string();
+        assert!(msg.contains("scale w down"), "{msg}");
+    }
+}

@@ -257,6 +257,58 @@ mod tests {
         );
     }
 
+    /// The fused LayerNorm + ReLU JVP of a batch gives each row's one-row
+    /// result bit for bit, and that is the generic path's (`forward_jvp`,
+    /// then the ReLU's JVP), whatever the number of rows.
+    #[test]
+    fn fused_jvp_rows_equal_one_row_at_a_time_and_the_generic_path() {
+        const N: usize = 128;
+        let val = |i: usize, s: f32| ((i as f32 * 0.731 + s).sin() * 1.7) + 0.1;
+        let g = bytes(&core::array::from_fn::<f32, N, _>(|i| {
+            1.0 + val(i, 0.3) * 0.2
+        }));
+        let b = bytes(&core::array::from_fn::<f32, N, _>(|i| val(i, 2.0) * 0.3));
+        let ln = LayerNorm::<N>::new(Vector::new(&g).unwrap(), Vector::new(&b).unwrap());
+        let rows: Vec<[f32; N]> = (0..5)
+            .map(|r| core::array::from_fn(|i| val(i, r as f32)))
+            .collect();
+        let tangents: Vec<[[f32; N]; 2]> = (0..5)
+            .map(|r| {
+                core::array::from_fn(|k| {
+                    core::array::from_fn(|i| val(i, 10.0 + (2 * r + k) as f32))
+                })
+            })
+            .collect();
+        for len in 1..=5 {
+            let mut x = rows[..len].to_vec();
+            let mut t = tangents[..len].to_vec();
+            ln.forward_relu_jvp_rows(&mut x, &mut t);
+            for r in 0..len {
+                let mut x1 = [rows[r]];
+                let mut t1 = [tangents[r]];
+                ln.forward_relu_jvp_rows(&mut x1, &mut t1);
+                assert_eq!(
+                    x[r].map(f32::to_bits),
+                    x1[0].map(f32::to_bits),
+                    "{len} rows, row {r}"
+                );
+                for k in 0..2 {
+                    assert_eq!(
+                        t[r][k].map(f32::to_bits),
+                        t1[0][k].map(f32::to_bits),
+                        "{len} rows, row {r}, tangent {k}"
+                    );
+                }
+                let mut xg = rows[r];
+                let mut tg = tangents[r];
+                ln.forward_jvp(&mut xg, &mut tg);
+                Activation::Relu.forward_jvp_slice(&mut xg, tg.as_flattened_mut());
+                assert_eq!(x[r], xg, "{len} rows, row {r}: the generic path");
+                assert_eq!(t[r], tg, "{len} rows, row {r}: the generic path's tangents");
+            }
+        }
+    }
+
     #[test]
     fn activation_jvps_match_finite_differences() {
         for act in Activation::ALL {
