@@ -216,9 +216,26 @@ impl SearchSpace {
                     let whole = matches!(defaults.get(name), Some(toml::Value::Integer(_)));
                     range(lo, hi, log, spec.get("step"), whole).map_err(shape)?
                 }
-                _ => {
+                // Each message says what the table has and what it lacks.
+                (Some(_), _, _) => return Err(shape(
+                    "has `choices` and a range's `low` or `high`: give a range or a list, not both"
+                        .into(),
+                )),
+                (None, Some(_), None) => {
                     return Err(shape(
-                        "needs `low` and `high` (a range) or `choices` (a list), not both".into(),
+                        "has `low` but no `high`: a range needs both (or give `choices`, a list)"
+                            .into(),
+                    ))
+                }
+                (None, None, Some(_)) => {
+                    return Err(shape(
+                        "has `high` but no `low`: a range needs both (or give `choices`, a list)"
+                            .into(),
+                    ))
+                }
+                (None, None, None) => {
+                    return Err(shape(
+                        "needs `low` and `high` (a range) or `choices` (a list)".into(),
                     ))
                 }
             };
@@ -322,6 +339,28 @@ fn range(
         if log {
             return Err("`step` and `log = true` do not go together".into());
         }
+        // Optuna samples low, low + step, ... up to high, and where the steps
+        // do not reach high it shrinks the range with a warning: the search
+        // would not be the one the file asks for.
+        let fits = match &sampled {
+            Sampled::Int {
+                low,
+                high,
+                step: Some(s),
+                ..
+            } => (high - low) % s == 0,
+            // Decimal steps are not exact in binary (0.3 / 0.1 is 2.9999999999999996).
+            _ => {
+                let n = (high - low) / s;
+                (n - n.round()).abs() <= 1e-9 * n.max(1.0)
+            }
+        };
+        if !fits {
+            return Err(format!(
+                "`step` ({s}) does not divide the range from `low` ({low}) to `high` ({high}): \
+                 high - low must be a whole number of steps"
+            ));
+        }
     }
     Ok(sampled)
 }
@@ -398,13 +437,39 @@ mod tests {
     }
 
     #[test]
+    fn a_step_must_divide_the_range() {
+        let m = err("[batch_size]\nlow = 128\nhigh = 256\nstep = 1000");
+        assert!(
+            m.contains("[batch_size] `step` (1000) does not divide the range from `low` (128) to `high` (256)"),
+            "{m}"
+        );
+        assert!(err("[batch_size]\nlow = 64\nhigh = 500\nstep = 64").contains("does not divide"));
+        let m = err("[tau]\nlow = 0.01\nhigh = 0.1\nstep = 0.04");
+        assert!(
+            m.contains("[tau] `step` (0.04)") && m.contains("does not divide"),
+            "{m}"
+        );
+        // Decimal steps that divide the range, though not exactly in binary.
+        for ok in [
+            "[dropout]\nlow = 0.0\nhigh = 0.3\nstep = 0.1",
+            "[tau]\nlow = 0.01\nhigh = 0.05\nstep = 0.01",
+            "[target_entropy]\nlow = -4.0\nhigh = 0.0\nstep = 0.5",
+        ] {
+            SearchSpace::parse(ok, "s", &base()).unwrap();
+        }
+    }
+
+    #[test]
     fn bad_spaces_name_the_field_and_the_problem() {
         assert!(err("[lr_sff]\nlow = 1e-4\nhigh = 1e-2").contains("unknown field `lr_sff`"));
         assert!(err("[lr_sff]\nlow = 1e-4\nhigh = 1e-2").contains("lr_sf"));
         assert!(err("[seed]\nchoices = [1, 2]").contains("`seed` cannot be searched"));
         assert!(err("[tau]\nlow = 0.1\nhigh = 0.01").contains("must be below `high`"));
         assert!(err("[tau]\nlow = 0.0\nhigh = 0.1\nlog = true").contains("needs `low` above 0"));
-        assert!(err("[tau]\nlow = 0.01").contains("needs `low` and `high`"));
+        assert!(err("[tau]\nlow = 0.01").contains("has `low` but no `high`"));
+        assert!(err("[tau]\nhigh = 0.01").contains("has `high` but no `low`"));
+        assert!(err("[tau]\nlog = true").contains("needs `low` and `high`"));
+        assert!(err("[tau]\nlow = 0.01\nhigh = 0.1\nchoices = [0.1]").contains("not both"));
         assert!(err("[tau]\nlow = 0.01\nhigh = 0.1\nlg = true").contains("unknown key `lg`"));
         assert!(err("[batch_size]\nchoices = []").contains("non-empty list"));
         // The config's own checks reach the endpoints and the choices.
