@@ -187,6 +187,23 @@ def sqlite_study():
     ok(f"best.toml (trial {best['number']}) trains with `sfcomp train --preset FILE`, its model with the tuned networks ({nets})")
 
 
+def slurm_files():
+    """tune --slurm into a folder with a space: the #SBATCH line and the printed
+    command quoted (no Slurm needed: nothing is submitted)."""
+    out = fresh(os.path.join(OUT, "slurm files", "my study"))
+    r = sfcomp(*tune_args(out, "spaced", "--slurm", "2"))
+    check(r.returncode == 0, f"tune --slurm: exit {r.returncode}\n{r.stdout}{r.stderr}")
+    script = os.path.join(out, "slurm", "tune.sbatch")
+    text = open(script).read()
+    check(f'#SBATCH --output="{out}/slurm/worker-%a.log"\n' in text, f"the #SBATCH --output line:\n{text}")
+    prefix = "submit it with: sbatch "
+    line = ([l for l in r.stdout.splitlines() if l.startswith(prefix)] or [prefix])[0]
+    # Pasted into a shell, the command names the script.
+    words = subprocess.run(["bash", "-c", "printf '%s\\n' " + line[len(prefix):]], capture_output=True, text=True)
+    check(words.stdout.splitlines() == [script], f"the printed command `{line}` gives {words.stdout.splitlines()}")
+    ok(f"tune --slurm into a folder with a space: quoted #SBATCH --output and `{line}`")
+
+
 def interrupted_study():
     """SIGTERM to `sfcomp tune`: exit 143, the trial checkpointed; the same
     command again retries it from its run folder."""
@@ -419,6 +436,7 @@ def main():
     try:
         refusals()
         sqlite_study()
+        slurm_files()
         interrupted_study()
         failing_study()
         storage = postgres()

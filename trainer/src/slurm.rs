@@ -58,16 +58,41 @@ pub fn quote(s: &str) -> String {
     }
 }
 
+/// A value in an `#SBATCH` line: as it is where it is safe, else in double
+/// quotes. sbatch splits those lines itself, not the shell: quotes group,
+/// a backslash escapes the next character (inside quotes too), and an
+/// unquoted `#` starts a comment.
+pub fn sbatch_quote(s: &str) -> String {
+    let safe = !s.is_empty()
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_./=:,+@%".contains(c));
+    if safe {
+        s.into()
+    } else {
+        format!("\"{}\"", s.replace('\\', r"\\").replace('"', r#"\""#))
+    }
+}
+
 impl Batch {
     /// The script's text.
     pub fn script(&self) -> String {
         let mut s = String::from("#!/bin/bash\n");
-        s += &format!("#SBATCH --job-name={}\n", self.name);
+        s += &format!("#SBATCH --job-name={}\n", sbatch_quote(&self.name));
         if let Some(n) = self.array {
             s += &format!("#SBATCH --array=1-{n}\n");
         }
         s += &format!("#SBATCH --cpus-per-task={}\n", self.cpus);
-        s += &format!("#SBATCH --output={}\n", self.log.display());
+        // sbatch expands `%` in the file name (`%a`, the array task) and
+        // everywhere else in the path: a `%` of the folder is written `%%`.
+        let log = match (self.log.parent(), self.log.file_name()) {
+            (Some(dir), Some(file)) => format!(
+                "{}/{}",
+                dir.display().to_string().replace('%', "%%"),
+                file.to_string_lossy()
+            ),
+            _ => self.log.display().to_string(),
+        };
+        s += &format!("#SBATCH --output={}\n", sbatch_quote(&log));
         s += "# Written by sfcomp; the folders must be shared by the nodes that run it.\n";
         s += "set -euo pipefail\n";
         s += &format!("cd {}\n", quote(&self.cwd.display().to_string()));
@@ -165,8 +190,33 @@ mod tests {
         assert!(s.contains("#SBATCH --array=1-3\n"), "{s}");
         assert!(s.contains("#SBATCH --cpus-per-task=2\n"));
         assert!(s.contains("cd '/work dir'\n"));
+        assert!(s.contains("#SBATCH --output=/o/slurm/run-%a.log\n"), "{s}");
         assert!(
             s.ends_with("exec /bin/sfcomp --only-run \"$SLURM_ARRAY_TASK_ID\"\n"),
+            "{s}"
+        );
+    }
+
+    #[test]
+    fn sbatch_lines_quote_spaces_quotes_and_percent_signs() {
+        assert_eq!(sbatch_quote("sfcomp-tune-a_b.1"), "sfcomp-tune-a_b.1");
+        assert_eq!(sbatch_quote("a b"), "\"a b\"");
+        assert_eq!(sbatch_quote(r#"say "hi" \ #1"#), r#""say \"hi\" \\ #1""#);
+        let b = Batch {
+            name: "sfcomp-tune-my study".into(),
+            array: Some(2),
+            cpus: 1,
+            log: "/o 100%/slurm/worker-%a.log".into(),
+            cwd: "/".into(),
+            command: vec!["true".into()],
+        };
+        let s = b.script();
+        assert!(
+            s.contains("#SBATCH --job-name=\"sfcomp-tune-my study\"\n"),
+            "{s}"
+        );
+        assert!(
+            s.contains("#SBATCH --output=\"/o 100%%/slurm/worker-%a.log\"\n"),
             "{s}"
         );
     }

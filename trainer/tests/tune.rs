@@ -1,9 +1,10 @@
-//! `sfcomp tune` where no Python is needed: a search space refused before
-//! anything is written. The searches themselves (Optuna, workers, faults) are
-//! scripts/tune-test.py's.
+//! `sfcomp tune` and `sfcomp experiment --slurm` where no Python is needed: a
+//! search space refused before anything is written, and the Slurm files and
+//! printed commands of a folder whose path has spaces. The searches themselves
+//! (Optuna, workers, faults) are scripts/tune-test.py's.
 
 mod support;
-use support::{sfcomp, text, Scratch};
+use support::{sfcomp, sfcomp_ok, text, Scratch};
 
 /// `sfcomp tune` with the search space `space` (a file in `dir`): exit 2 with
 /// the message, and no study folder made.
@@ -63,4 +64,69 @@ fn a_range_without_an_end_says_which() {
     assert!(m.contains("[tau] has `low` but no `high`"), "{m}");
     let m = refused_space(&dir, "[tau]\nhigh = 0.01\n");
     assert!(m.contains("[tau] has `high` but no `low`"), "{m}");
+}
+
+/// What bash makes of `words`: one line per word.
+fn shell_words(words: &str) -> Vec<String> {
+    let out = std::process::Command::new("bash")
+        .arg("-c")
+        .arg(format!("printf '%s\\n' {words}"))
+        .output()
+        .expect("run bash");
+    text(&out.stdout).lines().map(str::to_string).collect()
+}
+
+#[test]
+fn slurm_files_and_the_printed_command_quote_a_folder_with_spaces() {
+    let dir = Scratch::new("slurm space");
+    // A space, a quote and a `%`, which sbatch would expand.
+    let out = dir.join("my \"exp\" 100%");
+    let r = sfcomp_ok(&[
+        "experiment".as_ref(),
+        "transfer".as_ref(),
+        "--env".as_ref(),
+        "pointmass2d".as_ref(),
+        "--agents".as_ref(),
+        "sac".as_ref(),
+        "--seeds".as_ref(),
+        "1".as_ref(),
+        "--preset".as_ref(),
+        "tiny".as_ref(),
+        "--out".as_ref(),
+        out.as_os_str(),
+        "--slurm".as_ref(),
+    ]);
+    let slurm = out.join("slurm");
+    let shown = out.display().to_string();
+    let runs = std::fs::read_to_string(slurm.join("runs.sbatch")).unwrap();
+    // sbatch's own reading of the line: quotes group, `\` escapes, `%%` is `%`.
+    let want = format!(
+        "#SBATCH --output=\"{}/slurm/run-%a.log\"\n",
+        shown.replace('"', "\\\"").replace('%', "%%")
+    );
+    assert!(runs.contains(&want), "{want} not in:\n{runs}");
+    let aggregate = std::fs::read_to_string(slurm.join("aggregate.sbatch")).unwrap();
+    assert!(
+        aggregate.contains(&want.replace("run-%a", "aggregate")),
+        "{aggregate}"
+    );
+    // The printed command pastes into a shell as one word: the script's path.
+    let stdout = text(&r.stdout);
+    let line = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("submit both with: bash "))
+        .unwrap_or_else(|| panic!("no submit line in:\n{stdout}"));
+    let submit = slurm.join("submit.sh").display().to_string();
+    assert_eq!(shell_words(line), [submit.as_str()], "{line}");
+    // And so do the script's paths in submit.sh.
+    let script = std::fs::read_to_string(&submit).unwrap();
+    let first = script
+        .lines()
+        .find_map(|l| l.strip_prefix("job=$(sbatch --parsable "))
+        .and_then(|l| l.strip_suffix(')'))
+        .unwrap_or_else(|| panic!("{script}"));
+    assert_eq!(
+        shell_words(first),
+        [slurm.join("runs.sbatch").display().to_string()]
+    );
 }

@@ -382,12 +382,16 @@ fn write_slurm(args: &TuneArgs, spec: &Spec, k: usize) -> Result<(), TuneError> 
     crate::outln!("wrote {} (an array of {k} tuning workers)", path.display());
     if args.submit {
         let job = slurm::submit(&path, None)?;
+        // Commands to paste: quoted as the shell reads them.
         crate::outln!(
             "submitted: job {job}; when it ends, `sfcomp tune --report {}`",
-            spec.out.display()
+            slurm::quote(&spec.out.display().to_string())
         );
     } else {
-        crate::outln!("submit it with: sbatch {}", path.display());
+        crate::outln!(
+            "submit it with: sbatch {}",
+            slurm::quote(&path.display().to_string())
+        );
     }
     Ok(())
 }

@@ -187,7 +187,11 @@ fn write_slurm(args: &ExperimentArgs, plan: &crate::experiments::Plan) -> Res {
             "submitted: runs job {job}, aggregation job {after} (after every run succeeded)"
         );
     } else {
-        crate::outln!("submit both with: bash {}", submit_path.display());
+        // A command to paste: quoted as the shell reads it.
+        crate::outln!(
+            "submit both with: bash {}",
+            slurm::quote(&submit_path.display().to_string())
+        );
     }
     Ok(())
 }
