@@ -187,6 +187,49 @@ def sqlite_study():
     ok(f"best.toml (trial {best['number']}) trains with `sfcomp train --preset FILE`, its model with the tuned networks ({nets})")
 
 
+def trainings(out):
+    return subprocess.run(["pgrep", "-f", f"{out}/trials"], capture_output=True, text=True).stdout.split()
+
+
+def killed_worker():
+    """kill -9 of the only worker: its training gets one SIGTERM and writes its
+    checkpoint; `sfcomp tune` exits 1 saying that trials are left; the same
+    command again retries the trial from that checkpoint."""
+    out = fresh(os.path.join(OUT, "killed"))
+    # Trials long enough to be killed in.
+    args = tune_args(out, "killed", "--pruner", "none", "--set", "episodes=6", trials=2)
+    log = open(os.path.join(out, "first.out"), "w+")
+    p = subprocess.Popen([SFCOMP, *args], stdout=log, stderr=subprocess.STDOUT)
+    deadline = time.time() + 300
+    while time.time() < deadline:
+        log.seek(0)
+        if " episode 1: " in log.read():
+            break
+        time.sleep(0.2)
+    worker = subprocess.run(["pgrep", "-P", str(p.pid), "-f", "driver.py worker"], capture_output=True, text=True)
+    os.kill(int(worker.stdout.split()[0]), signal.SIGKILL)
+    code = p.wait(timeout=300)
+    log.seek(0)
+    text = log.read()
+    check(code == 1 and "worker 1 was killed (signal 9)" in text and "2 of the 2 trials have no result yet" in text
+          and "run the same command again" in text, f"one worker killed: exit {code}\n{text}")
+    deadline = time.time() + 120
+    while trainings(out) and time.time() < deadline:
+        time.sleep(0.2)
+    check(not trainings(out), "the dead worker's training is still running")
+    trial = open(os.path.join(out, "trials", "0000.log")).read()
+    check(trial.count("SIGTERM: finishing this step") == 1 and "second signal" not in trial
+          and "(checkpoint written)" in trial, f"the dead worker's training did not stop once, checkpointed:\n{trial[-600:]}")
+    check(os.path.isdir(os.path.join(out, "trials", "0000", "checkpoint")), "the dead worker's trial wrote no checkpoint")
+    r = sfcomp(*args)
+    check(r.returncode == 0 and "trial 1 started (retry of 0)" in r.stdout, f"rerun: exit {r.returncode}\n{r.stdout}{r.stderr}")
+    check_study(f"sqlite:///{out}/study.db", "killed", out, 2, killed=1)
+    retry = open(os.path.join(out, "trials", "0001.log")).read()
+    check("resuming" in retry, f"the retry did not resume the checkpoint:\n{retry[-800:]}")
+    ok("the only worker killed by -9: its training stopped with one SIGTERM and a checkpoint, exit 1 (trials left); "
+       "the same command retried the trial from the checkpoint")
+
+
 def slurm_files():
     """tune --slurm into a folder with a space: the #SBATCH line and the printed
     command quoted (no Slurm needed: nothing is submitted)."""
@@ -294,8 +337,11 @@ def postgres():
     for l in logs:
         l.seek(0)
     texts = [l.read() for l in logs]
-    check(codes == [0, 0], f"postgres workers exited {codes}:\n{texts[0]}\n{texts[1]}")
-    check("killed by signal 9" in texts[0], f"no word of the killed worker:\n{texts[0]}")
+    # The killed worker's command has no worker left to retry its trial: it
+    # says so and fails; the other command retries it and finishes the study.
+    check(codes == [1, 0], f"postgres workers exited {codes}:\n{texts[0]}\n{texts[1]}")
+    check("killed by signal 9" in texts[0] and "no worker of this command was left to retry its trial" in texts[0],
+          f"no word of the killed worker:\n{texts[0]}")
     ts = check_study(storage, "pg", out, 6, killed=1)
     dead = [t for t in ts if t.number in {parent(u) for u in ts}]
     check(len(dead) == 1 and dead[0].number in running and dead[0].state.name == "FAIL",
@@ -436,6 +482,7 @@ def main():
     try:
         refusals()
         sqlite_study()
+        killed_worker()
         slurm_files()
         interrupted_study()
         failing_study()

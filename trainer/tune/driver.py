@@ -10,6 +10,7 @@ search space):
     python driver.py check  DIR/tune.json          packages, storage, study
     python driver.py worker DIR/tune.json INDEX    one worker
     python driver.py report DIR/tune.json          trials.csv, best.json, figures
+    python driver.py guard CMD...                  (a worker's) one trial's training
 
 Exit statuses that `sfcomp tune` turns into messages: 0 done, 1 failure,
 3 missing package (first stdout line `missing <package>`), 4 storage refused
@@ -220,11 +221,55 @@ def run_dir(spec, number):
     return os.path.join(spec["out"], "trials", f"{number:04d}")
 
 
-def die_with_parent():
-    # The training stops (and checkpoints) when its worker dies, even by kill -9:
-    # no orphan keeps training a trial the study has given up.
+def dying_with_parent(signum):
+    """A preexec_fn: the child gets `signum` when this process dies, even by kill -9."""
+    parent = os.getpid()
     libc = ctypes.CDLL(None, use_errno=True)
-    libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+    def preexec():
+        libc.prctl(1, signum)  # PR_SET_PDEATHSIG
+        if os.getppid() != parent:
+            # The parent died before the prctl: no signal would come.
+            os._exit(1)
+
+    return preexec
+
+
+def guard(cmd):
+    """`driver.py guard CMD...`: runs a trial's training between its worker and
+    it, so that a worker killed by -9 stops the training with exactly one
+    SIGTERM (one checkpoint, not the abort a second signal asks for).
+
+    Linux sends a parent-death signal each time the child is re-parented, and
+    the child of a dying process of many threads (the worker: its heartbeat,
+    numpy's pool) is handed from thread to thread as they exit, one signal
+    each. This process has one thread: the worker's death kills it (SIGKILL),
+    and the training, re-parented once, gets one SIGTERM. SIGINT and SIGTERM
+    from the worker (a stop, a pruned trial) are passed on; the training's
+    exit status is this process's."""
+    child, pending = [], []
+
+    def forward(signum, _frame):
+        if child:
+            child[0].send_signal(signum)
+        else:
+            pending.append(signum)  # the training is not started yet
+
+    signal.signal(signal.SIGINT, forward)
+    signal.signal(signal.SIGTERM, forward)
+    try:
+        child.append(subprocess.Popen(cmd, preexec_fn=dying_with_parent(signal.SIGTERM)))
+    except OSError as e:
+        print(f"error: {cmd[0]}: {e}", flush=True)
+        sys.exit(1)
+    for signum in pending:
+        child[0].send_signal(signum)
+    code = child[0].wait()
+    if code < 0:
+        # Killed by a signal: so is this process, for the worker to see.
+        signal.signal(-code, signal.SIG_DFL)
+        os.kill(os.getpid(), -code)
+    sys.exit(code if code >= 0 else 128 - code)
 
 
 def sample(trial, space):
@@ -299,7 +344,9 @@ def objective(spec, index):
         with open(log_path, "ab") as log:
             # Its own session: a Ctrl-C on the terminal reaches the worker, which
             # passes one SIGINT on (a second would skip the checkpoint).
-            child = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, preexec_fn=die_with_parent,
+            # The guard between: see guard(). It dies with this worker, even by kill -9.
+            child = subprocess.Popen([sys.executable, os.path.abspath(__file__), "guard", *cmd], stdout=log,
+                                     stderr=subprocess.STDOUT, preexec_fn=dying_with_parent(signal.SIGKILL),
                                      start_new_session=True)
             seen, last, step = 0, None, 0
             try:
@@ -532,6 +579,9 @@ def report(spec):
         "states": {s: sum(t.state.name == s for t in trials) for s in ("COMPLETE", "PRUNED", "FAIL", "RUNNING", "WAITING")},
         "best": None if best is None else {"number": best.number, "value": best.value, "params": best.params, "run": best.user_attrs.get("run", "")},
         "importances": importances,
+        # Of --trials, those without their result yet (running, waiting or not
+        # started): `sfcomp tune` fails where a dead worker left some.
+        "trials_left": max(0, spec["trials"] - sum(t.state.name in FINISHED for t in counted(trials))),
     }
     write_atomic(os.path.join(out, "best.json"), json.dumps(summary, indent=2) + "\n")
     figures(spec, trials, importances)
@@ -623,6 +673,8 @@ def main():
     # of its own) and its children inherit the mask: unblock them here, so
     # that a worker and its trainings hear them.
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+    if sys.argv[1:2] == ["guard"] and len(sys.argv) > 2:
+        guard(sys.argv[2:])
     if len(sys.argv) < 3 or sys.argv[1] not in ("check", "worker", "report"):
         sys.exit(__doc__)
     with open(sys.argv[2]) as f:

@@ -135,9 +135,32 @@ pub fn run(args: &TuneArgs) -> Result<(), Box<dyn std::error::Error>> {
         crate::running::progress::count(spec.episodes as u64, "episode", "episodes"),
         spec.out.display()
     );
-    let problems = run_workers(&driver, args.workers);
+    let (mut problems, killed) = run_workers(&driver, args.workers);
     crate::cli::signals::exit_if_signalled();
     report(&spec, &driver.python)?;
+    if !killed.is_empty() {
+        // A killed worker's trial is retried by a worker still running; where
+        // none was left to do it, the study is not what was asked for.
+        let left = tuning::trials_left(&spec.out)?;
+        if left > 0 {
+            let list = |f: fn(&(usize, i32)) -> String| {
+                killed.iter().map(f).collect::<Vec<_>>().join(", ")
+            };
+            let (who, signals) = (list(|k| k.0.to_string()), list(|k| k.1.to_string()));
+            let (one, trials) = (killed.len() == 1, spec.trials);
+            problems.push(format!(
+                "{} {who} {} killed (signal{} {signals}) and no worker of this command was left \
+                 to retry {}: {left} of the {trials} trials {} no result yet; run the same command \
+                 again (or let the study's workers elsewhere finish it): a dead worker's trial is \
+                 retried from its checkpoint once it has missed three heartbeats",
+                if one { "worker" } else { "workers" },
+                if one { "was" } else { "were" },
+                if one { "" } else { "s" },
+                if one { "its trial" } else { "their trials" },
+                if left == 1 { "has" } else { "have" },
+            ));
+        }
+    }
     if !problems.is_empty() {
         return Err(TuneError::Workers(problems).into());
     }
@@ -238,10 +261,12 @@ fn trial_threads(args: &TuneArgs) -> usize {
 }
 
 /// Runs `k` workers to the end; a signal reaches each of them once. Returns
-/// what went wrong with any of them.
-fn run_workers(driver: &Driver, k: usize) -> Vec<String> {
+/// what went wrong with any of them, and the workers killed by a signal not
+/// passed on from here (number, signal).
+fn run_workers(driver: &Driver, k: usize) -> (Vec<String>, Vec<(usize, i32)>) {
     let stop = crate::cli::signals::listen();
     let mut problems = Vec::new();
+    let mut killed = Vec::new();
     let mut workers: Vec<(usize, Child)> = Vec::new();
     for i in 1..=k {
         match driver.spawn_worker(i) {
@@ -262,8 +287,10 @@ fn run_workers(driver: &Driver, k: usize) -> Vec<String> {
             Ok(Some(status)) => {
                 if let Some(p) = worker_problem(*i, status) {
                     eprintln!("{p}");
-                    if status.code().is_some() {
-                        problems.push(p);
+                    match killed_by(status) {
+                        Some(sig) if !passed_on => killed.push((*i, sig)),
+                        Some(_) => {}
+                        None => problems.push(p),
                     }
                 }
                 false
@@ -275,7 +302,21 @@ fn run_workers(driver: &Driver, k: usize) -> Vec<String> {
         });
         std::thread::sleep(Duration::from_millis(100));
     }
-    problems
+    (problems, killed)
+}
+
+/// The signal that killed a process, if one did.
+fn killed_by(status: std::process::ExitStatus) -> Option<i32> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::process::ExitStatusExt;
+        status.signal()
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = status;
+        None
+    }
 }
 
 #[cfg(unix)]
@@ -294,14 +335,10 @@ fn terminate(_c: &Child) {}
 /// warning for one killed by a signal (its trial is retried), a problem for
 /// one that failed.
 fn worker_problem(i: usize, status: std::process::ExitStatus) -> Option<String> {
-    #[cfg(unix)]
-    {
-        use std::os::unix::process::ExitStatusExt;
-        if let Some(sig) = status.signal() {
-            return Some(format!(
-                "warning: worker {i} was killed by signal {sig}; its trial fails once its heartbeat is missed, and another worker retries it"
-            ));
-        }
+    if let Some(sig) = killed_by(status) {
+        return Some(format!(
+            "warning: worker {i} was killed by signal {sig}; its trial fails once its heartbeat is missed, and a worker of the study retries it"
+        ));
     }
     match status.code() {
         Some(0 | 130 | 143) => None,

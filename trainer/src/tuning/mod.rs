@@ -251,6 +251,25 @@ pub fn read_spec(out: &Path) -> Result<Spec, TuneError> {
     serde_json::from_str(&text).map_err(|e| TuneError::Io(path, std::io::Error::other(e)))
 }
 
+/// Of `--trials`, those without their result in the report just written
+/// (`trials_left` of `<out>/best.json`): running, waiting or not started.
+///
+/// # Errors
+/// [`TuneError::Io`].
+pub fn trials_left(out: &Path) -> Result<u64, TuneError> {
+    let path = out.join("best.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| TuneError::Io(path.clone(), e))?;
+    serde_json::from_str::<serde_json::Value>(&text)
+        .ok()
+        .and_then(|v| v["trials_left"].as_u64())
+        .ok_or_else(|| {
+            TuneError::Io(
+                path,
+                std::io::Error::other("no `trials_left` (written by another sfcomp?)"),
+            )
+        })
+}
+
 /// Writes `text` to `path` through a temporary file and a rename: never half a file.
 ///
 /// # Errors
