@@ -158,10 +158,22 @@ def sqlite_study():
     r3 = sfcomp(*tune_args(out, "sq", workers=2))
     check(r3.returncode == 0 and "started" not in r3.stdout and len(load(storage, "sq").trials) == 6, "a rerun trained again")
     ok("rerunning the command trains nothing more")
-    # Another search under the same name is refused.
+    # Another search under the same name is refused, and leaves the folder's
+    # files as they were.
+    files = folder_files(out)
     r4 = sfcomp(*tune_args(out, "sq", "--seed", "2"))
     check(r4.returncode == 2 and "study sq is a search with another seed" in r4.stderr, f"other search: {r4.stderr}")
-    ok("the same study name with other arguments is refused")
+    check(folder_files(out) == files, "the refused search changed the study's files")
+    ok("the same study name with other arguments is refused, the folder untouched")
+    # Another study in the same folder is refused before anything is written:
+    # its trials would be numbered from 0 in the same trials/.
+    for trials in (1, 2):
+        r6 = sfcomp(*tune_args(out, "other", trials=trials))
+        check(r6.returncode == 2 and f"--out {out} holds study `sq`, not `other`" in r6.stderr
+              and "another --out" in r6.stderr, f"another study in the folder: exit {r6.returncode}\n{r6.stdout}{r6.stderr}")
+        check(folder_files(out) == files, "another study changed the first study's files")
+    check(len(load(storage, "sq").trials) == 6, "another study added trials to the first")
+    ok(f"another --study in the same --out is refused, the first study's files untouched: {r6.stderr.strip()[:100]}")
     # The best preset trains.
     best = json.load(open(os.path.join(out, "best.json")))["best"]
     run = os.path.join(OUT, "best-run")
@@ -185,6 +197,19 @@ def sqlite_study():
           and nets["policy"]["layer_norm"] == best["params"]["policy_layer_norm"],
           f"the best run's model has networks {nets}, not the tuned ones: {info.stderr}")
     ok(f"best.toml (trial {best['number']}) trains with `sfcomp train --preset FILE`, its model with the tuned networks ({nets})")
+
+
+def folder_files(out):
+    """Every file of a study folder (but the SQLite database, which Optuna
+    touches on reading) with its bytes."""
+    files = {}
+    for d, _, names in os.walk(out):
+        for n in names:
+            path = os.path.join(d, n)
+            if n != "study.db" and not n.startswith(".budget"):
+                with open(path, "rb") as f:
+                    files[os.path.relpath(path, out)] = f.read()
+    return files
 
 
 def trainings(out):
@@ -228,6 +253,20 @@ def killed_worker():
     check("resuming" in retry, f"the retry did not resume the checkpoint:\n{retry[-800:]}")
     ok("the only worker killed by -9: its training stopped with one SIGTERM and a checkpoint, exit 1 (trials left); "
        "the same command retried the trial from the checkpoint")
+
+
+def stale_run_folder():
+    """A trial whose run folder exists already (left by another study) fails,
+    without reporting that folder's evaluations as its own."""
+    out = fresh(os.path.join(OUT, "stale"))
+    os.makedirs(os.path.join(out, "trials", "0000"))
+    with open(os.path.join(out, "trials", "0000", "metrics.jsonl"), "w") as f:
+        f.write(json.dumps({"episode": 1, "eval_return": 123.0}) + "\n")
+    r = sfcomp(*tune_args(out, "stale", trials=1))
+    ts = load(f"sqlite:///{out}/study.db", "stale").get_trials()
+    check(r.returncode == 0 and [t.state.name for t in ts] == ["FAIL"] and not ts[0].intermediate_values
+          and "exists already" in ts[0].user_attrs.get("error", ""), f"a stale run folder: {ts}\n{r.stdout}{r.stderr}")
+    ok("a trial whose run folder exists already fails, reporting nothing of it")
 
 
 def slurm_files():
@@ -483,6 +522,7 @@ def main():
         refusals()
         sqlite_study()
         killed_worker()
+        stale_run_folder()
         slurm_files()
         interrupted_study()
         failing_study()

@@ -189,7 +189,7 @@ def check(spec):
         diff = [k for k in mine if mine[k] != theirs.get(k)]
         die(STUDY, "study", f"{spec['study']} is a search with another {', '.join(diff)} "
             f"(agent {theirs.get('agent')}, env {theirs.get('env')}, preset {theirs.get('preset')}); "
-            "use another --study, or the same arguments as the study's first run")
+            "use another --study (with another --out), or the same arguments as the study's first run")
     retry_interrupted(study, spec)
     print("ok", flush=True)
 
@@ -330,11 +330,12 @@ def objective(spec, index):
             cmd += ["--set", s]
         for k, v in params.items():
             cmd += ["--set", f"{k}={toml_value(v)}"]
+        if os.path.exists(out):
+            # Not this trial's: its metrics.jsonl would be reported as this trial's.
+            raise RuntimeError(f"{out} exists already (a run of another study?)")
         if parent is not None and os.path.isdir(os.path.join(run_dir(spec, parent), "checkpoint")):
             # A retry continues its parent's run folder where its checkpoint left it.
             os.makedirs(os.path.dirname(out), exist_ok=True)
-            if os.path.exists(out):
-                raise RuntimeError(f"{out} exists already")
             os.rename(run_dir(spec, parent), out)
             cmd.append("--resume")
         shown = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in params.items())

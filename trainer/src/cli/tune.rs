@@ -118,7 +118,6 @@ pub fn run(args: &TuneArgs) -> Result<(), Box<dyn std::error::Error>> {
     }
     let spec = prepare(args)?;
     let driver = tuning::write_study_files(&spec, python)?;
-    driver.check(&spec.storage)?;
     if let Some(k) = args.slurm {
         return Ok(write_slurm(args, &spec, k)?);
     }
@@ -233,12 +232,14 @@ fn prepare(args: &TuneArgs) -> Result<Spec, TuneError> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("tune").join(&study));
-    std::fs::create_dir_all(&out).map_err(|e| TuneError::Io(out.clone(), e))?;
     spec.out = slurm::absolute(&out);
     spec.storage = args
         .storage
         .clone()
         .unwrap_or_else(|| tuning::default_storage(&spec.out));
+    // Before anything is written there.
+    tuning::check_folder(&spec.out, &study, &spec.storage)?;
+    std::fs::create_dir_all(&out).map_err(|e| TuneError::Io(out.clone(), e))?;
     Ok(spec)
 }
 

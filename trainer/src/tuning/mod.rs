@@ -64,6 +64,16 @@ pub enum TuneError {
     /// A study of that name that searches something else.
     #[error("study {0}")]
     Study(String),
+    /// An `--out` folder that holds another study (another name or storage).
+    #[error("--out {} holds study {held}, not {asked}: its trials/, trials.csv, best.json and best.toml are that study's; use another --out for this one", .out.display())]
+    OtherStudy {
+        /// The folder.
+        out: PathBuf,
+        /// The study it holds (and its storage where that differs).
+        held: String,
+        /// The study asked for.
+        asked: String,
+    },
     /// `--report` on a folder without a study.
     #[error("{} holds no study (no tune.json): give the --out folder of a `sfcomp tune` run", .0.display())]
     NoStudy(PathBuf),
@@ -124,6 +134,7 @@ impl TuneError {
                 | Self::Python { .. }
                 | Self::MissingPackage { .. }
                 | Self::Study(_)
+                | Self::OtherStudy { .. }
                 | Self::NoStudy(_)
                 | Self::Range { .. }
         )
@@ -235,6 +246,49 @@ pub fn hide_password(url: &str) -> String {
     url.to_string()
 }
 
+/// Refuses `study` on `storage` in a folder that holds another study (its
+/// tune.json): that study numbers the trials there from 0 as this one would,
+/// so this one's trials would read, report and write over that one's.
+///
+/// # Errors
+/// [`TuneError::OtherStudy`], [`TuneError::Io`].
+pub fn check_folder(out: &Path, study: &str, storage: &str) -> Result<(), TuneError> {
+    let path = out.join("tune.json");
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(TuneError::Io(path, e)),
+    };
+    // Only the fields that say which study: a tune.json of another version
+    // of sfcomp names its study too.
+    let held: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| TuneError::Io(path.clone(), e.into()))?;
+    let field = |k: &str| held[k].as_str().unwrap_or_default().to_string();
+    let (held_study, held_storage) = (field("study"), field("storage"));
+    // A folder moved elsewhere keeps its study.db: both default storages are the same study.
+    let default = |dir: &Path| default_storage(&crate::slurm::absolute(dir));
+    // The same database whatever password reaches it.
+    let database = |url: &str| hide_password(url).replacen(":***@", "@", 1);
+    let same_storage = database(&held_storage) == database(storage)
+        || (held_storage == default(Path::new(&field("out"))) && storage == default(out));
+    if held_study == study && same_storage {
+        return Ok(());
+    }
+    let (held, asked) = if held_study == study {
+        (
+            format!("`{held_study}` on {}", hide_password(&held_storage)),
+            format!("`{study}` on {}", hide_password(storage)),
+        )
+    } else {
+        (format!("`{held_study}`"), format!("`{study}`"))
+    };
+    Err(TuneError::OtherStudy {
+        out: out.to_path_buf(),
+        held,
+        asked,
+    })
+}
+
 /// Reads `<out>/tune.json`.
 ///
 /// # Errors
@@ -281,19 +335,36 @@ pub fn write_atomic(path: &Path, text: &str) -> Result<(), TuneError> {
         .map_err(|e| TuneError::Io(path.to_path_buf(), e))
 }
 
-/// The study's files in `spec.out`: tune.json and driver.py; returns their
-/// driver, run by `python`.
+/// The study's files in `spec.out`: driver.py, then, once the driver's check
+/// passed (packages, storage, the study's identity), tune.json; returns their
+/// driver, run by `python`. The check reads a copy of its own, so that a
+/// refused study leaves the folder's tune.json as it was.
 ///
 /// # Errors
-/// [`TuneError::Io`].
+/// [`TuneError::Io`] and [`Driver::check`]'s.
 pub fn write_study_files(spec: &Spec, python: PathBuf) -> Result<Driver, TuneError> {
     std::fs::create_dir_all(spec.out.join("trials"))
         .map_err(|e| TuneError::Io(spec.out.join("trials"), e))?;
     let json = serde_json::to_string_pretty(spec)
         .map_err(|e| TuneError::Io(spec.out.join("tune.json"), std::io::Error::other(e)))?;
-    write_atomic(&spec.out.join("tune.json"), &format!("{json}\n"))?;
     write_atomic(&spec.out.join("driver.py"), driver::DRIVER)?;
-    Ok(Driver::of(&spec.out, python))
+    let driver = Driver::of(&spec.out, python);
+    let pending = spec
+        .out
+        .join(format!("tune.json.check{}", std::process::id()));
+    std::fs::write(&pending, format!("{json}\n")).map_err(|e| TuneError::Io(pending.clone(), e))?;
+    let checked = Driver {
+        spec: pending.clone(),
+        ..driver.clone()
+    }
+    .check(&spec.storage)
+    .and_then(|()| {
+        std::fs::rename(&pending, &driver.spec).map_err(|e| TuneError::Io(driver.spec.clone(), e))
+    });
+    if checked.is_err() {
+        let _ = std::fs::remove_file(&pending);
+    }
+    checked.map(|()| driver)
 }
 
 /// The config of a trial before its sampled values: the preset, the agent, the
@@ -316,6 +387,44 @@ pub fn base_config(spec: &Spec) -> Result<config::Config, ConfigError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_folder_takes_only_the_study_it_holds() {
+        let dir = std::env::temp_dir().join(format!("sfcomp-check-folder-{}", std::process::id()));
+        let (old, moved) = (dir.join("old"), dir.join("moved"));
+        std::fs::create_dir_all(&moved).unwrap();
+        // An empty folder takes any study.
+        check_folder(&moved, "a", "sqlite:///x.db").unwrap();
+        let held = |storage: &str| {
+            let json = serde_json::json!({"study": "a", "storage": storage, "out": old});
+            std::fs::write(moved.join("tune.json"), json.to_string()).unwrap();
+        };
+        // Moved with its study.db: the default storages of both places are one study.
+        held(&default_storage(&old));
+        check_folder(&moved, "a", &default_storage(&moved)).unwrap();
+        let m = check_folder(&moved, "b", &default_storage(&moved))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            m.contains("holds study `a`, not `b`") && m.contains("another --out"),
+            "{m}"
+        );
+        assert!(
+            check_folder(&moved, "a", "sqlite:////elsewhere.db").is_err(),
+            "another storage"
+        );
+        // The same database with another password; the password in no message.
+        held("postgresql://u:secret@h/db");
+        check_folder(&moved, "a", "postgresql://u:other@h/db").unwrap();
+        let m = check_folder(&moved, "a", "postgresql://u:secret@h/db2")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            m.contains("`a` on postgresql://u:***@h/db, not `a` on") && !m.contains("secret"),
+            "{m}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn storage_urls_are_checked_before_anything_starts() {
