@@ -158,10 +158,22 @@ def sqlite_study():
     r3 = sfcomp(*tune_args(out, "sq", workers=2))
     check(r3.returncode == 0 and "started" not in r3.stdout and len(load(storage, "sq").trials) == 6, "a rerun trained again")
     ok("rerunning the command trains nothing more")
-    # Another search under the same name is refused.
+    # Another search under the same name is refused, and leaves the folder's
+    # files as they were.
+    files = folder_files(out)
     r4 = sfcomp(*tune_args(out, "sq", "--seed", "2"))
     check(r4.returncode == 2 and "study sq is a search with another seed" in r4.stderr, f"other search: {r4.stderr}")
-    ok("the same study name with other arguments is refused")
+    check(folder_files(out) == files, "the refused search changed the study's files")
+    ok("the same study name with other arguments is refused, the folder untouched")
+    # Another study in the same folder is refused before anything is written:
+    # its trials would be numbered from 0 in the same trials/.
+    for trials in (1, 2):
+        r6 = sfcomp(*tune_args(out, "other", trials=trials))
+        check(r6.returncode == 2 and f"--out {out} holds study `sq`, not `other`" in r6.stderr
+              and "another --out" in r6.stderr, f"another study in the folder: exit {r6.returncode}\n{r6.stdout}{r6.stderr}")
+        check(folder_files(out) == files, "another study changed the first study's files")
+    check(len(load(storage, "sq").trials) == 6, "another study added trials to the first")
+    ok(f"another --study in the same --out is refused, the first study's files untouched: {r6.stderr.strip()[:100]}")
     # The best preset trains.
     best = json.load(open(os.path.join(out, "best.json")))["best"]
     run = os.path.join(OUT, "best-run")
@@ -185,6 +197,93 @@ def sqlite_study():
           and nets["policy"]["layer_norm"] == best["params"]["policy_layer_norm"],
           f"the best run's model has networks {nets}, not the tuned ones: {info.stderr}")
     ok(f"best.toml (trial {best['number']}) trains with `sfcomp train --preset FILE`, its model with the tuned networks ({nets})")
+
+
+def folder_files(out):
+    """Every file of a study folder (but the SQLite database, which Optuna
+    touches on reading) with its bytes."""
+    files = {}
+    for d, _, names in os.walk(out):
+        for n in names:
+            path = os.path.join(d, n)
+            if n != "study.db" and not n.startswith(".budget"):
+                with open(path, "rb") as f:
+                    files[os.path.relpath(path, out)] = f.read()
+    return files
+
+
+def trainings(out):
+    return subprocess.run(["pgrep", "-f", f"{out}/trials"], capture_output=True, text=True).stdout.split()
+
+
+def killed_worker():
+    """kill -9 of the only worker: its training gets one SIGTERM and writes its
+    checkpoint; `sfcomp tune` exits 1 saying that trials are left; the same
+    command again retries the trial from that checkpoint."""
+    out = fresh(os.path.join(OUT, "killed"))
+    # Trials long enough to be killed in.
+    args = tune_args(out, "killed", "--pruner", "none", "--set", "episodes=6", trials=2)
+    log = open(os.path.join(out, "first.out"), "w+")
+    p = subprocess.Popen([SFCOMP, *args], stdout=log, stderr=subprocess.STDOUT)
+    deadline = time.time() + 300
+    while time.time() < deadline:
+        log.seek(0)
+        if " episode 1: " in log.read():
+            break
+        time.sleep(0.2)
+    worker = subprocess.run(["pgrep", "-P", str(p.pid), "-f", "driver.py worker"], capture_output=True, text=True)
+    os.kill(int(worker.stdout.split()[0]), signal.SIGKILL)
+    code = p.wait(timeout=300)
+    log.seek(0)
+    text = log.read()
+    check(code == 1 and "worker 1 was killed (signal 9)" in text and "2 of the 2 trials have no result yet" in text
+          and "run the same command again" in text, f"one worker killed: exit {code}\n{text}")
+    deadline = time.time() + 120
+    while trainings(out) and time.time() < deadline:
+        time.sleep(0.2)
+    check(not trainings(out), "the dead worker's training is still running")
+    trial = open(os.path.join(out, "trials", "0000.log")).read()
+    check(trial.count("SIGTERM: finishing this step") == 1 and "second signal" not in trial
+          and "(checkpoint written)" in trial, f"the dead worker's training did not stop once, checkpointed:\n{trial[-600:]}")
+    check(os.path.isdir(os.path.join(out, "trials", "0000", "checkpoint")), "the dead worker's trial wrote no checkpoint")
+    r = sfcomp(*args)
+    check(r.returncode == 0 and "trial 1 started (retry of 0)" in r.stdout, f"rerun: exit {r.returncode}\n{r.stdout}{r.stderr}")
+    check_study(f"sqlite:///{out}/study.db", "killed", out, 2, killed=1)
+    retry = open(os.path.join(out, "trials", "0001.log")).read()
+    check("resuming" in retry, f"the retry did not resume the checkpoint:\n{retry[-800:]}")
+    ok("the only worker killed by -9: its training stopped with one SIGTERM and a checkpoint, exit 1 (trials left); "
+       "the same command retried the trial from the checkpoint")
+
+
+def stale_run_folder():
+    """A trial whose run folder exists already (left by another study) fails,
+    without reporting that folder's evaluations as its own."""
+    out = fresh(os.path.join(OUT, "stale"))
+    os.makedirs(os.path.join(out, "trials", "0000"))
+    with open(os.path.join(out, "trials", "0000", "metrics.jsonl"), "w") as f:
+        f.write(json.dumps({"episode": 1, "eval_return": 123.0}) + "\n")
+    r = sfcomp(*tune_args(out, "stale", trials=1))
+    ts = load(f"sqlite:///{out}/study.db", "stale").get_trials()
+    check(r.returncode == 0 and [t.state.name for t in ts] == ["FAIL"] and not ts[0].intermediate_values
+          and "exists already" in ts[0].user_attrs.get("error", ""), f"a stale run folder: {ts}\n{r.stdout}{r.stderr}")
+    ok("a trial whose run folder exists already fails, reporting nothing of it")
+
+
+def slurm_files():
+    """tune --slurm into a folder with a space: the #SBATCH line and the printed
+    command quoted (no Slurm needed: nothing is submitted)."""
+    out = fresh(os.path.join(OUT, "slurm files", "my study"))
+    r = sfcomp(*tune_args(out, "spaced", "--slurm", "2"))
+    check(r.returncode == 0, f"tune --slurm: exit {r.returncode}\n{r.stdout}{r.stderr}")
+    script = os.path.join(out, "slurm", "tune.sbatch")
+    text = open(script).read()
+    check(f'#SBATCH --output="{out}/slurm/worker-%a.log"\n' in text, f"the #SBATCH --output line:\n{text}")
+    prefix = "submit it with: sbatch "
+    line = ([l for l in r.stdout.splitlines() if l.startswith(prefix)] or [prefix])[0]
+    # Pasted into a shell, the command names the script.
+    words = subprocess.run(["bash", "-c", "printf '%s\\n' " + line[len(prefix):]], capture_output=True, text=True)
+    check(words.stdout.splitlines() == [script], f"the printed command `{line}` gives {words.stdout.splitlines()}")
+    ok(f"tune --slurm into a folder with a space: quoted #SBATCH --output and `{line}`")
 
 
 def interrupted_study():
@@ -277,8 +376,11 @@ def postgres():
     for l in logs:
         l.seek(0)
     texts = [l.read() for l in logs]
-    check(codes == [0, 0], f"postgres workers exited {codes}:\n{texts[0]}\n{texts[1]}")
-    check("killed by signal 9" in texts[0], f"no word of the killed worker:\n{texts[0]}")
+    # The killed worker's command has no worker left to retry its trial: it
+    # says so and fails; the other command retries it and finishes the study.
+    check(codes == [1, 0], f"postgres workers exited {codes}:\n{texts[0]}\n{texts[1]}")
+    check("killed by signal 9" in texts[0] and "no worker of this command was left to retry its trial" in texts[0],
+          f"no word of the killed worker:\n{texts[0]}")
     ts = check_study(storage, "pg", out, 6, killed=1)
     dead = [t for t in ts if t.number in {parent(u) for u in ts}]
     check(len(dead) == 1 and dead[0].number in running and dead[0].state.name == "FAIL",
@@ -419,6 +521,9 @@ def main():
     try:
         refusals()
         sqlite_study()
+        killed_worker()
+        stale_run_folder()
+        slurm_files()
         interrupted_study()
         failing_study()
         storage = postgres()

@@ -1,0 +1,132 @@
+//! `sfcomp tune` and `sfcomp experiment --slurm` where no Python is needed: a
+//! search space refused before anything is written, and the Slurm files and
+//! printed commands of a folder whose path has spaces. The searches themselves
+//! (Optuna, workers, faults) are scripts/tune-test.py's.
+
+mod support;
+use support::{sfcomp, sfcomp_ok, text, Scratch};
+
+/// `sfcomp tune` with the search space `space` (a file in `dir`): exit 2 with
+/// the message, and no study folder made.
+#[track_caller]
+fn refused_space(dir: &Scratch, space: &str) -> String {
+    std::fs::create_dir_all(&**dir).unwrap();
+    let file = dir.join("space.toml");
+    std::fs::write(&file, space).unwrap();
+    let out = dir.join("study");
+    let r = sfcomp(&[
+        "tune".as_ref(),
+        "--agent".as_ref(),
+        "sac".as_ref(),
+        "--env".as_ref(),
+        "pointmass2d".as_ref(),
+        "--trials".as_ref(),
+        "1".as_ref(),
+        "--preset".as_ref(),
+        "tiny".as_ref(),
+        "--space".as_ref(),
+        file.as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+        // Never reached: the space is refused first.
+        "--python".as_ref(),
+        "/nonexistent/python3".as_ref(),
+    ]);
+    let stderr = text(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{space}: {stderr}");
+    assert!(!out.exists(), "{space}: the study folder was made");
+    stderr
+}
+
+#[test]
+fn a_step_that_does_not_divide_its_range_is_refused() {
+    let dir = Scratch::new("tune-step");
+    let m = refused_space(&dir, "[batch_size]\nlow = 128\nhigh = 256\nstep = 1000\n");
+    assert!(
+        m.contains(
+            "[batch_size] `step` (1000) does not divide the range from `low` (128) to `high` (256)"
+        ),
+        "{m}"
+    );
+    let m = refused_space(&dir, "[tau]\nlow = 0.01\nhigh = 0.05\nstep = 0.03\n");
+    assert!(
+        m.contains(
+            "[tau] `step` (0.03) does not divide the range from `low` (0.01) to `high` (0.05)"
+        ),
+        "{m}"
+    );
+}
+
+#[test]
+fn a_range_without_an_end_says_which() {
+    let dir = Scratch::new("tune-ends");
+    let m = refused_space(&dir, "[tau]\nlow = 0.001\n");
+    assert!(m.contains("[tau] has `low` but no `high`"), "{m}");
+    let m = refused_space(&dir, "[tau]\nhigh = 0.01\n");
+    assert!(m.contains("[tau] has `high` but no `low`"), "{m}");
+}
+
+/// What bash makes of `words`: one line per word.
+fn shell_words(words: &str) -> Vec<String> {
+    let out = std::process::Command::new("bash")
+        .arg("-c")
+        .arg(format!("printf '%s\\n' {words}"))
+        .output()
+        .expect("run bash");
+    text(&out.stdout).lines().map(str::to_string).collect()
+}
+
+#[test]
+fn slurm_files_and_the_printed_command_quote_a_folder_with_spaces() {
+    let dir = Scratch::new("slurm space");
+    // A space, a quote and a `%`, which sbatch would expand.
+    let out = dir.join("my \"exp\" 100%");
+    let r = sfcomp_ok(&[
+        "experiment".as_ref(),
+        "transfer".as_ref(),
+        "--env".as_ref(),
+        "pointmass2d".as_ref(),
+        "--agents".as_ref(),
+        "sac".as_ref(),
+        "--seeds".as_ref(),
+        "1".as_ref(),
+        "--preset".as_ref(),
+        "tiny".as_ref(),
+        "--out".as_ref(),
+        out.as_os_str(),
+        "--slurm".as_ref(),
+    ]);
+    let slurm = out.join("slurm");
+    let shown = out.display().to_string();
+    let runs = std::fs::read_to_string(slurm.join("runs.sbatch")).unwrap();
+    // sbatch's own reading of the line: quotes group, `\` escapes, `%%` is `%`.
+    let want = format!(
+        "#SBATCH --output=\"{}/slurm/run-%a.log\"\n",
+        shown.replace('"', "\\\"").replace('%', "%%")
+    );
+    assert!(runs.contains(&want), "{want} not in:\n{runs}");
+    let aggregate = std::fs::read_to_string(slurm.join("aggregate.sbatch")).unwrap();
+    assert!(
+        aggregate.contains(&want.replace("run-%a", "aggregate")),
+        "{aggregate}"
+    );
+    // The printed command pastes into a shell as one word: the script's path.
+    let stdout = text(&r.stdout);
+    let line = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("submit both with: bash "))
+        .unwrap_or_else(|| panic!("no submit line in:\n{stdout}"));
+    let submit = slurm.join("submit.sh").display().to_string();
+    assert_eq!(shell_words(line), [submit.as_str()], "{line}");
+    // And so do the script's paths in submit.sh.
+    let script = std::fs::read_to_string(&submit).unwrap();
+    let first = script
+        .lines()
+        .find_map(|l| l.strip_prefix("job=$(sbatch --parsable "))
+        .and_then(|l| l.strip_suffix(')'))
+        .unwrap_or_else(|| panic!("{script}"));
+    assert_eq!(
+        shell_words(first),
+        [slurm.join("runs.sbatch").display().to_string()]
+    );
+}
