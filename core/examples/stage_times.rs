@@ -37,6 +37,14 @@ fn best_of(mut f: impl FnMut()) -> f64 {
     b
 }
 
+/// A 128-wide LayerNorm's `gamma` and `beta`, as blob bytes.
+fn layer_norm_bytes() -> (Vec<u8>, Vec<u8>) {
+    let bytes = |f: fn(f32) -> f32| -> Vec<u8> {
+        (0..128).flat_map(|i| f(i as f32).to_le_bytes()).collect()
+    };
+    (bytes(|i| 1.0 + i * 1e-3), bytes(|i| i * 1e-3))
+}
+
 /// Best of 20 blocks of the core's FMA loop, in multiply-adds per µs.
 fn fma_peak() -> f64 {
     let mut best = 0.0f64;
@@ -148,12 +156,7 @@ fn dac_stages() {
         m_act.matmul_acc(black_box(&acts), h.as_flattened_mut());
         black_box(h);
     });
-    let gb: Vec<u8> = (0..128)
-        .flat_map(|i| (1.0 + i as f32 * 1e-3).to_le_bytes())
-        .collect();
-    let bb: Vec<u8> = (0..128)
-        .flat_map(|i| (i as f32 * 1e-3).to_le_bytes())
-        .collect();
+    let (gb, bb) = layer_norm_bytes();
     let ln = LayerNorm::<128>::new(Vector::new(&gb).unwrap(), Vector::new(&bb).unwrap());
     let t6: [[[f32; 128]; A]; D] = core::array::from_fn(|r| [row(2 * r), row(2 * r + 1)]);
     let norm = best("layernorm+relu jvp 6 rows", || {
@@ -306,12 +309,7 @@ fn main() {
         m64.matmul_acc(core::slice::from_ref(black_box(&x64)), &mut y);
         black_box(y);
     });
-    let gb: Vec<u8> = (0..128)
-        .flat_map(|i| (1.0 + i as f32 * 1e-3).to_le_bytes())
-        .collect();
-    let bb: Vec<u8> = (0..128)
-        .flat_map(|i| (i as f32 * 1e-3).to_le_bytes())
-        .collect();
+    let (gb, bb) = layer_norm_bytes();
     let ln = LayerNorm::<128>::new(Vector::new(&gb).unwrap(), Vector::new(&bb).unwrap());
     best("layernorm+relu 5 rows", || {
         let mut h = black_box(x);

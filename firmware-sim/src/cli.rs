@@ -17,7 +17,7 @@
 use std::convert::Infallible;
 use std::ffi::OsString;
 use std::fs::File;
-use std::io::{BufWriter, Read, Write};
+use std::io::{BufWriter, Write};
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand};
@@ -269,18 +269,9 @@ const BLOB_BYTES: u64 = 256 << 20;
 
 /// Reads the blob file and applies `blob-bitflip`. Held cache-line aligned, as
 /// a firmware's flash image is (`TENSOR_ALIGN`).
-fn read_blob(path: &PathBuf, bitflip: Option<u64>) -> Result<AlignedBytes, CliError> {
-    let cannot = |e: String| CliError::Usage(format!("cannot read model {}: {e}", path.display()));
-    let mut bytes = Vec::new();
-    File::open(path)
-        .and_then(|f| f.take(BLOB_BYTES + 1).read_to_end(&mut bytes))
-        .map_err(|e| cannot(e.to_string()))?;
-    if bytes.len() as u64 > BLOB_BYTES {
-        return Err(cannot(format!(
-            "more than {} MiB, the limit for a blob (is it the right file?)",
-            BLOB_BYTES >> 20
-        )));
-    }
+fn read_blob(path: &std::path::Path, bitflip: Option<u64>) -> Result<AlignedBytes, CliError> {
+    let mut bytes = crate::input::read_limited(path, BLOB_BYTES, "a blob")
+        .map_err(|e| CliError::Usage(format!("cannot read model {}: {e}", path.display())))?;
     if let Some(bit) = bitflip {
         flip_bit(&mut bytes, bit).map_err(CliError::Usage)?;
     }

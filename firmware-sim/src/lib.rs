@@ -13,6 +13,7 @@
 //! - the host (feature `host`): [`sim`] (the plant loop, timing), [`faults`]
 //!   (sensor/actuator fault injection), [`schedule`] (TOML task schedules),
 //!   [`tasks`] (`--task` strings), [`report`] (text and JSON), [`trace`] (CSV),
+//!   [`input`] (input files read with a size limit),
 //!   [`cli`] (the `sfcomp-firmware-sim` command).
 #![cfg_attr(not(feature = "host"), no_std)]
 #![forbid(unsafe_code)]
@@ -25,6 +26,8 @@ pub mod slots;
 pub mod cli;
 #[cfg(feature = "host")]
 pub mod faults;
+#[cfg(feature = "host")]
+pub mod input;
 #[cfg(feature = "host")]
 pub mod report;
 #[cfg(feature = "host")]

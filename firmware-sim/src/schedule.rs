@@ -19,7 +19,6 @@
 //! (at most 499 at 60 Hz, 8 at 1 Hz; [`build_plan`] checks it at the rate).
 //! If the first segment starts after 0, the `--task` task flies until then.
 
-use std::io::Read;
 use std::path::Path;
 
 use serde::Deserialize;
@@ -138,18 +137,10 @@ impl Schedule {
     pub fn load(path: &Path) -> Result<Self, String> {
         // Capped: a path to `/dev/zero` or a huge wrong file is refused, not
         // read until memory runs out.
-        const LIMIT: u64 = 1 << 20;
         let cannot = |e: String| format!("cannot read schedule {}: {e}", path.display());
-        let mut text = String::new();
-        std::fs::File::open(path)
-            .and_then(|f| f.take(LIMIT + 1).read_to_string(&mut text))
-            .map_err(|e| cannot(e.to_string()))?;
-        if text.len() as u64 > LIMIT {
-            return Err(cannot(format!(
-                "more than {} MiB, the limit for a schedule",
-                LIMIT >> 20
-            )));
-        }
+        let bytes = crate::input::read_limited(path, 1 << 20, "a schedule").map_err(cannot)?;
+        let text = String::from_utf8(bytes)
+            .map_err(|_| cannot("stream did not contain valid UTF-8".into()))?;
         Self::parse(&text, &path.display().to_string())
     }
 }

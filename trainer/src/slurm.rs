@@ -42,16 +42,21 @@ pub struct Batch {
     pub command: Vec<String>,
 }
 
+/// Whether `s` reads as itself to the shell and to sbatch: not empty, and only
+/// characters neither gives a meaning.
+fn plain(s: &str) -> bool {
+    !s.is_empty()
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_./=:,+@%".contains(c))
+}
+
 /// The shell word for `s`: as it is where it is safe, else in single quotes;
 /// `$SLURM_ARRAY_TASK_ID` stays a variable.
 pub fn quote(s: &str) -> String {
     if s == "$SLURM_ARRAY_TASK_ID" {
         return "\"$SLURM_ARRAY_TASK_ID\"".into();
     }
-    let safe = !s.is_empty()
-        && s.chars()
-            .all(|c| c.is_ascii_alphanumeric() || "-_./=:,+@%".contains(c));
-    if safe {
+    if plain(s) {
         s.into()
     } else {
         format!("'{}'", s.replace('\'', r"'\''"))
@@ -63,10 +68,7 @@ pub fn quote(s: &str) -> String {
 /// a backslash escapes the next character (inside quotes too), and an
 /// unquoted `#` starts a comment.
 pub fn sbatch_quote(s: &str) -> String {
-    let safe = !s.is_empty()
-        && s.chars()
-            .all(|c| c.is_ascii_alphanumeric() || "-_./=:,+@%".contains(c));
-    if safe {
+    if plain(s) {
         s.into()
     } else {
         format!("\"{}\"", s.replace('\\', r"\\").replace('"', r#"\""#))

@@ -252,6 +252,20 @@ fn only_run_trains_one_run_of_the_pool_in_its_order() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
+/// `sfcomp experiment single` of one SAC run on Pointmass2D, tiny preset.
+const SINGLE_SAC: [&str; 10] = [
+    "experiment",
+    "single",
+    "--env",
+    "pointmass2d",
+    "--agents",
+    "sac",
+    "--seeds",
+    "1",
+    "--preset",
+    "tiny",
+];
+
 /// The tiny plan's settings as `--set` flags, plus `extra`.
 fn set_flags(extra: &[&str]) -> Vec<String> {
     [
@@ -275,23 +289,10 @@ fn paths_and_only_run_are_refused_as_bad_input_before_training() {
     let file = dir.join("afile");
     std::fs::write(&file, b"not a folder").unwrap();
     let not_utf8 = dir.join(std::ffi::OsStr::from_bytes(b"bad\xffname"));
-    let base = [
-        "experiment",
-        "single",
-        "--env",
-        "pointmass2d",
-        "--agents",
-        "sac",
-        "--seeds",
-        "1",
-        "--preset",
-        "tiny",
-        "--progress",
-        "quiet",
-    ];
+    let base = [&SINGLE_SAC[..], &["--progress", "quiet"]].concat();
     let run = |extra: &[&std::ffi::OsStr]| {
         Command::new(env!("CARGO_BIN_EXE_sfcomp"))
-            .args(base)
+            .args(&base)
             .args(set_flags(&["episodes=1"]))
             .args(extra)
             .output()
@@ -348,26 +349,13 @@ fn paths_and_only_run_are_refused_as_bad_input_before_training() {
 #[test]
 fn a_stopped_experiment_says_how_to_go_on_and_its_partial_runs_are_not_final() {
     let out = tmp("partial");
-    let args: Vec<String> = [
-        "experiment",
-        "single",
-        "--env",
-        "pointmass2d",
-        "--agents",
-        "sac",
-        "--seeds",
-        "1",
-        "--preset",
-        "tiny",
-        "--progress",
-        "lines",
-        "--out",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .chain([out.display().to_string()])
-    .chain(set_flags(&["episodes=200"]))
-    .collect();
+    let args: Vec<String> = [&SINGLE_SAC[..], &["--progress", "lines", "--out"]]
+        .concat()
+        .iter()
+        .map(|s| s.to_string())
+        .chain([out.display().to_string()])
+        .chain(set_flags(&["episodes=200"]))
+        .collect();
     let mut child = Command::new(env!("CARGO_BIN_EXE_sfcomp"))
         .args(&args)
         .stdout(std::process::Stdio::piped())
