@@ -204,7 +204,7 @@ fn open_special(path: &Path) -> io::Result<File> {
 /// This process's stdout as a `File` (a duplicate of its descriptor) if
 /// `path` names it: the same file or pipe however named (`/dev/stdout`, or the
 /// file stdout is redirected to).
-pub fn stdout_file(path: &Path) -> Option<File> {
+fn stdout_file(path: &Path) -> Option<File> {
     #[cfg(unix)]
     {
         use std::os::fd::AsFd;

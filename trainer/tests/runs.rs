@@ -646,6 +646,23 @@ fn eval_and_resume_check_the_finished_runs_files_they_read() {
         );
         assert_eq!(std::fs::read(&model).unwrap(), before[&model]);
     }
+    // A deleted model.sfc makes the run unfinished: the resume exports the
+    // final checkpoint's model again.
+    std::fs::remove_file(&model).unwrap();
+    sfcomp_ok(&["train", "--resume", "--out", &r, "--progress", "quiet"]);
+    assert_eq!(std::fs::read(&model).unwrap(), before[&model]);
+    // One past the blob limit (a sparse file: no disk taken) is written again.
+    std::fs::File::create(&model)
+        .unwrap()
+        .set_len((256 << 20) + 1)
+        .unwrap();
+    let out = sfcomp_ok(&["train", "--resume", "--out", &r, "--progress", "quiet"]);
+    let said = text(&out.stdout);
+    assert!(
+        said.contains("model.sfc was larger than any model: written again from the checkpoint"),
+        "{said}"
+    );
+    assert_eq!(std::fs::read(&model).unwrap(), before[&model]);
     // The repair writes under the run's lock: while another process holds
     // it (an extension training there), the resume is refused and model.sfc
     // is left as it is.

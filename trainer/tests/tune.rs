@@ -13,6 +13,14 @@ fn refused_space(dir: &Scratch, space: &str) -> String {
     std::fs::create_dir_all(&**dir).unwrap();
     let file = dir.join("space.toml");
     std::fs::write(&file, space).unwrap();
+    refused_space_file(dir, &file)
+}
+
+/// `sfcomp tune --space file`: exit 2 with the message, and no study folder
+/// made in `dir`.
+#[track_caller]
+fn refused_space_file(dir: &Scratch, file: &std::path::Path) -> String {
+    std::fs::create_dir_all(&**dir).unwrap();
     let out = dir.join("study");
     let r = sfcomp(&[
         "tune".as_ref(),
@@ -33,9 +41,21 @@ fn refused_space(dir: &Scratch, space: &str) -> String {
         "/nonexistent/python3".as_ref(),
     ]);
     let stderr = text(&r.stderr);
-    assert_eq!(r.status.code(), Some(2), "{space}: {stderr}");
-    assert!(!out.exists(), "{space}: the study folder was made");
+    let file = file.display();
+    assert_eq!(r.status.code(), Some(2), "{file}: {stderr}");
+    assert!(!out.exists(), "{file}: the study folder was made");
     stderr
+}
+
+#[test]
+fn an_endless_space_file_is_refused_at_the_limit() {
+    // `/dev/zero` never ends: read whole, it would fill memory.
+    let dir = Scratch::new("tune-endless");
+    let m = refused_space_file(&dir, "/dev/zero".as_ref());
+    assert!(
+        m.contains("--space /dev/zero: more than 1 MiB, the limit for this input"),
+        "{m}"
+    );
 }
 
 #[test]

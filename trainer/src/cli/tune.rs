@@ -218,7 +218,8 @@ fn prepare(args: &TuneArgs) -> Result<Spec, TuneError> {
     spec.episodes = base.episodes;
     let (text, origin) = match &args.space {
         Some(p) => (
-            std::fs::read_to_string(p).map_err(|e| TuneError::SpaceFile(p.clone(), e))?,
+            crate::input::read_text(p, crate::input::TOML_BYTES)
+                .map_err(|e| TuneError::SpaceFile(p.clone(), e))?,
             p.display().to_string(),
         ),
         None => (DEFAULT_SPACE.to_string(), "built-in".to_string()),

@@ -204,12 +204,13 @@ pub enum ExperimentError {
 /// Refuses, before anything is trained or written, paths the outputs cannot
 /// record (not UTF-8) and output folders that are files.
 fn check_paths(plan: &Plan) -> Result<(), ExperimentError> {
+    // (flag, path, whether the experiment writes into it as a folder)
     let paths = [
-        ("--out", Some(&plan.out)),
-        ("--runs", Some(&plan.runs)),
-        ("--from", plan.from.as_ref()),
+        ("--out", Some(&plan.out), true),
+        ("--runs", Some(&plan.runs), true),
+        ("--from", plan.from.as_ref(), false),
     ];
-    for (flag, path) in paths {
+    for (flag, path, written) in paths {
         let Some(path) = path else { continue };
         if path.to_str().is_none() {
             return Err(ExperimentError::NotUtf8 {
@@ -217,7 +218,7 @@ fn check_paths(plan: &Plan) -> Result<(), ExperimentError> {
                 path: path.clone(),
             });
         }
-        if flag != "--from" && path.exists() && !path.is_dir() {
+        if written && path.exists() && !path.is_dir() {
             return Err(ExperimentError::NotAFolder {
                 flag,
                 path: path.clone(),

@@ -221,19 +221,17 @@ impl SearchSpace {
                     "has `choices` and a range's `low` or `high`: give a range or a list, not both"
                         .into(),
                 )),
-                (None, Some(_), None) => {
-                    return Err(shape(
-                        "has `low` but no `high`: a range needs both (or give `choices`, a list)"
-                            .into(),
-                    ))
+                (None, low, high) if low.is_some() != high.is_some() => {
+                    let (has, lacks) = if low.is_some() {
+                        ("low", "high")
+                    } else {
+                        ("high", "low")
+                    };
+                    return Err(shape(format!(
+                        "has `{has}` but no `{lacks}`: a range needs both (or give `choices`, a list)"
+                    )));
                 }
-                (None, None, Some(_)) => {
-                    return Err(shape(
-                        "has `high` but no `low`: a range needs both (or give `choices`, a list)"
-                            .into(),
-                    ))
-                }
-                (None, None, None) => {
+                (None, _, _) => {
                     return Err(shape(
                         "needs `low` and `high` (a range) or `choices` (a list)".into(),
                     ))

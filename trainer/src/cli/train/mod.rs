@@ -241,12 +241,19 @@ pub fn run_train(args: &TrainArgs) -> Res {
             // lock: a process extending the run at the same time writes it too.
             let _lock = train::RunLock::acquire(&out)?;
             let model = out.join("model.sfc");
-            let bytes = std::fs::read(&model).map_err(|e| CliError::Read(model.clone(), e))?;
+            // One past the blob limit is not the final model either. (A
+            // missing one makes the run unfinished: the resume exports it.)
+            let (bytes, was) = match crate::input::read_file(&model, crate::input::BLOB_BYTES) {
+                Ok(bytes) => (bytes, "was not the model of the final checkpoint (a write cut short, or another file copied in)"),
+                Err(e) if e.kind() == std::io::ErrorKind::InvalidData => {
+                    (Vec::new(), "was larger than any model")
+                }
+                Err(e) => return Err(CliError::Read(model.clone(), e).into()),
+            };
             if let Some(fin) = train::final_model_if_other(&cfg, &out, &bytes)? {
                 checkpoint::write_atomic(&model, &fin).map_err(train::TrainError::from)?;
                 crate::outln!(
-                    "{} was not the model of the final checkpoint (a write cut short, or \
-                     another file copied in): written again from the checkpoint",
+                    "{} {was}: written again from the checkpoint",
                     model.display()
                 );
             }
