@@ -8,6 +8,8 @@
 //! see docs/benchmarks.md). Rule names
 //! as arguments time only those rules, e.g. `-- msf dac`. Lines starting with
 //! `#` name the kernel and the FMA peak measured before and after (`fma_loop`).
+mod common;
+use common::{best_of, fma_peak};
 use sfcomp_core::blob::writer::{random_model, BlobMeta};
 use sfcomp_core::blob::{AlignedBytes, ModelKind};
 use sfcomp_core::compose::{ComposeConfig, Composer, Mode, Rule};
@@ -41,15 +43,7 @@ fn shape<const S: usize, const D: usize>(env: EnvId, label: &str) {
                         .unwrap(),
                 );
             };
-            let mut best = f64::MAX;
-            for _ in 0..40 {
-                let n = 2000;
-                let s = Instant::now();
-                for _ in 0..n {
-                    step();
-                }
-                best = best.min(s.elapsed().as_secs_f64() / n as f64 * 1e6);
-            }
+            let best = best_of(&mut step);
             let mut calls: Vec<f64> = (0..5000)
                 .map(|_| {
                     let s = Instant::now();
@@ -67,18 +61,6 @@ fn shape<const S: usize, const D: usize>(env: EnvId, label: &str) {
         }
     }
 }
-/// Best of 20 blocks of the FMA loop, in multiply-adds per second.
-fn fma_peak() -> f64 {
-    let mut best = 0.0f64;
-    for _ in 0..20 {
-        let s = Instant::now();
-        let (v, macs) = sfcomp_core::mlp::fma_loop(black_box(200_000), black_box(0.5));
-        black_box(v);
-        best = best.max(macs as f64 / s.elapsed().as_secs_f64());
-    }
-    best
-}
-
 fn main() {
     let k = sfcomp_core::Kernel::active();
     println!("# kernel {k} ({:?} multiply-add)", k.arithmetic());

@@ -8,6 +8,8 @@
 //! `perf record`. With `dac` it times the stages of one DAC step (exploit,
 //! Pointmass2D) instead, with the FMA peak measured before and after, and
 //! prints the floor that the stages at their best times give.
+mod common;
+use common::{best_of, fma_peak};
 use sfcomp_core::blob::writer::{random_model, BlobMeta};
 use sfcomp_core::blob::{AlignedBytes, ModelKind};
 use sfcomp_core::compose::{ComposeConfig, Composer, Mode, Rule};
@@ -15,25 +17,10 @@ use sfcomp_core::mlp::{LayerNorm, Matrix, Vector};
 use sfcomp_core::nets::CompositionModel;
 use sfcomp_core::task::{EnvId, FeatureSet};
 use std::hint::black_box;
-use std::time::Instant;
 
 fn best(label: &str, f: impl FnMut()) -> f64 {
     let b = best_of(f);
     println!("{label:<28} {b:.3}");
-    b
-}
-
-/// Best of 40 blocks of 2000 calls, in µs per call.
-fn best_of(mut f: impl FnMut()) -> f64 {
-    let mut b = f64::MAX;
-    for _ in 0..40 {
-        let n = 2000;
-        let s = Instant::now();
-        for _ in 0..n {
-            f();
-        }
-        b = b.min(s.elapsed().as_secs_f64() / n as f64 * 1e6);
-    }
     b
 }
 
@@ -43,18 +30,6 @@ fn layer_norm_bytes() -> (Vec<u8>, Vec<u8>) {
         (0..128).flat_map(|i| f(i as f32).to_le_bytes()).collect()
     };
     (bytes(|i| 1.0 + i * 1e-3), bytes(|i| i * 1e-3))
-}
-
-/// Best of 20 blocks of the core's FMA loop, in multiply-adds per µs.
-fn fma_peak() -> f64 {
-    let mut best = 0.0f64;
-    for _ in 0..20 {
-        let s = Instant::now();
-        let (v, macs) = sfcomp_core::mlp::fma_loop(black_box(200_000), black_box(0.5));
-        black_box(v);
-        best = best.max(macs as f64 / s.elapsed().as_secs_f64() / 1e6);
-    }
-    best
 }
 
 /// The stages of one DAC step on Pointmass2D (7 observations, 2 action
@@ -67,7 +42,8 @@ fn dac_stages() {
     const D: usize = 6;
     const T: usize = D * A;
     const OUT: usize = D * D;
-    let peak_before = fma_peak();
+    // Multiply-adds per µs.
+    let peak_before = fma_peak() / 1e6;
     let blob = random_model(
         &BlobMeta::new(
             ModelKind::Composition,
@@ -165,7 +141,7 @@ fn dac_stages() {
         ln.forward_relu_jvp_rows(&mut h, &mut t);
         black_box((h, t));
     });
-    let peak = peak_before.max(fma_peak());
+    let peak = peak_before.max(fma_peak() / 1e6);
     let macs = 2.0 * (S * 128 + D * A * 128 + (D + T) * 128 * (128 + OUT)) as f64
         + (S * 64 + 64 * 64 + 64 * 2 * A * D) as f64;
     let twin_floor = input + 2.0 * norm + hid6 + hid12 + out6 + out12;
