@@ -616,6 +616,38 @@ fn memory_and_work_of_the_pickle_machine_are_bounded() {
     p.push(b'.');
     let msg = refused(&wrap(&p));
     assert!(msg.contains("more than 1048576 values"), "{msg}");
+    // 500,000 APPENDs of None to one list, under the work limit and in a 1 MB
+    // pickle: each used to rescan the whole list for its depth, so this took
+    // minutes (n^2); the depth now follows from the list's own.
+    let mut p = vec![0x80, 2, b']'];
+    for _ in 0..500_000 {
+        p.extend_from_slice(b"Na");
+    }
+    p.push(b'.');
+    assert!((p.len() as u64) < limits::MAX_METADATA_BYTES);
+    let msg = refused(&wrap(&p));
+    assert!(msg.contains("holds a list of 500000"), "{msg}");
+    // The same with APPENDS and SETITEMS, a thousand items at a time.
+    let mut p = vec![0x80, 2, b']'];
+    for _ in 0..100 {
+        p.push(b'(');
+        p.extend(std::iter::repeat_n(b'N', 1000));
+        p.push(b'e');
+    }
+    p.push(b'.');
+    assert!(refused(&wrap(&p)).contains("holds a list of 100000"));
+    let mut p = vec![0x80, 2, b'}'];
+    for i in 0..100 {
+        p.push(b'(');
+        for j in 0..500 {
+            p.extend(int(i * 500 + j));
+            p.push(b'N');
+        }
+        p.push(b'u');
+    }
+    p.push(b'.');
+    let msg = refused(&wrap(&p));
+    assert!(msg.contains("key #0 is the integer 0"), "{msg}");
     // 100,000 nested one-tuples (the old reader's drop would overflow the stack).
     let mut p = vec![0x80, 2, b'N'];
     p.extend(std::iter::repeat_n(0x85u8, 100_000));

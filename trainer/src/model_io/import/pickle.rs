@@ -66,6 +66,7 @@ fn short(s: &str) -> String {
     }
 }
 
+/// A new value, its depth from its children's.
 fn node(v: V) -> Result<Rc<Node>, String> {
     let child = |n: &Rc<Node>| n.depth;
     let depth = 1 + match &v {
@@ -79,6 +80,19 @@ fn node(v: V) -> Result<Rc<Node>, String> {
         V::PersId(a) => child(a),
         _ => 0,
     };
+    with_depth(v, depth)
+}
+
+/// A container `v` that was of depth `depth` before `added` (the depths of its
+/// new children) went in. Computed from the old depth, not over every child:
+/// a pass over the list at each APPEND made n appends cost n^2 (a 1 MB pickle
+/// ran for minutes).
+fn grown(v: V, depth: u32, added: impl IntoIterator<Item = u32>) -> Result<Rc<Node>, String> {
+    let depth = added.into_iter().map(|d| d + 1).fold(depth, u32::max);
+    with_depth(v, depth)
+}
+
+fn with_depth(v: V, depth: u32) -> Result<Rc<Node>, String> {
     if depth > limits::MAX_PICKLE_DEPTH {
         return Err(format!(
             "values nested deeper than {} levels",
@@ -181,6 +195,20 @@ impl<'b> Machine<'b> {
         Ok(())
     }
 
+    /// Pushes back a container taken out by [`Self::pop_owned`] (of depth
+    /// `depth` then) with the children of depths `added` put in.
+    fn push_grown(
+        &mut self,
+        v: V,
+        depth: u32,
+        added: impl IntoIterator<Item = u32>,
+    ) -> Result<(), String> {
+        self.charge(1)?;
+        let n = grown(v, depth, added)?;
+        self.stack.push(n);
+        Ok(())
+    }
+
     fn pop(&mut self) -> Result<Rc<Node>, String> {
         let floor = self.marks.last().copied().unwrap_or(0);
         if self.stack.len() <= floor {
@@ -207,11 +235,12 @@ impl<'b> Machine<'b> {
     }
 
     /// Takes the top container out for mutation: unshared, or a shallow
-    /// copy charged to the work limit.
-    fn pop_owned(&mut self) -> Result<V, String> {
+    /// copy charged to the work limit; with its depth.
+    fn pop_owned(&mut self) -> Result<(V, u32), String> {
         let top = self.pop()?;
+        let depth = top.depth;
         match Rc::try_unwrap(top) {
-            Ok(n) => Ok(n.v),
+            Ok(n) => Ok((n.v, depth)),
             Err(shared) => {
                 let len = match &shared.v {
                     V::List(l) | V::Tuple(l) => l.len(),
@@ -219,7 +248,7 @@ impl<'b> Machine<'b> {
                     _ => 0,
                 };
                 self.charge(len)?;
-                Ok(shared.v.clone())
+                Ok((shared.v.clone(), depth))
             }
         }
     }
@@ -336,21 +365,23 @@ impl<'b> Machine<'b> {
             b'a' => {
                 let value = self.pop()?;
                 match self.pop_owned()? {
-                    V::List(mut l) => {
+                    (V::List(mut l), depth) => {
+                        let added = value.depth;
                         l.push(value);
-                        self.push(V::List(l))?;
+                        self.push_grown(V::List(l), depth, [added])?;
                     }
-                    other => return Err(format!("APPEND to {}", other.kind())),
+                    (other, _) => return Err(format!("APPEND to {}", other.kind())),
                 }
             }
             b'e' => {
                 let items = self.pop_mark()?;
                 match self.pop_owned()? {
-                    V::List(mut l) => {
+                    (V::List(mut l), depth) => {
+                        let added = items.iter().map(|n| n.depth).max();
                         l.extend(items);
-                        self.push(V::List(l))?;
+                        self.push_grown(V::List(l), depth, added)?;
                     }
-                    other => return Err(format!("APPENDS to {}", other.kind())),
+                    (other, _) => return Err(format!("APPENDS to {}", other.kind())),
                 }
             }
             b's' | b'u' => {
@@ -363,11 +394,12 @@ impl<'b> Machine<'b> {
                 };
                 let new = pairs(items)?;
                 match self.pop_owned()? {
-                    V::Dict(mut d) => {
+                    (V::Dict(mut d), depth) => {
+                        let added = new.iter().map(|(k, v)| k.depth.max(v.depth)).max();
                         d.extend(new);
-                        self.push(V::Dict(d))?;
+                        self.push_grown(V::Dict(d), depth, added)?;
                     }
-                    other => return Err(format!("SETITEM on {}", other.kind())),
+                    (other, _) => return Err(format!("SETITEM on {}", other.kind())),
                 }
             }
             b'X' => {
