@@ -190,3 +190,110 @@ fn it_keeps_serving_after_whoever_read_the_address_closed_its_output() {
     std::thread::sleep(std::time::Duration::from_millis(200));
     assert_eq!(request(&server.addr, "GET", "/").0, "HTTP/1.1 200 OK");
 }
+
+/// The first line of what the server answers on `s` (after `send`).
+fn answer(mut s: TcpStream, send: &[u8]) -> String {
+    s.write_all(send).unwrap();
+    let mut raw = Vec::new();
+    let _ = s.read_to_end(&mut raw);
+    text(&raw).lines().next().unwrap_or("").to_string()
+}
+
+#[test]
+fn a_request_line_that_is_not_http_gets_400_and_the_absolute_form_is_served() {
+    let (dir, _) = setup("view-400");
+    let s = serve(&["--assets", &dir.display().to_string()]);
+    let c = || TcpStream::connect(&s.addr).unwrap();
+    assert_eq!(
+        answer(c(), b"\xff\xfe garbage\r\n\r\n"),
+        "HTTP/1.1 400 Bad Request"
+    );
+    assert_eq!(answer(c(), b"\r\n\r\n"), "HTTP/1.1 400 Bad Request");
+    let absolute = format!("GET http://{}/viewer.js HTTP/1.1\r\n\r\n", s.addr);
+    assert_eq!(answer(c(), absolute.as_bytes()), "HTTP/1.1 200 OK");
+}
+
+#[test]
+fn a_client_that_never_finishes_its_request_is_closed_at_the_deadline() {
+    use std::time::{Duration, Instant};
+    let (dir, _) = setup("view-slow");
+    let s = serve(&["--assets", &dir.display().to_string()]);
+    // A byte every half second, never the blank line that ends the headers:
+    // a timeout per read would keep this connection open for hours.
+    let mut slow = TcpStream::connect(&s.addr).unwrap();
+    slow.set_read_timeout(Some(Duration::from_millis(500)))
+        .unwrap();
+    slow.write_all(b"GET / HTTP/1.1\r\nX-Slow: ").unwrap();
+    let started = Instant::now();
+    let mut byte = [0u8; 1];
+    let closed = loop {
+        if started.elapsed() > Duration::from_secs(30) {
+            break None;
+        }
+        // Another client is served meanwhile.
+        if started.elapsed() < Duration::from_secs(2) {
+            assert_eq!(request(&s.addr, "GET", "/").0, "HTTP/1.1 200 OK");
+        }
+        if slow.write_all(b"x").is_err() {
+            break Some(started.elapsed());
+        }
+        match slow.read(&mut byte) {
+            Ok(0) => break Some(started.elapsed()),
+            Ok(_) => panic!("the server answered a request it has not had"),
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {}
+            Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+            Err(_) => break Some(started.elapsed()),
+        }
+    };
+    let closed = closed.expect("the slow client was still connected after 30 s");
+    // REQUEST_SECONDS (10) after the connection, give or take a half-second step.
+    assert!(
+        closed >= Duration::from_secs(9) && closed < Duration::from_secs(20),
+        "closed after {closed:?}"
+    );
+}
+
+#[test]
+fn connections_past_the_cap_wait_and_are_served_when_places_free() {
+    use std::time::{Duration, Instant};
+    let (dir, _) = setup("view-cap");
+    let s = serve(&["--assets", &dir.display().to_string()]);
+    // 64 clients (the cap) that connect and say nothing; the server has
+    // taken them all once a request is no longer answered.
+    let idle: Vec<TcpStream> = (0..64)
+        .map(|_| TcpStream::connect(&s.addr).unwrap())
+        .collect();
+    let waiting = |what: &str| {
+        let mut c = TcpStream::connect(&s.addr).unwrap();
+        c.write_all(b"GET /viewer.js HTTP/1.1\r\n\r\n").unwrap();
+        c.set_read_timeout(Some(Duration::from_millis(500)))
+            .unwrap();
+        let mut b = [0u8; 1];
+        match c.read(&mut b) {
+            Ok(1) => None,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                Some(c)
+            }
+            other => panic!("{what}: {other:?}"),
+        }
+    };
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let pending = loop {
+        if let Some(c) = waiting("past the cap") {
+            break c;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "64 idle connections and every request answered"
+        );
+    };
+    // Their places come back as they close: the waiting client is answered.
+    drop(idle);
+    assert_eq!(answer(pending, b""), "HTTP/1.1 200 OK");
+    assert_eq!(request(&s.addr, "GET", "/").0, "HTTP/1.1 200 OK");
+}

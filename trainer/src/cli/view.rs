@@ -12,8 +12,23 @@ use sfcomp_core::blob::OwnedBlob;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{IpAddr, Ipv4Addr, SocketAddr, TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
+
+/// Connections served at once; more wait, not yet accepted, in the system's
+/// queue of the listening socket. A browser opens a few; without a cap,
+/// clients that never finish their request held a thread and a descriptor
+/// each until the server could accept no one.
+pub const MAX_CONNECTIONS: usize = 64;
+
+/// The time a client has to send its whole request (line and headers): a
+/// timeout per read let a client that sends a byte every few seconds keep
+/// its connection for hours.
+pub const REQUEST_SECONDS: u64 = 10;
+
+/// The time a response may take to be read by the client.
+const RESPONSE_SECONDS: u64 = 60;
 
 /// The module's file name in the asset folder.
 pub const WASM: &str = "sfcomp_viewer.wasm";
@@ -110,37 +125,131 @@ pub fn run(args: &ViewArgs) -> Result<(), Box<dyn std::error::Error>> {
     out.write_all(banner.as_bytes())?;
     out.flush()?;
     drop(out);
-    for stream in listener.incoming() {
-        let Ok(stream) = stream else { continue };
+    let open = Arc::new(AtomicUsize::new(0));
+    loop {
+        while open.load(Ordering::Acquire) >= MAX_CONNECTIONS {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let stream = match listener.accept() {
+            Ok((s, _)) => s,
+            // Out of descriptors or memory (or a connection reset before it
+            // was taken): wait a little instead of retrying in a busy loop.
+            Err(_) => {
+                std::thread::sleep(Duration::from_millis(50));
+                continue;
+            }
+        };
+        open.fetch_add(1, Ordering::AcqRel);
         let site = Arc::clone(&site);
+        let slot = Slot(Arc::clone(&open));
         // One thread per connection: a browser opens a few, each short-lived.
-        std::thread::spawn(move || {
-            let _ = serve(stream, &site);
-        });
+        // A thread that cannot be made (a limit on threads or memory) closes
+        // that connection, not the server.
+        let spawned = std::thread::Builder::new()
+            .name("view-connection".into())
+            .stack_size(256 << 10)
+            .spawn(move || {
+                let _slot = slot;
+                let _ = serve(&stream, &site);
+            });
+        if spawned.is_err() {
+            std::thread::sleep(Duration::from_millis(50));
+        }
     }
-    Ok(())
+}
+
+/// One connection's place among [`MAX_CONNECTIONS`], given back when its
+/// thread ends, however it ends.
+struct Slot(Arc<AtomicUsize>);
+
+impl Drop for Slot {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
+/// The stream, read and written within a deadline for the whole exchange
+/// rather than for each call.
+struct Deadline<'a> {
+    stream: &'a TcpStream,
+    until: Instant,
+}
+
+impl Deadline<'_> {
+    fn left(&self) -> std::io::Result<Duration> {
+        let left = self.until.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::TimedOut,
+                "the client took too long",
+            ));
+        }
+        Ok(left)
+    }
+}
+
+impl Read for Deadline<'_> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        self.stream.set_read_timeout(Some(self.left()?))?;
+        let mut s = self.stream;
+        s.read(buf)
+    }
+}
+
+impl Write for Deadline<'_> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.stream.set_write_timeout(Some(self.left()?))?;
+        let mut s = self.stream;
+        s.write(buf)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        let mut s = self.stream;
+        s.flush()
+    }
 }
 
 /// Answers one request (HTTP/1.1, GET and HEAD), then closes the connection.
-fn serve(stream: TcpStream, site: &Site) -> std::io::Result<()> {
-    stream.set_read_timeout(Some(Duration::from_secs(10)))?;
-    stream.set_write_timeout(Some(Duration::from_secs(10)))?;
-    let mut reader = BufReader::new(stream.try_clone()?);
-    let mut line = String::new();
-    // The request line, then the headers up to the blank line (at most 64 of them).
-    if reader.by_ref().take(8192).read_line(&mut line)? == 0 {
+fn serve(stream: &TcpStream, site: &Site) -> std::io::Result<()> {
+    let mut reader = BufReader::new(Deadline {
+        stream,
+        until: Instant::now() + Duration::from_secs(REQUEST_SECONDS),
+    });
+    // The request line, then the headers up to the blank line (at most 64
+    // of them, each at most 8 KiB), read as bytes: only the line is parsed.
+    let mut line = Vec::new();
+    if reader.by_ref().take(8192).read_until(b'\n', &mut line)? == 0 {
         return Ok(());
     }
     for _ in 0..64 {
-        let mut h = String::new();
-        if reader.by_ref().take(8192).read_line(&mut h)? == 0 || h.trim().is_empty() {
+        let mut h = Vec::new();
+        if reader.by_ref().take(8192).read_until(b'\n', &mut h)? == 0 || h.trim_ascii().is_empty() {
             break;
         }
     }
+    let line = String::from_utf8(line).unwrap_or_default();
     let mut parts = line.split_whitespace();
     let (method, target) = (parts.next().unwrap_or(""), parts.next().unwrap_or(""));
+    // The absolute form (`http://host/path`) names the same path.
+    let target = match target.split_once("://") {
+        Some((_, rest)) => rest.find('/').map_or("/", |i| &rest[i..]),
+        None => target,
+    };
     let path = target.split(['?', '#']).next().unwrap_or("");
-    let mut stream = stream;
+    let mut stream = Deadline {
+        stream,
+        until: Instant::now() + Duration::from_secs(RESPONSE_SECONDS),
+    };
+    if method.is_empty() || !target.starts_with('/') {
+        return respond(
+            &mut stream,
+            "400 Bad Request",
+            "text/plain",
+            b"not an HTTP request line\n",
+            &[],
+            false,
+        );
+    }
     if method != "GET" && method != "HEAD" {
         return respond(
             &mut stream,
@@ -207,7 +316,7 @@ fn serve(stream: TcpStream, site: &Site) -> std::io::Result<()> {
 }
 
 fn respond(
-    stream: &mut TcpStream,
+    stream: &mut impl Write,
     status: &str,
     kind: &str,
     body: &[u8],
