@@ -175,6 +175,18 @@ fn exit_statuses_follow_the_table() {
             "unknown preset",
         ),
         (&["bench", "train", "--seconds", "0"], 2, "seconds"),
+        // Refused before the robots or the buffer are made (the first
+        // aborted allocating 56 GB; 0 failed in the learner, exit 1).
+        (
+            &["bench", "train", "--batch-sizes", "256,500000000"],
+            2,
+            "--batch-sizes: 500000000 is not a mini-batch size (batch_size must be between 1 and 4194304)",
+        ),
+        (
+            &["bench", "train", "--batch-sizes", "0"],
+            2,
+            "--batch-sizes: 0 is not a mini-batch size",
+        ),
         (
             &["bench", "env", "--env", "pointer2d", "--threads", "many"],
             2,

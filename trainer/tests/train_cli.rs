@@ -160,6 +160,25 @@ fn ctrl_c_checkpoints_then_resume_eval_and_export() {
     assert!(v["eval"]["mean_return"].as_f64().unwrap().is_finite());
     assert!(v["random"]["mean_return"].as_f64().unwrap().is_finite());
     assert_eq!(v["robots"], 4);
+    // The most robots a config takes, 16777216, need about 70 GiB: refused
+    // from the estimate where that is more than the memory available (it
+    // filled 12 GB before), not made.
+    let available = std::fs::read_to_string("/proc/meminfo")
+        .unwrap()
+        .lines()
+        .find_map(|l| l.strip_prefix("MemAvailable:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+        .unwrap();
+    if available < 60 << 20 {
+        let o = sfcomp(&["eval", "--run", &r, "--robots", "16777216"]);
+        assert_eq!(o.status.code(), Some(2));
+        let e = text(&o.stderr);
+        assert!(
+            e.contains("16777216 evaluation robots would need about")
+                && e.contains("evaluate fewer (--robots)"),
+            "{e}"
+        );
+    }
 
     let blob = run.join("exported.sfc");
     sfcomp_ok(&["export", "--run", &r, "-o", &blob.display().to_string()]);

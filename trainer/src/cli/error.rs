@@ -26,6 +26,19 @@ pub enum CliError {
     /// `bench train --seconds` out of range.
     #[error("--seconds must be in (0, 3600]")]
     Seconds(f64),
+    /// `eval --robots` (or the run's eval_robots) beyond the memory available.
+    #[error("{robots} evaluation robots would need about {} of memory but only {} is available (MemAvailable); evaluate fewer (--robots)", crate::running::train::bytes(*.need), crate::running::train::bytes(*.available))]
+    EvalMemory {
+        /// Robots asked for.
+        robots: usize,
+        /// Estimated bytes.
+        need: u64,
+        /// Bytes available.
+        available: u64,
+    },
+    /// `bench train --batch-sizes` with a size outside the config's range.
+    #[error("--batch-sizes: {0} is not a mini-batch size (batch_size must be between 1 and {max})", max = crate::config::MAX_BATCH_SIZE)]
+    BatchSize(usize),
     /// An output path that is one of the command's inputs.
     #[error("{} is an input of this command (it reads {}); refusing to write over it", .0.display(), .1)]
     OutputIsInput(PathBuf, String),

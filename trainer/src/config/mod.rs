@@ -44,6 +44,9 @@ pub use layers::{
 };
 pub use names::{Agent, TaskName};
 
+/// The largest mini-batch (`batch_size`) a config takes.
+pub const MAX_BATCH_SIZE: usize = 1 << 22;
+
 /// The built-in presets: name, TOML text.
 pub const PRESETS: [(&str, &str); 3] = [
     ("tiny", include_str!("../../presets/tiny.toml")),
@@ -270,7 +273,7 @@ impl Config {
             ("robots", self.robots, 1, max),
             ("eval_robots", self.eval_robots, 1, max),
             ("episodes", self.episodes, 1, 1_000_000),
-            ("batch_size", self.batch_size, 1, 1 << 22),
+            ("batch_size", self.batch_size, 1, MAX_BATCH_SIZE),
             ("buffer_size", self.buffer_size, 1, 1 << 31),
             ("updates_per_step", self.updates_per_step, 1, 1000),
             ("sync_every", self.sync_every, 1, 1 << 30),

@@ -75,6 +75,13 @@ pub struct TrainBenchReport {
 /// # Errors
 /// Bad arguments, or a failure of the learner or robots.
 pub fn bench_train(args: &BenchTrainArgs) -> Result<TrainBenchReport, Box<dyn std::error::Error>> {
+    if let Some(&bs) = args
+        .batch_sizes
+        .iter()
+        .find(|&&b| b == 0 || b > config::MAX_BATCH_SIZE)
+    {
+        return Err(CliError::BatchSize(bs).into());
+    }
     let batch = args
         .batch_sizes
         .iter()
@@ -98,6 +105,10 @@ pub fn bench_train(args: &BenchTrainArgs) -> Result<TrainBenchReport, Box<dyn st
         o.push(config::parse_override(kv)?);
     }
     let cfg = config::resolve("paper", &o)?;
+    // The learner is measured at the largest of the sizes, not the loop's.
+    let mut sized = cfg.clone();
+    sized.batch_size = batch;
+    train::check_memory(&sized, train::mem_available())?;
     if !(args.seconds > 0.0 && args.seconds <= 3600.0) {
         return Err(CliError::Seconds(args.seconds).into());
     }

@@ -61,6 +61,16 @@ pub fn run_eval(args: &EvalArgs) -> Res {
     // The checkpoint is checked against the run's own config; `--robots`,
     // `--seed` and `--task` shape this evaluation only.
     let (run_cfg, cfg) = (cfg.clone(), config::with_overrides(&cfg, &o)?);
+    // Only the evaluation robots are made here (not the run's buffer).
+    let need = train::memory_estimate(&cfg).eval_robots;
+    if let Some(available) = train::mem_available().filter(|&a| need > a) {
+        return Err(CliError::EvalMemory {
+            robots: cfg.eval_robots,
+            need,
+            available,
+        }
+        .into());
+    }
     let model = args.run.join("model.sfc");
     let (blob, source) = if args.best {
         // The same checks as `export --best`: this run's recorded best, no other file.
