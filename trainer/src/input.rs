@@ -68,3 +68,23 @@ pub fn text(bytes: Vec<u8>) -> io::Result<String> {
         )
     })
 }
+
+/// The user's text `s` as a message shows it: control characters, quotes and
+/// backslashes escaped as Rust writes them (`\u{1b}`, `\0`, `\"`), cut after
+/// `max_chars` characters (marked `...`); with the size in bytes of a cut one.
+/// Raw, a name or key from a file could clear the terminal, forge a log line
+/// or hide behind a NUL, and a huge one would bury the message.
+pub fn escaped(s: &str, max_chars: usize) -> (String, Option<usize>) {
+    match s.char_indices().nth(max_chars) {
+        None => (s.escape_debug().to_string(), None),
+        Some((cut, _)) => (format!("{}...", s[..cut].escape_debug()), Some(s.len())),
+    }
+}
+
+/// [`escaped`], a cut text followed by its size.
+pub fn shown(s: &str, max_chars: usize) -> String {
+    match escaped(s, max_chars) {
+        (t, None) => t,
+        (t, Some(n)) => format!("{t} ({n} bytes)"),
+    }
+}

@@ -768,6 +768,14 @@ fn the_binary_exits_2_with_a_message_and_writes_nothing() {
     }
     doubling.push(b'.');
     let data = [("0", f32_bytes(&[1.0; 6]))];
+    let entry_a = r#""a":{"dtype":"F32","shape":[1],"data_offsets":[0,4]}"#;
+    let header = format!("{{{entry_a},{entry_a}}}");
+    let repeated_key = [
+        (header.len() as u64).to_le_bytes().to_vec(),
+        header.into_bytes(),
+        f32_bytes(&[1.0]),
+    ]
+    .concat();
     for (tag, bytes, want) in [
         (
             "huge",
@@ -781,6 +789,26 @@ fn the_binary_exits_2_with_a_message_and_writes_nothing() {
         ),
         ("short", torch_zip(&short, &data, None), "with 0 arguments"),
         ("doubling", torch_zip(&doubling, &[], None), "nested deeper"),
+        // A name from the file is shown escaped (raw, `ESC [2J` clears the
+        // terminal) and a huge one cut.
+        (
+            "escape",
+            // (`\u001b` is JSON's escape of ESC.)
+            safetensors_file(&[(r"\u001b[2Jx", "F32", vec![1], f32_bytes(&[1.0]))]),
+            "policy.\\u{1b}[2Jx (from --policy",
+        ),
+        (
+            "long name",
+            safetensors_file(&[(&"n".repeat(500_000), "F32", vec![1], f32_bytes(&[1.0]))]),
+            "n... (500007 bytes) (from --policy",
+        ),
+        // Two entries of one name: which tensor was meant is unknown (the
+        // safetensors crate kept the last).
+        (
+            "repeated",
+            repeated_key,
+            "the safetensors header names tensor `a` twice",
+        ),
     ] {
         let f = dir.join(tag);
         std::fs::write(&f, &bytes).unwrap();
@@ -791,6 +819,7 @@ fn the_binary_exits_2_with_a_message_and_writes_nothing() {
         assert_eq!(o.status.code(), Some(2), "{tag}: {err}");
         assert!(err.contains(want), "{tag}: {err}");
         assert!(!err.contains("panicked"), "{tag}: {err}");
+        assert!(!err.contains('\x1b') && err.len() < 10_000, "{tag}: {err}");
         assert!(t.elapsed() < Duration::from_secs(10));
         assert!(!out.exists());
         REFUSED.fetch_add(1, Ordering::Relaxed);

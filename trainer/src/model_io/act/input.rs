@@ -105,14 +105,12 @@ impl<'de> serde::de::Visitor<'de> for TopVisitor {
 /// so that a huge key still gives a readable error line.
 const QUOTE_MAX: usize = 40;
 
-/// `s` in double quotes, cut after [`QUOTE_MAX`] characters (then its size),
-/// with control characters, quotes and backslashes escaped as Rust writes them
-/// (`\u{1b}`, `\0`, `\"`): a key is the user's text, and raw it could clear
-/// the terminal, forge a log line, or hide behind a NUL.
+/// `s` in double quotes, as [`crate::input::escaped`] shows it (cut after
+/// [`QUOTE_MAX`] characters, then its size).
 pub(super) fn quoted(s: &str) -> String {
-    match s.char_indices().nth(QUOTE_MAX) {
-        None => format!("\"{}\"", s.escape_debug()),
-        Some((cut, _)) => format!("\"{}...\" ({} bytes)", s[..cut].escape_debug(), s.len()),
+    match crate::input::escaped(s, QUOTE_MAX) {
+        (t, None) => format!("\"{t}\""),
+        (t, Some(n)) => format!("\"{t}\" ({n} bytes)"),
     }
 }
 

@@ -213,6 +213,12 @@ pub enum ImportError {
     },
 }
 
+/// A tensor name from the user's file, as the messages show it: escaped, and
+/// cut after 80 characters (every name of the architectures is shorter).
+fn name_shown(name: &str) -> String {
+    crate::input::shown(name, 80)
+}
+
 impl fmt::Display for ImportError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
@@ -231,7 +237,11 @@ impl fmt::Display for ImportError {
                 name,
                 first,
                 second,
-            } => write!(f, "tensor `{name}` is given twice: in {first} and in {second}"),
+            } => write!(
+                f,
+                "tensor `{}` is given twice: in {first} and in {second}",
+                name_shown(name)
+            ),
             ImportError::MixedKinds => write!(
                 f,
                 "both SF networks (sf1/sf2) and SAC critics (critic1/critic2) given: a model is either a composition agent or SAC (--kind chooses)"
@@ -272,7 +282,7 @@ impl fmt::Display for ImportError {
                 if !unexpected.is_empty() {
                     write!(f, "\n  unexpected:")?;
                     for (n, origin) in unexpected {
-                        write!(f, "\n    {n} (from {origin})")?;
+                        write!(f, "\n    {} (from {origin})", name_shown(n))?;
                     }
                 }
                 if !misshaped.is_empty() {
@@ -285,7 +295,8 @@ impl fmt::Display for ImportError {
                         };
                         write!(
                             f,
-                            "\n    {n}: shape {}, expected {expected} (from {origin})",
+                            "\n    {}: shape {}, expected {expected} (from {origin})",
+                            name_shown(n),
                             shape_str(found)
                         )?;
                     }

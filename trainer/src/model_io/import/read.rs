@@ -181,6 +181,39 @@ fn checked_numel(name: &str, shape: &[usize]) -> Result<usize, String> {
         })
 }
 
+/// The first key of a JSON object that comes twice in it (`None` for none,
+/// or for text that is no JSON object: the reader has refused that already).
+fn first_repeated_key(header: &[u8]) -> Option<String> {
+    struct Keys(Vec<String>);
+    impl<'de> serde::Deserialize<'de> for Keys {
+        fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+            struct Visit;
+            impl<'de> serde::de::Visitor<'de> for Visit {
+                type Value = Keys;
+                fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                    f.write_str("a JSON object")
+                }
+                fn visit_map<M: serde::de::MapAccess<'de>>(
+                    self,
+                    mut m: M,
+                ) -> Result<Keys, M::Error> {
+                    let mut keys = Vec::new();
+                    while let Some(k) = m.next_key::<String>()? {
+                        m.next_value::<serde::de::IgnoredAny>()?;
+                        keys.push(k);
+                    }
+                    Ok(Keys(keys))
+                }
+            }
+            d.deserialize_map(Visit)
+        }
+    }
+    let Keys(mut keys) = serde_json::from_slice(header).ok()?;
+    let mut seen = std::collections::HashSet::new();
+    keys.retain(|k| !seen.insert(k.clone()));
+    keys.into_iter().next()
+}
+
 /// Reads a safetensors file's tensors (float dtypes only).
 fn read_safetensors(bytes: &[u8]) -> Result<Vec<RawTensor>, String> {
     use safetensors::{Dtype, SafeTensors};
@@ -197,6 +230,15 @@ fn read_safetensors(bytes: &[u8]) -> Result<Vec<RawTensor>, String> {
     }
     let st = SafeTensors::deserialize(bytes)
         .map_err(|e| format!("neither a PyTorch zip file (torch.save) nor safetensors: {e}"))?;
+    // The header parsed: its length is known good. The safetensors crate keeps
+    // the last of two entries of one name; which tensor was meant is unknown.
+    let len = n.unwrap_or(0) as usize;
+    if let Some(name) = first_repeated_key(&bytes[8..8 + len]) {
+        return Err(format!(
+            "the safetensors header names tensor `{}` twice",
+            crate::input::shown(&name, 80)
+        ));
+    }
     let mut out = Vec::new();
     let mut total = 0usize;
     for (name, view) in st.tensors() {
