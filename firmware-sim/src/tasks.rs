@@ -74,7 +74,13 @@ pub fn parse_weights<const D: usize>(
             .parse()
             .map_err(|_| format!("task w[{i}] = `{p}` is not a number"))?;
         if !v.is_finite() {
-            return Err(format!("task w[{i}] = {v} is not finite"));
+            // As written: `1e39` is finite as text, infinite as an f32.
+            let why = if p.parse::<f64>().is_ok_and(f64::is_finite) {
+                "is beyond f32's range (at most 3.4e38 in magnitude)"
+            } else {
+                "is not finite"
+            };
+            return Err(format!("task w[{i}] = {p} {why}"));
         }
         *slot = v;
     }
@@ -217,6 +223,11 @@ mod tests {
         assert!(parse_task("w=", &i).unwrap_err().ends_with("got 0"));
         assert!(parse_task("w= ", &i).unwrap_err().ends_with("got 0"));
         assert!(parse_task("w=1,", &i).unwrap_err().ends_with("got 2"));
+        // Named as written: 1e39 is a finite number that f32 cannot hold.
+        let e = parse_task("w=1,2,3,4,5,1e39", &i).unwrap_err();
+        assert!(e.contains("w[5] = 1e39 is beyond f32's range"), "{e}");
+        let e = parse_task("w=1,2,3,4,5,-inf", &i).unwrap_err();
+        assert!(e.contains("w[5] = -inf is not finite"), "{e}");
     }
 
     #[test]
