@@ -692,6 +692,21 @@ fn memory_and_work_of_the_pickle_machine_are_bounded() {
 #[test]
 fn zip_level_problems_are_refused() {
     let good = valid_zip();
+    // Entries marked deflated (method 8, as another zip tool writes them):
+    // the message says how to get the file torch.save writes.
+    let mut deflated = good.clone();
+    for at in 0..deflated.len().saturating_sub(12) {
+        match &deflated[at..at + 4] {
+            b"PK\x03\x04" => deflated[at + 8] = 8,
+            b"PK\x01\x02" => deflated[at + 10] = 8,
+            _ => {}
+        }
+    }
+    let msg = refused(&deflated);
+    assert!(
+        msg.contains("torch.save writes its entries uncompressed"),
+        "{msg}"
+    );
     // A flipped data byte: the zip's CRC-32 refuses it.
     let at = good
         .windows(4)

@@ -311,6 +311,15 @@ fn read_torch_zip(bytes: &[u8]) -> Result<Vec<RawTensor>, String> {
             Err(zip::result::ZipError::FileNotFound) => return Ok(None),
             Err(e) => return Err(format!("zip entry `{name}`: {e}")),
         };
+        // torch.save stores its entries uncompressed; a compressed one is a
+        // file re-zipped by another tool.
+        if f.compression() != zip::CompressionMethod::Stored {
+            return Err(format!(
+                "zip entry `{name}` is compressed ({}); torch.save writes its entries uncompressed: \
+                 save the state dict again with torch.save, or re-zip the file with `zip -0`",
+                f.compression()
+            ));
+        }
         let size = f.size();
         if size > limit || size > bytes.len() as u64 {
             return Err(format!(
