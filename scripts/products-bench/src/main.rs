@@ -222,9 +222,6 @@ fn main() {
         },
     ];
 
-    let mut md = String::new();
-    md.push_str(&format!("\n### threads = {threads}\n\n| shape | impl | min ns/call | median ns/call | GMAC/s (min) | GMAC/s (median) | rel err |\n|---|---|---:|---:|---:|---:|---:|\n"));
-
     for c in &cases {
         let d = make_data(c);
         let r = reference(c, &d);
@@ -372,19 +369,8 @@ fn main() {
                 macs / med,
                 errs[imp]
             );
-            md.push_str(&format!(
-                "| {} | {} | {:.0} | {:.0} | {:.1} | {:.1} | {:.1e} |\n",
-                c.name,
-                IMPLS[imp],
-                mn,
-                med,
-                macs / mn,
-                macs / med,
-                errs[imp]
-            ));
         }
     }
-    println!("{md}");
 }
 
 fn rayon_pool_threads() -> usize {
