@@ -6,6 +6,8 @@ the goal, spinning too fast), ``truncated`` the 500th step: exactly how the
 trainer counts them (a timeout is not terminal).
 """
 
+import operator
+
 import numpy as np
 import gymnasium
 from gymnasium import spaces
@@ -26,6 +28,18 @@ def _f32_rows(what, x, rows, cols):
     return np.ascontiguousarray(x)
 
 
+def _count(what, n):
+    """n as a positive int (an int or numpy integer; 1.7 or "3" are refused,
+    not rounded or parsed), or TypeError / ValueError naming ``what``."""
+    try:
+        n = operator.index(n)
+    except TypeError:
+        raise TypeError(f"{what} must be an integer, got {type(n).__name__}") from None
+    if n < 1:
+        raise ValueError(f"{what} must be at least 1, got {n}")
+    return n
+
+
 class _Robots:
     """What the single and the vector env share: the Rust robots, their spaces,
     the task, and how an unseeded first reset is seeded."""
@@ -38,7 +52,7 @@ class _Robots:
                 f"(supported: {', '.join(map(repr, modes)) or 'none'}, or None)"
             )
         self.render_mode = render_mode
-        self._core = _core.VecEnv(robot, int(num_envs), features, task, autoreset=autoreset)
+        self._core = _core.VecEnv(robot, _count("num_envs", num_envs), features, task, autoreset=autoreset)
         obs = spaces.Box(-np.inf, np.inf, shape=(self._core.obs_dim,), dtype=np.float32)
         act = spaces.Box(-1.0, 1.0, shape=(self._core.action_dim,), dtype=np.float32)
         return obs, act

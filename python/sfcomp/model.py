@@ -1,5 +1,6 @@
 """Models: a blob acting through the core's ``Policy``."""
 
+import operator
 import os
 
 import numpy as np
@@ -11,6 +12,8 @@ class Model:
     """A blob (``sfcomp export``): ``act(obs, w, rule=..., mode=...)``."""
 
     def __init__(self, data: bytes):
+        if isinstance(data, (str, os.PathLike)):
+            raise TypeError("Model takes a blob's bytes; sfcomp.load(path) reads one from a file")
         self._core = _core.Model(bytes(data))
 
     env = property(lambda self: self._core.env, doc="The robot.")
@@ -33,7 +36,13 @@ class Model:
                 raise ValueError("a composition model needs task weights w")
             w = np.zeros((1, self.feature_dim), dtype=np.float32)
         w = _rows("w", w, self.feature_dim)
-        out = self._core.act(obs, w, rule, mode, int(seed), bool(reference_compat))
+        try:
+            seed = operator.index(seed)
+        except TypeError:
+            raise TypeError(f"seed must be an integer, got {type(seed).__name__}") from None
+        if not 0 <= seed < 2**64:
+            raise ValueError(f"seed must be between 0 and 2**64 - 1, got {seed}")
+        out = self._core.act(obs, w, rule, mode, seed, bool(reference_compat))
         return out[0] if flat else out
 
     def __repr__(self):
@@ -52,8 +61,18 @@ def _rows(what, x, cols):
     return np.ascontiguousarray(x)
 
 
+# The largest blob read, as the command line's: the format's networks take
+# hundreds of KiB.
+_BLOB_BYTES = 256 << 20
+
+
 def load(path) -> Model:
     """The blob at ``path``, validated by the core's loader (ValueError with
-    its message if refused)."""
-    with open(os.fspath(path), "rb") as f:
-        return Model(f.read())
+    its message if refused). A file past 256 MiB (a path to /dev/zero, a wrong
+    file) is refused without being read whole."""
+    path = os.fspath(path)
+    with open(path, "rb") as f:
+        data = f.read(_BLOB_BYTES + 1)
+    if len(data) > _BLOB_BYTES:
+        raise ValueError(f"{path}: more than 256 MiB, the limit for a model blob (is it the right file?)")
+    return Model(data)

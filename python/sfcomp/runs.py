@@ -9,36 +9,61 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.9/3.10
     import tomli as tomllib
 
 
+# The largest metrics.jsonl read: a million evaluations' lines.
+_METRICS_BYTES = 1 << 30
+
+
+def _text(path, data):
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not UTF-8 text ({e})") from None
+
+
 def read_run(path):
     """A run folder's resolved config (``config.toml``) and its metrics
     (``metrics.jsonl``, one dict per evaluation), as
     ``{"config": dict, "metrics": [dict, ...], "path": str}``.
 
-    Raises FileNotFoundError for a folder without ``config.toml`` and
-    ValueError naming the file and line of a damaged one. A last metrics line
-    cut off by a crash is left out, as the trainer does on resume."""
+    Raises FileNotFoundError for a folder without ``config.toml``, OSError
+    for a file that is there but cannot be read, and ValueError naming the
+    file and line of a damaged one. A last metrics line cut off by a crash
+    (no newline, and not a record) is left out, as the trainer does on resume."""
     path = os.fspath(path)
     config_path = os.path.join(path, "config.toml")
-    if not os.path.isfile(config_path):
+    if not os.path.lexists(config_path):
         raise FileNotFoundError(f"{path} is not a run folder: it has no config.toml")
     with open(config_path, "rb") as f:
-        try:
-            config = tomllib.load(f)
-        except tomllib.TOMLDecodeError as e:
-            raise ValueError(f"{config_path}: {e}") from None
+        data = f.read((1 << 20) + 1)
+    if len(data) > 1 << 20:
+        raise ValueError(f"{config_path}: more than 1 MiB (is it the right file?)")
+    text = _text(config_path, data)
+    try:
+        config = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{config_path}: {e}") from None
     metrics = []
     metrics_path = os.path.join(path, "metrics.jsonl")
-    if os.path.isfile(metrics_path):
-        with open(metrics_path, encoding="utf-8") as f:
-            lines = f.read().split("\n")
-        # A complete file ends with a newline: the last piece is empty or cut off.
-        complete, tail = lines[:-1], lines[-1]
-        for number, line in enumerate(complete, 1):
+    if os.path.lexists(metrics_path):
+        with open(metrics_path, "rb") as f:
+            data = f.read(_METRICS_BYTES + 1)
+        if len(data) > _METRICS_BYTES:
+            raise ValueError(f"{metrics_path}: more than 1 GiB (is it the right file?)")
+        text = _text(metrics_path, data)
+        torn = text != "" and not text.endswith("\n")
+        lines = text.split("\n")
+        if not torn:
+            lines.pop()  # the empty piece after the last newline
+        for number, line in enumerate(lines, 1):
             if not line.strip():
                 continue
             try:
-                metrics.append(json.loads(line))
+                record = json.loads(line)
             except json.JSONDecodeError as e:
+                if torn and number == len(lines):
+                    break  # the write a crash cut short
                 raise ValueError(f"{metrics_path}:{number}: {e}") from None
-        del tail
+            if not isinstance(record, dict):
+                raise ValueError(f"{metrics_path}:{number}: not a metrics record (a JSON object)")
+            metrics.append(record)
     return {"config": config, "metrics": metrics, "path": path}

@@ -57,6 +57,11 @@ pub(crate) fn rows<'a>(
             shape[1]
         )));
     }
+    // `as_slice` also takes a Fortran-order array, whose values it would
+    // hand out column by column: rows would be read transposed.
+    if !a.is_c_contiguous() {
+        return Err(value_error(format!("{what} must be C-contiguous")));
+    }
     a.as_slice()
         .map_err(|_| value_error(format!("{what} must be C-contiguous")))
 }

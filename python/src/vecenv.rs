@@ -159,7 +159,7 @@ impl<Rb: Robot<S, A> + Send + Sync, const S: usize, const A: usize> Fleet for Ro
                         // Checked finite above: the step cannot fail.
                         let outcome = slot.robot.step(&a).unwrap_or(StepOutcome::Running);
                         observe::<Rb, S, A>(map, &slot.robot, o, p);
-                        reward[j] = f64::from(dot(p, w).unwrap_or(f32::NAN));
+                        reward[j] = reward_of(p, w);
                         terminated[j] = outcome == StepOutcome::Failure;
                         truncated[j] = outcome == StepOutcome::Timeout;
                         slot.pending = outcome.is_done();
@@ -169,6 +169,22 @@ impl<Rb: Robot<S, A> + Send + Sync, const S: usize, const A: usize> Fleet for Ro
         Ok(())
     }
 }
+
+/// `phi . w`: the f32 sum the trainer computes, or, where that overflows
+/// (weights near f32's largest), the same sum in f64.
+fn reward_of(phi: &[f32], w: &[f32]) -> f64 {
+    match dot(phi, w) {
+        Ok(r) if r.is_finite() => f64::from(r),
+        _ => phi
+            .iter()
+            .zip(w)
+            .map(|(&p, &w)| f64::from(p) * f64::from(w))
+            .sum(),
+    }
+}
+
+/// The most robots a vector env holds (the trainer's limit).
+const MAX_ROBOTS: usize = 1 << 24;
 
 /// `n` robots of `env` with feature set `features` and task `w` (a preset
 /// name: train, eval-nav, eval-hov, single; or one weight per feature).
@@ -200,15 +216,29 @@ fn weights(env: EnvId, set: FeatureSet, task: &Bound<'_, PyAny>) -> PyResult<Vec
         })?;
         Weights::preset(env, set, preset).map_err(|e| value_error(e.to_string()))?
     } else {
-        let values: Vec<f32> = task
+        if task.is_instance_of::<pyo3::types::PyBytes>() {
+            return Err(value_error(
+                "task must be a preset name or a sequence of floats, not bytes",
+            ));
+        }
+        // As given (Python floats are f64): 1e39 is finite there, not in f32.
+        let given: Vec<f64> = task
             .extract()
             .map_err(|_| value_error("task must be a preset name or a sequence of floats"))?;
-        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+        if let Some(i) = given.iter().position(|v| !v.is_finite()) {
             return Err(value_error(format!(
                 "task weight {i} is {}: every weight must be finite",
-                values[i]
+                given[i]
             )));
         }
+        if let Some(i) = given.iter().position(|v| v.abs() > f64::from(f32::MAX)) {
+            return Err(value_error(format!(
+                "task weight {i} is {:e}, beyond float32's range (at most {:e} in magnitude)",
+                given[i],
+                f32::MAX
+            )));
+        }
+        let values: Vec<f32> = given.iter().map(|&v| v as f32).collect();
         Weights::from_slice(&values).map_err(|e| value_error(e.to_string()))?
     };
     let d = FeatureMap::new(env, set)
@@ -239,8 +269,10 @@ impl VecEnv {
         let env = env_id(env)?;
         let set = feature_set(features)?;
         let map = FeatureMap::new(env, set).map_err(|e| value_error(e.to_string()))?;
-        if num_envs == 0 {
-            return Err(value_error("num_envs must be at least 1"));
+        if num_envs == 0 || num_envs > MAX_ROBOTS {
+            return Err(value_error(format!(
+                "num_envs must be between 1 and {MAX_ROBOTS}, got {num_envs}"
+            )));
         }
         let w = match task {
             Some(t) => weights(env, set, t)?,
@@ -351,7 +383,9 @@ impl VecEnv {
                 actions.shape()[0]
             )));
         }
-        let acts = rows("actions", &actions, a)?;
+        // A copy: the step runs without the GIL, while Python code could
+        // write into the caller's array between the check and the use.
+        let acts = rows("actions", &actions, a)?.to_vec();
         let out = &mut self.out;
         let obs = out.obs.take(py, Ix2(n, s));
         let phi = out.phi.take(py, Ix2(n, d));
@@ -374,7 +408,7 @@ impl VecEnv {
             };
             let autoreset = self.autoreset;
             let fleet = &mut self.fleet;
-            py.detach(|| fleet.step(acts, autoreset, rows))
+            py.detach(|| fleet.step(&acts, autoreset, rows))
                 .map_err(value_error)?;
         }
         Ok((obs, reward, terminated, truncated, phi))

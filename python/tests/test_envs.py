@@ -106,11 +106,44 @@ def test_a_task_can_change_while_the_robots_fly():
         (lambda: sfcomp.VectorEnv(2, task=[float("nan")] * 6), "finite"),
         (lambda: sfcomp.VectorEnv(2, task="hover"), "unknown task preset `hover`"),
         (lambda: sfcomp.VectorEnv(0), "num_envs must be at least 1"),
+        (lambda: sfcomp.VectorEnv(-3), "num_envs must be at least 1, got -3"),
+        # 2**40 aborted the interpreter allocating 61 TB; 2**64 - 1 panicked.
+        (lambda: sfcomp.VectorEnv(2**40), "num_envs must be between 1 and 16777216"),
+        (lambda: sfcomp._core.VecEnv("pointmass2d", 2**64 - 1), "num_envs must be between 1 and 16777216"),
+        # Finite in Python, infinite as float32 (it said "is inf").
+        (lambda: sfcomp.VectorEnv(2, task=[1.0, 1.0, 1e39, 0.0, 0.0, 0.0]), "task weight 2 is 1e39, beyond float32's range"),
+        (lambda: sfcomp.VectorEnv(2, task=bytes(range(1, 7))), "not bytes"),
     ],
 )
 def test_bad_construction_is_a_value_error_naming_the_problem(make, message):
     with pytest.raises(ValueError, match=message):
         make()
+
+
+@pytest.mark.parametrize("n", [1.7, "3", None])
+def test_a_robot_count_that_is_no_integer_is_refused_not_rounded(n):
+    with pytest.raises(TypeError, match="num_envs must be an integer"):
+        sfcomp.VectorEnv(n)
+
+
+def test_a_reward_past_float32_is_the_f64_sum_not_nan():
+    # phi . w overflows f32 at these weights; it used to come back NaN / -inf.
+    w = [3e38, -3e38, 0.0, 0.0, 0.0, 0.0]
+    env = sfcomp.VectorEnv(3, task=w)
+    env.reset(seed=0)
+    _, reward, _, _, info = env.step(np.full((3, 2), 0.5, np.float32))
+    assert np.all(np.isfinite(reward)), reward
+    want = info["phi"].astype(np.float64) @ np.array(w, np.float32).astype(np.float64)
+    assert np.allclose(reward, want, rtol=1e-6), (reward, want)
+
+
+def test_the_cores_arrays_in_fortran_order_are_refused_not_read_transposed():
+    # The wrappers make their arrays C-contiguous; the extension itself read a
+    # Fortran-order array column by column.
+    env = sfcomp._core.VecEnv("pointmass2d", 3)
+    env.reset(0)
+    with pytest.raises(ValueError, match="actions must be C-contiguous"):
+        env.step(np.asfortranarray(np.zeros((3, 2), np.float32)))
 
 
 def test_bad_actions_are_value_errors_with_the_cores_message_and_change_nothing():

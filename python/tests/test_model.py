@@ -99,3 +99,56 @@ def test_a_run_folder_reads_as_dicts_and_its_model_acts(sfcomp_bin, tmp_path):
         model.act(np.zeros((1, model.obs_dim), np.float32), np.zeros(model.feature_dim, np.float32), rule="dac")
     with pytest.raises(FileNotFoundError, match="not a run folder"):
         sfcomp.read_run(tmp_path)
+
+
+def _run_folder(tmp_path, metrics: bytes):
+    run = tmp_path / "r"
+    run.mkdir(exist_ok=True)
+    (run / "config.toml").write_text('agent = "sac"\n')
+    (run / "metrics.jsonl").write_bytes(metrics)
+    return run
+
+
+def test_read_run_reads_metrics_as_the_trainer_does(tmp_path):
+    a, b = b'{"step": 1}', b'{"step": 2}'
+    # A complete last record without its newline is kept (it was dropped);
+    # a cut-off last line is left out; one that parses but is no record is not.
+    assert [m["step"] for m in sfcomp.read_run(_run_folder(tmp_path, a + b"\n" + b))["metrics"]] == [1, 2]
+    assert [m["step"] for m in sfcomp.read_run(_run_folder(tmp_path, a + b"\n" + b[:5]))["metrics"]] == [1]
+    with pytest.raises(ValueError, match=r"metrics.jsonl:2: not a metrics record"):
+        sfcomp.read_run(_run_folder(tmp_path, a + b"\n[1, 2]\n"))
+    with pytest.raises(ValueError, match=r"metrics.jsonl: not UTF-8"):
+        sfcomp.read_run(_run_folder(tmp_path, a + b"\n\xff\xfe\n"))
+    # A metrics.jsonl that is there but unreadable is an error, not "no metrics".
+    run = _run_folder(tmp_path, a)
+    (run / "metrics.jsonl").unlink()
+    (run / "metrics.jsonl").mkdir()
+    with pytest.raises(IsADirectoryError):
+        sfcomp.read_run(run)
+    (run / "metrics.jsonl").rmdir()
+    (run / "metrics.jsonl").symlink_to(run / "metrics.jsonl")
+    with pytest.raises(OSError, match="metrics.jsonl"):
+        sfcomp.read_run(run)
+    (run / "metrics.jsonl").unlink()
+    (run / "metrics.jsonl").symlink_to("/dev/zero")
+    with pytest.raises(ValueError, match="more than 1 GiB"):
+        sfcomp.read_run(run)
+
+
+def test_load_and_act_refuse_what_is_no_blob_or_no_seed(golden_pm2d):
+    # /dev/zero was read until memory ran out.
+    with pytest.raises(ValueError, match="more than 256 MiB, the limit for a model blob"):
+        sfcomp.load("/dev/zero")
+    with pytest.raises(TypeError, match=r"sfcomp.load\(path\)"):
+        sfcomp.Model("model.sfc")
+    _, blob = golden_pm2d
+    model = sfcomp.load(blob)
+    obs, w = np.zeros((1, 7), np.float32), np.ones(6, np.float32)
+    for seed in (1.9, "5"):
+        with pytest.raises(TypeError, match="seed must be an integer"):
+            model.act(obs, w, rule="dac", mode="explore", seed=seed)
+    with pytest.raises(ValueError, match="seed must be between 0 and 2"):
+        model.act(obs, w, rule="dac", mode="explore", seed=-1)
+    # The extension refuses a Fortran-order array (it read it transposed).
+    with pytest.raises(ValueError, match="obs must be C-contiguous"):
+        model._core.act(np.asfortranarray(np.zeros((3, 7), np.float32)), np.ones((1, 6), np.float32), "dac", "exploit", 0, False)
