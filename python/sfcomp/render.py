@@ -39,6 +39,12 @@ def _ring(img, cx, cy, r, colour):
 
 
 def _line(img, x0, y0, x1, y1, colour, width=1.5):
+    # Every line starts inside the image: past twice its size from there it
+    # is outside, so a longer one (a huge velocity) is drawn only that far
+    # (its steps, and their time, grew with its length).
+    length = float(np.hypot(x1 - x0, y1 - y0))
+    if length > 2 * SIZE:
+        x1, y1 = x0 + (x1 - x0) * 2 * SIZE / length, y0 + (y1 - y0) * 2 * SIZE / length
     n = int(max(abs(x1 - x0), abs(y1 - y0), 1) * 2)
     for t in np.linspace(0.0, 1.0, n + 1):
         x, y = x0 + t * (x1 - x0), y0 + t * (y1 - y0)
@@ -49,7 +55,14 @@ def _line(img, x0, y0, x1, y1, colour, width=1.5):
 
 def frame(robot, obs):
     """(SIZE, SIZE, 3) uint8 top view of ``robot`` from its observation ``obs``."""
+    if robot not in FAIL_DIST:
+        raise ValueError(f"unknown robot {robot!r} (expected {', '.join(FAIL_DIST)})")
     obs = np.asarray(obs, dtype=np.float64)
+    want = {"pointmass2d": 7, "pointer2d": 10, "pointmass3d": 10}[robot]
+    if obs.shape != (want,):
+        raise ValueError(f"obs has shape {obs.shape}, a {robot} observation is ({want},)")
+    if not np.all(np.isfinite(obs)):
+        raise ValueError(f"obs[{int(np.argmin(np.isfinite(obs)))}] is not finite")
     reach = FAIL_DIST[robot] * 1.1
     px_per_m = (SIZE / 2) / reach
     centre = SIZE / 2

@@ -274,3 +274,17 @@ def test_render_modes_the_env_does_not_have_are_refused_by_name():
     plain = gym.make("sfcomp/Pointer2D-v0")
     plain.reset(seed=0)
     assert plain.render() is None
+
+
+def test_frame_draws_a_huge_velocity_as_far_as_the_image_and_refuses_bad_observations():
+    obs = np.array([1.0, 2.0, 0.0, 0.0, 0.0, 0.3, 0.4], np.float32)
+    big, bigger = obs.copy(), obs.copy()
+    big[5:7] = [3e5, 4e5]
+    bigger[5:7] = [3e8, 4e8]  # its line had 2e9 steps (a 6 GB linspace)
+    assert np.array_equal(sfcomp.render.frame("pointmass2d", big), sfcomp.render.frame("pointmass2d", bigger))
+    with pytest.raises(ValueError, match=r"obs\[3\] is not finite"):
+        sfcomp.render.frame("pointer2d", np.array([0, 0, 1, np.nan, 0, 0, 0, 0, 0, 0], np.float32))
+    with pytest.raises(ValueError, match="unknown robot 'quad'"):
+        sfcomp.render.frame("quad", obs)
+    with pytest.raises(ValueError, match=r"a pointmass3d observation is \(10,\)"):
+        sfcomp.render.frame("pointmass3d", obs)
