@@ -223,7 +223,8 @@ fn serve(stream: &TcpStream, site: &Site) -> std::io::Result<()> {
     }
     for _ in 0..64 {
         let mut h = Vec::new();
-        if reader.by_ref().take(8192).read_until(b'\n', &mut h)? == 0 || h.trim_ascii().is_empty() {
+        let n = reader.by_ref().take(8192).read_until(b'\n', &mut h)?;
+        if n == 0 || h.trim_ascii().is_empty() {
             break;
         }
     }
