@@ -6,14 +6,13 @@ the goal, spinning too fast), ``truncated`` the 500th step: exactly how the
 trainer counts them (a timeout is not terminal).
 """
 
-import operator
-
 import numpy as np
 import gymnasium
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
 from . import _core
+from ._checks import integer
 from .render import frame
 
 
@@ -29,12 +28,8 @@ def _f32_rows(what, x, rows, cols):
 
 
 def _count(what, n):
-    """n as a positive int (an int or numpy integer; 1.7 or "3" are refused,
-    not rounded or parsed), or TypeError / ValueError naming ``what``."""
-    try:
-        n = operator.index(n)
-    except TypeError:
-        raise TypeError(f"{what} must be an integer, got {type(n).__name__}") from None
+    """n as a positive int, or TypeError / ValueError naming ``what``."""
+    n = integer(what, n)
     if n < 1:
         raise ValueError(f"{what} must be at least 1, got {n}")
     return n

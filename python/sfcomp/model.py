@@ -1,11 +1,11 @@
 """Models: a blob acting through the core's ``Policy``."""
 
-import operator
 import os
 
 import numpy as np
 
 from . import _core
+from ._checks import integer, read_limited
 
 
 class Model:
@@ -36,10 +36,7 @@ class Model:
                 raise ValueError("a composition model needs task weights w")
             w = np.zeros((1, self.feature_dim), dtype=np.float32)
         w = _rows("w", w, self.feature_dim)
-        try:
-            seed = operator.index(seed)
-        except TypeError:
-            raise TypeError(f"seed must be an integer, got {type(seed).__name__}") from None
+        seed = integer("seed", seed)
         if not 0 <= seed < 2**64:
             raise ValueError(f"seed must be between 0 and 2**64 - 1, got {seed}")
         out = self._core.act(obs, w, rule, mode, seed, bool(reference_compat))
@@ -70,9 +67,4 @@ def load(path) -> Model:
     """The blob at ``path``, validated by the core's loader (ValueError with
     its message if refused). A file past 256 MiB (a path to /dev/zero, a wrong
     file) is refused without being read whole."""
-    path = os.fspath(path)
-    with open(path, "rb") as f:
-        data = f.read(_BLOB_BYTES + 1)
-    if len(data) > _BLOB_BYTES:
-        raise ValueError(f"{path}: more than 256 MiB, the limit for a model blob (is it the right file?)")
-    return Model(data)
+    return Model(read_limited(os.fspath(path), _BLOB_BYTES, "256 MiB", "a model blob"))

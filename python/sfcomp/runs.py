@@ -3,6 +3,8 @@
 import json
 import os
 
+from ._checks import read_limited
+
 try:
     import tomllib  # Python 3.11+
 except ModuleNotFoundError:  # pragma: no cover - Python 3.9/3.10
@@ -33,11 +35,7 @@ def read_run(path):
     config_path = os.path.join(path, "config.toml")
     if not os.path.lexists(config_path):
         raise FileNotFoundError(f"{path} is not a run folder: it has no config.toml")
-    with open(config_path, "rb") as f:
-        data = f.read((1 << 20) + 1)
-    if len(data) > 1 << 20:
-        raise ValueError(f"{config_path}: more than 1 MiB (is it the right file?)")
-    text = _text(config_path, data)
+    text = _text(config_path, read_limited(config_path, 1 << 20, "1 MiB", "a config"))
     try:
         config = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -45,10 +43,7 @@ def read_run(path):
     metrics = []
     metrics_path = os.path.join(path, "metrics.jsonl")
     if os.path.lexists(metrics_path):
-        with open(metrics_path, "rb") as f:
-            data = f.read(_METRICS_BYTES + 1)
-        if len(data) > _METRICS_BYTES:
-            raise ValueError(f"{metrics_path}: more than 1 GiB (is it the right file?)")
+        data = read_limited(metrics_path, _METRICS_BYTES, "1 GiB", "a metrics file")
         text = _text(metrics_path, data)
         torn = text != "" and not text.endswith("\n")
         lines = text.split("\n")

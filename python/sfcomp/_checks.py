@@ -1,0 +1,25 @@
+"""The caller's arguments and files, checked the one way every module of the
+package checks them: an integer that is no float or string in disguise, and
+a file read up to a limit instead of until memory runs out."""
+
+import operator
+
+
+def integer(what, x):
+    """x as an int (an int or numpy integer: 1.7 or "3" are refused, not
+    rounded or parsed), or TypeError naming ``what``."""
+    try:
+        return operator.index(x)
+    except TypeError:
+        raise TypeError(f"{what} must be an integer, got {type(x).__name__}") from None
+
+
+def read_limited(path, limit, size, what):
+    """The bytes of the file at ``path``, unless it holds more than ``limit``
+    (spelled ``size`` in the message): then ValueError naming the file and
+    ``what`` the limit is for (a path to /dev/zero, a wrong file)."""
+    with open(path, "rb") as f:
+        data = f.read(limit + 1)
+    if len(data) > limit:
+        raise ValueError(f"{path}: more than {size}, the limit for {what} (is it the right file?)")
+    return data
