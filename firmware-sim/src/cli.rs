@@ -104,12 +104,19 @@ fn parse_budget(s: &str) -> Result<f64, String> {
         .trim()
         .parse()
         .map_err(|_| format!("`{s}` is not a number of microseconds"))?;
-    if v.is_finite() && v > 0.0 {
+    // A budget past a second is past the slowest control period (1 Hz):
+    // no tick could miss it, and its figure would print as a 20-digit number.
+    if v.is_finite() && v > 0.0 && v <= MAX_BUDGET_US {
         Ok(v)
     } else {
-        Err(format!("the budget must be finite and > 0 us, got {v}"))
+        Err(format!(
+            "the budget must be > 0 and at most {MAX_BUDGET_US:.0} us (the 1 Hz period), got {v:?}"
+        ))
     }
 }
+
+/// The largest `--budget-us`: the period of the slowest rate, 1 Hz.
+const MAX_BUDGET_US: f64 = 1e6;
 
 /// `run` arguments.
 #[derive(Clone, Debug, Args)]

@@ -297,6 +297,11 @@ fn bad_inputs_fail_cleanly() {
         "twice",
     );
     fails_with(&["run", "--model", m, "--budget-us", "NaN"], 2, "budget");
+    fails_with(
+        &["run", "--model", m, "--budget-us", "18446744073709551615"],
+        2,
+        "at most 1000000 us",
+    );
     fails_with(&["run", "--model", m, "--rate", "50"], 2, "divide");
     fails_with(&["run", "--model", m, "--rule", "best"], 2, "unknown rule");
     fails_with(&["run", "--model", m, "--episodes", "0"], 2, "episodes");
@@ -353,6 +358,13 @@ fn bad_inputs_fail_cleanly() {
     );
     fails_with(&["run", "--model", g], 3, "not an sfcomp blob");
     fails_with(&["info", "--model", g], 3, "refused by the loader");
+    // A slot image (as `sfcomp export --format bin` writes) is named as one.
+    let slot = written("slot.bin", [b"SFSL".as_slice(), &[0u8; 60]].concat());
+    fails_with(
+        &["run", "--model", slot.to_str().unwrap()],
+        3,
+        "not an sfcomp blob but a flash slot image",
+    );
     fails_with(
         &["run", "--model", m, "--fault", "blob-bitflip=4000"],
         3,

@@ -15,6 +15,11 @@ pub const TOML_BYTES: u64 = 1 << 20;
 /// refused.
 pub const BLOB_BYTES: u64 = 256 << 20;
 
+/// The largest `metrics.jsonl` read: 1 GiB, about a million evaluation
+/// records (a `paper` run writes 26). The Python package reads it with the
+/// same limit.
+pub const METRICS_BYTES: u64 = 1 << 30;
+
 /// The largest `sfcomp act` input read: 16 MiB of JSON, about 250 000
 /// observation rows (more go through in several calls). Every row's
 /// diagnostics are held until the answer is printed, about a hundred times
@@ -87,4 +92,21 @@ pub fn shown(s: &str, max_chars: usize) -> String {
         (t, None) => t,
         (t, Some(n)) => format!("{t} ({n} bytes)"),
     }
+}
+
+/// How much of a line of the user's TOML an error message quotes.
+pub const TOML_LINE_CHARS: usize = 200;
+
+/// A parser's message about the user's text with each line cut after
+/// `max_chars` characters (marked `...`): TOML's errors quote the line at
+/// fault, which for a generated file can be a 20 000-character line.
+pub fn clip_lines(message: &str, max_chars: usize) -> String {
+    message
+        .lines()
+        .map(|l| match l.char_indices().nth(max_chars) {
+            Some((i, _)) => format!("{}...", &l[..i]),
+            None => l.to_string(),
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
 }

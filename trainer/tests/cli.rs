@@ -258,6 +258,42 @@ fn bad_arguments_are_explained() {
         (&["bench", "env"], "--env"),
         (&["bench"], "env"),
         (&["fly"], "unrecognized subcommand"),
+        // Past a config integer's range: the range, not "got string".
+        (
+            &["train", "--dry-run", "--seed", "9223372036854775808"],
+            "field `seed`: must be at most 9223372036854775807, got 9223372036854775808",
+        ),
+        (
+            &[
+                "train",
+                "--dry-run",
+                "--set",
+                "episodes=-99999999999999999999",
+            ],
+            "field `episodes`: must not be negative",
+        ),
+        // A float out of range as written, not as its 309 digits.
+        (
+            &["train", "--dry-run", "--set", "init_log_alpha=1e308"],
+            "must be in [-20, 20], got 1e308",
+        ),
+        (&["export"], "<--run <RUN>|--blob <BLOB>>"),
+        (
+            &["experiment", "transfer", "--slurm", "--slurm-cpus", "0"],
+            "--slurm-cpus",
+        ),
+        (
+            &[
+                "tune",
+                "--agent",
+                "sac",
+                "--slurm",
+                "4",
+                "--slurm-cpus",
+                "1025",
+            ],
+            "--slurm-cpus",
+        ),
     ];
     for (args, hint) in cases {
         let out = sfcomp(args);

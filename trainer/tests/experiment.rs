@@ -143,6 +143,67 @@ fn transfer_aggregates_the_runs_and_reuses_them() {
         .iter()
         .all(|r| r[3].parse::<f32>().unwrap().is_finite()));
     assert!(out.join("prim/primitives-pointmass2d.png").is_file());
+
+    // --from is checked before anything is written: a folder its probes
+    // cannot read, or an experiment without a probe.
+    let run1 = out.join("runs/dacgpi-pointmass2d-regular-train-mixture-s1");
+    let from = |name: Name, envs: &[EnvId], dir: &Path, folder: &Path| {
+        let mut q = plan(name, &out.join(dir), envs, &[Agent::Dacgpi], 1);
+        q.from = Some(folder.to_path_buf());
+        let e = experiments::run(&q).unwrap_err();
+        assert!(
+            !out.join(dir).exists(),
+            "{e}: {} was written",
+            dir.display()
+        );
+        (sfcomp_trainer::cli::error::exit_code(&e), e.to_string())
+    };
+    let both = [EnvId::Pointmass2d, EnvId::Pointer2d];
+    let pm = [EnvId::Pointmass2d];
+    for (name, envs, folder, want) in [
+        (
+            Name::Primitives,
+            &pm[..],
+            out.join("nothere"),
+            "does not exist",
+        ),
+        (
+            Name::Primitives,
+            &pm[..],
+            out.join("curves.csv"),
+            "is not a folder",
+        ),
+        (Name::Primitives, &pm[..], out.clone(), "has no model.sfc"),
+        (
+            Name::Primitives,
+            &both[..],
+            run1.clone(),
+            "is a pointmass2d run, and primitives probes pointer2d too: add --env pointmass2d",
+        ),
+        (
+            Name::Transfer,
+            &pm[..],
+            run1.clone(),
+            "experiment transfer has no probe",
+        ),
+    ] {
+        let (code, e) = from(name, envs, Path::new("from-refused"), &folder);
+        assert_eq!(code, 2, "{e}");
+        assert!(e.contains(want), "`{want}` not in {e}");
+    }
+
+    // A damaged line of a run's history fails the aggregation, naming it
+    // (the means were over one seed fewer, without a word).
+    let metrics = out.join("runs/sac-pointmass2d-regular-train-mixture-s1/metrics.jsonl");
+    let good = std::fs::read_to_string(&metrics).unwrap();
+    let mut lines: Vec<&str> = good.lines().collect();
+    lines[1] = "garbage";
+    std::fs::write(&metrics, lines.join("\n") + "\n").unwrap();
+    let mut again = p.clone();
+    again.no_train = true;
+    let e = experiments::run(&again).unwrap_err();
+    assert_eq!(sfcomp_trainer::cli::error::exit_code(&e), 2, "{e}");
+    assert!(e.to_string().contains("metrics.jsonl line 2"), "{e}");
     let _ = std::fs::remove_dir_all(&out);
 }
 

@@ -767,3 +767,47 @@ fn eval_and_resume_check_the_finished_runs_files_they_read() {
         std::fs::remove_dir_all(&d).ok();
     }
 }
+
+/// A resume cannot shorten a run: fewer episodes than the checkpoint has
+/// trained would end it unevaluated at the checkpoint's step, under a
+/// config.toml that says it stopped earlier. metrics.jsonl is read up to its
+/// limit. A history lost since the checkpoint (emptied) is said once, and the
+/// resume goes on.
+#[test]
+fn a_resume_refuses_to_shorten_the_run_and_says_a_history_was_lost() {
+    let (run, _) = stopped_run("shorten", &[("episodes", "2")], 520);
+    let r = s(&run);
+    let before = snapshot(&run);
+    refused(
+        EXIT_USAGE,
+        &["train", "--resume", "--out", &r, "--episodes", "1"],
+        &[
+            "--episodes 1 ends at step 500, before the checkpoint's step 520",
+            "--episodes 2 or more",
+        ],
+    );
+    unchanged(&run, &before, "--episodes 1");
+    let metrics = run.join("metrics.jsonl");
+    std::fs::remove_file(&metrics).unwrap();
+    std::os::unix::fs::symlink("/dev/zero", &metrics).unwrap();
+    refused(
+        EXIT_USAGE,
+        &["train", "--resume", "--out", &r, "--progress", "quiet"],
+        &[
+            "metrics.jsonl",
+            "more than 1024 MiB, the limit for this input",
+        ],
+    );
+    std::fs::remove_file(&metrics).unwrap();
+    std::fs::write(&metrics, b"").unwrap();
+    let out = resume_quietly(&r, &[]);
+    let err = text(&out.stderr);
+    assert!(
+        err.contains("holds 0 evaluation records up to step 520, but the run made 2"),
+        "{err}"
+    );
+    // The new session's records follow: its final evaluation at step 1000.
+    let m = train::read_metrics(&run).unwrap();
+    assert_eq!(m.last().map(|m| m.step), Some(1000), "{m:?}");
+    std::fs::remove_dir_all(&run).ok();
+}

@@ -131,6 +131,12 @@ impl fmt::Display for BlobError {
             BlobError::Truncated { needed, found } => {
                 write!(f, "blob truncated: needs {needed} bytes, has {found}")
             }
+            // A flash slot image is the likely mix-up: say what it is.
+            BlobError::BadMagic { found } if *found == crate::slot::SLOT_MAGIC => write!(
+                f,
+                "not an sfcomp blob but a flash slot image (magic \"SFSL\"): its blob follows the {}-byte slot header; give the .sfc file (`sfcomp export --format sfc`)",
+                crate::slot::HEADER_LEN
+            ),
             BlobError::BadMagic { found } => write!(
                 f,
                 "not an sfcomp blob: magic is {found:02x?}, expected \"SFCB\""

@@ -45,6 +45,14 @@ pub enum CliError {
     /// `sfcomp export` flags that do not go together.
     #[error("{0}")]
     ExportFlags(String),
+    /// `train --resume` with fewer episodes than the checkpoint has trained.
+    #[error("--episodes {episodes} ends at step {}, before the checkpoint's step {at}: a run cannot be shortened; resume with --episodes {} or more, or without --episodes", *.episodes as u64 * u64::from(sfcomp_core::env::EPISODE_STEPS), .at.div_ceil(u64::from(sfcomp_core::env::EPISODE_STEPS)))]
+    EpisodesBelowCheckpoint {
+        /// Episodes asked for.
+        episodes: usize,
+        /// The checkpoint's step.
+        at: u64,
+    },
     /// `experiment --jobs` out of range.
     #[error("--jobs must be between 1 and 256, got {0}")]
     Jobs(usize),
@@ -140,6 +148,7 @@ pub fn exit_code(e: &(dyn std::error::Error + 'static)) -> u8 {
             | X::SavedConfig(..)
             | X::OtherConfig { .. }
             | X::ProbeRun { .. }
+            | X::FromUnused(_)
             | X::NoProbe(_)
             | X::NotUtf8 { .. }
             | X::NotAFolder { .. }

@@ -86,9 +86,9 @@ pub struct TuneArgs {
     /// With --slurm: also submit the array with sbatch.
     #[arg(long, requires = "slurm")]
     pub submit: bool,
-    /// CPUs of each Slurm array task.
-    #[arg(long, default_value_t = 1, requires = "slurm")]
-    pub slurm_cpus: usize,
+    /// CPUs of each Slurm array task (1 to 1024).
+    #[arg(long, default_value_t = 1, requires = "slurm", value_parser = clap::value_parser!(u16).range(1..=1024))]
+    pub slurm_cpus: u16,
     /// Print the table of the study in DIR again (and rewrite its report files).
     #[arg(long, value_name = "DIR", conflicts_with_all = ["agent", "env", "slurm"])]
     pub report: Option<PathBuf>,
@@ -411,7 +411,7 @@ fn write_slurm(args: &TuneArgs, spec: &Spec, k: usize) -> Result<(), TuneError> 
     let batch = Batch {
         name: format!("sfcomp-tune-{}", spec.study),
         array: Some(k),
-        cpus: args.slurm_cpus.max(1),
+        cpus: usize::from(args.slurm_cpus),
         log: spec.out.join("slurm").join("worker-%a.log"),
         cwd: slurm::absolute(Path::new(".")),
         command,

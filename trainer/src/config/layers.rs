@@ -77,6 +77,18 @@ fn typed(field: &str, value: toml::Value) -> Result<toml::Value, ConfigError> {
                 .map(|t| V::String(t.to_string()))
                 .collect(),
         )),
+        // A whole number past TOML's (an i64) arrives as a string: say so.
+        (Some(V::Integer(_)), V::String(s)) if is_integer_literal(&s) => {
+            let bound = if s.starts_with('-') {
+                "must not be negative".to_string()
+            } else {
+                format!("must be at most {}", i64::MAX)
+            };
+            Err(field_err(
+                field,
+                format!("{bound}, got {}", crate::input::shown(&s, 40)),
+            ))
+        }
         (w, v) => {
             let want = match w {
                 None | Some(V::Float(_)) => "a number",
@@ -92,6 +104,13 @@ fn typed(field: &str, value: toml::Value) -> Result<toml::Value, ConfigError> {
             ))
         }
     }
+}
+
+/// Whether `s` is a whole number as written (sign, digits, `_`), whatever its size.
+fn is_integer_literal(s: &str) -> bool {
+    let digits = s.strip_prefix(['+', '-']).unwrap_or(s);
+    digits.starts_with(|c: char| c.is_ascii_digit())
+        && digits.chars().all(|c| c.is_ascii_digit() || c == '_')
 }
 
 /// Parses a `--set` value: TOML syntax (`64`, `0.5`, `true`, `"x"`), else a bare string.
@@ -140,7 +159,7 @@ struct PresetLayers {
 fn parse_preset(source: &str, text: &str) -> Result<PresetLayers, ConfigError> {
     let mut base: toml::Table = toml::from_str(text).map_err(|e| ConfigError::BadToml {
         origin: source.into(),
-        message: e.to_string(),
+        message: crate::input::clip_lines(&e.to_string(), crate::input::TOML_LINE_CHARS),
     })?;
     let mut take = |key: &str| -> Result<toml::Table, ConfigError> {
         match base.remove(key) {
@@ -163,17 +182,31 @@ fn parse_preset(source: &str, text: &str) -> Result<PresetLayers, ConfigError> {
 }
 
 /// Every table of `tables` is named after one of `known` (a typo such as
-/// `[envs.pointmas2d]` would otherwise drop its fields without a word).
+/// `[envs.pointmas2d]` would otherwise drop its fields without a word), and
+/// none sets `env` or `agent`: those choose which tables apply, so a table
+/// that changed them would apply the old choice's table and skip the new one's.
 fn check_tables(tables: &toml::Table, kind: &'static str, source: &str) -> Result<(), ConfigError> {
     let known = table_names(kind);
-    match tables.keys().find(|k| !known.contains(&k.as_str())) {
-        None => Ok(()),
-        Some(name) => Err(ConfigError::UnknownTable {
+    if let Some(name) = tables.keys().find(|k| !known.contains(&k.as_str())) {
+        return Err(ConfigError::UnknownTable {
             kind,
             name: name.clone(),
             origin: source.into(),
-        }),
+        });
     }
+    for (name, t) in tables {
+        let Some(t) = t.as_table() else { continue };
+        if let Some(key) = ["env", "agent"].into_iter().find(|k| t.contains_key(*k)) {
+            return Err(ConfigError::BadToml {
+                origin: source.into(),
+                message: format!(
+                    "[{kind}s.{name}] sets `{key}`, which chooses the tables that apply: \
+                     set it at the top of the preset or on the command line"
+                ),
+            });
+        }
+    }
+    Ok(())
 }
 
 fn apply(dst: &mut toml::Table, layer: &toml::Table, source: &str) -> Result<(), ConfigError> {
@@ -279,7 +312,7 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
     })?;
     let table: toml::Table = toml::from_str(&text).map_err(|e| ConfigError::BadToml {
         origin: path.display().to_string(),
-        message: e.to_string(),
+        message: crate::input::clip_lines(&e.to_string(), crate::input::TOML_LINE_CHARS),
     })?;
     let mut full = defaults_table();
     full.extend(table);

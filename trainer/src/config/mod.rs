@@ -307,9 +307,10 @@ impl Config {
                     if incl_lo { "[" } else { "(" },
                     if incl_hi { "]" } else { ")" },
                 );
+                // `{:?}`: 1e308 as written, not as its 309 digits.
                 Err(field_err(
                     name,
-                    format!("must be in {l}{lo}, {hi}{h}, got {v}"),
+                    format!("must be in {l}{lo}, {hi}{h}, got {v:?}"),
                 ))
             }
         };

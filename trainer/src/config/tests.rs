@@ -149,6 +149,20 @@ fn preset_files_are_checked_too() {
         ),
         ("[envs.mars]\nrobots = 16\n", "unknown env `mars`"),
         ("[agents.dac-gpi]\nrobots = 16\n", "unknown agent `dac-gpi`"),
+        // A table that changed the env or agent would apply the old one's
+        // table and skip the new one's.
+        (
+            "[envs.pointmass2d]\nenv = \"pointer2d\"\n[envs.pointer2d]\nrobots = 3\n",
+            "[envs.pointmass2d] sets `env`",
+        ),
+        (
+            "[agents.sac]\nagent = \"dac\"\n[agents.dac]\nrobots = 3\n",
+            "[agents.sac] sets `agent`",
+        ),
+        (
+            "[agents.dac]\nenv = \"pointer2d\"\n",
+            "[agents.dac] sets `env`",
+        ),
     ] {
         std::fs::write(&p, text).unwrap();
         let s = resolve(p.to_str().unwrap(), &[set("agent", "sac")])
@@ -170,6 +184,14 @@ fn preset_files_are_checked_too() {
         .unwrap_err()
         .to_string()
         .contains("cannot read config"));
+    // The error quotes the line at fault, cut after 200 characters.
+    std::fs::write(&p, format!("robots = {}", "[".repeat(20_000))).unwrap();
+    let s = resolve(p.to_str().unwrap(), &[]).unwrap_err().to_string();
+    assert!(
+        s.len() < 1000 && s.contains("[[[..."),
+        "{} bytes: {s}",
+        s.len()
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -2,7 +2,7 @@
 //! seeds; per curve, the first, final and best returns.
 
 use super::plan::{CurveSpec, Measure};
-use crate::running::train::{self, Metrics};
+use crate::running::train::{self, Metrics, TrainError};
 use serde::Serialize;
 use std::path::Path;
 
@@ -45,20 +45,25 @@ pub(super) fn measure_of(m: &Metrics, measure: &Measure) -> Option<f64> {
 }
 
 /// Aggregates a curve's runs: evaluation `k` of every seed that has it; also
-/// each readable run's metrics, with its folder name.
-pub(super) fn aggregate(
-    curve: &CurveSpec,
-    runs: &Path,
-) -> (Vec<CurvePoint>, Vec<(String, Vec<Metrics>)>) {
-    let named: Vec<(String, Vec<Metrics>)> = curve
-        .runs
-        .iter()
-        .filter_map(|r| {
-            let name = r.dir_name();
-            let m = train::read_metrics(&runs.join(&name)).ok()?;
-            (!m.is_empty()).then_some((name, m))
-        })
-        .collect();
+/// each run's metrics, with its folder name. A run without a metrics.jsonl
+/// has not started and is left out (final.csv counts its seeds); one whose
+/// metrics.jsonl cannot be read or holds a line that is not a record is an
+/// error, as for every other reader of a run's history: the means would
+/// otherwise be over fewer seeds than the pool holds, without a word.
+///
+/// # Errors
+/// [`TrainError::Read`], [`TrainError::BadMetrics`].
+pub(super) fn aggregate(curve: &CurveSpec, runs: &Path) -> Result<Aggregated, TrainError> {
+    let mut named: Vec<(String, Vec<Metrics>)> = Vec::new();
+    for r in &curve.runs {
+        let name = r.dir_name();
+        match train::read_metrics(&runs.join(&name)) {
+            Ok(m) if !m.is_empty() => named.push((name, m)),
+            Ok(_) => {}
+            Err(TrainError::Read(_, e)) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(e),
+        }
+    }
     let metrics: Vec<&Vec<Metrics>> = named.iter().map(|(_, m)| m).collect();
     let len = metrics.iter().map(|m| m.len()).max().unwrap_or(0);
     let points = (0..len)
@@ -83,8 +88,11 @@ pub(super) fn aggregate(
             })
         })
         .collect();
-    (points, named)
+    Ok((points, named))
 }
+
+/// A curve's points, and each run's metrics with its folder name.
+pub(super) type Aggregated = (Vec<CurvePoint>, Vec<(String, Vec<Metrics>)>);
 
 /// Final and best returns of a curve over its seeds.
 #[derive(Clone, Debug, Serialize)]

@@ -41,6 +41,7 @@ use crate::running::train::{self, Progress};
 use clap::ValueEnum;
 use output::{write_curves, write_file};
 use pool::{resolve_job, train_all, Job, RunState};
+use probe::Probe;
 use serde::Serialize;
 use sfcomp_core::task::EnvId;
 use std::path::{Path, PathBuf};
@@ -134,6 +135,9 @@ pub enum ExperimentError {
         /// The plotting backend's message.
         message: String,
     },
+    /// `--from` for an experiment without a probe.
+    #[error("--from names the run folder that primitives and kappa probe; experiment {} has no probe", .0.name())]
+    FromUnused(Name),
     /// A probe's run is of another env, feature set or agent.
     #[error("{} {why}", run.display())]
     ProbeRun {
@@ -226,6 +230,24 @@ fn check_paths(plan: &Plan) -> Result<(), ExperimentError> {
         }
     }
     Ok(())
+}
+
+/// Refuses, before anything is trained or written, a `--from` that no probe
+/// of the experiment reads, or a folder that its probes cannot read.
+fn check_from(plan: &Plan, parts: &[ExperimentSpec]) -> Result<(), ExperimentError> {
+    let Some(from) = &plan.from else {
+        return Ok(());
+    };
+    let probes: Vec<&Probe> = parts
+        .iter()
+        .flat_map(|p| &p.probes)
+        .filter(|(_, source)| matches!(source, ProbeSource::Folder(_)))
+        .map(|(p, _)| p)
+        .collect();
+    if probes.is_empty() {
+        return Err(ExperimentError::FromUnused(plan.name));
+    }
+    probes.into_iter().try_for_each(|p| p.check(from))
 }
 
 /// `--only-run i`: trains run `i` of the pool, nothing else.
@@ -410,6 +432,7 @@ pub fn pool(plan: &Plan) -> Result<(Vec<ExperimentSpec>, Vec<RunSpec>), Experime
 pub fn run(plan: &Plan) -> Result<Vec<ExperimentReport>, ExperimentError> {
     check_paths(plan)?;
     let (parts, specs) = pool(plan)?;
+    check_from(plan, &parts)?;
     let cores = std::thread::available_parallelism().map_or(1, usize::from);
     let threads = (cores / plan.jobs.max(1)).max(1);
     let jobs: Vec<Job> = specs

@@ -141,7 +141,7 @@ pub(super) fn write_curves(
         for p in &fig.panels {
             let mut curves = Vec::new();
             for c in &p.curves {
-                let (points, metrics) = aggregate(c, &plan.runs);
+                let (points, metrics) = aggregate(c, &plan.runs)?;
                 let measure = c.measure.column();
                 for q in &points {
                     let _ = writeln!(

@@ -99,7 +99,7 @@ fn run_config(run: &Path) -> Result<config::Config, ExperimentError> {
 
 fn read_model(run: &Path) -> Result<Vec<u8>, ExperimentError> {
     let p = run.join("model.sfc");
-    std::fs::read(&p).map_err(|e| ExperimentError::Io(p, e))
+    crate::input::read_file(&p, crate::input::BLOB_BYTES).map_err(|e| ExperimentError::Io(p, e))
 }
 
 fn need(
@@ -134,12 +134,74 @@ impl Probe {
     /// # Errors
     /// A run of the wrong env, features or agent; an unreadable model; a file error.
     pub fn draw(&self, run: &Path, dir: &Path) -> Result<(Vec<PathBuf>, String), ExperimentError> {
+        let (cfg, rule) = self.rule_of(run)?;
+        let agent = cfg.agent;
         match self {
-            Probe::Primitives(EnvId::Pointmass2d) => primitives_pointmass(run, dir),
-            Probe::Primitives(EnvId::Pointer2d) => primitives_pointer(run, dir),
+            Probe::Primitives(EnvId::Pointmass2d) => primitives_pointmass(run, agent, rule, dir),
+            Probe::Primitives(EnvId::Pointer2d) => primitives_pointer(run, agent, rule, dir),
             Probe::Primitives(e) => Err(ExperimentError::NoProbe(*e)),
-            Probe::Kappa => kappa(run, dir),
+            Probe::Kappa => kappa(run, agent, rule, dir),
         }
+    }
+
+    /// Whether the probe can read the finished run folder `run`, checked
+    /// before anything is trained or written where the user names the folder
+    /// (`--from`): a folder with a model.sfc and a config of the probe's env,
+    /// features and agent.
+    ///
+    /// # Errors
+    /// [`ExperimentError::ProbeRun`] saying what is missing or different,
+    /// [`ExperimentError::SavedConfig`] for a config.toml that does not load.
+    pub fn check(&self, run: &Path) -> Result<(), ExperimentError> {
+        let why = if !run.exists() {
+            Some("does not exist")
+        } else if !run.is_dir() {
+            Some("is not a folder (--from takes a run folder of `sfcomp train`)")
+        } else if !run.join("model.sfc").is_file() {
+            Some("has no model.sfc: is it a finished run? (`sfcomp train --resume --out` it to finish it)")
+        } else {
+            None
+        };
+        if let Some(why) = why {
+            return Err(ExperimentError::ProbeRun {
+                run: run.to_path_buf(),
+                why: why.into(),
+            });
+        }
+        if let Probe::Primitives(env) = self {
+            // One folder is one env's run; the experiment probes every env it plans.
+            let cfg = run_config(run)?;
+            if cfg.env != *env {
+                return Err(ExperimentError::ProbeRun {
+                    run: run.to_path_buf(),
+                    why: format!(
+                        "is a {} run, and primitives probes {env} too: add --env {} to probe the run's env only",
+                        cfg.env, cfg.env
+                    ),
+                });
+            }
+        }
+        self.rule_of(run).map(drop)
+    }
+
+    /// `run`'s config and the rule the probe composes its model with (its
+    /// agent's), where the config is of the probe's env, features and agent.
+    fn rule_of(&self, run: &Path) -> Result<(config::Config, Rule), ExperimentError> {
+        let cfg = run_config(run)?;
+        let rule = match self {
+            Probe::Primitives(env) => need(&cfg, *env, FeatureSet::Regular, run)?,
+            Probe::Kappa => {
+                let rule = need(&cfg, EnvId::Pointmass2d, FeatureSet::Simple, run)?;
+                if !matches!(cfg.agent, Agent::Dac | Agent::Dacgpi) {
+                    return Err(ExperimentError::ProbeRun {
+                        run: run.to_path_buf(),
+                        why: format!("is a {} run; kappa needs dac or dacgpi", cfg.agent),
+                    });
+                }
+                rule
+            }
+        };
+        Ok((cfg, rule))
     }
 }
 
@@ -157,9 +219,12 @@ fn write_trajs(path: &Path, trajs: &[(usize, Traj)]) -> Result<(), ExperimentErr
     write_file(path, &csv)
 }
 
-fn primitives_pointmass(run: &Path, dir: &Path) -> Result<(Vec<PathBuf>, String), ExperimentError> {
-    let cfg = run_config(run)?;
-    let rule = need(&cfg, EnvId::Pointmass2d, FeatureSet::Regular, run)?;
+fn primitives_pointmass(
+    run: &Path,
+    agent: Agent,
+    rule: Rule,
+    dir: &Path,
+) -> Result<(Vec<PathBuf>, String), ExperimentError> {
     let blob = read_model(run)?;
     let model = CompositionModel::<7, 2, 6>::from_bytes(&blob).map_err(load_err(run))?;
     let start = Pointmass2d::new([0.0; 2], [0.0; 2], PM_GOAL, [0.0; 2]);
@@ -184,7 +249,7 @@ fn primitives_pointmass(run: &Path, dir: &Path) -> Result<(Vec<PathBuf>, String)
     write_trajs(&csv, &trajs)?;
     let mut summary = format!(
         "primitives pointmass2d ({} composite, goal {:?} m):",
-        cfg.agent, PM_GOAL
+        agent, PM_GOAL
     );
     let mut panels = Vec::new();
     for (label, _, _) in &policies {
@@ -242,7 +307,7 @@ fn primitives_pointmass(run: &Path, dir: &Path) -> Result<(Vec<PathBuf>, String)
     let fig = PlaneFigure {
         title: format!(
             "Pointmass2D primitives and their {} composite (w = e_x, e_y, e_x + e_y)",
-            cfg.agent
+            agent
         ),
         panels,
     };
@@ -256,9 +321,12 @@ fn primitives_pointmass(run: &Path, dir: &Path) -> Result<(Vec<PathBuf>, String)
     Ok((files, summary))
 }
 
-fn primitives_pointer(run: &Path, dir: &Path) -> Result<(Vec<PathBuf>, String), ExperimentError> {
-    let cfg = run_config(run)?;
-    let rule = need(&cfg, EnvId::Pointer2d, FeatureSet::Regular, run)?;
+fn primitives_pointer(
+    run: &Path,
+    agent: Agent,
+    rule: Rule,
+    dir: &Path,
+) -> Result<(Vec<PathBuf>, String), ExperimentError> {
     let blob = read_model(run)?;
     let model = CompositionModel::<10, 2, 5>::from_bytes(&blob).map_err(load_err(run))?;
     let start = Pointer2d::new([0.0; 2], [0.0; 2], 0.0, 0.0, PTR_GOAL, 0.0, PTR_GOAL_YAW);
@@ -280,7 +348,7 @@ fn primitives_pointer(run: &Path, dir: &Path) -> Result<(Vec<PathBuf>, String), 
     write_trajs(&csv, &trajs)?;
     let mut summary = format!(
         "primitives pointer2d ({} composite, goal {:?} m, heading {:.2} rad):",
-        cfg.agent, PTR_GOAL, PTR_GOAL_YAW
+        agent, PTR_GOAL, PTR_GOAL_YAW
     );
     let mut panels = Vec::new();
     for (_, t) in &trajs {
@@ -326,7 +394,7 @@ fn primitives_pointer(run: &Path, dir: &Path) -> Result<(Vec<PathBuf>, String), 
     let fig = PlaneFigure {
         title: format!(
             "Pointer2D position and angle primitives and their {} composite (ticks: heading)",
-            cfg.agent
+            agent
         ),
         panels,
     };
@@ -340,15 +408,12 @@ fn primitives_pointer(run: &Path, dir: &Path) -> Result<(Vec<PathBuf>, String), 
     Ok((files, summary))
 }
 
-fn kappa(run: &Path, dir: &Path) -> Result<(Vec<PathBuf>, String), ExperimentError> {
-    let cfg = run_config(run)?;
-    let rule = need(&cfg, EnvId::Pointmass2d, FeatureSet::Simple, run)?;
-    if !matches!(cfg.agent, Agent::Dac | Agent::Dacgpi) {
-        return Err(ExperimentError::ProbeRun {
-            run: run.to_path_buf(),
-            why: format!("is a {} run; kappa needs dac or dacgpi", cfg.agent),
-        });
-    }
+fn kappa(
+    run: &Path,
+    agent: Agent,
+    rule: Rule,
+    dir: &Path,
+) -> Result<(Vec<PathBuf>, String), ExperimentError> {
     let blob = read_model(run)?;
     let model = CompositionModel::<7, 2, 2>::from_bytes(&blob).map_err(load_err(run))?;
     let w = [1.0f32, 1.0];
@@ -420,7 +485,7 @@ fn kappa(run: &Path, dir: &Path) -> Result<(Vec<PathBuf>, String), ExperimentErr
     let fig = HeatFigure {
         title: format!(
             "Pointmass2D-simple ({}): primitives' actions and kappa, w = (1, 1), robot at rest",
-            cfg.agent
+            agent
         ),
         axes: ("goal dx (m)".into(), "goal dy (m)".into()),
         rows: vec![
@@ -445,7 +510,7 @@ fn kappa(run: &Path, dir: &Path) -> Result<(Vec<PathBuf>, String), ExperimentErr
     let cells = (n * n) as f64;
     let summary = format!(
         "kappa ({}, pointmass2d/simple): the x-primitive has the larger kappa on a_x at {:.0}% of {} grid points, the y-primitive on a_y at {:.0}%",
-        cfg.agent,
+        agent,
         100.0 * own[0] as f64 / cells,
         n * n,
         100.0 * own[1] as f64 / cells

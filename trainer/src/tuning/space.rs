@@ -151,7 +151,7 @@ impl SearchSpace {
     pub fn parse(text: &str, origin: &str, base: &Config) -> Result<Self, SpaceError> {
         let table: toml::Table = toml::from_str(text).map_err(|e| SpaceError::BadToml {
             origin: origin.into(),
-            message: e.to_string(),
+            message: crate::input::clip_lines(&e.to_string(), crate::input::TOML_LINE_CHARS),
         })?;
         let defaults = toml::Table::try_from(base).unwrap_or_default();
         let mut params = Vec::new();

@@ -61,9 +61,9 @@ pub struct ExperimentArgs {
     /// With --slurm: also submit both (the aggregation with --dependency=afterok).
     #[arg(long, requires = "slurm")]
     pub submit: bool,
-    /// CPUs of each Slurm array task.
-    #[arg(long, default_value_t = 1, requires = "slurm")]
-    pub slurm_cpus: usize,
+    /// CPUs of each Slurm array task (1 to 1024).
+    #[arg(long, default_value_t = 1, requires = "slurm", value_parser = clap::value_parser!(u16).range(1..=1024))]
+    pub slurm_cpus: u16,
     /// Train only run N of the pool (1-based, the order of --slurm's array) and
     /// write no outputs: what each Slurm array task runs.
     #[arg(long, value_name = "N")]
@@ -143,7 +143,7 @@ fn write_slurm(args: &ExperimentArgs, plan: &crate::experiments::Plan) -> Res {
     let array = Batch {
         name: format!("{name}-runs"),
         array: Some(runs.len()),
-        cpus: args.slurm_cpus.max(1),
+        cpus: usize::from(args.slurm_cpus),
         log: dir.join("run-%a.log"),
         cwd: cwd.clone(),
         command: train,

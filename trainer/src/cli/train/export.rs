@@ -54,9 +54,10 @@ impl BoardArg {
 
 /// Arguments of `sfcomp export`.
 #[derive(Debug, Args)]
+#[command(group = clap::ArgGroup::new("source").required(true).args(["run", "blob"]))]
 pub struct ExportArgs {
     /// Run folder (as written by `sfcomp train`).
-    #[arg(long, required_unless_present = "blob", conflicts_with = "blob")]
+    #[arg(long)]
     pub run: Option<PathBuf>,
     /// A blob file to write as a flash image (with --format bin or ihex), instead of a run's networks.
     #[arg(long, conflicts_with = "best")]

@@ -205,6 +205,16 @@ pub fn run_train(args: &TrainArgs) -> Res {
                 return Err(CliError::FixedOnResume(field).into());
             }
         }
+        // Fewer episodes than trained would end the run unevaluated at the
+        // checkpoint's step, under a config.toml that says it stopped earlier.
+        let at = checkpoint::read_manifest(&out)?.step;
+        if cfg.total_steps() < at {
+            return Err(CliError::EpisodesBelowCheckpoint {
+                episodes: cfg.episodes,
+                at,
+            }
+            .into());
+        }
         (cfg, out)
     } else {
         let cfg = config::resolve(&args.preset, &overrides)?;

@@ -204,7 +204,18 @@ fn train_loop(
         // Every check passed: now the folder may change. The metrics first:
         // rewinding them is also their last check (a damaged line refuses the
         // resume before anything else is written).
-        truncate_metrics(&metrics_path, state.steps)?;
+        let kept = truncate_metrics(&metrics_path, state.steps)?;
+        if kept < state.evals {
+            // The records are not the checkpoint's to restore: say so once,
+            // and let the history go on from here.
+            eprintln!(
+                "warning: {} holds {kept} evaluation records up to step {}, but the run made {} \
+                 (deleted, emptied or edited?); the lost ones cannot be written again",
+                metrics_path.display(),
+                state.steps,
+                state.evals
+            );
+        }
         checkpoint::write_atomic(&cfg_path, cfg.to_toml().as_bytes())?;
         if let Some(b) = &best_blob {
             // best.sfc is the checkpoint's best (a crash may have left an older or newer one).

@@ -3,6 +3,7 @@
 
 use super::{blob_meta, learner_config, model_kind, Metrics, TrainError};
 use crate::config::Config;
+use crate::input;
 use crate::learning::learner::Learner;
 use crate::model_io::export::export_blob;
 use crate::running::checkpoint::{self, TrainState};
@@ -112,26 +113,30 @@ pub(super) fn some_file(run: &Path) -> Result<Option<PathBuf>, TrainError> {
     }
 }
 
-/// Keeps the metrics lines up to `step` (a resumed run rewinds to its checkpoint).
+/// Keeps the metrics lines up to `step` (a resumed run rewinds to its
+/// checkpoint); returns how many it kept.
 ///
 /// # Errors
 /// [`TrainError::BadMetrics`] for a damaged line (nothing is rewritten then),
-/// [`TrainError::Io`] if the file cannot be written.
-pub(super) fn truncate_metrics(path: &Path, step: u64) -> Result<(), TrainError> {
-    let text = match std::fs::read_to_string(path) {
+/// [`TrainError::Read`] for a file that cannot be read or is larger than
+/// [`input::METRICS_BYTES`], [`TrainError::Io`] if it cannot be written.
+pub(super) fn truncate_metrics(path: &Path, step: u64) -> Result<u64, TrainError> {
+    let text = match input::read_text(path, input::METRICS_BYTES) {
         Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
         Err(e) => return Err(TrainError::Read(path.to_path_buf(), e)),
     };
     let mut out = String::new();
+    let mut kept = 0;
     for (line, m) in metrics_lines(path, &text)? {
         if m.step <= step {
             out.push_str(line);
             out.push('\n');
+            kept += 1;
         }
     }
     checkpoint::write_atomic(path, out.as_bytes())?;
-    Ok(())
+    Ok(kept)
 }
 
 /// The records of a `metrics.jsonl` text with their lines. Every line must be
@@ -163,11 +168,13 @@ fn metrics_lines<'a>(path: &Path, text: &'a str) -> Result<Vec<(&'a str, Metrics
 /// Reads every line of a run's `metrics.jsonl`.
 ///
 /// # Errors
-/// [`TrainError::Read`] if the file cannot be read, [`TrainError::BadMetrics`]
-/// for a line that is not a record.
+/// [`TrainError::Read`] if the file cannot be read or is larger than
+/// [`input::METRICS_BYTES`], [`TrainError::BadMetrics`] for a line that is
+/// not a record.
 pub fn read_metrics(run: &Path) -> Result<Vec<Metrics>, TrainError> {
     let path = run.join("metrics.jsonl");
-    let text = std::fs::read_to_string(&path).map_err(|e| TrainError::Read(path.clone(), e))?;
+    let text = input::read_text(&path, input::METRICS_BYTES)
+        .map_err(|e| TrainError::Read(path.clone(), e))?;
     Ok(metrics_lines(&path, &text)?
         .into_iter()
         .map(|(_, m)| m)
