@@ -134,8 +134,8 @@ impl Probe {
     /// # Errors
     /// A run of the wrong env, features or agent; an unreadable model; a file error.
     pub fn draw(&self, run: &Path, dir: &Path) -> Result<(Vec<PathBuf>, String), ExperimentError> {
-        let (cfg, rule) = self.rule_of(run)?;
-        let agent = cfg.agent;
+        let cfg = run_config(run)?;
+        let (rule, agent) = (self.rule_for(&cfg, run)?, cfg.agent);
         match self {
             Probe::Primitives(EnvId::Pointmass2d) => primitives_pointmass(run, agent, rule, dir),
             Probe::Primitives(EnvId::Pointer2d) => primitives_pointer(run, agent, rule, dir),
@@ -168,9 +168,9 @@ impl Probe {
                 why: why.into(),
             });
         }
+        let cfg = run_config(run)?;
         if let Probe::Primitives(env) = self {
             // One folder is one env's run; the experiment probes every env it plans.
-            let cfg = run_config(run)?;
             if cfg.env != *env {
                 return Err(ExperimentError::ProbeRun {
                     run: run.to_path_buf(),
@@ -181,27 +181,26 @@ impl Probe {
                 });
             }
         }
-        self.rule_of(run).map(drop)
+        self.rule_for(&cfg, run).map(drop)
     }
 
-    /// `run`'s config and the rule the probe composes its model with (its
-    /// agent's), where the config is of the probe's env, features and agent.
-    fn rule_of(&self, run: &Path) -> Result<(config::Config, Rule), ExperimentError> {
-        let cfg = run_config(run)?;
-        let rule = match self {
-            Probe::Primitives(env) => need(&cfg, *env, FeatureSet::Regular, run)?,
+    /// The rule the probe composes the model of `run` (whose config is
+    /// `cfg`) with: its agent's, where the config is of the probe's env,
+    /// features and agent.
+    fn rule_for(&self, cfg: &config::Config, run: &Path) -> Result<Rule, ExperimentError> {
+        match self {
+            Probe::Primitives(env) => need(cfg, *env, FeatureSet::Regular, run),
             Probe::Kappa => {
-                let rule = need(&cfg, EnvId::Pointmass2d, FeatureSet::Simple, run)?;
+                let rule = need(cfg, EnvId::Pointmass2d, FeatureSet::Simple, run)?;
                 if !matches!(cfg.agent, Agent::Dac | Agent::Dacgpi) {
                     return Err(ExperimentError::ProbeRun {
                         run: run.to_path_buf(),
                         why: format!("is a {} run; kappa needs dac or dacgpi", cfg.agent),
                     });
                 }
-                rule
+                Ok(rule)
             }
-        };
-        Ok((cfg, rule))
+        }
     }
 }
 
