@@ -37,7 +37,7 @@ pub(crate) fn env_id(name: &str) -> PyResult<EnvId> {
 }
 
 pub(crate) fn feature_set(name: &str) -> PyResult<FeatureSet> {
-    FeatureSet::from_name(name).ok_or_else(|| {
+    FeatureSet::from_name(&name.to_ascii_lowercase()).ok_or_else(|| {
         value_error(format!(
             "unknown feature set `{name}` (expected simple, regular or augment)"
         ))

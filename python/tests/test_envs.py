@@ -36,6 +36,12 @@ def test_gymnasium_check_env_passes(env_id, features, d):
     assert reward == pytest.approx(float(np.dot(info["phi"].astype(np.float64), env.unwrapped.task)), rel=1e-5)
 
 
+def test_robot_and_feature_set_names_are_case_insensitive_alike():
+    env = sfcomp.VectorEnv(2, robot="PointMass2D", features="Augment")
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (2, 7) and info["phi"].shape == (2, 7)
+
+
 def test_termination_and_truncation_as_the_trainer_counts_them():
     env = gym.make("sfcomp/Pointmass2D-v0").unwrapped
     env.reset(seed=0)
