@@ -114,13 +114,18 @@ def refusals():
         (["--storage", "study.db"], ["--storage study.db: not a database URL"]),
         (["--storage", "postgresql://nobody:secret@127.0.0.1:1/none"], ["--storage postgresql://nobody:***@127.0.0.1:1/none:"]),
         ([], ["--trials must be between 1 and 100000, got 0"]),
+        # Not an interpreter, though it exits 0: it did not answer the check.
+        (["--python", "/bin/true"], ["Python /bin/true: exited 0 and printed", "is it a Python interpreter"]),
+        (["--study", "../escape"], ["--study ../escape: a study name is 1 to 100 letters"]),
+        (["--set", "agent=sac"], ["--set agent=...: the study's agent is its --agent flag"]),
     ]
     for extra, wants in cases:
         a = tune_args(out, "refused", trials=0 if not extra else 6)
         # The later flag wins in clap: the case's value replaces the default.
-        if "--python" in extra:
-            i = a.index("--python")
-            del a[i:i + 2]
+        for flag in ("--python", "--study"):
+            if flag in extra:
+                i = a.index(flag)
+                del a[i:i + 2]
         r = sfcomp(*a, *extra, timeout=120)
         text = r.stderr + r.stdout
         check(r.returncode == 2, f"tune {' '.join(extra)}: exit {r.returncode}, wanted 2:\n{text}")
@@ -130,6 +135,12 @@ def refusals():
         check(not os.listdir(os.path.join(out, "trials")) if os.path.isdir(os.path.join(out, "trials")) else True,
               f"tune {' '.join(extra)} trained before refusing")
         ok(f"refused before training: {' '.join(extra) or '--trials 0'} -> {[l for l in text.splitlines() if l.startswith('error')][0][:110]}")
+    # `?` starts a URL's options: the default SQLite file would be another one.
+    odd = os.path.join(OUT, "q?x")
+    r = sfcomp(*tune_args(odd, "refused"), timeout=120)
+    check(r.returncode == 2 and "cannot be named by a URL there (`?`" in r.stderr and not os.path.exists(odd),
+          f"--out with `?`: exit {r.returncode}\n{r.stderr}")
+    ok("an --out the default SQLite URL cannot hold is refused before anything is written")
     bad = os.path.join(out, "bad-space.toml")
     with open(bad, "w") as f:
         f.write("[lr_sff]\nlow = 1e-4\nhigh = 1e-2\n")
@@ -138,6 +149,28 @@ def refusals():
     r = sfcomp(*a)
     check(r.returncode == 2 and "unknown field `lr_sff`" in r.stderr and "lr_sf" in r.stderr, f"bad space: {r.stderr}")
     ok("a search space with an unknown field names it and the nearest field")
+
+
+def edited_preset():
+    """A preset file edited between two runs of a study is another search:
+    its trials would be ranked against others trained otherwise."""
+    out = fresh(os.path.join(OUT, "edited"))
+    preset = os.path.join(out, "mine.toml")
+    with open(preset, "w") as f:
+        f.write("robots = 8\nepisodes = 1\neval_robots = 4\nbatch_size = 32\nwarmup = 64\n")
+    a = tune_args(out, "ed", trials=1)
+    a[a.index("--preset") + 1] = preset
+    r = sfcomp(*a)
+    check(r.returncode == 0, f"a study from a preset file: exit {r.returncode}\n{r.stdout}{r.stderr}")
+    with open(preset, "a") as f:
+        f.write("tau = 0.01\n")
+    a[a.index("--trials") + 1] = "2"
+    files = folder_files(out)
+    r = sfcomp(*a)
+    check(r.returncode == 2 and "study ed is a search with another preset_config" in r.stderr,
+          f"an edited preset: exit {r.returncode}\n{r.stdout}{r.stderr}")
+    check(folder_files(out) == files, "the refused study changed its files")
+    ok(f"a preset file edited between two runs of its study is refused: {r.stderr.strip()[:100]}")
 
 
 def sqlite_study():
@@ -520,6 +553,7 @@ def main():
     t0 = time.time()
     try:
         refusals()
+        edited_preset()
         sqlite_study()
         killed_worker()
         stale_run_folder()

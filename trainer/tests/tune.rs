@@ -47,6 +47,66 @@ fn refused_space_file(dir: &Scratch, file: &std::path::Path) -> String {
     stderr
 }
 
+/// Flags that would name files outside the folder, break the Slurm script,
+/// or train another search than the study records: exit 2 before anything
+/// is written.
+#[test]
+fn a_study_name_a_set_of_its_flags_and_an_out_for_no_url_are_refused() {
+    let dir = Scratch::new("tune-flags");
+    std::fs::create_dir_all(&*dir).unwrap();
+    let out = dir.join("study");
+    let odd = dir.join("q?x");
+    let (out, odd) = (out.to_str().unwrap(), odd.to_str().unwrap());
+    let cases: &[(&[&str], &str)] = &[
+        (
+            &["--study", "../escape"],
+            "--study ../escape: a study name is 1 to 100 letters",
+        ),
+        (
+            &["--study", "line1\nline2"],
+            "--study line1\\nline2: a study name",
+        ),
+        (&["--study", ""], "a study name is 1 to 100"),
+        (
+            &["--set", "agent=dac"],
+            "--set agent=...: the study's agent is its --agent flag",
+        ),
+        (
+            &["--set", " seed = 7"],
+            "the study's seed is its --seed flag",
+        ),
+        (
+            &["--out", odd],
+            "cannot be named by a URL there (`?` is special in URLs)",
+        ),
+    ];
+    for (extra, want) in cases {
+        let mut a = vec![
+            "tune",
+            "--agent",
+            "sac",
+            "--env",
+            "pointmass2d",
+            "--preset",
+            "tiny",
+        ];
+        a.extend(["--python", "/nonexistent/python3"]);
+        if !extra.contains(&"--out") {
+            a.extend(["--out", out]);
+        }
+        a.extend_from_slice(extra);
+        let r = sfcomp(&a);
+        let stderr = text(&r.stderr);
+        assert_eq!(r.status.code(), Some(2), "{extra:?}: {stderr}");
+        assert!(stderr.contains(want), "{extra:?}: `{want}` not in {stderr}");
+        assert!(
+            !std::path::Path::new(out).exists() && !std::path::Path::new(odd).exists(),
+            "{extra:?}: a folder was made"
+        );
+    }
+    assert!(!dir.parent().unwrap().join("escape").exists());
+}
+
 #[test]
 fn an_endless_space_file_is_refused_at_the_limit() {
     // `/dev/zero` never ends: read whole, it would fill memory.

@@ -114,8 +114,16 @@ def storage_of(spec, heartbeat=True):
 
 
 def identity(spec):
-    """What a study is a search of; a study of the same name must match it."""
-    return {k: spec[k] for k in ("agent", "env", "preset", "sets", "space", "seed", "objective")}
+    """What a study is a search of; a study of the same name must match it
+    (``preset_config``: the preset's content, resolved)."""
+    keys = ("agent", "env", "preset", "preset_config", "sets", "space", "seed", "objective")
+    return {k: spec.get(k, "") for k in keys}
+
+
+def differences(mine, theirs):
+    """The fields of identity where two studies differ. A study recorded
+    before preset_config was has none to compare."""
+    return [k for k in mine if mine[k] != theirs.get(k) and (k in theirs or k != "preset_config")]
 
 
 def load_study(spec, heartbeat=True):
@@ -183,10 +191,10 @@ def check(spec):
         die(STORAGE, "storage", f"{hide_password(spec['storage'])}: {message}")
     mine = identity(spec)
     theirs = study.user_attrs.get("sfcomp")
+    diff = [] if theirs is None else differences(mine, theirs)
     if theirs is None:
         study.set_user_attr("sfcomp", mine)
-    elif theirs != mine:
-        diff = [k for k in mine if mine[k] != theirs.get(k)]
+    elif diff:
         die(STUDY, "study", f"{spec['study']} is a search with another {', '.join(diff)} "
             f"(agent {theirs.get('agent')}, env {theirs.get('env')}, preset {theirs.get('preset')}); "
             "use another --study (with another --out), or the same arguments as the study's first run")
@@ -404,6 +412,7 @@ def worker(spec, index):
     run = objective(spec, index)
     states = (optuna.trial.TrialState.WAITING, optuna.trial.TrialState.RUNNING,
               optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED, optuna.trial.TrialState.FAIL)
+    trial, announced = None, set()
     try:
         while True:
             # Trials whose worker stopped beating fail, and their retries wait.
@@ -414,20 +423,55 @@ def worker(spec, index):
                 if not waiting and len(trials) >= spec["trials"]:
                     trial = None
                 else:
-                    trial = study.ask()
+                    trial = ask_with_heartbeat(study)
             if trial is None:
-                if any(t.state.name == "RUNNING" for t in trials):
+                running = [t.number for t in trials if t.state.name == "RUNNING"]
+                if running:
                     # Another worker's trial is in flight; if that worker dies,
                     # its trial is retried here.
+                    if not announced.issuperset(running):
+                        say(index, f"waiting for trial {', '.join(map(str, running))} of another worker "
+                            f"(retried here if its worker misses heartbeats for {spec['grace_s']} s)")
+                        announced.update(running)
                     time.sleep(min(spec["heartbeat_s"], 5))
                     continue
                 break
             tell(study, trial, run, index)
     except Interrupted as e:
+        if trial is not None and study._storage.get_trial(trial._trial_id).state.name == "RUNNING":
+            # Stopped between asking for the trial and running it: it is
+            # retried like any other interrupted trial.
+            trial.set_user_attr("interrupted", True)
+            study.tell(trial, state=optuna.trial.TrialState.FAIL)
         say(index, f"stopped by {e}: the trial in flight wrote its checkpoint; "
             "the same `sfcomp tune` command continues it")
         sys.exit(130)
     say(index, "no trials left")
+
+
+def ask_with_heartbeat(study):
+    """A new trial, with its first heartbeat recorded before a signal can
+    stop this worker: a trial that never beat is never found stale, and the
+    other workers would wait for it forever."""
+    from optuna.trial import TrialState
+
+    stop = {signal.SIGINT, signal.SIGTERM}
+    signal.pthread_sigmask(signal.SIG_BLOCK, stop)
+    trial = None
+    try:
+        trial = study.ask()
+        study._storage.record_heartbeat(trial._trial_id)
+    finally:
+        try:
+            # A signal that came meanwhile is raised here (pthread_sigmask
+            # runs the handlers of the signals it unblocks).
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, stop)
+        except Interrupted:
+            if trial is not None:
+                trial.set_user_attr("interrupted", True)
+                study.tell(trial, state=TrialState.FAIL)
+            raise
+    return trial
 
 
 def tell(study, trial, run, index):
@@ -443,6 +487,8 @@ def tell(study, trial, run, index):
         return
     except Interrupted:
         beat.stop()
+        # Also where the signal came before the objective could say so.
+        trial.set_user_attr("interrupted", True)
         study.tell(trial, state=TrialState.FAIL)
         raise
     except Exception as e:  # noqa: BLE001 - a failed trial never stops the study

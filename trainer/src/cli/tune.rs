@@ -181,6 +181,15 @@ fn prepare(args: &TuneArgs) -> Result<Spec, TuneError> {
         .study
         .clone()
         .unwrap_or_else(|| format!("{}-{}", agent.name(), env.name()));
+    check_study_name(&study)?;
+    // The trials' agent, env and seed are the study's own flags: a `--set`
+    // of them would train another search than the one recorded and reported.
+    if let Some(key) = args.set.iter().find_map(|s| {
+        let key = s.split_once('=').map_or(s.as_str(), |(k, _)| k).trim();
+        ["agent", "env", "seed"].contains(&key).then_some(key)
+    }) {
+        return Err(TuneError::FixedBySet(key.to_string()));
+    }
     let preset = if crate::config::PRESETS
         .iter()
         .any(|(n, _)| *n == args.preset)
@@ -201,6 +210,7 @@ fn prepare(args: &TuneArgs) -> Result<Spec, TuneError> {
         env: env.name().into(),
         preset,
         sets: args.set.clone(),
+        preset_config: String::new(),
         space: serde_json::Value::Null,
         seed: args.seed,
         objective: OBJECTIVE.into(),
@@ -216,6 +226,7 @@ fn prepare(args: &TuneArgs) -> Result<Spec, TuneError> {
     };
     let base = tuning::base_config(&spec)?;
     spec.episodes = base.episodes;
+    spec.preset_config = crate::config::preset_text(&spec.preset)?;
     let (text, origin) = match &args.space {
         Some(p) => (
             crate::input::read_text(p, crate::input::TOML_BYTES)
@@ -234,14 +245,39 @@ fn prepare(args: &TuneArgs) -> Result<Spec, TuneError> {
         .clone()
         .unwrap_or_else(|| PathBuf::from("tune").join(&study));
     spec.out = slurm::absolute(&out);
-    spec.storage = args
-        .storage
-        .clone()
-        .unwrap_or_else(|| tuning::default_storage(&spec.out));
+    spec.storage = match &args.storage {
+        Some(url) => url.clone(),
+        None => {
+            // SQLAlchemy reads `?` as the start of the URL's options and `%`
+            // as an escape: such a folder's database would be another file.
+            if let Some(c) = spec
+                .out
+                .to_string_lossy()
+                .chars()
+                .find(|c| "?%#".contains(*c))
+            {
+                return Err(TuneError::OutForSqlite {
+                    out: spec.out.clone(),
+                    c,
+                });
+            }
+            tuning::default_storage(&spec.out)
+        }
+    };
     // Before anything is written there.
     tuning::check_folder(&spec.out, &study, &spec.storage)?;
     std::fs::create_dir_all(&out).map_err(|e| TuneError::Io(out.clone(), e))?;
     Ok(spec)
+}
+
+/// A study name that can stand in file names, Slurm's job name and a log
+/// line: 1 to 100 letters, digits and `-_.+@`, not starting with `.`.
+fn check_study_name(study: &str) -> Result<(), TuneError> {
+    let ok = |c: char| c.is_ascii_alphanumeric() || "-_.+@".contains(c);
+    if study.is_empty() || study.len() > 100 || study.starts_with('.') || !study.chars().all(ok) {
+        return Err(TuneError::StudyName(crate::input::shown(study, 100)));
+    }
+    Ok(())
 }
 
 /// The cores of this machine (or of a Slurm task) shared by its workers,

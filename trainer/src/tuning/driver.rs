@@ -67,8 +67,21 @@ impl Driver {
         let stdout = String::from_utf8_lossy(&out.stdout);
         let first = stdout.lines().next().unwrap_or_default();
         let rest = |prefix: &str| first.strip_prefix(prefix).unwrap_or(first).to_string();
+        let not_python = |what: String| {
+            TuneError::Python {
+            python: self.python.display().to_string(),
+            message: format!("{what} instead of the tuning driver's answer: is it a Python interpreter with the tuner's packages?"),
+        }
+        };
         match out.status.code() {
-            Some(0) => Ok(()),
+            Some(0) if first == "ok" => Ok(()),
+            Some(0) => Err(not_python(format!(
+                "exited 0 and printed {:?}",
+                crate::input::shown(first, 80)
+            ))),
+            Some(c) if out.stdout.is_empty() && out.stderr.is_empty() => {
+                Err(not_python(format!("exited {c} and printed nothing")))
+            }
             Some(3) => Err(TuneError::MissingPackage {
                 package: rest("missing "),
                 python: self.python.display().to_string(),

@@ -45,6 +45,20 @@ pub enum TuneError {
         /// Why.
         message: String,
     },
+    /// A `--study` that cannot name files and jobs.
+    #[error("--study {0}: a study name is 1 to 100 letters, digits and `-_.+@`, not starting with `.` (it names the default --out folder and the Slurm job)")]
+    StudyName(String),
+    /// `--set` of a field the study's own flags give.
+    #[error("--set {0}=...: the study's {0} is its --{0} flag (a --set would train another search than the one recorded)")]
+    FixedBySet(String),
+    /// An `--out` the default SQLite URL cannot hold.
+    #[error("--out {}: the default storage, an SQLite file in that folder, cannot be named by a URL there (`{c}` is special in URLs): choose another --out, or give --storage", .out.display())]
+    OutForSqlite {
+        /// The folder.
+        out: PathBuf,
+        /// The character.
+        c: char,
+    },
     /// The interpreter did not start.
     #[error("Python {python}: {message}")]
     Python {
@@ -132,6 +146,9 @@ impl TuneError {
                 | Self::SpaceFile(..)
                 | Self::Storage { .. }
                 | Self::Python { .. }
+                | Self::StudyName(_)
+                | Self::FixedBySet(_)
+                | Self::OutForSqlite { .. }
                 | Self::MissingPackage { .. }
                 | Self::Study(_)
                 | Self::OtherStudy { .. }
@@ -159,6 +176,12 @@ pub struct Spec {
     pub preset: String,
     /// `key=value` overrides of every trial.
     pub sets: Vec<String>,
+    /// The preset's text (a built-in one's, or the file's). Part of the
+    /// study's identity, so that a preset file edited between two runs of
+    /// the study is refused as another search. (Empty in a tune.json written
+    /// before it was recorded.)
+    #[serde(default)]
+    pub preset_config: String,
     /// The search space.
     pub space: serde_json::Value,
     /// The seed of every trial.

@@ -337,6 +337,13 @@ fn range(
         if log {
             return Err("`step` and `log = true` do not go together".into());
         }
+        // Optuna's grid of a float range is computed in decimal arithmetic,
+        // which fails past its precision (a step of 1e-300 failed every trial).
+        if (high - low) / s > MAX_STEPS {
+            return Err(format!(
+                "`step` ({s}) cuts the range from `low` ({low}) to `high` ({high}) into more than {MAX_STEPS:e} steps: leave `step` out for a continuous range"
+            ));
+        }
         // Optuna samples low, low + step, ... up to high, and where the steps
         // do not reach high it shrinks the range with a warning: the search
         // would not be the one the file asks for.
@@ -362,6 +369,9 @@ fn range(
     }
     Ok(sampled)
 }
+
+/// The most grid points a range with a `step` has.
+const MAX_STEPS: f64 = 1e9;
 
 #[cfg(test)]
 mod tests {
@@ -442,6 +452,9 @@ mod tests {
             "{m}"
         );
         assert!(err("[batch_size]\nlow = 64\nhigh = 500\nstep = 64").contains("does not divide"));
+        // Too fine a grid for Optuna's decimal arithmetic.
+        let m = err("[tau]\nlow = 0.01\nhigh = 0.1\nstep = 1e-300");
+        assert!(m.contains("more than 1e9 steps"), "{m}");
         let m = err("[tau]\nlow = 0.01\nhigh = 0.1\nstep = 0.04");
         assert!(
             m.contains("[tau] `step` (0.04)") && m.contains("does not divide"),
