@@ -56,7 +56,13 @@ fn a_study_name_a_set_of_its_flags_and_an_out_for_no_url_are_refused() {
     std::fs::create_dir_all(&*dir).unwrap();
     let out = dir.join("study");
     let odd = dir.join("q?x");
+    let file = dir.join("a-file");
+    std::fs::write(&file, b"x").unwrap();
+    let damaged = dir.join("damaged");
+    std::fs::create_dir_all(&damaged).unwrap();
+    std::fs::write(damaged.join("tune.json"), b"{\"study\": \"sac-po").unwrap();
     let (out, odd) = (out.to_str().unwrap(), odd.to_str().unwrap());
+    let (file, damaged) = (file.to_str().unwrap(), damaged.to_str().unwrap());
     let cases: &[(&[&str], &str)] = &[
         (
             &["--study", "../escape"],
@@ -78,6 +84,11 @@ fn a_study_name_a_set_of_its_flags_and_an_out_for_no_url_are_refused() {
         (
             &["--out", odd],
             "cannot be named by a URL there (`?` is special in URLs)",
+        ),
+        (&["--out", file], "is a file, not a folder"),
+        (
+            &["--out", damaged],
+            "tune.json: not the description of a study (EOF",
         ),
     ];
     for (extra, want) in cases {

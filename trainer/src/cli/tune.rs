@@ -265,6 +265,9 @@ fn prepare(args: &TuneArgs) -> Result<Spec, TuneError> {
         }
     };
     // Before anything is written there.
+    if spec.out.exists() && !spec.out.is_dir() {
+        return Err(TuneError::OutIsFile(out));
+    }
     tuning::check_folder(&spec.out, &study, &spec.storage)?;
     std::fs::create_dir_all(&out).map_err(|e| TuneError::Io(out.clone(), e))?;
     Ok(spec)

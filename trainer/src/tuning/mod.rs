@@ -106,6 +106,17 @@ pub enum TuneError {
     /// A file or folder that could not be written or read.
     #[error("{}: {}", .0.display(), .1)]
     Io(PathBuf, #[source] std::io::Error),
+    /// A study folder's tune.json that is no study description (damaged, edited).
+    #[error("{}: not the description of a study ({message}); restore it, or delete the folder's tune.json to start its study again from the same command (the trials in the storage stay)", .path.display())]
+    BadSpecFile {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message.
+        message: String,
+    },
+    /// An `--out` that is a file.
+    #[error("--out {}: is a file, not a folder", .0.display())]
+    OutIsFile(PathBuf),
     /// The driver failed in a way it has no message for.
     #[error("the tuning driver's {verb} stopped with {status}:\n{output}")]
     Driver {
@@ -154,6 +165,8 @@ impl TuneError {
                 | Self::OtherStudy { .. }
                 | Self::NoStudy(_)
                 | Self::Range { .. }
+                | Self::BadSpecFile { .. }
+                | Self::OutIsFile(_)
         )
     }
 }
@@ -274,7 +287,7 @@ pub fn hide_password(url: &str) -> String {
 /// so this one's trials would read, report and write over that one's.
 ///
 /// # Errors
-/// [`TuneError::OtherStudy`], [`TuneError::Io`].
+/// [`TuneError::OtherStudy`], [`TuneError::BadSpecFile`], [`TuneError::Io`].
 pub fn check_folder(out: &Path, study: &str, storage: &str) -> Result<(), TuneError> {
     let path = out.join("tune.json");
     let text = match std::fs::read_to_string(&path) {
@@ -285,7 +298,10 @@ pub fn check_folder(out: &Path, study: &str, storage: &str) -> Result<(), TuneEr
     // Only the fields that say which study: a tune.json of another version
     // of sfcomp names its study too.
     let held: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| TuneError::Io(path.clone(), e.into()))?;
+        serde_json::from_str(&text).map_err(|e| TuneError::BadSpecFile {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
     let field = |k: &str| held[k].as_str().unwrap_or_default().to_string();
     let (held_study, held_storage) = (field("study"), field("storage"));
     // A folder moved elsewhere keeps its study.db: both default storages are the same study.
@@ -325,7 +341,10 @@ pub fn read_spec(out: &Path) -> Result<Spec, TuneError> {
             TuneError::Io(path.clone(), e)
         }
     })?;
-    serde_json::from_str(&text).map_err(|e| TuneError::Io(path, std::io::Error::other(e)))
+    serde_json::from_str(&text).map_err(|e| TuneError::BadSpecFile {
+        path,
+        message: e.to_string(),
+    })
 }
 
 /// Of `--trials`, those without their result in the report just written
