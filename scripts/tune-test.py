@@ -187,6 +187,21 @@ def sqlite_study():
     r2 = sfcomp("tune", "--report", out, "--python", PY)
     check(r2.returncode == 0 and "study sq: 6 trials" in r2.stdout, f"--report:\n{r2.stdout}{r2.stderr}")
     ok("`sfcomp tune --report DIR` prints the table again")
+    # A copy of the folder is reported from itself: its own database and
+    # files, the original's left as they were.
+    copy = os.path.join(OUT, "sqlite-copy")
+    shutil.rmtree(copy, ignore_errors=True)
+    shutil.copytree(out, copy)
+    os.remove(os.path.join(copy, "trials.csv"))
+    files = folder_files(out)
+    rc = sfcomp("tune", "--report", copy, "--python", PY)
+    spec = json.load(open(os.path.join(copy, "tune.json")))
+    check(rc.returncode == 0 and "study sq: 6 trials" in rc.stdout and os.path.isfile(os.path.join(copy, "trials.csv"))
+          and spec["out"] == copy and spec["storage"] == f"sqlite:///{copy}/study.db",
+          f"--report of a copied folder: exit {rc.returncode}, tune.json out {spec['out']}\n{rc.stdout}{rc.stderr}")
+    check(folder_files(out) == files, "the report of the copy rewrote the original's files")
+    shutil.rmtree(copy)
+    ok("`--report` of a copied study folder reads and writes the copy, the original untouched")
     # The same command again: the study is complete, nothing more trains.
     r3 = sfcomp(*tune_args(out, "sq", workers=2))
     check(r3.returncode == 0 and "started" not in r3.stdout and len(load(storage, "sq").trials) == 6, "a rerun trained again")
@@ -286,6 +301,82 @@ def killed_worker():
     check("resuming" in retry, f"the retry did not resume the checkpoint:\n{retry[-800:]}")
     ok("the only worker killed by -9: its training stopped with one SIGTERM and a checkpoint, exit 1 (trials left); "
        "the same command retried the trial from the checkpoint")
+
+
+def killed_tune():
+    """kill -9 of `sfcomp tune` itself: its worker stops as on SIGTERM (the
+    trial checkpoints and is marked interrupted) instead of training on
+    unwatched; the same command again retries the trial from its checkpoint."""
+    out = fresh(os.path.join(OUT, "killed-tune"))
+    args = tune_args(out, "orphan", "--pruner", "none", "--set", "episodes=6", trials=1)
+    log = open(os.path.join(out, "first.out"), "w+")
+    p = subprocess.Popen([SFCOMP, *args], stdout=log, stderr=subprocess.STDOUT)
+    deadline = time.time() + 300
+    while time.time() < deadline:
+        log.seek(0)
+        if " episode 1: " in log.read():
+            break
+        time.sleep(0.2)
+    workers = lambda: subprocess.run(["pgrep", "-f", f"{out}/driver.py worker"], capture_output=True, text=True).stdout.split()
+    check(workers(), "no worker to orphan")
+    p.kill()
+    p.wait()
+    deadline = time.time() + 120
+    while (workers() or trainings(out)) and time.time() < deadline:
+        time.sleep(0.2)
+    log.seek(0)
+    text = log.read()
+    check(not workers() and not trainings(out), f"the worker of a killed `sfcomp tune` runs on:\n{text}")
+    first = load(f"sqlite:///{out}/study.db", "orphan").get_trials()
+    check([t.state.name for t in first] == ["FAIL"] and first[0].user_attrs.get("interrupted")
+          and "stopped by SIGTERM" in text, f"after kill -9 of sfcomp tune: {first}\n{text}")
+    check(os.path.isdir(os.path.join(out, "trials", "0000", "checkpoint")), "the orphaned trial wrote no checkpoint")
+    r = sfcomp(*args)
+    check(r.returncode == 0 and "trial 1 started (retry of 0)" in r.stdout, f"rerun: exit {r.returncode}\n{r.stdout}{r.stderr}")
+    check_study(f"sqlite:///{out}/study.db", "orphan", out, 1, killed=1)
+    ok("kill -9 of `sfcomp tune`: its worker stopped, the trial checkpointed and marked interrupted; "
+       "the same command retried it")
+
+
+def killed_training():
+    """A training killed by -9 (by the kernel for memory, say) fails its trial
+    with that reason, not with its last progress line."""
+    out = fresh(os.path.join(OUT, "killed-training"))
+    args = tune_args(out, "oom", "--pruner", "none", "--set", "episodes=6", trials=1)
+    p = subprocess.Popen([SFCOMP, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.time() + 300
+    while not trainings(out) and time.time() < deadline:
+        time.sleep(0.2)
+    time.sleep(2)
+    # The training itself, not the guard between it and its worker.
+    train = subprocess.run(["pgrep", "-f", f"^[^ ]*sfcomp train .*--out {out}/trials/0000"], capture_output=True,
+                           text=True)
+    check(train.stdout.split(), "no training to kill")
+    os.kill(int(train.stdout.split()[0]), signal.SIGKILL)
+    text, _ = p.communicate(timeout=300)
+    ts = load(f"sqlite:///{out}/study.db", "oom").get_trials()
+    why = "the training was killed by signal 9 (SIGKILL)"
+    check(p.returncode == 0 and [t.state.name for t in ts] == ["FAIL"] and ts[0].user_attrs.get("error") == why
+          and f"trial 0 failed: {why}" in text and "Traceback" not in text,
+          f"a training killed by -9: exit {p.returncode}, {[(t.state.name, t.user_attrs) for t in ts]}\n{text}")
+    ok(f"a training killed by -9 fails its trial: {why}")
+
+
+def racing_studies():
+    """Two commands with different --study started at once on one new --out:
+    one runs, the other is refused as another study in that folder (both
+    would number their trials from 0 in one trials/)."""
+    out = os.path.join(OUT, "racing")
+    shutil.rmtree(out, ignore_errors=True)
+    ps = [subprocess.Popen([SFCOMP, *tune_args(out, name, trials=1)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True) for name in ("first", "second")]
+    results = [(*p.communicate(timeout=300), p.returncode) for p in ps]
+    results = [(code, o, e) for o, e, code in results]
+    codes = sorted(code for code, _, _ in results)
+    refused = [e for code, _, e in results if code == 2]
+    check(codes == [0, 2] and refused and f"--out {out} holds study `" in refused[0],
+          f"two studies at once on one folder: {results}")
+    ok(f"two studies started at once on one --out: one ran, the other was refused ({refused[0].strip()[:90]})")
 
 
 def stale_run_folder():
@@ -556,6 +647,9 @@ def main():
         edited_preset()
         sqlite_study()
         killed_worker()
+        killed_tune()
+        killed_training()
+        racing_studies()
         stale_run_folder()
         slurm_files()
         interrupted_study()

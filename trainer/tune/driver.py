@@ -243,6 +243,21 @@ def dying_with_parent(signum):
     return preexec
 
 
+def stop_with_tune(index):
+    """A worker that `sfcomp tune` started on this machine (which names itself
+    in SFCOMP_TUNE_PID) gets SIGTERM when that process dies, even by kill -9:
+    its trial checkpoints, is marked interrupted, and the same command retries
+    it. A Slurm worker has no such parent."""
+    parent = os.environ.pop("SFCOMP_TUNE_PID", None)
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    if str(os.getppid()) != parent:
+        # It died before the prctl: no signal would come.
+        say(index, "sfcomp tune ended before this worker started: stopped")
+        sys.exit(143)
+
+
 def guard(cmd):
     """`driver.py guard CMD...`: runs a trial's training between its worker and
     it, so that a worker killed by -9 stops the training with exactly one
@@ -274,8 +289,10 @@ def guard(cmd):
         child[0].send_signal(signum)
     code = child[0].wait()
     if code < 0:
-        # Killed by a signal: so is this process, for the worker to see.
-        signal.signal(-code, signal.SIG_DFL)
+        # Killed by a signal: so is this process, for the worker to see
+        # (SIGKILL has no handler to reset).
+        if -code != signal.SIGKILL:
+            signal.signal(-code, signal.SIG_DFL)
         os.kill(os.getpid(), -code)
     sys.exit(code if code >= 0 else 128 - code)
 
@@ -378,15 +395,27 @@ def objective(spec, index):
                         break
                     time.sleep(0.25)
             except Interrupted:
+                # tell() marks the trial interrupted.
                 child.send_signal(signal.SIGINT)
                 child.wait()
-                trial.set_user_attr("interrupted", True)
+                raise
+            except optuna.exceptions.UpdateFinishedTrialError:
+                # The study gave the trial up (see given_up): its retry trains
+                # instead; this training checkpoints and stops.
+                child.terminate()
+                child.wait()
                 raise
         if child.returncode != 0:
             with open(log_path, errors="replace") as f:
                 tail = [l for l in f.read().splitlines() if l.strip()]
             errors = [l for l in tail if l.startswith("error:")]
-            message = (errors or tail or ["no output"])[-1]
+            if child.returncode < 0:
+                # By a signal not from this worker: what the training printed
+                # last is no reason.
+                name = signal.Signals(-child.returncode).name
+                message = f"the training was killed by signal {-child.returncode} ({name})"
+            else:
+                message = (errors or tail or ["no output"])[-1]
             trial.set_user_attr("error", message)
             say(index, f"trial {trial.number} failed (exit {child.returncode}): {message}")
             raise TrainingFailed(message)
@@ -408,6 +437,7 @@ def worker(spec, index):
     quiet(optuna)
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    stop_with_tune(index)
     study = load_study(spec)
     run = objective(spec, index)
     states = (optuna.trial.TrialState.WAITING, optuna.trial.TrialState.RUNNING,
@@ -424,6 +454,9 @@ def worker(spec, index):
                     trial = None
                 else:
                     trial = ask_with_heartbeat(study)
+                    # A signal that came meanwhile is raised here, with the
+                    # trial to mark held.
+                    hear_signals()
             if trial is None:
                 running = [t.number for t in trials if t.state.name == "RUNNING"]
                 if running:
@@ -438,40 +471,53 @@ def worker(spec, index):
                 break
             tell(study, trial, run, index)
     except Interrupted as e:
-        if trial is not None and study._storage.get_trial(trial._trial_id).state.name == "RUNNING":
+        if trial is not None:
             # Stopped between asking for the trial and running it: it is
             # retried like any other interrupted trial.
-            trial.set_user_attr("interrupted", True)
-            study.tell(trial, state=optuna.trial.TrialState.FAIL)
+            fail_as_interrupted(study, trial)
         say(index, f"stopped by {e}: the trial in flight wrote its checkpoint; "
             "the same `sfcomp tune` command continues it")
         sys.exit(130)
     say(index, "no trials left")
 
 
+STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
 def ask_with_heartbeat(study):
     """A new trial, with its first heartbeat recorded before a signal can
     stop this worker: a trial that never beat is never found stale, and the
-    other workers would wait for it forever."""
-    from optuna.trial import TrialState
-
-    stop = {signal.SIGINT, signal.SIGTERM}
-    signal.pthread_sigmask(signal.SIG_BLOCK, stop)
-    trial = None
+    other workers would wait for it forever. Returns with SIGINT and SIGTERM
+    blocked: the caller holds the trial, then calls hear_signals()."""
+    signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
     try:
         trial = study.ask()
         study._storage.record_heartbeat(trial._trial_id)
-    finally:
-        try:
-            # A signal that came meanwhile is raised here (pthread_sigmask
-            # runs the handlers of the signals it unblocks).
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, stop)
-        except Interrupted:
-            if trial is not None:
-                trial.set_user_attr("interrupted", True)
-                study.tell(trial, state=TrialState.FAIL)
-            raise
+    except BaseException:
+        hear_signals()
+        raise
     return trial
+
+
+def hear_signals():
+    # pthread_sigmask runs the handlers of pending signals it unblocks.
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+
+
+def given_up(study, trial):
+    """Whether the study failed the trial while this worker ran it: the worker
+    missed its heartbeats past the grace period (stopped by SIGSTOP, a suspended
+    machine), and another worker retries it."""
+    return study._storage.get_trial(trial._trial_id).state.name != "RUNNING"
+
+
+def fail_as_interrupted(study, trial):
+    """Fails a trial stopped by SIGINT or SIGTERM, marked so that the next run retries it."""
+    from optuna.trial import TrialState
+
+    if not given_up(study, trial):
+        trial.set_user_attr("interrupted", True)
+        study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
 
 
 def tell(study, trial, run, index):
@@ -479,27 +525,29 @@ def tell(study, trial, run, index):
     from optuna.trial import TrialState
 
     beat = Heartbeat(study, trial)
+    error = None
     try:
-        value = run(trial)
+        outcome = {"values": run(trial)}
     except optuna.TrialPruned:
-        beat.stop()
-        study.tell(trial, state=TrialState.PRUNED)
-        return
+        outcome = {"state": TrialState.PRUNED}
     except Interrupted:
         beat.stop()
         # Also where the signal came before the objective could say so.
-        trial.set_user_attr("interrupted", True)
-        study.tell(trial, state=TrialState.FAIL)
+        fail_as_interrupted(study, trial)
         raise
     except Exception as e:  # noqa: BLE001 - a failed trial never stops the study
-        beat.stop()
-        if not isinstance(e, TrainingFailed):
-            trial.set_user_attr("error", f"{type(e).__name__}: {e}")
-            say(index, f"trial {trial.number} failed: {type(e).__name__}: {e}")
-        study.tell(trial, state=TrialState.FAIL)
-        return
+        outcome = {"state": TrialState.FAIL}
+        if not isinstance(e, (TrainingFailed, optuna.exceptions.UpdateFinishedTrialError)):
+            error = f"{type(e).__name__}: {e}"  # TrainingFailed: run() has said it
     beat.stop()
-    study.tell(trial, value)
+    if given_up(study, trial):
+        say(index, f"trial {trial.number} was given up by the study: this worker missed its heartbeats for "
+            "more than the grace period (was it stopped?); its retry counts instead")
+        return
+    if error:
+        trial.set_user_attr("error", error)
+        say(index, f"trial {trial.number} failed: {error}")
+    study.tell(trial, **outcome, skip_if_finished=True)
 
 
 class Heartbeat:

@@ -113,11 +113,15 @@ fn range(flag: &'static str, got: usize, low: usize, high: usize) -> Result<(), 
 pub fn run(args: &TuneArgs) -> Result<(), Box<dyn std::error::Error>> {
     let python = tuning::driver::python(args.python.as_deref());
     if let Some(dir) = &args.report {
-        let spec = tuning::read_spec(dir)?;
+        let spec = tuning::found_in(tuning::read_spec(dir)?, dir)?;
         return Ok(report(&spec, &python)?);
     }
     let spec = prepare(args)?;
-    let driver = tuning::write_study_files(&spec, python)?;
+    let driver = {
+        let _setup = tuning::lock_folder(&spec.out)?;
+        tuning::check_folder(&spec.out, &spec.study, &spec.storage)?;
+        tuning::write_study_files(&spec, python)?
+    };
     if let Some(k) = args.slurm {
         return Ok(write_slurm(args, &spec, k)?);
     }
@@ -184,11 +188,11 @@ fn prepare(args: &TuneArgs) -> Result<Spec, TuneError> {
     check_study_name(&study)?;
     // The trials' agent, env and seed are the study's own flags: a `--set`
     // of them would train another search than the one recorded and reported.
-    if let Some(key) = args.set.iter().find_map(|s| {
-        let key = s.split_once('=').map_or(s.as_str(), |(k, _)| k).trim();
-        ["agent", "env", "seed"].contains(&key).then_some(key)
-    }) {
-        return Err(TuneError::FixedBySet(key.to_string()));
+    for s in &args.set {
+        let (key, _) = crate::config::parse_override(s)?;
+        if ["agent", "env", "seed"].contains(&key.as_str()) {
+            return Err(TuneError::FixedBySet(key));
+        }
     }
     let preset = if crate::config::PRESETS
         .iter()
@@ -268,8 +272,6 @@ fn prepare(args: &TuneArgs) -> Result<Spec, TuneError> {
     if spec.out.exists() && !spec.out.is_dir() {
         return Err(TuneError::OutIsFile(out));
     }
-    tuning::check_folder(&spec.out, &study, &spec.storage)?;
-    std::fs::create_dir_all(&out).map_err(|e| TuneError::Io(out.clone(), e))?;
     Ok(spec)
 }
 

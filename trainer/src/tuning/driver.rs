@@ -117,7 +117,10 @@ impl Driver {
     /// [`TuneError::Python`].
     pub fn spawn_worker(&self, index: usize) -> Result<Child, TuneError> {
         let mut c = self.command("worker");
-        c.arg(index.to_string()).stdin(Stdio::null());
+        // The worker stops (and checkpoints) when this process dies, even by kill -9.
+        c.arg(index.to_string())
+            .stdin(Stdio::null())
+            .env("SFCOMP_TUNE_PID", std::process::id().to_string());
         c.spawn().map_err(|e| self.start_error(&e))
     }
 

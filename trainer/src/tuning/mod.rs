@@ -347,6 +347,53 @@ pub fn read_spec(out: &Path) -> Result<Spec, TuneError> {
     })
 }
 
+/// The study of a folder copied or moved since its tune.json was written, as
+/// it is where it lies now: its trial folders, its report files and, if it
+/// used the default storage, its own study.db, not the original's (which a
+/// report would rewrite). Its tune.json is updated to say so, as the next
+/// `sfcomp tune` in that folder would write it.
+///
+/// # Errors
+/// [`TuneError::Io`].
+pub fn found_in(mut spec: Spec, dir: &Path) -> Result<Spec, TuneError> {
+    let same = |a: &Path, b: &Path| match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    if same(&spec.out, dir) {
+        return Ok(spec);
+    }
+    let here = crate::slurm::absolute(dir);
+    if spec.storage == default_storage(&spec.out) {
+        spec.storage = default_storage(&here);
+    }
+    spec.out = here;
+    let json = serde_json::to_string_pretty(&spec)
+        .map_err(|e| TuneError::Io(dir.join("tune.json"), std::io::Error::other(e)))?;
+    write_atomic(&spec.out.join("tune.json"), &format!("{json}\n"))?;
+    Ok(spec)
+}
+
+/// Holds `<out>/.tune.lock` while a command checks the folder and writes its
+/// study files, so that two commands started at once on one folder go one
+/// after the other: the second finds the first one's tune.json.
+///
+/// # Errors
+/// [`TuneError::Io`].
+pub fn lock_folder(out: &Path) -> Result<std::fs::File, TuneError> {
+    let path = out.join(".tune.lock");
+    std::fs::create_dir_all(out)
+        .and_then(|()| {
+            std::fs::OpenOptions::new()
+                .create(true)
+                .truncate(false)
+                .write(true)
+                .open(&path)
+        })
+        .and_then(|f| f.lock().map(|()| f))
+        .map_err(|e| TuneError::Io(path, e))
+}
+
 /// Of `--trials`, those without their result in the report just written
 /// (`trials_left` of `<out>/best.json`): running, waiting or not started.
 ///
@@ -391,9 +438,10 @@ pub fn write_study_files(spec: &Spec, python: PathBuf) -> Result<Driver, TuneErr
         .map_err(|e| TuneError::Io(spec.out.join("tune.json"), std::io::Error::other(e)))?;
     write_atomic(&spec.out.join("driver.py"), driver::DRIVER)?;
     let driver = Driver::of(&spec.out, python);
+    remove_left_checks(&spec.out);
     let pending = spec
         .out
-        .join(format!("tune.json.check{}", std::process::id()));
+        .join(format!("{CHECK_PREFIX}{}", std::process::id()));
     std::fs::write(&pending, format!("{json}\n")).map_err(|e| TuneError::Io(pending.clone(), e))?;
     let checked = Driver {
         spec: pending.clone(),
@@ -407,6 +455,24 @@ pub fn write_study_files(spec: &Spec, python: PathBuf) -> Result<Driver, TuneErr
         let _ = std::fs::remove_file(&pending);
     }
     checked.map(|()| driver)
+}
+
+/// The copy of tune.json that the driver's check reads: `tune.json.check<pid>`.
+const CHECK_PREFIX: &str = "tune.json.check";
+
+/// Removes the check copies of commands that were killed during their check
+/// (under the folder's lock, so none is in use).
+fn remove_left_checks(out: &Path) {
+    let Ok(entries) = std::fs::read_dir(out) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let left = name.to_str().and_then(|n| n.strip_prefix(CHECK_PREFIX));
+        if left.is_some_and(|pid| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit())) {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
 }
 
 /// The config of a trial before its sampled values: the preset, the agent, the
@@ -465,6 +531,38 @@ mod tests {
             m.contains("`a` on postgresql://u:***@h/db, not `a` on") && !m.contains("secret"),
             "{m}"
         );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_copied_folder_is_its_own_study_folder() {
+        let dir = std::env::temp_dir().join(format!("sfcomp-found-in-{}", std::process::id()));
+        let (old, copy) = (dir.join("old"), dir.join("copy"));
+        std::fs::create_dir_all(&old).unwrap();
+        std::fs::create_dir_all(&copy).unwrap();
+        let spec: Spec = serde_json::from_value(serde_json::json!({
+            "study": "a", "storage": default_storage(&old), "trials": 1, "agent": "sac",
+            "env": "pointmass2d", "preset": "tiny", "sets": [], "space": [], "seed": 1,
+            "objective": OBJECTIVE, "pruner": "none", "startup_trials": 1, "episodes": 1,
+            "heartbeat_s": 1, "grace_s": 3, "retries": 1, "threads": 1, "out": old, "sfcomp": "sfcomp",
+        }))
+        .unwrap();
+        // In its own folder: as written, and tune.json is not rewritten.
+        assert_eq!(found_in(spec.clone(), &old).unwrap(), spec);
+        assert!(!old.join("tune.json").exists());
+        // A copy: its own folder and database, recorded in its tune.json.
+        let moved = found_in(spec.clone(), &copy).unwrap();
+        assert_eq!(
+            (moved.out.clone(), moved.storage.clone()),
+            (copy.clone(), default_storage(&copy))
+        );
+        assert_eq!(read_spec(&copy).unwrap(), moved);
+        // Another storage than the folder's own stays where it is.
+        let pg = Spec {
+            storage: "postgresql://u@h/db".into(),
+            ..spec
+        };
+        assert_eq!(found_in(pg, &copy).unwrap().storage, "postgresql://u@h/db");
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -155,15 +155,15 @@ struct Finished {
 }
 
 /// Whether the run in `out` is complete under `cfg`: its model.sfc written and
-/// its checkpoint at or past `cfg`'s last step. The checkpoint decides, not the
+/// its checkpoint (at step `steps`) at or past `cfg`'s last step. The checkpoint decides, not the
 /// metrics: with its last line cut off, the history would say "not finished"
 /// and the resume would rewind it further, losing the final evaluation.
-fn finished_run(cfg: &Config, out: &Path) -> Result<Option<Finished>, train::TrainError> {
-    if !out.join("model.sfc").is_file() || !checkpoint::exists(out) {
-        return Ok(None);
-    }
-    let steps = checkpoint::read_manifest(out)?.step;
-    if steps < cfg.total_steps() {
+fn finished_run(
+    cfg: &Config,
+    out: &Path,
+    steps: u64,
+) -> Result<Option<Finished>, train::TrainError> {
+    if !out.join("model.sfc").is_file() || steps < cfg.total_steps() {
         return Ok(None);
     }
     // A damaged line is an error here as in a resume.
@@ -187,7 +187,8 @@ pub fn run_train(args: &TrainArgs) -> Res {
         return Ok(());
     }
     let overrides = args.overrides()?;
-    let (cfg, out) = if args.resume {
+    // On a resume, the checkpoint's step.
+    let (cfg, out, at) = if args.resume {
         let out = args.out.clone().ok_or(CliError::ResumeNeedsOut)?;
         let path = out.join("config.toml");
         if !checkpoint::exists(&out) {
@@ -215,14 +216,14 @@ pub fn run_train(args: &TrainArgs) -> Res {
             }
             .into());
         }
-        (cfg, out)
+        (cfg, out, Some(at))
     } else {
         let cfg = config::resolve(&args.preset, &overrides)?;
         let out = args
             .out
             .clone()
             .unwrap_or_else(|| default_out(&cfg, &args.preset));
-        (cfg, out)
+        (cfg, out, None)
     };
     if args.dry_run {
         crate::out!("{}", cfg.to_toml());
@@ -239,8 +240,8 @@ pub fn run_train(args: &TrainArgs) -> Res {
         steps_done: None,
         force: args.force,
     };
-    if args.resume {
-        if let Some(f) = finished_run(&cfg, &out)? {
+    if let Some(at) = at {
+        if let Some(f) = finished_run(&cfg, &out, at)? {
             // The same config check as a resume that trains: the answer (its
             // evaluation notes) must not describe other settings.
             train::check_resume(&cfg, &out)?;
