@@ -6,6 +6,7 @@ stops with `FAIL: ...`."""
 import csv
 import json
 import os
+import re
 import pwd
 import shutil
 import signal
@@ -295,9 +296,12 @@ def killed_worker():
           and "(checkpoint written)" in trial, f"the dead worker's training did not stop once, checkpointed:\n{trial[-600:]}")
     check(os.path.isdir(os.path.join(out, "trials", "0000", "checkpoint")), "the dead worker's trial wrote no checkpoint")
     r = sfcomp(*args)
-    check(r.returncode == 0 and "trial 1 started (retry of 0)" in r.stdout, f"rerun: exit {r.returncode}\n{r.stdout}{r.stderr}")
+    # Trial 1 if the rerun finds trial 0 silent for the grace period, else the
+    # rerun takes a new trial first and retries trial 0 after it.
+    number = re.search(r"trial (\d+) started \(retry of 0\)", r.stdout)
+    check(r.returncode == 0 and number, f"rerun: exit {r.returncode}\n{r.stdout}{r.stderr}")
     check_study(f"sqlite:///{out}/study.db", "killed", out, 2, killed=1)
-    retry = open(os.path.join(out, "trials", "0001.log")).read()
+    retry = open(os.path.join(out, "trials", f"{int(number[1]):04}.log")).read()
     check("resuming" in retry, f"the retry did not resume the checkpoint:\n{retry[-800:]}")
     ok("the only worker killed by -9: its training stopped with one SIGTERM and a checkpoint, exit 1 (trials left); "
        "the same command retried the trial from the checkpoint")
@@ -360,6 +364,66 @@ def killed_training():
           and f"trial 0 failed: {why}" in text and "Traceback" not in text,
           f"a training killed by -9: exit {p.returncode}, {[(t.state.name, t.user_attrs) for t in ts]}\n{text}")
     ok(f"a training killed by -9 fails its trial: {why}")
+
+
+def stopped_worker(goes_on):
+    """A worker and its training stopped (SIGSTOP, as on a suspended machine)
+    while a second command on the study retries its trial: the retry waits,
+    without touching the stopped training's run folder, until that training
+    stops (`goes_on`: the worker is continued and stops its given-up trial with
+    a checkpoint, which the retry resumes) or the patience of 30 s is over (the
+    retry trains afresh in its own folder, the stopped one's folder left to it)."""
+    name = "resumed" if goes_on else "afresh"
+    out = fresh(os.path.join(OUT, f"stopped-{name}"))
+    args = tune_args(out, name, "--pruner", "none", "--set", "episodes=6", trials=1)
+    first = open(os.path.join(out, "first.out"), "w+")
+    p1 = subprocess.Popen([SFCOMP, *args], stdout=first, stderr=subprocess.STDOUT)
+    wait_for_line(first, " episode 1: ")
+    worker = subprocess.run(["pgrep", "-f", f"{out}/driver.py worker"], capture_output=True, text=True).stdout.split()
+    stopped = [int(pid) for pid in worker + trainings(out)]
+    check(len(stopped) == 3, f"a worker, its guard and its training: {stopped}")
+    for pid in stopped:
+        os.kill(pid, signal.SIGSTOP)
+    second = open(os.path.join(out, "second.out"), "w+")
+    p2 = subprocess.Popen([SFCOMP, *args], stdout=second, stderr=subprocess.STDOUT)
+    wait_for_line(second, "trial 1 waits up to 30 s for the training of trial 0")
+    check(os.path.isdir(os.path.join(out, "trials", "0000")) and not os.path.exists(os.path.join(out, "trials", "0001")),
+          f"the retry moved the stopped training's folder: {os.listdir(os.path.join(out, 'trials'))}")
+    if not goes_on:
+        wait_for_line(second, "this retry starts afresh in its own folder")
+    for pid in stopped:
+        os.kill(pid, signal.SIGCONT)
+    codes = (p1.wait(timeout=300), p2.wait(timeout=300))
+    first.seek(0)
+    second.seek(0)
+    a, b = first.read(), second.read()
+    check(codes == (0, 0) and "trial 0 was given up by the study" in a and "trial 1 started (retry of 0)" in b
+          and "Traceback" not in a + b, f"a stopped worker's trial retried: exits {codes}\n{a}\n----\n{b}")
+    check_study(f"sqlite:///{out}/study.db", name, out, 1, killed=1)
+    retry = open(os.path.join(out, "trials", "0001.log")).read()
+    stopped_log = open(os.path.join(out, "trials", "0000.log")).read()
+    check("(checkpoint written)" in stopped_log, f"the given-up training wrote no checkpoint:\n{stopped_log[-600:]}")
+    if goes_on:
+        check("resuming" in retry and not os.path.exists(os.path.join(out, "trials", "0000")),
+              f"the retry did not continue the stopped trial's folder:\n{retry[-800:]}")
+        ok("a stopped worker and training, continued: the retry waited for the given-up training's checkpoint "
+           "and resumed it")
+    else:
+        check("resuming" not in retry and os.path.isdir(os.path.join(out, "trials", "0000", "checkpoint")),
+              f"the retry did not train afresh beside the stopped folder:\n{retry[-800:]}")
+        ok("a stopped worker and training, left stopped: after 30 s the retry trained afresh in its own folder, "
+           "the stopped one's left to it")
+
+
+def wait_for_line(log, text, seconds=300):
+    deadline = time.time() + seconds
+    while time.time() < deadline:
+        log.seek(0)
+        if text in log.read():
+            return
+        time.sleep(0.2)
+    log.seek(0)
+    fail(f"no `{text}` in {seconds} s:\n{log.read()}")
 
 
 def racing_studies():
@@ -649,6 +713,8 @@ def main():
         killed_worker()
         killed_tune()
         killed_training()
+        stopped_worker(goes_on=True)
+        stopped_worker(goes_on=False)
         racing_studies()
         stale_run_folder()
         slurm_files()

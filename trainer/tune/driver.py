@@ -333,6 +333,40 @@ def evals(path, seen):
     return rows, len(complete)
 
 
+def wait_for_training(index, trial, parent, folder, patience):
+    """Waits up to `patience` seconds until no training holds `folder` (the
+    lock `sfcomp train` keeps on its run folder); returns whether it is free.
+    The training of a worker that died may still be writing its checkpoint,
+    and that of a stopped worker trains on: moving the folder under it would
+    leave two trainings writing one run."""
+    import fcntl
+
+    path = os.path.join(folder, ".sfcomp.lock")
+    deadline, said = time.monotonic() + patience, False
+    while True:
+        try:
+            fd = os.open(path, os.O_RDONLY)
+        except FileNotFoundError:
+            return True
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return True
+        except BlockingIOError:
+            if time.monotonic() > deadline:
+                say(index, f"trial {trial.number}: the training of trial {parent} still holds {folder} "
+                    f"after {patience} s; this retry starts afresh in its own folder")
+                return False
+            if not said:
+                with open(path, errors="replace") as f:
+                    pid = f.read().strip() or "?"
+                say(index, f"trial {trial.number} waits up to {patience} s for the training of trial {parent} "
+                    f"(pid {pid}) to stop: its worker is gone or stopped and it still holds {folder}")
+                said = True
+        finally:
+            os.close(fd)  # and with it the lock, if taken
+        time.sleep(0.5)
+
+
 def say(index, message):
     print(f"[worker {index}] {message}", flush=True)
 
@@ -358,7 +392,11 @@ def objective(spec, index):
         if os.path.exists(out):
             # Not this trial's: its metrics.jsonl would be reported as this trial's.
             raise RuntimeError(f"{out} exists already (a run of another study?)")
-        if parent is not None and os.path.isdir(os.path.join(run_dir(spec, parent), "checkpoint")):
+        # A checkpoint is written within seconds of a stop; the study's grace
+        # period is the patience with a training that goes on.
+        free = parent is None or wait_for_training(index, trial, parent, run_dir(spec, parent),
+                                                   max(30, spec["grace_s"]))
+        if free and parent is not None and os.path.isdir(os.path.join(run_dir(spec, parent), "checkpoint")):
             # A retry continues its parent's run folder where its checkpoint left it.
             os.makedirs(os.path.dirname(out), exist_ok=True)
             os.rename(run_dir(spec, parent), out)
@@ -636,7 +674,7 @@ def report(spec):
     for t in trials:
         error = t.user_attrs.get("error", "")
         if t.state.name == "FAIL" and not error:
-            error = "interrupted (SIGINT or SIGTERM)" if t.user_attrs.get("interrupted") else "no heartbeat: its worker died"
+            error = "interrupted (SIGINT or SIGTERM)" if t.user_attrs.get("interrupted") else "no heartbeat: its worker died or was stopped"
         if t.number in retries:
             error += f"; retried as trial {retries[t.number]}"
         duration = (t.datetime_complete - t.datetime_start).total_seconds() if t.datetime_complete and t.datetime_start else None
