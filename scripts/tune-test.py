@@ -265,21 +265,22 @@ def trainings(out):
     return subprocess.run(["pgrep", "-f", f"{out}/trials"], capture_output=True, text=True).stdout.split()
 
 
+def first_evaluated(out, study, trials):
+    """`sfcomp tune` of `study` with trials long enough to be stopped in,
+    once its first evaluation is in: its arguments, process and output."""
+    args = tune_args(out, study, "--pruner", "none", "--set", "episodes=6", trials=trials)
+    log = open(os.path.join(out, "first.out"), "w+")
+    p = subprocess.Popen([SFCOMP, *args], stdout=log, stderr=subprocess.STDOUT)
+    wait_for_line(log, " episode 1: ")
+    return args, p, log
+
+
 def killed_worker():
     """kill -9 of the only worker: its training gets one SIGTERM and writes its
     checkpoint; `sfcomp tune` exits 1 saying that trials are left; the same
     command again retries the trial from that checkpoint."""
     out = fresh(os.path.join(OUT, "killed"))
-    # Trials long enough to be killed in.
-    args = tune_args(out, "killed", "--pruner", "none", "--set", "episodes=6", trials=2)
-    log = open(os.path.join(out, "first.out"), "w+")
-    p = subprocess.Popen([SFCOMP, *args], stdout=log, stderr=subprocess.STDOUT)
-    deadline = time.time() + 300
-    while time.time() < deadline:
-        log.seek(0)
-        if " episode 1: " in log.read():
-            break
-        time.sleep(0.2)
+    args, p, log = first_evaluated(out, "killed", trials=2)
     worker = subprocess.run(["pgrep", "-P", str(p.pid), "-f", "driver.py worker"], capture_output=True, text=True)
     os.kill(int(worker.stdout.split()[0]), signal.SIGKILL)
     code = p.wait(timeout=300)
@@ -312,15 +313,7 @@ def killed_tune():
     trial checkpoints and is marked interrupted) instead of training on
     unwatched; the same command again retries the trial from its checkpoint."""
     out = fresh(os.path.join(OUT, "killed-tune"))
-    args = tune_args(out, "orphan", "--pruner", "none", "--set", "episodes=6", trials=1)
-    log = open(os.path.join(out, "first.out"), "w+")
-    p = subprocess.Popen([SFCOMP, *args], stdout=log, stderr=subprocess.STDOUT)
-    deadline = time.time() + 300
-    while time.time() < deadline:
-        log.seek(0)
-        if " episode 1: " in log.read():
-            break
-        time.sleep(0.2)
+    args, p, log = first_evaluated(out, "orphan", trials=1)
     workers = lambda: subprocess.run(["pgrep", "-f", f"{out}/driver.py worker"], capture_output=True, text=True).stdout.split()
     check(workers(), "no worker to orphan")
     p.kill()
@@ -375,10 +368,7 @@ def stopped_worker(goes_on):
     retry trains afresh in its own folder, the stopped one's folder left to it)."""
     name = "resumed" if goes_on else "afresh"
     out = fresh(os.path.join(OUT, f"stopped-{name}"))
-    args = tune_args(out, name, "--pruner", "none", "--set", "episodes=6", trials=1)
-    first = open(os.path.join(out, "first.out"), "w+")
-    p1 = subprocess.Popen([SFCOMP, *args], stdout=first, stderr=subprocess.STDOUT)
-    wait_for_line(first, " episode 1: ")
+    args, p1, first = first_evaluated(out, name, trials=1)
     worker = subprocess.run(["pgrep", "-f", f"{out}/driver.py worker"], capture_output=True, text=True).stdout.split()
     stopped = [int(pid) for pid in worker + trainings(out)]
     check(len(stopped) == 3, f"a worker, its guard and its training: {stopped}")
@@ -481,12 +471,7 @@ def interrupted_study():
     args = [SFCOMP, *tune_args(out, "stopped", trials=2)]
     log = open(os.path.join(out, "first.out"), "w+")
     p = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT)
-    deadline = time.time() + 300
-    while time.time() < deadline:
-        log.seek(0)
-        if " episode 1: " in log.read():
-            break
-        time.sleep(0.2)
+    wait_for_line(log, " episode 1: ")
     p.send_signal(signal.SIGTERM)
     code = p.wait(timeout=300)
     log.seek(0)
