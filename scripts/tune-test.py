@@ -195,14 +195,23 @@ def sqlite_study():
     shutil.copytree(out, copy)
     os.remove(os.path.join(copy, "trials.csv"))
     files = folder_files(out)
+    spec_text = open(os.path.join(copy, "tune.json")).read()
     rc = sfcomp("tune", "--report", copy, "--python", PY)
-    spec = json.load(open(os.path.join(copy, "tune.json")))
     check(rc.returncode == 0 and "study sq: 6 trials" in rc.stdout and os.path.isfile(os.path.join(copy, "trials.csv"))
-          and spec["out"] == copy and spec["storage"] == f"sqlite:///{copy}/study.db",
-          f"--report of a copied folder: exit {rc.returncode}, tune.json out {spec['out']}\n{rc.stdout}{rc.stderr}")
+          and f"in {copy}\n" in rc.stdout, f"--report of a copied folder: exit {rc.returncode}\n{rc.stdout}{rc.stderr}")
+    # Its tune.json as it was: the same folder may be mounted elsewhere under its old path.
+    check(open(os.path.join(copy, "tune.json")).read() == spec_text, "the report rewrote the copy's tune.json")
     check(folder_files(out) == files, "the report of the copy rewrote the original's files")
+    # Copied without its database: refused, not reported as a study of no trials.
+    os.remove(os.path.join(copy, "study.db"))
+    copied = folder_files(copy)
+    rc = sfcomp("tune", "--report", copy, "--python", PY)
+    check(rc.returncode == 2 and f"{copy}/study.db: the study's database is missing" in rc.stderr
+          and folder_files(copy) == copied and not os.path.exists(os.path.join(copy, "study.db")),
+          f"--report without study.db: exit {rc.returncode}\n{rc.stdout}{rc.stderr}")
     shutil.rmtree(copy)
-    ok("`--report` of a copied study folder reads and writes the copy, the original untouched")
+    ok("`--report` of a copied study folder reads and writes the copy, the original untouched; "
+       "without its study.db it is refused")
     # The same command again: the study is complete, nothing more trains.
     r3 = sfcomp(*tune_args(out, "sq", workers=2))
     check(r3.returncode == 0 and "started" not in r3.stdout and len(load(storage, "sq").trials) == 6, "a rerun trained again")
@@ -265,10 +274,11 @@ def trainings(out):
     return subprocess.run(["pgrep", "-f", f"{out}/trials"], capture_output=True, text=True).stdout.split()
 
 
-def first_evaluated(out, study, trials):
+def first_evaluated(out, study, trials, python=PY):
     """`sfcomp tune` of `study` with trials long enough to be stopped in,
     once its first evaluation is in: its arguments, process and output."""
     args = tune_args(out, study, "--pruner", "none", "--set", "episodes=6", trials=trials)
+    args[args.index("--python") + 1] = python
     log = open(os.path.join(out, "first.out"), "w+")
     p = subprocess.Popen([SFCOMP, *args], stdout=log, stderr=subprocess.STDOUT)
     wait_for_line(log, " episode 1: ")
@@ -309,30 +319,45 @@ def killed_worker():
 
 
 def killed_tune():
-    """kill -9 of `sfcomp tune` itself: its worker stops as on SIGTERM (the
-    trial checkpoints and is marked interrupted) instead of training on
-    unwatched; the same command again retries the trial from its checkpoint."""
+    """kill -9 of `sfcomp tune` itself, its --python a wrapper script that
+    does not exec: the worker stops as on SIGTERM (the trial checkpoints and
+    is marked interrupted) instead of training on unwatched. The training is
+    held stopped meanwhile, so that the same command started again finds the
+    trial still running, and retries it from its checkpoint once it is marked
+    interrupted."""
     out = fresh(os.path.join(OUT, "killed-tune"))
-    args, p, log = first_evaluated(out, "orphan", trials=1)
+    wrapper = os.path.join(out, "python.sh")
+    with open(wrapper, "w") as f:
+        f.write(f'#!/bin/sh\n"{PY}" "$@"\n')
+    os.chmod(wrapper, 0o755)
+    args, p, log = first_evaluated(out, "orphan", trials=1, python=wrapper)
     workers = lambda: subprocess.run(["pgrep", "-f", f"{out}/driver.py worker"], capture_output=True, text=True).stdout.split()
     check(workers(), "no worker to orphan")
+    held = [int(pid) for pid in trainings(out)]
+    for pid in held:
+        os.kill(pid, signal.SIGSTOP)
     p.kill()
     p.wait()
-    deadline = time.time() + 120
-    while (workers() or trainings(out)) and time.time() < deadline:
-        time.sleep(0.2)
+    second = open(os.path.join(out, "second.out"), "w+")
+    p2 = subprocess.Popen([SFCOMP, *args], stdout=second, stderr=subprocess.STDOUT)
+    wait_for_line(second, "waiting for trial 0 of another worker")
+    for pid in held:
+        os.kill(pid, signal.SIGCONT)
+    code = p2.wait(timeout=300)
     log.seek(0)
-    text = log.read()
-    check(not workers() and not trainings(out), f"the worker of a killed `sfcomp tune` runs on:\n{text}")
-    first = load(f"sqlite:///{out}/study.db", "orphan").get_trials()
-    check([t.state.name for t in first] == ["FAIL"] and first[0].user_attrs.get("interrupted")
-          and "stopped by SIGTERM" in text, f"after kill -9 of sfcomp tune: {first}\n{text}")
-    check(os.path.isdir(os.path.join(out, "trials", "0000", "checkpoint")), "the orphaned trial wrote no checkpoint")
-    r = sfcomp(*args)
-    check(r.returncode == 0 and "trial 1 started (retry of 0)" in r.stdout, f"rerun: exit {r.returncode}\n{r.stdout}{r.stderr}")
-    check_study(f"sqlite:///{out}/study.db", "orphan", out, 1, killed=1)
-    ok("kill -9 of `sfcomp tune`: its worker stopped, the trial checkpointed and marked interrupted; "
-       "the same command retried it")
+    second.seek(0)
+    a, b = log.read(), second.read()
+    check(code == 0 and "stopped by SIGTERM" in a and "trial 1 started (retry of 0)" in b and "Traceback" not in a + b,
+          f"after kill -9 of sfcomp tune: exit {code}\n{a}\n----\n{b}")
+    check(not workers() and not trainings(out), "the worker of a killed `sfcomp tune` runs on")
+    ts = check_study(f"sqlite:///{out}/study.db", "orphan", out, 1, killed=1)
+    check(ts[0].state.name == "FAIL" and ts[0].user_attrs.get("interrupted"), f"trial 0: {ts[0]}")
+    stopped = open(os.path.join(out, "trials", "0000.log")).read()
+    retry = open(os.path.join(out, "trials", "0001.log")).read()
+    check("(checkpoint written)" in stopped and "resuming" in retry,
+          f"no checkpoint resumed:\n{stopped[-600:]}\n----\n{retry[-600:]}")
+    ok("kill -9 of `sfcomp tune` (through a --python wrapper): its worker stopped, the trial checkpointed and marked "
+       "interrupted; the same command, started before that, retried it")
 
 
 def killed_training():
@@ -359,14 +384,19 @@ def killed_training():
     ok(f"a training killed by -9 fails its trial: {why}")
 
 
-def stopped_worker(goes_on):
+def stopped_worker(then):
     """A worker and its training stopped (SIGSTOP, as on a suspended machine)
     while a second command on the study retries its trial: the retry waits,
     without touching the stopped training's run folder, until that training
-    stops (`goes_on`: the worker is continued and stops its given-up trial with
-    a checkpoint, which the retry resumes) or the patience of 30 s is over (the
-    retry trains afresh in its own folder, the stopped one's folder left to it)."""
-    name = "resumed" if goes_on else "afresh"
+    stops or its patience of 30 s is over. `then`:
+    - "resumed": the worker is continued, stops its given-up trial with a
+      checkpoint, and the retry resumes it;
+    - "afresh": it stays stopped; the retry trains afresh in its own folder,
+      the stopped one's left to it;
+    - "retry stopped": the waiting retry's command gets SIGTERM, then the
+      worker is continued: it retries the interrupted retry from the first
+      trial's checkpoint (the retry had no folder)."""
+    name = then.replace(" ", "-")
     out = fresh(os.path.join(OUT, f"stopped-{name}"))
     args, p1, first = first_evaluated(out, name, trials=1)
     worker = subprocess.run(["pgrep", "-f", f"{out}/driver.py worker"], capture_output=True, text=True).stdout.split()
@@ -379,30 +409,40 @@ def stopped_worker(goes_on):
     wait_for_line(second, "trial 1 waits up to 30 s for the training of trial 0")
     check(os.path.isdir(os.path.join(out, "trials", "0000")) and not os.path.exists(os.path.join(out, "trials", "0001")),
           f"the retry moved the stopped training's folder: {os.listdir(os.path.join(out, 'trials'))}")
-    if not goes_on:
+    if then == "afresh":
         wait_for_line(second, "this retry starts afresh in its own folder")
+    if then == "retry stopped":
+        p2.send_signal(signal.SIGTERM)
+        p2.wait(timeout=120)
     for pid in stopped:
         os.kill(pid, signal.SIGCONT)
     codes = (p1.wait(timeout=300), p2.wait(timeout=300))
     first.seek(0)
     second.seek(0)
     a, b = first.read(), second.read()
-    check(codes == (0, 0) and "trial 0 was given up by the study" in a and "trial 1 started (retry of 0)" in b
+    retried_by = (143, "trial 2 started (retry of 1)", a) if then == "retry stopped" else (0, "trial 1 started (retry of 0)", b)
+    check(codes == (0, retried_by[0]) and "trial 0 was given up by the study" in a and retried_by[1] in retried_by[2]
           and "Traceback" not in a + b, f"a stopped worker's trial retried: exits {codes}\n{a}\n----\n{b}")
-    check_study(f"sqlite:///{out}/study.db", name, out, 1, killed=1)
-    retry = open(os.path.join(out, "trials", "0001.log")).read()
+    check_study(f"sqlite:///{out}/study.db", name, out, 1, killed=2 if then == "retry stopped" else 1)
     stopped_log = open(os.path.join(out, "trials", "0000.log")).read()
     check("(checkpoint written)" in stopped_log, f"the given-up training wrote no checkpoint:\n{stopped_log[-600:]}")
-    if goes_on:
-        check("resuming" in retry and not os.path.exists(os.path.join(out, "trials", "0000")),
-              f"the retry did not continue the stopped trial's folder:\n{retry[-800:]}")
-        ok("a stopped worker and training, continued: the retry waited for the given-up training's checkpoint "
-           "and resumed it")
-    else:
+    if then == "afresh":
+        retry = open(os.path.join(out, "trials", "0001.log")).read()
         check("resuming" not in retry and os.path.isdir(os.path.join(out, "trials", "0000", "checkpoint")),
               f"the retry did not train afresh beside the stopped folder:\n{retry[-800:]}")
         ok("a stopped worker and training, left stopped: after 30 s the retry trained afresh in its own folder, "
            "the stopped one's left to it")
+        return
+    last = "0002" if then == "retry stopped" else "0001"
+    retry = open(os.path.join(out, "trials", f"{last}.log")).read()
+    check("resuming" in retry and not os.path.exists(os.path.join(out, "trials", "0000")),
+          f"the retry did not continue the stopped trial's folder:\n{retry[-800:]}")
+    if then == "resumed":
+        ok("a stopped worker and training, continued: the retry waited for the given-up training's checkpoint "
+           "and resumed it")
+    else:
+        ok("a retry stopped while it waited for a stopped training: the next retry resumed the first trial's "
+           "checkpoint")
 
 
 def wait_for_line(log, text, seconds=300):
@@ -414,6 +454,26 @@ def wait_for_line(log, text, seconds=300):
         time.sleep(0.2)
     log.seek(0)
     fail(f"no `{text}` in {seconds} s:\n{log.read()}")
+
+
+def damaged_metrics():
+    """A damaged line in a trial's metrics.jsonl fails the trial naming the
+    line, and its training is stopped with a checkpoint, not left running
+    unwatched beside the next trial."""
+    out = fresh(os.path.join(OUT, "damaged"))
+    args, p, log = first_evaluated(out, "damaged", trials=1)
+    with open(os.path.join(out, "trials", "0000", "metrics.jsonl"), "a") as f:
+        f.write("{not json\n")
+    code = p.wait(timeout=300)
+    log.seek(0)
+    text = log.read()
+    ts = load(f"sqlite:///{out}/study.db", "damaged").get_trials()
+    error = ts[0].user_attrs.get("error", "")
+    check(code == 0 and ts[0].state.name == "FAIL" and "metrics.jsonl line" in error and "is damaged" in error
+          and not trainings(out) and "Traceback" not in text, f"a damaged metrics line: exit {code}, {error!r}\n{text}")
+    trial = open(os.path.join(out, "trials", "0000.log")).read()
+    check("(checkpoint written)" in trial, f"the training was not stopped with a checkpoint:\n{trial[-600:]}")
+    ok(f"a damaged metrics.jsonl line fails its trial ({error[error.index('line'):][:40]}...), the training stopped")
 
 
 def racing_studies():
@@ -698,8 +758,10 @@ def main():
         killed_worker()
         killed_tune()
         killed_training()
-        stopped_worker(goes_on=True)
-        stopped_worker(goes_on=False)
+        stopped_worker("resumed")
+        stopped_worker("afresh")
+        stopped_worker("retry stopped")
+        damaged_metrics()
         racing_studies()
         stale_run_folder()
         slurm_files()

@@ -10,6 +10,7 @@ search space):
     python driver.py check  DIR/tune.json          packages, storage, study
     python driver.py worker DIR/tune.json INDEX    one worker
     python driver.py report DIR/tune.json          trials.csv, best.json, figures
+    python driver.py report -                      the same, tune.json's text on stdin
     python driver.py guard CMD...                  (a worker's) one trial's training
 
 Exit statuses that `sfcomp tune` turns into messages: 0 done, 1 failure,
@@ -50,6 +51,8 @@ class Interrupted(Exception):
 
 
 SIGNALLED = []
+# Non-empty while a signal must wait for hear_signals() (see ask_with_heartbeat).
+HELD = []
 
 
 def on_signal(signum, _frame):
@@ -58,7 +61,8 @@ def on_signal(signum, _frame):
     if SIGNALLED:
         return
     SIGNALLED.append(signum)
-    raise Interrupted(signal.Signals(signum).name)
+    if not HELD:
+        raise Interrupted(signal.Signals(signum).name)
 
 
 def hide_password(url):
@@ -198,13 +202,19 @@ def check(spec):
         die(STUDY, "study", f"{spec['study']} is a search with another {', '.join(diff)} "
             f"(agent {theirs.get('agent')}, env {theirs.get('env')}, preset {theirs.get('preset')}); "
             "use another --study (with another --out), or the same arguments as the study's first run")
-    retry_interrupted(study, spec)
+    with budget_lock(spec):
+        retry_interrupted(study, spec)
     print("ok", flush=True)
 
 
-def parent_of(t):
+def ancestors_of(t):
+    """The trials that `t` retries, oldest first."""
     attrs = t.system_attrs if hasattr(t, "system_attrs") else t.study._storage.get_trial_system_attrs(t._trial_id)
-    history = attrs.get("retry_history") or []
+    return list(attrs.get("retry_history") or [])
+
+
+def parent_of(t):
+    history = ancestors_of(t)
     return history[-1] if history else None
 
 
@@ -243,19 +253,25 @@ def dying_with_parent(signum):
     return preexec
 
 
-def stop_with_tune(index):
-    """A worker that `sfcomp tune` started on this machine (which names itself
-    in SFCOMP_TUNE_PID) gets SIGTERM when that process dies, even by kill -9:
-    its trial checkpoints, is marked interrupted, and the same command retries
-    it. A Slurm worker has no such parent."""
-    parent = os.environ.pop("SFCOMP_TUNE_PID", None)
-    if not parent or not sys.platform.startswith("linux"):
+def stop_with_tune():
+    """A worker that `sfcomp tune` started (SFCOMP_TUNE_STDIN=pipe) has a pipe
+    from it on stdin, which closes when that process dies, even by kill -9,
+    and through a --python wrapper that does not exec: the worker then stops
+    as on SIGTERM (its trial checkpoints, is marked interrupted, and the same
+    command retries it) instead of training on unwatched."""
+    if os.environ.pop("SFCOMP_TUNE_STDIN", None) != "pipe":
         return
-    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    if str(os.getppid()) != parent:
-        # It died before the prctl: no signal would come.
-        say(index, "sfcomp tune ended before this worker started: stopped")
-        sys.exit(143)
+    import threading
+
+    def watch():
+        try:
+            while os.read(0, 4096):
+                pass
+        except OSError:
+            pass
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, daemon=True).start()
 
 
 def guard(cmd):
@@ -326,44 +342,63 @@ def evals(path, seen):
     except FileNotFoundError:
         return rows, seen
     complete = lines[:-1]  # the last piece may be a line still being written
-    for line in complete[seen:]:
-        row = json.loads(line)
-        if row.get("eval_return") is not None:
-            rows.append((row["episode"], row["eval_return"]))
+    for number, line in enumerate(complete[seen:], seen + 1):
+        try:
+            row = json.loads(line)
+            if row.get("eval_return") is not None:
+                rows.append((float(row["episode"]), float(row["eval_return"])))
+        except (ValueError, TypeError, KeyError, AttributeError) as e:
+            raise DamagedMetrics(f"{path} line {number} is damaged ({type(e).__name__}: {e})") from None
     return rows, len(complete)
 
 
-def wait_for_training(index, trial, parent, folder, patience):
-    """Waits up to `patience` seconds until no training holds `folder` (the
-    lock `sfcomp train` keeps on its run folder); returns whether it is free.
-    The training of a worker that died may still be writing its checkpoint,
-    and that of a stopped worker trains on: moving the folder under it would
-    leave two trainings writing one run."""
+class DamagedMetrics(Exception):
+    """A line of a training's metrics.jsonl that is no evaluation record."""
+
+
+def take_over(index, trial, spec, source, out):
+    """Moves the run folder of trial `source` to `out`, for the retry `trial`
+    to resume its checkpoint; returns whether it did. Not while a training
+    holds the folder (the lock `sfcomp train` keeps on its run folder): that
+    of a worker that died may still be writing its checkpoint, that of a
+    stopped worker trains on, and moving the folder under it would leave two
+    trainings writing one run. It waits for the folder up to the study's grace
+    period, at least 30 s (a checkpoint is written within seconds of a stop),
+    then leaves it to that training."""
     import fcntl
 
+    folder = run_dir(spec, source)
+    patience = max(30, spec["grace_s"])
     path = os.path.join(folder, ".sfcomp.lock")
     deadline, said = time.monotonic() + patience, False
     while True:
         try:
             fd = os.open(path, os.O_RDONLY)
         except FileNotFoundError:
-            return True
+            fd = None  # no training has held the folder
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            if fd is not None:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            if not os.path.isdir(os.path.join(folder, "checkpoint")):
+                return False
+            # Moved while locked: no training can take the folder in between.
+            os.makedirs(os.path.dirname(out), exist_ok=True)
+            os.rename(folder, out)
             return True
         except BlockingIOError:
             if time.monotonic() > deadline:
-                say(index, f"trial {trial.number}: the training of trial {parent} still holds {folder} "
+                say(index, f"trial {trial.number}: the training of trial {source} still holds {folder} "
                     f"after {patience} s; this retry starts afresh in its own folder")
                 return False
             if not said:
                 with open(path, errors="replace") as f:
                     pid = f.read().strip() or "?"
-                say(index, f"trial {trial.number} waits up to {patience} s for the training of trial {parent} "
+                say(index, f"trial {trial.number} waits up to {patience} s for the training of trial {source} "
                     f"(pid {pid}) to stop: its worker is gone or stopped and it still holds {folder}")
                 said = True
         finally:
-            os.close(fd)  # and with it the lock, if taken
+            if fd is not None:
+                os.close(fd)  # and with it the lock
         time.sleep(0.5)
 
 
@@ -392,14 +427,11 @@ def objective(spec, index):
         if os.path.exists(out):
             # Not this trial's: its metrics.jsonl would be reported as this trial's.
             raise RuntimeError(f"{out} exists already (a run of another study?)")
-        # A checkpoint is written within seconds of a stop; the study's grace
-        # period is the patience with a training that goes on.
-        free = parent is None or wait_for_training(index, trial, parent, run_dir(spec, parent),
-                                                   max(30, spec["grace_s"]))
-        if free and parent is not None and os.path.isdir(os.path.join(run_dir(spec, parent), "checkpoint")):
-            # A retry continues its parent's run folder where its checkpoint left it.
-            os.makedirs(os.path.dirname(out), exist_ok=True)
-            os.rename(run_dir(spec, parent), out)
+        # A retry continues the run folder of the trial it retries where its
+        # checkpoint left it; of an earlier one, if a retry was itself stopped
+        # before its training made a folder.
+        source = next((n for n in reversed(ancestors_of(trial)) if os.path.isdir(run_dir(spec, n))), None)
+        if source is not None and take_over(index, trial, spec, source, out):
             cmd.append("--resume")
         shown = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in params.items())
         say(index, f"trial {trial.number} started{' (retry of ' + str(parent) + ')' if parent is not None else ''}: {shown}")
@@ -409,10 +441,20 @@ def objective(spec, index):
             # Its own session: a Ctrl-C on the terminal reaches the worker, which
             # passes one SIGINT on (a second would skip the checkpoint).
             # The guard between: see guard(). It dies with this worker, even by kill -9.
-            child = subprocess.Popen([sys.executable, os.path.abspath(__file__), "guard", *cmd], stdout=log,
-                                     stderr=subprocess.STDOUT, preexec_fn=dying_with_parent(signal.SIGKILL),
+            child = subprocess.Popen([sys.executable, os.path.abspath(__file__), "guard", *cmd], stdin=subprocess.DEVNULL,
+                                     stdout=log, stderr=subprocess.STDOUT, preexec_fn=dying_with_parent(signal.SIGKILL),
                                      start_new_session=True)
             seen, last, step = 0, None, 0
+            sent = []
+
+            def stop(signum):
+                # One signal: a second stops the training without its checkpoint.
+                if not sent and child.poll() is None:
+                    child.send_signal(signum)
+                    sent.append(signum)
+                child.wait()
+
+            look = time.monotonic() + spec["heartbeat_s"]
             try:
                 while True:
                     done = child.poll() is not None
@@ -425,23 +467,28 @@ def objective(spec, index):
                         trial.report(value, step)
                         say(index, f"trial {trial.number} episode {step}: eval return {value:.1f}")
                         if trial.should_prune():
-                            child.terminate()
-                            child.wait()
+                            stop(signal.SIGTERM)
                             say(index, f"trial {trial.number} pruned at episode {step}")
                             raise optuna.TrialPruned(f"pruned at episode {step}: eval return {value:.1f}")
                     if done:
                         break
+                    if time.monotonic() >= look:
+                        # Woken from a stop (SIGSTOP, a suspended machine) past
+                        # the grace period: the study gave the trial up and its
+                        # retry may be waiting for this training's folder.
+                        look = time.monotonic() + spec["heartbeat_s"]
+                        if given_up(trial.study, trial):
+                            raise optuna.exceptions.UpdateFinishedTrialError(f"trial {trial.number} was given up")
                     time.sleep(0.25)
             except Interrupted:
                 # tell() marks the trial interrupted.
-                child.send_signal(signal.SIGINT)
-                child.wait()
+                stop(signal.SIGINT)
                 raise
-            except optuna.exceptions.UpdateFinishedTrialError:
-                # The study gave the trial up (see given_up): its retry trains
-                # instead; this training checkpoints and stops.
-                child.terminate()
-                child.wait()
+            except BaseException:
+                # Pruned, given up by the study (its retry trains instead) or an
+                # error here: the training checkpoints and stops, never left
+                # running unwatched.
+                stop(signal.SIGTERM)
                 raise
         if child.returncode != 0:
             with open(log_path, errors="replace") as f:
@@ -470,22 +517,25 @@ class TrainingFailed(Exception):
 
 
 def worker(spec, index):
-    import optuna
-
-    quiet(optuna)
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    stop_with_tune(index)
-    study = load_study(spec)
-    run = objective(spec, index)
-    states = (optuna.trial.TrialState.WAITING, optuna.trial.TrialState.RUNNING,
-              optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED, optuna.trial.TrialState.FAIL)
-    trial, announced = None, set()
+    stop_with_tune()
+    study, trial, announced = None, None, set()
     try:
+        import optuna
+
+        quiet(optuna)
+        study = load_study(spec)
+        run = objective(spec, index)
+        states = (optuna.trial.TrialState.WAITING, optuna.trial.TrialState.RUNNING,
+                  optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED, optuna.trial.TrialState.FAIL)
         while True:
             # Trials whose worker stopped beating fail, and their retries wait.
             optuna.storages.fail_stale_trials(study)
             with budget_lock(spec):
+                # Also those interrupted by a command that ended after this
+                # one's check (a worker of a killed `sfcomp tune` checkpointing).
+                retry_interrupted(study, spec)
                 trials = counted(study.get_trials(deepcopy=False, states=states))
                 waiting = any(t.state.name == "WAITING" for t in trials)
                 if not waiting and len(trials) >= spec["trials"]:
@@ -508,26 +558,27 @@ def worker(spec, index):
                     continue
                 break
             tell(study, trial, run, index)
+            trial = None
     except Interrupted as e:
-        if trial is not None:
+        if trial is None:
+            say(index, f"stopped by {e}")
+        else:
             # Stopped between asking for the trial and running it: it is
             # retried like any other interrupted trial.
             fail_as_interrupted(study, trial)
-        say(index, f"stopped by {e}: the trial in flight wrote its checkpoint; "
-            "the same `sfcomp tune` command continues it")
+            say(index, f"stopped by {e}: the trial in flight wrote its checkpoint; "
+                "the same `sfcomp tune` command continues it")
         sys.exit(130)
     say(index, "no trials left")
-
-
-STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 
 
 def ask_with_heartbeat(study):
     """A new trial, with its first heartbeat recorded before a signal can
     stop this worker: a trial that never beat is never found stale, and the
-    other workers would wait for it forever. Returns with SIGINT and SIGTERM
-    blocked: the caller holds the trial, then calls hear_signals()."""
-    signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    other workers would wait for it forever. A signal meanwhile is held (in
+    Python, not by a signal mask, which the threads of numpy's pool would not
+    share): the caller takes the trial, then calls hear_signals()."""
+    HELD.append(True)
     try:
         trial = study.ask()
         study._storage.record_heartbeat(trial._trial_id)
@@ -538,8 +589,10 @@ def ask_with_heartbeat(study):
 
 
 def hear_signals():
-    # pthread_sigmask runs the handlers of pending signals it unblocks.
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+    """Raises the signal held since ask_with_heartbeat, if one came."""
+    HELD.clear()
+    if SIGNALLED:
+        raise Interrupted(signal.Signals(SIGNALLED[0]).name)
 
 
 def given_up(study, trial):
@@ -580,7 +633,7 @@ def tell(study, trial, run, index):
     beat.stop()
     if given_up(study, trial):
         say(index, f"trial {trial.number} was given up by the study: this worker missed its heartbeats for "
-            "more than the grace period (was it stopped?); its retry counts instead")
+            "more than the grace period (was it stopped?); a retry of it counts instead, if retries are left")
         return
     if error:
         trial.set_user_attr("error", error)
@@ -810,8 +863,11 @@ def main():
         guard(sys.argv[2:])
     if len(sys.argv) < 3 or sys.argv[1] not in ("check", "worker", "report"):
         sys.exit(__doc__)
-    with open(sys.argv[2]) as f:
-        spec = json.load(f)
+    if sys.argv[2] == "-":
+        spec = json.load(sys.stdin)
+    else:
+        with open(sys.argv[2]) as f:
+            spec = json.load(f)
     if sys.argv[1] == "check":
         check(spec)
     elif sys.argv[1] == "worker":

@@ -396,7 +396,7 @@ fn report(spec: &Spec, python: &Path) -> Result<(), TuneError> {
     let driver = Driver::of(&spec.out, python.to_path_buf());
     // The folder's driver is the one this binary has.
     tuning::write_atomic(&driver.script, tuning::driver::DRIVER)?;
-    driver.report()?;
+    driver.report(spec)?;
     match tuning::write_best_preset(spec)? {
         Some(p) => crate::outln!(
             "best preset: {}\nfiles: trials.csv, best.json, best.toml, history.png, importances.png in {}",

@@ -117,10 +117,12 @@ impl Driver {
     /// [`TuneError::Python`].
     pub fn spawn_worker(&self, index: usize) -> Result<Child, TuneError> {
         let mut c = self.command("worker");
-        // The worker stops (and checkpoints) when this process dies, even by kill -9.
+        // A pipe that closes when this process dies, even by kill -9: the
+        // worker then stops (and checkpoints). The returned Child holds its
+        // write end open.
         c.arg(index.to_string())
-            .stdin(Stdio::null())
-            .env("SFCOMP_TUNE_PID", std::process::id().to_string());
+            .stdin(Stdio::piped())
+            .env("SFCOMP_TUNE_STDIN", "pipe");
         c.spawn().map_err(|e| self.start_error(&e))
     }
 
@@ -128,13 +130,27 @@ impl Driver {
     ///
     /// # Errors
     /// [`TuneError::Python`], [`TuneError::Driver`].
-    pub fn report(&self) -> Result<(), TuneError> {
-        let out = self
-            .command("report")
-            .stdin(Stdio::null())
+    pub fn report(&self, spec: &super::Spec) -> Result<(), TuneError> {
+        use std::io::Write;
+        let json = serde_json::to_string(spec)
+            .map_err(|e| TuneError::Io(self.spec.clone(), std::io::Error::other(e)))?;
+        // The spec on stdin, not the folder's tune.json: the study of a copied
+        // folder is reported where it lies now (see tuning::found_in).
+        let mut c = Command::new(&self.python);
+        c.arg(&self.script)
+            .args(["report", "-"])
+            .env("PYTHONUNBUFFERED", "1");
+        let mut child = c
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
             .stderr(Stdio::piped())
-            .output()
+            .spawn()
             .map_err(|e| self.start_error(&e))?;
+        if let Some(mut stdin) = child.stdin.take() {
+            // A driver that exits early says why on stderr.
+            let _ = stdin.write_all(json.as_bytes());
+        }
+        let out = child.wait_with_output().map_err(|e| self.start_error(&e))?;
         crate::out!("{}", String::from_utf8_lossy(&out.stdout));
         if out.status.success() {
             eprint!("{}", String::from_utf8_lossy(&out.stderr));

@@ -91,6 +91,9 @@ pub enum TuneError {
     /// `--report` on a folder without a study.
     #[error("{} holds no study (no tune.json): give the --out folder of a `sfcomp tune` run", .0.display())]
     NoStudy(PathBuf),
+    /// A study folder without its default storage (copied without it).
+    #[error("{}: the study's database is missing (copy it with the folder, or report the folder where the study ran)", .0.display())]
+    NoDatabase(PathBuf),
     /// `--trials`, `--workers`, `--heartbeat` or `--slurm` out of range.
     #[error("{flag} must be between {low} and {high}, got {got}")]
     Range {
@@ -164,6 +167,7 @@ impl TuneError {
                 | Self::Study(_)
                 | Self::OtherStudy { .. }
                 | Self::NoStudy(_)
+                | Self::NoDatabase(_)
                 | Self::Range { .. }
                 | Self::BadSpecFile { .. }
                 | Self::OutIsFile(_)
@@ -350,27 +354,29 @@ pub fn read_spec(out: &Path) -> Result<Spec, TuneError> {
 /// The study of a folder copied or moved since its tune.json was written, as
 /// it is where it lies now: its trial folders, its report files and, if it
 /// used the default storage, its own study.db, not the original's (which a
-/// report would rewrite). Its tune.json is updated to say so, as the next
-/// `sfcomp tune` in that folder would write it.
+/// report would rewrite). Nothing is written: the same folder mounted at
+/// another path elsewhere (a cluster's nodes) keeps its tune.json, and the
+/// next `sfcomp tune` in a copy writes that copy's.
 ///
 /// # Errors
-/// [`TuneError::Io`].
+/// [`TuneError::NoDatabase`] for a default storage missing from `dir`.
 pub fn found_in(mut spec: Spec, dir: &Path) -> Result<Spec, TuneError> {
     let same = |a: &Path, b: &Path| match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
         (Ok(a), Ok(b)) => a == b,
         _ => false,
     };
-    if same(&spec.out, dir) {
-        return Ok(spec);
+    if !same(&spec.out, dir) {
+        let here = crate::slurm::absolute(dir);
+        if spec.storage == default_storage(&spec.out) {
+            spec.storage = default_storage(&here);
+        }
+        spec.out = here;
     }
-    let here = crate::slurm::absolute(dir);
-    if spec.storage == default_storage(&spec.out) {
-        spec.storage = default_storage(&here);
+    // SQLite would create an empty database, and the report would say the
+    // study has no trials.
+    if spec.storage == default_storage(&spec.out) && !spec.out.join("study.db").is_file() {
+        return Err(TuneError::NoDatabase(spec.out.join("study.db")));
     }
-    spec.out = here;
-    let json = serde_json::to_string_pretty(&spec)
-        .map_err(|e| TuneError::Io(dir.join("tune.json"), std::io::Error::other(e)))?;
-    write_atomic(&spec.out.join("tune.json"), &format!("{json}\n"))?;
     Ok(spec)
 }
 
@@ -538,8 +544,10 @@ mod tests {
     fn a_copied_folder_is_its_own_study_folder() {
         let dir = std::env::temp_dir().join(format!("sfcomp-found-in-{}", std::process::id()));
         let (old, copy) = (dir.join("old"), dir.join("copy"));
-        std::fs::create_dir_all(&old).unwrap();
-        std::fs::create_dir_all(&copy).unwrap();
+        for d in [&old, &copy] {
+            std::fs::create_dir_all(d).unwrap();
+            std::fs::write(d.join("study.db"), "").unwrap();
+        }
         let spec: Spec = serde_json::from_value(serde_json::json!({
             "study": "a", "storage": default_storage(&old), "trials": 1, "agent": "sac",
             "env": "pointmass2d", "preset": "tiny", "sets": [], "space": [], "seed": 1,
@@ -547,22 +555,27 @@ mod tests {
             "heartbeat_s": 1, "grace_s": 3, "retries": 1, "threads": 1, "out": old, "sfcomp": "sfcomp",
         }))
         .unwrap();
-        // In its own folder: as written, and tune.json is not rewritten.
+        // In its own folder: as written.
         assert_eq!(found_in(spec.clone(), &old).unwrap(), spec);
-        assert!(!old.join("tune.json").exists());
-        // A copy: its own folder and database, recorded in its tune.json.
+        // A copy: its own folder and database; nothing written.
         let moved = found_in(spec.clone(), &copy).unwrap();
         assert_eq!(
             (moved.out.clone(), moved.storage.clone()),
             (copy.clone(), default_storage(&copy))
         );
-        assert_eq!(read_spec(&copy).unwrap(), moved);
+        assert!(!copy.join("tune.json").exists());
         // Another storage than the folder's own stays where it is.
         let pg = Spec {
             storage: "postgresql://u@h/db".into(),
-            ..spec
+            ..spec.clone()
         };
         assert_eq!(found_in(pg, &copy).unwrap().storage, "postgresql://u@h/db");
+        // A copy without its database: refused, not reported as empty.
+        std::fs::remove_file(copy.join("study.db")).unwrap();
+        assert!(matches!(
+            found_in(spec, &copy),
+            Err(TuneError::NoDatabase(p)) if p == copy.join("study.db")
+        ));
         let _ = std::fs::remove_dir_all(&dir);
     }
 
