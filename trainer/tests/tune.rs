@@ -61,8 +61,18 @@ fn a_study_name_a_set_of_its_flags_and_an_out_for_no_url_are_refused() {
     let damaged = dir.join("damaged");
     std::fs::create_dir_all(&damaged).unwrap();
     std::fs::write(damaged.join("tune.json"), b"{\"study\": \"sac-po").unwrap();
+    // A training's run folder (its config and history), and one that holds a checkpoint.
+    let run = dir.join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    std::fs::write(run.join("config.toml"), b"").unwrap();
+    std::fs::write(run.join("metrics.jsonl"), b"").unwrap();
+    let resumable = dir.join("resumable");
+    std::fs::create_dir_all(resumable.join("checkpoint")).unwrap();
+    let in_run = run.join("study");
     let (out, odd) = (out.to_str().unwrap(), odd.to_str().unwrap());
     let (file, damaged) = (file.to_str().unwrap(), damaged.to_str().unwrap());
+    let (run_s, in_run_s) = (run.to_str().unwrap(), in_run.to_str().unwrap());
+    let resumable_s = resumable.to_str().unwrap();
     let cases: &[(&[&str], &str)] = &[
         (
             &["--study", "../escape"],
@@ -86,6 +96,9 @@ fn a_study_name_a_set_of_its_flags_and_an_out_for_no_url_are_refused() {
             "cannot be named by a URL there (`?` is special in URLs)",
         ),
         (&["--out", file], "is a file, not a folder"),
+        (&["--out", run_s], "is the run folder of a training"),
+        (&["--out", in_run_s], "is the run folder of a training"),
+        (&["--out", resumable_s], "is the run folder of a training"),
         (
             &["--out", damaged],
             "tune.json: not the description of a study (EOF",
@@ -116,6 +129,7 @@ fn a_study_name_a_set_of_its_flags_and_an_out_for_no_url_are_refused() {
         );
     }
     assert!(!dir.parent().unwrap().join("escape").exists());
+    assert!(!in_run.exists() && !resumable.join(".tune.lock").exists());
 }
 
 #[test]

@@ -272,6 +272,9 @@ fn prepare(args: &TuneArgs) -> Result<Spec, TuneError> {
     if spec.out.exists() && !spec.out.is_dir() {
         return Err(TuneError::OutIsFile(out));
     }
+    if let Some(run) = tuning::run_folder_around(&spec.out) {
+        return Err(TuneError::OutInRun { out, run });
+    }
     Ok(spec)
 }
 

@@ -120,6 +120,14 @@ pub enum TuneError {
     /// An `--out` that is a file.
     #[error("--out {}: is a file, not a folder", .0.display())]
     OutIsFile(PathBuf),
+    /// An `--out` that is, or lies in, a training's run folder.
+    #[error("--out {}: {} is the run folder of a training (its files and a study's would mix, and a resume or --force there would touch the study): choose another --out", .out.display(), .run.display())]
+    OutInRun {
+        /// The folder asked for.
+        out: PathBuf,
+        /// The run folder it is or lies in.
+        run: PathBuf,
+    },
     /// The driver failed in a way it has no message for.
     #[error("the tuning driver's {verb} stopped with {status}:\n{output}")]
     Driver {
@@ -171,6 +179,7 @@ impl TuneError {
                 | Self::Range { .. }
                 | Self::BadSpecFile { .. }
                 | Self::OutIsFile(_)
+                | Self::OutInRun { .. }
         )
     }
 }
@@ -378,6 +387,19 @@ pub fn found_in(mut spec: Spec, dir: &Path) -> Result<Spec, TuneError> {
         return Err(TuneError::NoDatabase(spec.out.join("study.db")));
     }
     Ok(spec)
+}
+
+/// The training run folder that `out` is or lies in, if any: one that a
+/// training has locked (`.sfcomp.lock`), or that holds a checkpoint or a
+/// run's config.toml and metrics.jsonl.
+pub fn run_folder_around(out: &Path) -> Option<PathBuf> {
+    out.ancestors()
+        .find(|d| {
+            d.join(crate::running::train::LOCK_FILE).is_file()
+                || d.join("checkpoint").is_dir()
+                || (d.join("config.toml").is_file() && d.join("metrics.jsonl").is_file())
+        })
+        .map(Path::to_path_buf)
 }
 
 /// Holds `<out>/.tune.lock` while a command checks the folder and writes its
