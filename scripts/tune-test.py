@@ -476,6 +476,27 @@ def damaged_metrics():
     ok(f"a damaged metrics.jsonl line fails its trial ({error[error.index('line'):][:40]}...), the training stopped")
 
 
+def held_budget_lock():
+    """The study's budget lock held by someone stopped (here: this test): the
+    worker says what it waits for after the grace period, and goes on once
+    the lock is released."""
+    import fcntl
+
+    out = fresh(os.path.join(OUT, "budget"))
+    lock = open(os.path.join(out, ".budget.lock"), "w")
+    fcntl.flock(lock, fcntl.LOCK_EX)
+    log = open(os.path.join(out, "first.out"), "w+")
+    p = subprocess.Popen([SFCOMP, *tune_args(out, "budget", trials=1)], stdout=log, stderr=subprocess.STDOUT)
+    wait_for_line(log, "[worker 1] waiting for the study's budget lock")
+    check(p.poll() is None and not os.path.exists(os.path.join(out, "trials", "0000")), "a trial started under a held lock")
+    lock.close()
+    code = p.wait(timeout=300)
+    log.seek(0)
+    text = log.read()
+    check(code == 0 and "trial 0 complete" in text, f"after the lock was released: exit {code}\n{text}")
+    ok("a budget lock held past the grace period: the worker said what it waited for, and went on once released")
+
+
 def racing_studies():
     """Two commands with different --study started at once on one new --out:
     one runs, the other is refused as another study in that folder (both
@@ -762,6 +783,7 @@ def main():
         stopped_worker("afresh")
         stopped_worker("retry stopped")
         damaged_metrics()
+        held_budget_lock()
         racing_studies()
         stale_run_folder()
         slurm_files()

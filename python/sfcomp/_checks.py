@@ -23,3 +23,18 @@ def read_limited(path, limit, size, what):
     if len(data) > limit:
         raise ValueError(f"{path}: more than {size}, the limit for {what} (is it the right file?)")
     return data
+
+
+def float32_array(what, x):
+    """x if it is a numpy array of float32, else ValueError naming ``what``
+    (a numpy scalar named as one: it is no array)."""
+    import numpy as np
+
+    if isinstance(x, np.generic):
+        raise ValueError(f"{what} must be a numpy array of float32, got a numpy scalar ({x.dtype}); "
+                         "make it an array, e.g. np.array([...], dtype=np.float32)")
+    if not isinstance(x, np.ndarray):
+        raise ValueError(f"{what} must be a numpy array of float32, got {type(x).__name__}")
+    if x.dtype != np.float32:
+        raise ValueError(f"{what} must be float32, got {x.dtype}")
+    return x

@@ -12,27 +12,45 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
 from . import _core
-from ._checks import integer
+from ._checks import float32_array, integer
 from .render import frame
+
+# As the core's vector env (python/src/vecenv.rs).
+_MAX_ROBOTS = 1 << 24
 
 
 def _f32_rows(what, x, rows, cols):
     """x as a C-contiguous float32 (rows, cols) array, or ValueError."""
-    if not isinstance(x, np.ndarray):
-        raise ValueError(f"{what} must be a numpy array of float32, got {type(x).__name__}")
-    if x.dtype != np.float32:
-        raise ValueError(f"{what} must be float32, got {x.dtype}")
+    x = float32_array(what, x)
     if x.shape != (rows, cols):
         raise ValueError(f"{what} has shape {x.shape}, expected {(rows, cols)}")
     return np.ascontiguousarray(x)
 
 
 def _count(what, n):
-    """n as a positive int, or TypeError / ValueError naming ``what``."""
+    """n as an int in 1..2**24, or TypeError / ValueError naming ``what``."""
+    if isinstance(n, bool):
+        raise TypeError(f"{what} must be an integer, got bool")
     n = integer(what, n)
     if n < 1:
         raise ValueError(f"{what} must be at least 1, got {n}")
+    if n > _MAX_ROBOTS:
+        raise ValueError(f"{what} must be between 1 and {_MAX_ROBOTS}, got {n}")
     return n
+
+
+def _reset_args(seed, options):
+    """Refuses what a reset here cannot do, before Gymnasium reseeds anything."""
+    if options:
+        raise ValueError(
+            f"reset options are not supported, got {sorted(options)}: every robot is reset "
+            "(no reset_mask; a robot done on a step is reset on the next by itself)"
+        )
+    if seed is not None:
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+            raise TypeError(f"seed must be one integer (robot i is drawn from seed + i), got {type(seed).__name__}")
+        if not 0 <= seed < 2**64:
+            raise ValueError(f"seed must be between 0 and 2**64 - 1, got {seed}")
 
 
 class _Robots:
@@ -65,10 +83,21 @@ class _Robots:
         """Observations and features after a reset. Robot i is drawn from
         ``seed + i``; the first unseeded reset draws ``seed`` from Gymnasium's
         generator, later ones go on with each robot's own stream."""
+        self._usable("reset")
         if seed is None and not hasattr(self, "_seeded"):
             seed = int(self.np_random.integers(2**63))
         self._seeded = True
-        return self._core.reset(seed)
+        return self._core.reset(None if seed is None else int(seed))
+
+    def _usable(self, call):
+        if getattr(self, "_closed", False):
+            raise gymnasium.error.ClosedEnvironmentError(f"{call}() on a closed {type(self).__name__}")
+        if call == "step" and not hasattr(self, "_seeded"):
+            raise gymnasium.error.ResetNeeded("call reset() before step()")
+
+    def close(self):
+        """Marks the env closed: a later step() or reset() is an error."""
+        self._closed = True
 
 
 class SfcompEnv(_Robots, gymnasium.Env):
@@ -83,7 +112,8 @@ class SfcompEnv(_Robots, gymnasium.Env):
         self._last_obs = None
 
     def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
+        _reset_args(seed, options)
+        super().reset(seed=None if seed is None else int(seed))
         obs, phi = self._reset_core(seed)
         self._last_obs = obs[0]
         return obs[0], {"phi": phi[0]}
@@ -98,6 +128,7 @@ class SfcompEnv(_Robots, gymnasium.Env):
         return frame(self._core.env, self._last_obs)
 
     def step(self, action):
+        self._usable("step")
         action = np.asarray(action)
         a = _f32_rows("action", action.reshape(1, -1) if action.ndim == 1 else action, 1, self._core.action_dim)
         obs, reward, terminated, truncated, phi = self._core.step(a)
@@ -129,11 +160,13 @@ class VectorEnv(_Robots, gymnasium.vector.VectorEnv):
         self._ones = np.ones(self.num_envs, dtype=bool)
 
     def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
+        _reset_args(seed, options)
+        super().reset(seed=None if seed is None else int(seed))
         obs, phi = self._reset_core(seed)
         return obs, {"phi": phi, "_phi": self._ones.copy()}
 
     def step(self, actions):
+        self._usable("step")
         a = _f32_rows("actions", actions, self.num_envs, self._core.action_dim)
         obs, reward, terminated, truncated, phi = self._core.step(a)
         return obs, reward, terminated, truncated, {"phi": phi, "_phi": self._ones.copy()}

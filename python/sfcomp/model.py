@@ -5,7 +5,7 @@ import os
 import numpy as np
 
 from . import _core
-from ._checks import integer, read_limited
+from ._checks import float32_array, integer, read_limited
 
 
 class Model:
@@ -14,7 +14,13 @@ class Model:
     def __init__(self, data: bytes):
         if isinstance(data, (str, os.PathLike)):
             raise TypeError("Model takes a blob's bytes; sfcomp.load(path) reads one from a file")
-        self._core = _core.Model(bytes(data))
+        try:
+            # Bytes-like only: bytes(5) would be five zero bytes, bytes(10**10) 10 GB.
+            data = memoryview(data).tobytes()
+        except TypeError:
+            raise TypeError(f"Model takes a blob's bytes (bytes, bytearray, memoryview), got {type(data).__name__}; "
+                            "sfcomp.load(path) reads one from a file") from None
+        self._core = _core.Model(data)
 
     env = property(lambda self: self._core.env, doc="The robot.")
     features = property(lambda self: self._core.features, doc="The feature set.")
@@ -47,10 +53,9 @@ class Model:
 
 
 def _rows(what, x, cols):
-    if not isinstance(x, np.ndarray):
-        raise ValueError(f"{what} must be a numpy array of float32, got {type(x).__name__}")
-    if x.dtype != np.float32:
-        raise ValueError(f"{what} must be float32, got {x.dtype}")
+    x = float32_array(what, x)
+    if x.ndim == 1 and x.shape[0] != cols:
+        raise ValueError(f"{what} has shape {x.shape}, expected ({cols},) or (n, {cols})")
     if x.ndim == 1:
         x = x.reshape(1, -1)
     if x.ndim != 2 or x.shape[1] != cols:

@@ -63,6 +63,11 @@ def frame(robot, obs):
         raise ValueError(f"obs has shape {obs.shape}, a {robot} observation is ({want},)")
     if not np.all(np.isfinite(obs)):
         raise ValueError(f"obs[{int(np.argmin(np.isfinite(obs)))}] is not finite")
+    # Past this the picture's arithmetic overflows (a robot that far is off
+    # the image by 10 orders of magnitude anyway).
+    if np.any(np.abs(obs) > 1e12):
+        i = int(np.argmax(np.abs(obs)))
+        raise ValueError(f"obs[{i}] = {obs[i]:g} is too large to draw (at most 1e12 in size)")
     reach = FAIL_DIST[robot] * 1.1
     px_per_m = (SIZE / 2) / reach
     centre = SIZE / 2

@@ -106,23 +106,31 @@ impl Model {
             self.shape.feature_dim(),
         );
         let n = obs.shape()[0];
-        let o = rows("obs", &obs, s)?;
+        // Copies: the GIL is released while they are read, and another
+        // thread could write the caller's arrays meanwhile.
+        let o = rows("obs", &obs, s)?.to_vec();
         let wrows = w.shape()[0];
         if wrows != 1 && wrows != n {
             return Err(value_error(format!(
                 "w has {wrows} rows, expected 1 or one per observation ({n})"
             )));
         }
-        let wv = rows("w", &w, d)?;
+        let wv = rows("w", &w, d)?.to_vec();
         let blob = self.blob.blob();
         let config = ComposeConfig { reference_compat };
-        let actions = py
-            .detach(|| {
+        // In chunks, with Python's signals checked between them: a Ctrl-C
+        // stops a call of millions of rows within a chunk, not at its end.
+        const CHUNK: usize = 4096;
+        let mut actions = Vec::with_capacity(n * a);
+        let mut start = 0;
+        loop {
+            let end = (start + CHUNK).min(n);
+            let out = &mut actions;
+            py.detach(|| {
                 with_shape!(self.shape, |S, A, D, Rb| {
                     let policy =
                         Policy::<S, A, D>::from_blob(&blob, rule).map_err(|e| e.to_string())?;
-                    let mut out = Vec::with_capacity(n * A);
-                    for i in 0..n {
+                    for i in start..end {
                         let mut x = [0.0; S];
                         x.copy_from_slice(&o[i * S..(i + 1) * S]);
                         let r = if wrows == 1 { 0 } else { i };
@@ -135,10 +143,16 @@ impl Model {
                             .map_err(|e| format!("row {i}: {e}"))?;
                         out.extend_from_slice(&act);
                     }
-                    Ok::<_, String>(out)
+                    Ok::<_, String>(())
                 })
             })
             .map_err(value_error)?;
+            py.check_signals()?;
+            start = end;
+            if start >= n {
+                break;
+            }
+        }
         to_2d(py, actions, n, a)
     }
 }

@@ -126,6 +126,39 @@ def test_bad_construction_is_a_value_error_naming_the_problem(make, message):
         make()
 
 
+def test_a_robot_count_past_the_limit_or_bool_is_refused_by_name():
+    # 2**64 was an OverflowError naming no argument.
+    with pytest.raises(ValueError, match="num_envs must be between 1 and 16777216, got 18446744073709551616"):
+        sfcomp.VectorEnv(2**64)
+    with pytest.raises(TypeError, match="num_envs must be an integer, got bool"):
+        sfcomp.VectorEnv(True)
+
+
+def test_a_reset_refuses_what_it_cannot_do_and_a_step_needs_a_reset_and_an_open_env():
+    v = sfcomp.VectorEnv(3)
+    # reset_mask was ignored: every robot was reset.
+    with pytest.raises(ValueError, match=r"reset options are not supported, got \['reset_mask'\]"):
+        v.reset(options={"reset_mask": np.array([True, False, False])})
+    with pytest.raises(TypeError, match="seed must be one integer"):
+        v.reset(seed=[1, 2, 3])
+    with pytest.raises(ValueError, match="seed must be between 0 and 2"):
+        v.reset(seed=2**64)
+    # Stepped before a reset, it returned a default robot at its goal.
+    with pytest.raises(gym.error.ResetNeeded, match="reset"):
+        v.step(np.zeros((3, 2), np.float32))
+    with pytest.raises(gym.error.ResetNeeded, match="reset"):
+        sfcomp.SfcompEnv().step(np.zeros(2, np.float32))
+    v.reset(seed=2**64 - 1)
+    v.step(np.zeros((3, 2), np.float32))
+    with pytest.raises(ValueError, match=r"got a numpy scalar \(float32\)"):
+        v.step(np.float32(0))
+    v.close()
+    with pytest.raises(gym.error.ClosedEnvironmentError, match="step"):
+        v.step(np.zeros((3, 2), np.float32))
+    with pytest.raises(gym.error.ClosedEnvironmentError, match="reset"):
+        v.reset(seed=1)
+
+
 @pytest.mark.parametrize("n", [1.7, "3", None])
 def test_a_robot_count_that_is_no_integer_is_refused_not_rounded(n):
     with pytest.raises(TypeError, match="num_envs must be an integer"):
@@ -292,5 +325,8 @@ def test_frame_draws_a_huge_velocity_as_far_as_the_image_and_refuses_bad_observa
         sfcomp.render.frame("pointer2d", np.array([0, 0, 1, np.nan, 0, 0, 0, 0, 0, 0], np.float32))
     with pytest.raises(ValueError, match="unknown robot 'quad'"):
         sfcomp.render.frame("quad", obs)
+    # A float64 1e308 was "cannot convert float NaN to integer".
+    with pytest.raises(ValueError, match=r"obs\[5\] = 1e\+308 is too large to draw"):
+        sfcomp.render.frame("pointmass2d", [0, 0, 0, 0, 0, 1e308, 0])
     with pytest.raises(ValueError, match=r"a pointmass3d observation is \(10,\)"):
         sfcomp.render.frame("pointmass3d", obs)

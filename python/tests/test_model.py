@@ -152,3 +152,43 @@ def test_load_and_act_refuse_what_is_no_blob_or_no_seed(golden_pm2d):
     # The extension refuses a Fortran-order array (it read it transposed).
     with pytest.raises(ValueError, match="obs must be C-contiguous"):
         model._core.act(np.asfortranarray(np.zeros((3, 7), np.float32)), np.ones((1, 6), np.float32), "dac", "exploit", 0, False)
+
+
+def test_a_model_takes_bytes_like_data_only_and_names_a_wrong_w(golden_pm2d):
+    # bytes(5) was five zero bytes ("magic is [00, 00, 00, 00]"), bytes(10**10) 10 GB.
+    for wrong in (5, 10**10, 1.5, None):
+        with pytest.raises(TypeError, match="Model takes a blob's bytes"):
+            sfcomp.Model(wrong)
+    _, blob = golden_pm2d
+    assert sfcomp.Model(bytearray(blob.read_bytes())).kind == sfcomp.Model(memoryview(blob.read_bytes())).kind
+    model = sfcomp.load(blob)
+    obs = np.zeros((1, 7), np.float32)
+    with pytest.raises(ValueError, match=r"w has shape \(5,\), expected \(6,\) or \(n, 6\)"):
+        model.act(obs, np.ones(5, np.float32), rule="dac")
+    with pytest.raises(ValueError, match=r"got a numpy scalar \(float32\)"):
+        model.act(obs, np.float32(1), rule="dac")
+
+
+def test_ctrl_c_stops_a_long_act_within_a_chunk(golden_pm2d):
+    import os
+    import signal
+    import threading
+    import time
+
+    _, blob = golden_pm2d
+    model = sfcomp.load(blob)
+    w = np.ones(6, np.float32)
+    chunk = np.zeros((4096, 7), np.float32)
+    t0 = time.perf_counter()
+    model.act(chunk, w, rule="sfgpi")
+    one = time.perf_counter() - t0
+    # 500 chunks; a SIGINT after the first few stops it, not after the last.
+    rows = np.zeros((4096 * 500, 7), np.float32)
+    timer = threading.Timer(2 * one + 0.05, lambda: os.kill(os.getpid(), signal.SIGINT))
+    timer.start()
+    t0 = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        model.act(rows, w, rule="sfgpi")
+    took = time.perf_counter() - t0
+    timer.join()
+    assert took < 100 * one + 1.0, f"interrupted after {took:.2f} s; one chunk takes {one:.4f} s"

@@ -202,8 +202,7 @@ def check(spec):
         die(STUDY, "study", f"{spec['study']} is a search with another {', '.join(diff)} "
             f"(agent {theirs.get('agent')}, env {theirs.get('env')}, preset {theirs.get('preset')}); "
             "use another --study (with another --out), or the same arguments as the study's first run")
-    with budget_lock(spec):
-        retry_interrupted(study, spec)
+    # Interrupted trials are retried by the workers, as they take trials.
     print("ok", flush=True)
 
 
@@ -532,7 +531,7 @@ def worker(spec, index):
         while True:
             # Trials whose worker stopped beating fail, and their retries wait.
             optuna.storages.fail_stale_trials(study)
-            with budget_lock(spec):
+            with budget_lock(spec, index):
                 # Also those interrupted by a command that ended after this
                 # one's check (a worker of a killed `sfcomp tune` checkpointing).
                 retry_interrupted(study, spec)
@@ -673,12 +672,16 @@ class Heartbeat:
 class budget_lock:
     """Counting the trials and asking for one happen under one lock, so that
     workers together start exactly --trials trials: a file lock beside an SQLite
-    database, an advisory lock on PostgreSQL."""
+    database, an advisory lock on PostgreSQL. It is held for a few queries; a
+    worker that waits for it longer than the grace period says so (its holder
+    may be stopped, SIGSTOP or a suspended machine, and the study with it)."""
 
-    def __init__(self, spec):
+    def __init__(self, spec, index):
         self.spec = spec
+        self.index = index
         self.file = None
         self.conn = None
+        self.key = {"s": "sfcomp-" + spec["study"]}
 
     def __enter__(self):
         url = self.spec["storage"]
@@ -687,19 +690,41 @@ class budget_lock:
 
             self.engine = sqlalchemy.create_engine(url, poolclass=sqlalchemy.pool.NullPool)
             self.conn = self.engine.connect()
-            self.conn.execute(sqlalchemy.text("SELECT pg_advisory_lock(hashtext(:s))"), {"s": "sfcomp-" + self.spec["study"]})
+            query = sqlalchemy.text("SELECT pg_try_advisory_lock(hashtext(:s))")
+            self.wait(lambda: self.conn.execute(query, self.key).scalar(),
+                      f"the PostgreSQL advisory lock sfcomp-{self.spec['study']}")
         else:
             import fcntl
 
-            self.file = open(os.path.join(self.spec["out"], ".budget.lock"), "w")
-            fcntl.flock(self.file, fcntl.LOCK_EX)
+            path = os.path.join(self.spec["out"], ".budget.lock")
+            self.file = open(path, "w")
+
+            def take():
+                try:
+                    fcntl.flock(self.file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    return True
+                except BlockingIOError:
+                    return False
+
+            self.wait(take, path)
         return self
+
+    def wait(self, take, what):
+        deadline, said = time.monotonic() + self.spec["grace_s"], False
+        while not take():
+            if not said and time.monotonic() > deadline:
+                message = (f"waiting for the study's budget lock ({what}): another worker has held it for more than "
+                           f"{self.spec['grace_s']} s; is it stopped (SIGSTOP, a suspended machine)? "
+                           "This worker goes on once it is released")
+                say(self.index, message)
+                said = True
+            time.sleep(0.05)
 
     def __exit__(self, *exc):
         if self.conn is not None:
             import sqlalchemy
 
-            self.conn.execute(sqlalchemy.text("SELECT pg_advisory_unlock(hashtext(:s))"), {"s": "sfcomp-" + self.spec["study"]})
+            self.conn.execute(sqlalchemy.text("SELECT pg_advisory_unlock(hashtext(:s))"), self.key)
             self.conn.close()
             self.engine.dispose()
         if self.file is not None:
