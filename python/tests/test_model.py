@@ -184,11 +184,17 @@ def test_ctrl_c_stops_a_long_act_within_a_chunk(golden_pm2d):
     one = time.perf_counter() - t0
     # 500 chunks; a SIGINT after the first few stops it, not after the last.
     rows = np.zeros((4096 * 500, 7), np.float32)
+    # Python's own handler, whatever was inherited (a shell's background job
+    # starts with SIGINT ignored, and Python then installs none).
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer = threading.Timer(2 * one + 0.05, lambda: os.kill(os.getpid(), signal.SIGINT))
-    timer.start()
-    t0 = time.perf_counter()
-    with pytest.raises(KeyboardInterrupt):
-        model.act(rows, w, rule="sfgpi")
-    took = time.perf_counter() - t0
-    timer.join()
+    try:
+        timer.start()
+        t0 = time.perf_counter()
+        with pytest.raises(KeyboardInterrupt):
+            model.act(rows, w, rule="sfgpi")
+        took = time.perf_counter() - t0
+    finally:
+        timer.join()
+        signal.signal(signal.SIGINT, inherited)
     assert took < 100 * one + 1.0, f"interrupted after {took:.2f} s; one chunk takes {one:.4f} s"
