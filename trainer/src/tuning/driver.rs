@@ -4,8 +4,10 @@
 //! [`TuneError`] says.
 
 use super::TuneError;
+use std::ffi::OsStr;
+use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command, Output, Stdio};
 
 /// The driver's source.
 pub const DRIVER: &str = include_str!("../../tune/driver.py");
@@ -34,12 +36,40 @@ impl Driver {
         }
     }
 
-    fn command(&self, verb: &str) -> Command {
+    /// `python driver.py VERB SPEC`: `spec` is tune.json's path, or `-` for its
+    /// text on stdin.
+    fn command(&self, verb: &str, spec: &OsStr) -> Command {
         let mut c = Command::new(&self.python);
-        c.arg(&self.script).arg(verb).arg(&self.spec);
+        c.arg(&self.script).arg(verb).arg(spec);
         // Lines as they come, not in blocks: the workers' progress.
         c.env("PYTHONUNBUFFERED", "1");
         c
+    }
+
+    /// Runs `python driver.py VERB -` with `spec` on stdin, collecting its output.
+    fn run_on(&self, verb: &str, spec: &super::Spec) -> Result<Output, TuneError> {
+        let json = serde_json::to_string(spec)
+            .map_err(|e| TuneError::Io(self.spec.clone(), std::io::Error::other(e)))?;
+        let mut child = self
+            .command(verb, OsStr::new("-"))
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .map_err(|e| self.start_error(&e))?;
+        // Written beside the reading of its output, so that neither side can
+        // wait on a full pipe; a driver that exits early says why on its
+        // output (the failed write is then of no interest).
+        let writer = child.stdin.take().map(|mut stdin| {
+            std::thread::spawn(move || {
+                let _ = stdin.write_all(json.as_bytes());
+            })
+        });
+        let out = child.wait_with_output().map_err(|e| self.start_error(&e));
+        if let Some(w) = writer {
+            let _ = w.join();
+        }
+        out
     }
 
     fn start_error(&self, e: &std::io::Error) -> TuneError {
@@ -54,16 +84,14 @@ impl Driver {
     }
 
     /// Packages, storage and study: everything that can refuse before training.
+    /// The spec goes on stdin, so that a refused study leaves the folder's
+    /// tune.json as it was.
     ///
     /// # Errors
     /// [`TuneError::MissingPackage`], [`TuneError::Storage`], [`TuneError::Study`],
     /// [`TuneError::Python`], [`TuneError::Driver`].
-    pub fn check(&self, storage: &str) -> Result<(), TuneError> {
-        let out = self
-            .command("check")
-            .stdin(Stdio::null())
-            .output()
-            .map_err(|e| self.start_error(&e))?;
+    pub fn check(&self, spec: &super::Spec) -> Result<(), TuneError> {
+        let out = self.run_on("check", spec)?;
         let stdout = String::from_utf8_lossy(&out.stdout);
         let first = stdout.lines().next().unwrap_or_default();
         let rest = |prefix: &str| first.strip_prefix(prefix).unwrap_or(first).to_string();
@@ -87,7 +115,7 @@ impl Driver {
                 python: self.python.display().to_string(),
             }),
             Some(4) => Err(TuneError::Storage {
-                url: super::hide_password(storage),
+                url: super::hide_password(&spec.storage),
                 message: rest("storage ")
                     .split_once(": ")
                     .map_or_else(|| rest("storage "), |(_, m)| m.to_string()),
@@ -116,7 +144,7 @@ impl Driver {
     /// # Errors
     /// [`TuneError::Python`].
     pub fn spawn_worker(&self, index: usize) -> Result<Child, TuneError> {
-        let mut c = self.command("worker");
+        let mut c = self.command("worker", self.spec.as_os_str());
         // A pipe that closes when this process dies, even by kill -9: the
         // worker then stops (and checkpoints). The returned Child holds its
         // write end open.
@@ -131,26 +159,9 @@ impl Driver {
     /// # Errors
     /// [`TuneError::Python`], [`TuneError::Driver`].
     pub fn report(&self, spec: &super::Spec) -> Result<(), TuneError> {
-        use std::io::Write;
-        let json = serde_json::to_string(spec)
-            .map_err(|e| TuneError::Io(self.spec.clone(), std::io::Error::other(e)))?;
         // The spec on stdin, not the folder's tune.json: the study of a copied
         // folder is reported where it lies now (see tuning::found_in).
-        let mut c = Command::new(&self.python);
-        c.arg(&self.script)
-            .args(["report", "-"])
-            .env("PYTHONUNBUFFERED", "1");
-        let mut child = c
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .map_err(|e| self.start_error(&e))?;
-        if let Some(mut stdin) = child.stdin.take() {
-            // A driver that exits early says why on stderr.
-            let _ = stdin.write_all(json.as_bytes());
-        }
-        let out = child.wait_with_output().map_err(|e| self.start_error(&e))?;
+        let out = self.run_on("report", spec)?;
         crate::out!("{}", String::from_utf8_lossy(&out.stdout));
         if out.status.success() {
             eprint!("{}", String::from_utf8_lossy(&out.stderr));

@@ -454,8 +454,8 @@ pub fn write_atomic(path: &Path, text: &str) -> Result<(), TuneError> {
 
 /// The study's files in `spec.out`: driver.py, then, once the driver's check
 /// passed (packages, storage, the study's identity), tune.json; returns their
-/// driver, run by `python`. The check reads a copy of its own, so that a
-/// refused study leaves the folder's tune.json as it was.
+/// driver, run by `python`. A refused study leaves the folder's tune.json as
+/// it was.
 ///
 /// # Errors
 /// [`TuneError::Io`] and [`Driver::check`]'s.
@@ -466,41 +466,9 @@ pub fn write_study_files(spec: &Spec, python: PathBuf) -> Result<Driver, TuneErr
         .map_err(|e| TuneError::Io(spec.out.join("tune.json"), std::io::Error::other(e)))?;
     write_atomic(&spec.out.join("driver.py"), driver::DRIVER)?;
     let driver = Driver::of(&spec.out, python);
-    remove_left_checks(&spec.out);
-    let pending = spec
-        .out
-        .join(format!("{CHECK_PREFIX}{}", std::process::id()));
-    std::fs::write(&pending, format!("{json}\n")).map_err(|e| TuneError::Io(pending.clone(), e))?;
-    let checked = Driver {
-        spec: pending.clone(),
-        ..driver.clone()
-    }
-    .check(&spec.storage)
-    .and_then(|()| {
-        std::fs::rename(&pending, &driver.spec).map_err(|e| TuneError::Io(driver.spec.clone(), e))
-    });
-    if checked.is_err() {
-        let _ = std::fs::remove_file(&pending);
-    }
-    checked.map(|()| driver)
-}
-
-/// The copy of tune.json that the driver's check reads: `tune.json.check<pid>`.
-const CHECK_PREFIX: &str = "tune.json.check";
-
-/// Removes the check copies of commands that were killed during their check
-/// (under the folder's lock, so none is in use).
-fn remove_left_checks(out: &Path) {
-    let Ok(entries) = std::fs::read_dir(out) else {
-        return;
-    };
-    for e in entries.flatten() {
-        let name = e.file_name();
-        let left = name.to_str().and_then(|n| n.strip_prefix(CHECK_PREFIX));
-        if left.is_some_and(|pid| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit())) {
-            let _ = std::fs::remove_file(e.path());
-        }
-    }
+    driver.check(spec)?;
+    write_atomic(&driver.spec, &format!("{json}\n"))?;
+    Ok(driver)
 }
 
 /// The config of a trial before its sampled values: the preset, the agent, the
