@@ -238,7 +238,20 @@ fn sub_table<'a>(
 /// # Errors
 /// [`ConfigError`] naming the preset or field at fault.
 pub fn resolve(preset: &str, overrides: &[(String, String)]) -> Result<Config, ConfigError> {
-    let layers = parse_preset(preset, &preset_text(preset)?)?;
+    resolve_text(preset, &preset_text(preset)?, overrides)
+}
+
+/// [`resolve`] of a preset's text, named `preset` in errors: a preset checked
+/// before it is written.
+///
+/// # Errors
+/// [`ConfigError`] naming the preset or field at fault.
+pub fn resolve_text(
+    preset: &str,
+    text: &str,
+    overrides: &[(String, String)],
+) -> Result<Config, ConfigError> {
+    let layers = parse_preset(preset, text)?;
     let mut table = defaults_table();
     apply(&mut table, &layers.base, &format!("preset {preset}"))?;
     let mut cli = toml::Table::new();

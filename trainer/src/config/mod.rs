@@ -40,7 +40,8 @@ pub use error::ConfigError;
 pub use fields::{field_docs, field_names, FIELD_DOCS};
 pub(crate) use layers::parse_value;
 pub use layers::{
-    check_field, from_table, load, parse_override, preset_text, resolve, with_overrides,
+    check_field, from_table, load, parse_override, preset_text, resolve, resolve_text,
+    with_overrides,
 };
 pub use names::{Agent, TaskName};
 

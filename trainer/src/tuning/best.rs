@@ -6,7 +6,7 @@
 
 use super::{write_atomic, Spec, TuneError};
 use crate::config;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// Writes `<out>/best.toml` from `<out>/best.json` (the driver's report), and
 /// checks that it resolves for the study's agent and env. Returns its path, or
@@ -75,30 +75,18 @@ pub fn write_best_preset(spec: &Spec) -> Result<Option<PathBuf>, TuneError> {
     let body = toml::to_string(&table)
         .map_err(|e| TuneError::Io(spec.out.join("best.toml"), std::io::Error::other(e)))?;
     let path = spec.out.join("best.toml");
-    let tmp = spec
-        .out
-        .join(format!("best.check{}.toml", std::process::id()));
-    write_atomic(&tmp, &format!("{header}{body}"))?;
+    let text = format!("{header}{body}");
     // Refuse to leave a preset behind that `sfcomp train` would refuse.
-    let checked = check(&tmp, spec);
-    if let Err(e) = checked {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(e);
-    }
-    std::fs::rename(&tmp, &path).map_err(|e| TuneError::Io(path.clone(), e))?;
-    Ok(Some(path))
-}
-
-fn check(path: &Path, spec: &Spec) -> Result<(), TuneError> {
-    let preset = path.display().to_string();
-    config::resolve(
-        &preset,
+    config::resolve_text(
+        &path.display().to_string(),
+        &text,
         &[
             ("agent".into(), spec.agent.clone()),
             ("env".into(), spec.env.clone()),
         ],
     )?;
-    Ok(())
+    write_atomic(&path, &text)?;
+    Ok(Some(path))
 }
 
 fn toml_of_json(v: &serde_json::Value) -> Option<toml::Value> {
