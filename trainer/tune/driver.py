@@ -10,7 +10,9 @@ search space):
     python driver.py check  DIR/tune.json          packages, storage, study
     python driver.py worker DIR/tune.json INDEX    one worker
     python driver.py report DIR/tune.json          trials.csv, best.json, figures
-    python driver.py report -                      the same, tune.json's text on stdin
+
+In place of DIR/tune.json, `-` reads its text from stdin (`sfcomp tune` gives
+check and report the spec so).
     python driver.py guard CMD...                  (a worker's) one trial's training
 
 Exit statuses that `sfcomp tune` turns into messages: 0 done, 1 failure,
@@ -364,8 +366,6 @@ def take_over(index, trial, spec, source, out):
     trainings writing one run. It waits for the folder up to the study's grace
     period, at least 30 s (a checkpoint is written within seconds of a stop),
     then leaves it to that training."""
-    import fcntl
-
     folder = run_dir(spec, source)
     patience = max(30, spec["grace_s"])
     path = os.path.join(folder, ".sfcomp.lock")
@@ -376,15 +376,13 @@ def take_over(index, trial, spec, source, out):
         except FileNotFoundError:
             fd = None  # no training has held the folder
         try:
-            if fd is not None:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            if not os.path.isdir(os.path.join(folder, "checkpoint")):
-                return False
-            # Moved while locked: no training can take the folder in between.
-            os.makedirs(os.path.dirname(out), exist_ok=True)
-            os.rename(folder, out)
-            return True
-        except BlockingIOError:
+            if fd is None or try_lock(fd):
+                if not os.path.isdir(os.path.join(folder, "checkpoint")):
+                    return False
+                # Moved while locked: no training can take the folder in between.
+                os.makedirs(os.path.dirname(out), exist_ok=True)
+                os.rename(folder, out)
+                return True
             if time.monotonic() > deadline:
                 say(index, f"trial {trial.number}: the training of trial {source} still holds {folder} "
                     f"after {patience} s; this retry starts afresh in its own folder")
@@ -399,6 +397,18 @@ def take_over(index, trial, spec, source, out):
             if fd is not None:
                 os.close(fd)  # and with it the lock
         time.sleep(0.5)
+
+
+def try_lock(f):
+    """Takes the exclusive flock on ``f`` (a descriptor or file) if no one
+    holds it; returns whether it did. It lasts until ``f`` is closed."""
+    import fcntl
+
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        return True
+    except BlockingIOError:
+        return False
 
 
 def say(index, message):
@@ -694,19 +704,9 @@ class budget_lock:
             self.wait(lambda: self.conn.execute(query, self.key).scalar(),
                       f"the PostgreSQL advisory lock sfcomp-{self.spec['study']}")
         else:
-            import fcntl
-
             path = os.path.join(self.spec["out"], ".budget.lock")
             self.file = open(path, "w")
-
-            def take():
-                try:
-                    fcntl.flock(self.file, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                    return True
-                except BlockingIOError:
-                    return False
-
-            self.wait(take, path)
+            self.wait(lambda: try_lock(self.file), path)
         return self
 
     def wait(self, take, what):
