@@ -14,6 +14,15 @@ def integer(what, x):
         raise TypeError(f"{what} must be an integer, got {type(x).__name__}") from None
 
 
+def seed64(what, x):
+    """x as an int in 0..2**64 (the core's seeds), or TypeError / ValueError
+    naming ``what``."""
+    x = integer(what, x)
+    if not 0 <= x < 2**64:
+        raise ValueError(f"{what} must be between 0 and 2**64 - 1, got {x}")
+    return x
+
+
 def read_limited(path, limit, size, what):
     """The bytes of the file at ``path``, unless it holds more than ``limit``
     (spelled ``size`` in the message): then ValueError naming the file and

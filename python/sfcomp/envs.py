@@ -12,12 +12,8 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
 from . import _core
-from ._checks import float32_array, integer
+from ._checks import float32_array, integer, seed64
 from .render import frame
-
-# As the core's vector env (python/src/vecenv.rs).
-_MAX_ROBOTS = 1 << 24
-
 
 def _f32_rows(what, x, rows, cols):
     """x as a C-contiguous float32 (rows, cols) array, or ValueError."""
@@ -28,14 +24,14 @@ def _f32_rows(what, x, rows, cols):
 
 
 def _count(what, n):
-    """n as an int in 1..2**24, or TypeError / ValueError naming ``what``."""
+    """n as an int in 1.._core.MAX_ROBOTS, or TypeError / ValueError naming ``what``."""
     if isinstance(n, bool):
         raise TypeError(f"{what} must be an integer, got bool")
     n = integer(what, n)
     if n < 1:
         raise ValueError(f"{what} must be at least 1, got {n}")
-    if n > _MAX_ROBOTS:
-        raise ValueError(f"{what} must be between 1 and {_MAX_ROBOTS}, got {n}")
+    if n > _core.MAX_ROBOTS:
+        raise ValueError(f"{what} must be between 1 and {_core.MAX_ROBOTS}, got {n}")
     return n
 
 
@@ -49,8 +45,7 @@ def _reset_args(seed, options):
     if seed is not None:
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
             raise TypeError(f"seed must be one integer (robot i is drawn from seed + i), got {type(seed).__name__}")
-        if not 0 <= seed < 2**64:
-            raise ValueError(f"seed must be between 0 and 2**64 - 1, got {seed}")
+        seed64("seed", seed)
 
 
 class _Robots:

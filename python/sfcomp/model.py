@@ -5,7 +5,7 @@ import os
 import numpy as np
 
 from . import _core
-from ._checks import float32_array, integer, read_limited
+from ._checks import float32_array, read_limited, seed64
 
 
 class Model:
@@ -42,9 +42,7 @@ class Model:
                 raise ValueError("a composition model needs task weights w")
             w = np.zeros((1, self.feature_dim), dtype=np.float32)
         w = _rows("w", w, self.feature_dim)
-        seed = integer("seed", seed)
-        if not 0 <= seed < 2**64:
-            raise ValueError(f"seed must be between 0 and 2**64 - 1, got {seed}")
+        seed = seed64("seed", seed)
         out = self._core.act(obs, w, rule, mode, seed, bool(reference_compat))
         return out[0] if flat else out
 

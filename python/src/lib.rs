@@ -72,5 +72,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<VecEnv>()?;
     m.add_class::<Model>()?;
     m.add("__core_version__", env!("CARGO_PKG_VERSION"))?;
+    m.add("MAX_ROBOTS", vecenv::MAX_ROBOTS)?;
     Ok(())
 }

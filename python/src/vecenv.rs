@@ -183,8 +183,9 @@ fn reward_of(phi: &[f32], w: &[f32]) -> f64 {
     }
 }
 
-/// The most robots a vector env holds (the trainer's limit).
-const MAX_ROBOTS: usize = 1 << 24;
+/// The most robots a vector env holds (the trainer's limit); the package
+/// checks `num_envs` against it as `_core.MAX_ROBOTS`.
+pub(crate) const MAX_ROBOTS: usize = 1 << 24;
 
 /// `n` robots of `env` with feature set `features` and task `w` (a preset
 /// name: train, eval-nav, eval-hov, single; or one weight per feature).
