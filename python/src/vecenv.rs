@@ -5,8 +5,10 @@ use numpy::{
     Element, IntoPyArray, PyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2,
     PyReadwriteArray, PyUntypedArrayMethods,
 };
+use pyo3::exceptions::PyRuntimeError;
 use pyo3::prelude::*;
 use rayon::prelude::*;
+use std::sync::{Mutex, MutexGuard, TryLockError};
 
 use sfcomp_core::env::{Robot, StepOutcome};
 use sfcomp_core::rng::{seeded, stream, DefaultRng};
@@ -31,7 +33,6 @@ type Transition<'py> = (
 
 /// N robots of one kind, the state of a vector env.
 trait Fleet: Send + Sync {
-    fn len(&self) -> usize;
     fn w(&self) -> &[f32];
     fn set_w(&mut self, w: Vec<f32>);
     fn reset(&mut self, seed: Option<u64>, obs: &mut [f32], phi: &mut [f32]);
@@ -92,10 +93,6 @@ fn observe<Rb: Robot<S, A>, const S: usize, const A: usize>(
 }
 
 impl<Rb: Robot<S, A> + Send + Sync, const S: usize, const A: usize> Fleet for Robots<Rb, S, A> {
-    fn len(&self) -> usize {
-        self.slots.len()
-    }
-
     fn w(&self) -> &[f32] {
         &self.w
     }
@@ -189,13 +186,23 @@ pub(crate) const MAX_ROBOTS: usize = 1 << 24;
 
 /// `n` robots of `env` with feature set `features` and task `w` (a preset
 /// name: train, eval-nav, eval-hov, single; or one weight per feature).
-#[pyclass(module = "sfcomp._core")]
+#[pyclass(module = "sfcomp._core", frozen)]
 pub struct VecEnv {
-    fleet: Box<dyn Fleet>,
     env: EnvId,
     features: FeatureSet,
     dim: usize,
+    num_envs: usize,
     autoreset: bool,
+    /// What a call changes. A step runs without the GIL, so another thread
+    /// can call in meanwhile: it is refused by name (see [`VecEnv::state`])
+    /// rather than meeting pyo3's borrow error, and the getters above need
+    /// no lock at all.
+    state: Mutex<State>,
+}
+
+/// The robots and the arrays they write.
+struct State {
+    fleet: Box<dyn Fleet>,
     out: Outputs,
 }
 
@@ -288,25 +295,28 @@ impl VecEnv {
             EnvId::Pointmass3d => Box::new(Robots::<Pointmass3d, 10, 3>::new(num_envs, map, w)),
         };
         Ok(Self {
-            fleet,
             env,
             features: set,
             dim: map.dim(),
+            num_envs,
             autoreset,
-            out: Outputs {
-                obs: Recycled::new(),
-                phi: Recycled::new(),
-                reward: Recycled::new(),
-                terminated: Recycled::new(),
-                truncated: Recycled::new(),
-            },
+            state: Mutex::new(State {
+                fleet,
+                out: Outputs {
+                    obs: Recycled::new(),
+                    phi: Recycled::new(),
+                    reward: Recycled::new(),
+                    terminated: Recycled::new(),
+                    truncated: Recycled::new(),
+                },
+            }),
         })
     }
 
     /// Number of robots.
     #[getter]
     fn num_envs(&self) -> usize {
-        self.fleet.len()
+        self.num_envs
     }
     /// Observation size S.
     #[getter]
@@ -335,33 +345,30 @@ impl VecEnv {
     }
     /// The task weights (float32, length d).
     #[getter]
-    fn task<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f32>> {
-        self.fleet.w().to_vec().into_pyarray(py)
+    fn task<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f32>>> {
+        Ok(self.state()?.fleet.w().to_vec().into_pyarray(py))
     }
 
     /// A new task for the next steps: a preset name or d weights.
-    fn set_task(&mut self, task: &Bound<'_, PyAny>) -> PyResult<()> {
+    fn set_task(&self, task: &Bound<'_, PyAny>) -> PyResult<()> {
         let w = weights(self.env, self.features, task)?;
         // The fleet holds the task: it computes the rewards.
-        self.fleet.set_w(w);
+        self.state()?.fleet.set_w(w);
         Ok(())
     }
 
     /// Every robot drawn afresh (robot i from `seed + i` when seeded, else
     /// from its own stream): observations `(n, S)` and features `(n, d)`.
     #[pyo3(signature = (seed=None))]
-    fn reset<'py>(
-        &mut self,
-        py: Python<'py>,
-        seed: Option<u64>,
-    ) -> PyResult<(Rows<'py>, Rows<'py>)> {
-        let n = self.fleet.len();
-        let (s, d) = (self.env.obs_dim(), self.dim);
-        let obs = self.out.obs.take(py, Ix2(n, s));
-        let phi = self.out.phi.take(py, Ix2(n, d));
+    fn reset<'py>(&self, py: Python<'py>, seed: Option<u64>) -> PyResult<(Rows<'py>, Rows<'py>)> {
+        let state = &mut *self.state()?;
+        let (n, s, d) = (self.num_envs, self.env.obs_dim(), self.dim);
+        let obs = state.out.obs.take(py, Ix2(n, s));
+        let phi = state.out.phi.take(py, Ix2(n, d));
         {
             let (mut o, mut p) = (writable(&obs)?, writable(&phi)?);
-            self.fleet
+            state
+                .fleet
                 .reset(seed, slice_mut(&mut o)?, slice_mut(&mut p)?);
         }
         Ok((obs, phi))
@@ -372,11 +379,11 @@ impl VecEnv {
     /// (500 steps), features. With autoreset a robot done on one step is
     /// reset on the next (its action is not used; reward 0).
     fn step<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         actions: PyReadonlyArray2<'py, f32>,
     ) -> PyResult<Transition<'py>> {
-        let n = self.fleet.len();
+        let n = self.num_envs;
         let (s, a, d) = (self.env.obs_dim(), self.env.action_dim(), self.dim);
         if actions.shape()[0] != n {
             return Err(value_error(format!(
@@ -387,7 +394,8 @@ impl VecEnv {
         // A copy: the step runs without the GIL, while Python code could
         // write into the caller's array between the check and the use.
         let acts = rows("actions", &actions, a)?.to_vec();
-        let out = &mut self.out;
+        let state = &mut *self.state()?;
+        let out = &mut state.out;
         let obs = out.obs.take(py, Ix2(n, s));
         let phi = out.phi.take(py, Ix2(n, d));
         let reward = out.reward.take(py, Ix1(n));
@@ -408,11 +416,28 @@ impl VecEnv {
                 phi: slice_mut(&mut p)?,
             };
             let autoreset = self.autoreset;
-            let fleet = &mut self.fleet;
+            let fleet = &mut state.fleet;
             py.detach(|| fleet.step(&acts, autoreset, rows))
                 .map_err(value_error)?;
         }
         Ok((obs, reward, terminated, truncated, phi))
+    }
+}
+
+impl VecEnv {
+    /// The robots and their arrays, for one call; refused while another
+    /// thread's call has them (a step of many robots runs without the GIL).
+    fn state(&self) -> PyResult<MutexGuard<'_, State>> {
+        self.state.try_lock().map_err(|e| match e {
+            TryLockError::WouldBlock => PyRuntimeError::new_err(
+                "this vector env is in use by another thread (a step or reset runs there): \
+                 an env serves one thread at a time; make one env per thread",
+            ),
+            // Only a panic inside a call poisons it, and pyo3 raised that.
+            TryLockError::Poisoned(_) => PyRuntimeError::new_err(
+                "this vector env is broken by an earlier internal error; make a new one",
+            ),
+        })
     }
 }
 

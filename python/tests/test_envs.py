@@ -234,6 +234,50 @@ def test_what_a_step_returned_stays_as_it_was_while_it_is_held():
     assert np.array_equal(view, frozen[0][:, :2])
 
 
+def test_a_vector_env_used_from_two_threads_at_once_refuses_the_second_by_name():
+    # A step of many robots runs without the GIL; a call from another thread
+    # meanwhile was pyo3's "Already mutably borrowed", naming nothing.
+    import threading
+    import time
+
+    n = 200_000
+    env = sfcomp.VectorEnv(n, robot="pointmass2d")
+    env.reset(seed=1)
+    zero = np.zeros((n, 2), np.float32)
+    refused, other, stop = [], [], threading.Event()
+
+    def calls(call):
+        try:
+            call()
+        except RuntimeError as e:
+            if "in use by another thread" in str(e):
+                refused.append(str(e))
+            else:
+                other.append(repr(e))
+        except Exception as e:  # noqa: BLE001 - anything else fails the test
+            other.append(repr(e))
+
+    def stepping():
+        while not stop.is_set():
+            calls(lambda: env.step(zero))
+
+    t = threading.Thread(target=stepping)
+    t.start()
+    deadline = time.monotonic() + 20
+    try:
+        while not refused and not other and time.monotonic() < deadline:
+            calls(lambda: env.step(zero))
+            calls(lambda: env.task)
+            assert env.num_envs == n  # fixed at construction: no lock to meet
+    finally:
+        stop.set()
+        t.join()
+    assert not other, other
+    assert refused and "make one env per thread" in refused[0]
+    obs, reward, terminated, truncated, info = env.step(zero)
+    assert np.isfinite(obs).all() and obs.shape == (n, 7)
+
+
 def test_released_outputs_are_reused_and_reshaped_ones_are_not():
     env = sfcomp.VectorEnv(64, robot="pointer2d")
     env.reset(seed=5)
