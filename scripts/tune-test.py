@@ -108,6 +108,16 @@ def check_study(storage, study, out, trials, killed=0):
 
 def refusals():
     out = fresh(os.path.join(OUT, "refusals"))
+    # --python wrappers: one that prints its stdin (the spec, with the
+    # storage URL) and exits 0, one that does not pass its stdin on.
+    echo, no_stdin = os.path.join(out, "echo-stdin"), os.path.join(out, "no-stdin-python")
+    with open(echo, "w") as f:
+        f.write("#!/bin/sh\nexec cat -\n")
+    with open(no_stdin, "w") as f:
+        f.write(f"#!/bin/sh\nexec {sys.executable} \"$@\" < /dev/null\n")
+    for path in (echo, no_stdin):
+        os.chmod(path, 0o755)
+    secret = ["--storage", "postgresql://nobody:secret@127.0.0.1:1/none"]
     cases = [
         (["--python", os.path.join(OUT, "bare", "bin", "python")],
          ["Python package `optuna` is missing", "-m pip install optuna matplotlib 'psycopg[binary]'"]),
@@ -117,6 +127,11 @@ def refusals():
         ([], ["--trials must be between 1 and 100000, got 0"]),
         # Not an interpreter, though it exits 0: it did not answer the check.
         (["--python", "/bin/true"], ["Python /bin/true: exited 0 and printed", "is it a Python interpreter"]),
+        # Not an interpreter, and it prints the spec it is given on stdin: the
+        # storage password stays masked (checked for every case below).
+        (["--python", echo, *secret], ["exited 0 and printed", "is it a Python interpreter"]),
+        (["--python", no_stdin], ["the driver it ran read no study description on stdin",
+                                  "does this --python pass its stdin on?"]),
         (["--study", "../escape"], ["--study ../escape: a study name is 1 to 100 letters"]),
         (["--set", "agent=sac"], ["--set agent=...: the study's agent is its --agent flag"]),
     ]
@@ -136,6 +151,14 @@ def refusals():
         check(not os.listdir(os.path.join(out, "trials")) if os.path.isdir(os.path.join(out, "trials")) else True,
               f"tune {' '.join(extra)} trained before refusing")
         ok(f"refused before training: {' '.join(extra) or '--trials 0'} -> {[l for l in text.splitlines() if l.startswith('error')][0][:110]}")
+    # cat prints driver.py, then the spec it reads on stdin, and fails.
+    a = tune_args(out, "refused", trials=6)
+    del a[a.index("--python"):a.index("--python") + 2]
+    r = sfcomp(*a, "--python", "/bin/cat", *secret, timeout=120)
+    text = r.stderr + r.stdout
+    check(r.returncode == 1 and "the tuning driver's check stopped with status 1" in text
+          and "nobody:***@" in text and "secret" not in text, f"--python /bin/cat: exit {r.returncode}\n{text}")
+    ok("a --python that prints the spec it is given (cat): the driver's failure, the password masked")
     # `?` starts a URL's options: the default SQLite file would be another one.
     odd = os.path.join(OUT, "q?x")
     r = sfcomp(*tune_args(odd, "refused"), timeout=120)

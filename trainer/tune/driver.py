@@ -3,22 +3,21 @@ each one with `sfcomp train`, stream its evaluations back (for the pruner) and
 tell Optuna the result; and the report (trials.csv, best.json, figures).
 
 `sfcomp tune` writes this file into its output folder and runs it; nobody needs
-to call it by hand. Every run of it reads the study's description from
-tune.json (written by `sfcomp tune`, which has checked the arguments and the
-search space):
+to call it by hand. Each verb but guard reads the study's description, as
+`sfcomp tune` wrote it after checking the arguments and the search space: from
+DIR/tune.json, or for check and report, given `-`, from stdin (`sfcomp tune`
+gives them the spec so: the check runs before tune.json is written, and a
+copied folder is reported where it lies):
 
     python driver.py check  DIR/tune.json          packages, storage, study
     python driver.py worker DIR/tune.json INDEX    one worker
     python driver.py report DIR/tune.json          trials.csv, best.json, figures
-
-In place of DIR/tune.json, `-` reads its text from stdin (`sfcomp tune` gives
-check and report the spec so).
     python driver.py guard CMD...                  (a worker's) one trial's training
 
 Exit statuses that `sfcomp tune` turns into messages: 0 done, 1 failure,
 3 missing package (first stdout line `missing <package>`), 4 storage refused
 (first line `storage <message>`), 5 study of another search (`study <message>`),
-130 interrupted.
+6 no study description on stdin (`stdin <message>`), 130 interrupted.
 """
 
 import csv
@@ -31,7 +30,7 @@ import subprocess
 import sys
 import time
 
-MISSING, STORAGE, STUDY = 3, 4, 5
+MISSING, STORAGE, STUDY, NO_SPEC = 3, 4, 5, 6
 #: States of a trial that has its result.
 FINISHED = ("COMPLETE", "PRUNED", "FAIL")
 
@@ -889,7 +888,13 @@ def main():
     if len(sys.argv) < 3 or sys.argv[1] not in ("check", "worker", "report"):
         sys.exit(__doc__)
     if sys.argv[2] == "-":
-        spec = json.load(sys.stdin)
+        if sys.argv[1] == "worker":
+            # A worker's stdin is the pipe that tells it `sfcomp tune` died.
+            sys.exit("driver.py: a worker reads DIR/tune.json, not `-`")
+        try:
+            spec = json.load(sys.stdin)
+        except ValueError as e:
+            die(NO_SPEC, "stdin", f"no study description on stdin ({e})")
     else:
         with open(sys.argv[2]) as f:
             spec = json.load(f)

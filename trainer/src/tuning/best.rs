@@ -75,17 +75,27 @@ pub fn write_best_preset(spec: &Spec) -> Result<Option<PathBuf>, TuneError> {
     let body = toml::to_string(&table)
         .map_err(|e| TuneError::Io(spec.out.join("best.toml"), std::io::Error::other(e)))?;
     let path = spec.out.join("best.toml");
-    let text = format!("{header}{body}");
+    let preset = format!("{header}{body}");
     // Refuse to leave a preset behind that `sfcomp train` would refuse.
+    if preset.len() as u64 > crate::input::TOML_BYTES {
+        return Err(TuneError::Io(
+            path,
+            std::io::Error::other(format!(
+                "would be {} bytes, more than the {} a preset may have",
+                preset.len(),
+                crate::input::TOML_BYTES
+            )),
+        ));
+    }
     config::resolve_text(
         &path.display().to_string(),
-        &text,
+        &preset,
         &[
             ("agent".into(), spec.agent.clone()),
             ("env".into(), spec.env.clone()),
         ],
     )?;
-    write_atomic(&path, &text)?;
+    write_atomic(&path, &preset)?;
     Ok(Some(path))
 }
 

@@ -7,7 +7,7 @@ use super::TuneError;
 use std::ffi::OsStr;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Stdio};
 
 /// The driver's source.
 pub const DRIVER: &str = include_str!("../../tune/driver.py");
@@ -46,8 +46,10 @@ impl Driver {
         c
     }
 
-    /// Runs `python driver.py VERB -` with `spec` on stdin, collecting its output.
-    fn run_on(&self, verb: &str, spec: &super::Spec) -> Result<Output, TuneError> {
+    /// Runs `python driver.py VERB -` with `spec` on stdin; its status and
+    /// output, with the storage URL's password masked: a `--python` that is
+    /// no Python (`cat`, a wrapper that echoes) prints the spec it was given.
+    fn run_on(&self, verb: &str, spec: &super::Spec) -> Result<Answer, TuneError> {
         let json = serde_json::to_string(spec)
             .map_err(|e| TuneError::Io(self.spec.clone(), std::io::Error::other(e)))?;
         let mut child = self
@@ -69,7 +71,13 @@ impl Driver {
         if let Some(w) = writer {
             let _ = w.join();
         }
-        out
+        let out = out?;
+        let masked = |b: &[u8]| mask_password(&String::from_utf8_lossy(b), &spec.storage);
+        Ok(Answer {
+            code: out.status.code(),
+            stdout: masked(&out.stdout),
+            stderr: masked(&out.stderr),
+        })
     }
 
     fn start_error(&self, e: &std::io::Error) -> TuneError {
@@ -92,8 +100,7 @@ impl Driver {
     /// [`TuneError::Python`], [`TuneError::Driver`].
     pub fn check(&self, spec: &super::Spec) -> Result<(), TuneError> {
         let out = self.run_on("check", spec)?;
-        let stdout = String::from_utf8_lossy(&out.stdout);
-        let first = stdout.lines().next().unwrap_or_default();
+        let first = out.stdout.lines().next().unwrap_or_default();
         let rest = |prefix: &str| first.strip_prefix(prefix).unwrap_or(first).to_string();
         let not_python = |what: String| {
             TuneError::Python {
@@ -101,10 +108,11 @@ impl Driver {
             message: format!("{what} instead of the tuning driver's answer: is it a Python interpreter with the tuner's packages?"),
         }
         };
-        match out.status.code() {
+        match out.code {
             Some(0) if first == "ok" => Ok(()),
+            // (shown() escapes the quotes and controls already.)
             Some(0) => Err(not_python(format!(
-                "exited 0 and printed {:?}",
+                "exited 0 and printed \"{}\"",
                 crate::input::shown(first, 80)
             ))),
             Some(c) if out.stdout.is_empty() && out.stderr.is_empty() => {
@@ -121,21 +129,18 @@ impl Driver {
                     .map_or_else(|| rest("storage "), |(_, m)| m.to_string()),
             }),
             Some(5) => Err(TuneError::Study(rest("study "))),
-            code => Err(self.failed("check", code, &out.stdout, &out.stderr)),
-        }
-    }
-
-    fn failed(&self, verb: &str, code: Option<i32>, stdout: &[u8], stderr: &[u8]) -> TuneError {
-        let text = format!(
-            "{}{}",
-            String::from_utf8_lossy(stdout),
-            String::from_utf8_lossy(stderr)
-        );
-        let tail: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
-        TuneError::Driver {
-            verb: verb.into(),
-            status: code.map_or_else(|| "a signal".into(), |c| format!("status {c}")),
-            output: tail[tail.len().saturating_sub(12)..].join("\n"),
+            Some(6) => Err(TuneError::Python {
+                python: self.python.display().to_string(),
+                message: format!(
+                    "the driver it ran read {}: does this --python pass its stdin on?",
+                    rest("stdin ")
+                ),
+            }),
+            code => Err(failed(
+                "check",
+                code,
+                &format!("{}{}", out.stdout, out.stderr),
+            )),
         }
     }
 
@@ -162,14 +167,44 @@ impl Driver {
         // The spec on stdin, not the folder's tune.json: the study of a copied
         // folder is reported where it lies now (see tuning::found_in).
         let out = self.run_on("report", spec)?;
-        crate::out!("{}", String::from_utf8_lossy(&out.stdout));
-        if out.status.success() {
-            eprint!("{}", String::from_utf8_lossy(&out.stderr));
+        crate::out!("{}", out.stdout);
+        if out.code == Some(0) {
+            eprint!("{}", out.stderr);
             Ok(())
         } else {
-            Err(self.failed("report", out.status.code(), &[], &out.stderr))
+            Err(failed("report", out.code, &out.stderr))
         }
     }
+}
+
+/// What a driver run by [`Driver::run_on`] answered.
+struct Answer {
+    /// Its exit status; `None` if a signal ended it.
+    code: Option<i32>,
+    stdout: String,
+    stderr: String,
+}
+
+/// A driver's failure with the last 12 lines of its output, each cut at 200
+/// characters (the spec a wrapper echoed is one long line).
+fn failed(verb: &str, code: Option<i32>, output: &str) -> TuneError {
+    let tail: Vec<&str> = output.lines().filter(|l| !l.trim().is_empty()).collect();
+    TuneError::Driver {
+        verb: verb.into(),
+        status: code.map_or_else(|| "a signal".into(), |c| format!("status {c}")),
+        output: crate::input::clip_lines(&tail[tail.len().saturating_sub(12)..].join("\n"), 200),
+    }
+}
+
+/// `text` with the password of the storage URL `url` replaced by `***`, as
+/// written and as JSON escapes it.
+fn mask_password(text: &str, url: &str) -> String {
+    let Some(password) = super::password(url) else {
+        return text.to_string();
+    };
+    let json = serde_json::to_string(password).unwrap_or_default();
+    let json = json.trim_matches('"');
+    text.replace(password, "***").replace(json, "***")
 }
 
 /// The interpreter: `--python`, else `SFCOMP_PYTHON`, else `python3`.
@@ -177,4 +212,29 @@ pub fn python(flag: Option<&Path>) -> PathBuf {
     flag.map(Path::to_path_buf)
         .or_else(|| std::env::var_os("SFCOMP_PYTHON").map(PathBuf::from))
         .unwrap_or_else(|| PathBuf::from("python3"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::mask_password;
+
+    /// What a `--python` that echoes its stdin prints (the spec, one JSON
+    /// line) reaches no message with the storage password in it.
+    #[test]
+    fn the_storage_password_is_masked_in_a_drivers_output() {
+        let url = r#"postgresql://me:s3cr"t\x@db:5432/tune"#;
+        let spec = serde_json::json!({ "study": "s", "storage": url }).to_string();
+        let text = format!("cat: check: No such file\n{spec}\n{url}\n");
+        let masked = mask_password(&text, url);
+        assert!(!masked.contains("s3cr"), "{masked}");
+        assert!(
+            masked.contains("postgresql://me:***@db:5432/tune"),
+            "{masked}"
+        );
+        assert_eq!(masked.matches("***").count(), 2, "{masked}");
+        // No password, nothing to mask.
+        let plain = "sqlite:///x.db and postgresql://me@db/tune";
+        assert_eq!(mask_password(plain, "postgresql://me@db/tune"), plain);
+        assert_eq!(mask_password(plain, "sqlite:///x.db"), plain);
+    }
 }

@@ -295,6 +295,15 @@ pub fn hide_password(url: &str) -> String {
     url.to_string()
 }
 
+/// The password of a storage URL (`scheme://user:password@host/...`), if it
+/// has a non-empty one.
+pub fn password(url: &str) -> Option<&str> {
+    let (_, rest) = url.split_once("://")?;
+    let (cred, _) = rest.rsplit_once('@')?;
+    let (_, password) = cred.split_once(':')?;
+    (!password.is_empty()).then_some(password)
+}
+
 /// Refuses `study` on `storage` in a folder that holds another study (its
 /// tune.json): that study numbers the trials there from 0 as this one would,
 /// so this one's trials would read, report and write over that one's.
