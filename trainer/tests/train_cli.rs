@@ -187,6 +187,41 @@ fn ctrl_c_checkpoints_then_resume_eval_and_export() {
     std::fs::remove_dir_all(&run).ok();
 }
 
+/// A replay buffer smaller than a mini-batch trains (sampling is with
+/// replacement, as in the published code) and says so once; a buffer of at
+/// least a mini-batch says nothing.
+#[test]
+fn a_buffer_smaller_than_a_mini_batch_is_noted() {
+    let note = "note: buffer_size 32 is below batch_size 64: every mini-batch repeats transitions";
+    for (buffer, noted) in [("32", true), ("64", false)] {
+        let run = tmp(&format!("small-buffer-{buffer}"));
+        let r = run.display().to_string();
+        let set = format!("buffer_size={buffer}");
+        let o = sfcomp_ok(&[
+            "train",
+            "--preset",
+            "tiny",
+            "--set",
+            &set,
+            "--out",
+            &r,
+            "--progress",
+            "lines",
+        ]);
+        let (so, se) = (text(&o.stdout), text(&o.stderr));
+        assert!(so.contains("finished: 500 steps"), "{so}");
+        // With the header, on the progress stream.
+        assert_eq!(
+            se.matches("note: buffer_size").count(),
+            usize::from(noted),
+            "{se}"
+        );
+        if noted {
+            assert!(se.contains(note), "{se}");
+        }
+    }
+}
+
 /// A finished run resumed again is reported as finished, with its last
 /// evaluation from metrics.jsonl; every printed return says what it is over
 /// and gives the scale; no line is wider than 100 columns.

@@ -57,7 +57,7 @@ pub const FIELD_DOCS: [(&str, &str); 41] = [
     ),
     (
         "buffer_size",
-        "Replay buffer capacity (transitions).",
+        "Replay buffer capacity (transitions). Below batch_size it trains (mini-batches are drawn with replacement) and `train` notes it.",
     ),
     (
         "updates_per_step",

@@ -290,6 +290,14 @@ fn train_loop(
             String::new()
         }
     ));
+    if cfg.buffer_size < cfg.batch_size {
+        // Allowed (mini-batches are drawn with replacement, as in the
+        // published code), but more likely a slip than a plan.
+        display.line(&format!(
+            "note: buffer_size {} is below batch_size {}: every mini-batch repeats transitions",
+            cfg.buffer_size, cfg.batch_size
+        ));
+    }
     display.line(&eval_over(cfg.eval_robots, cfg.eval_seed, cfg.eval_task));
     display.line(&eval_scale(env_id, features, cfg.eval_task));
     display.line(&format!(
