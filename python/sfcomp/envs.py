@@ -15,6 +15,7 @@ from . import _core
 from ._checks import float32_array, integer, seed64
 from .render import frame
 
+
 def _f32_rows(what, x, rows, cols):
     """x as a C-contiguous float32 (rows, cols) array, or ValueError."""
     x = float32_array(what, x)
