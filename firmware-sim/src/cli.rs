@@ -106,14 +106,19 @@ fn parse_budget(s: &str) -> Result<f64, String> {
         .map_err(|_| format!("`{s}` is not a number of microseconds"))?;
     // A budget past a second is past the slowest control period (1 Hz):
     // no tick could miss it, and its figure would print as a 20-digit number.
-    if v.is_finite() && v > 0.0 && v <= MAX_BUDGET_US {
+    // One below the report's resolution would print as 0.0.
+    if v.is_finite() && (MIN_BUDGET_US..=MAX_BUDGET_US).contains(&v) {
         Ok(v)
     } else {
         Err(format!(
-            "the budget must be > 0 and at most {MAX_BUDGET_US:.0} us (the 1 Hz period), got {v:?}"
+            "the budget must be at least {MIN_BUDGET_US} us (the report's resolution) and at most \
+             {MAX_BUDGET_US:.0} us (the 1 Hz period), got {v:?}"
         ))
     }
 }
+
+/// The smallest `--budget-us`: the 0.1 us the report prints budgets to.
+const MIN_BUDGET_US: f64 = 0.1;
 
 /// The largest `--budget-us`: the period of the slowest rate, 1 Hz.
 const MAX_BUDGET_US: f64 = 1e6;
@@ -127,10 +132,12 @@ pub struct RunArgs {
     /// Composition rule: sfgpi, msf, sfcpi, dac, dacgpi (ignored for a SAC blob).
     #[arg(long, default_value = "dacgpi", value_parser = parse_rule)]
     pub rule: Rule,
-    /// exploit (deterministic, as deployed) or explore (sampled).
+    /// exploit (deterministic, as deployed) or explore (sampled); a SAC blob
+    /// flies exploit (the report says what was flown).
     #[arg(long, default_value = "exploit", value_parser = parse_mode)]
     pub mode: Mode,
-    /// The published implementation's gating (softmax(g / n), 1/sigma weighting).
+    /// The published implementation's gating (softmax(g / n), 1/sigma
+    /// weighting); a SAC blob has no gating to change.
     #[arg(long)]
     pub reference_compat: bool,
     /// Task: mixture (nav/hov switched on board at the blob's switch distance,
@@ -425,15 +432,20 @@ fn fly_shape<const S: usize, const A: usize, const D: usize, Rb: Robot<S, A>>(
     let config = ComposeConfig {
         reference_compat: a.reference_compat,
     };
-    // SAC flies its deterministic policy (the mean), as a deployment would.
-    let mode = if rule.is_some() {
-        a.mode
-    } else {
-        Mode::Exploit
-    };
+    let mode = flown_mode(rule, a.mode);
     let info = *policy.info();
     let actor = PolicyActor::new(policy, mode, config);
     Ok(fly_actor::<S, A, D, Rb, _>(actor, &info, ctx, rule))
+}
+
+/// The mode a blob flies in: the one asked for, but SAC flies its
+/// deterministic policy (the mean), as a deployment would.
+fn flown_mode(rule: Option<Rule>, asked: Mode) -> Mode {
+    if rule.is_some() {
+        asked
+    } else {
+        Mode::Exploit
+    }
 }
 
 fn fly_actor<
@@ -507,14 +519,16 @@ fn fly_actor<
     if let Some((trace, io)) = trace {
         trace.commit().map_err(io)?;
     }
+    // What was flown, not what was asked: SAC has one mode and no
+    // reference-compatible composition.
     let config = RunConfig {
         policy: rule.map_or("sac", |r| r.name()).into(),
-        mode: match a.mode {
+        mode: match flown_mode(rule, a.mode) {
             Mode::Exploit => "exploit",
             Mode::Explore => "explore",
         }
         .into(),
-        reference_compat: a.reference_compat,
+        reference_compat: a.reference_compat && rule.is_some(),
         task: a.task.trim().into(),
         schedule: a.schedule.as_ref().map(|p| p.display().to_string()),
         episodes: a.episodes,
@@ -578,6 +592,18 @@ fn unflyable<const D: usize>(
     w: &[f32; D],
     e: &ProbeError,
 ) -> CliError {
+    use sfcomp_core::{ComposeError, Stage};
+    // The policy's and the SFs' networks do not read w: no task flies them.
+    if let ProbeError::Safe(crate::onboard::SafeReason::Compose(ComposeError::NonFinite {
+        stage: Stage::Policy | Stage::Psi,
+    })) = e
+    {
+        return CliError::Usage(format!(
+            "{} cannot be flown: on the first tick, on the first episode's robot at reset: {e}; \
+             no task can fly this blob: train or export it again",
+            seg.origin
+        ));
+    }
     let preset = match (seg.label.as_str(), mixture, k) {
         (_, true, 0) | ("nav", false, _) => Some("eval_nav"),
         (_, true, _) | ("hov", false, _) => Some("eval_hov"),

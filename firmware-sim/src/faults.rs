@@ -129,7 +129,19 @@ fn number<T: std::str::FromStr>(kind: FaultKind, text: &str) -> Result<T, String
 fn probability(kind: FaultKind, text: Option<&str>, default: f32) -> Result<f32, String> {
     let p = match text {
         None => default,
-        Some(t) => number::<f32>(kind, t)?,
+        Some(t) => {
+            let wide = number::<f64>(kind, t)?;
+            let p = wide as f32;
+            // 1e-50 would be stored, and flown, as 0.
+            if wide > 0.0 && p == 0.0 {
+                return Err(format!(
+                    "{} probability {t} is below the smallest float32 ({:e}); use 0 or a larger rate",
+                    kind.name(),
+                    f32::from_bits(1)
+                ));
+            }
+            p
+        }
     };
     if p.is_finite() && (0.0..=1.0).contains(&p) {
         Ok(p)
@@ -244,11 +256,11 @@ impl Fault {
     /// The canonical spec text (parses back to the same fault).
     pub fn spec(&self) -> String {
         match self {
-            Fault::SensorNan { p } => format!("sensor-nan@{p}"),
-            Fault::SensorDropout { p } => format!("sensor-dropout@{p}"),
-            Fault::SensorStuck { at_s } => format!("sensor-stuck@{at_s}"),
-            Fault::Noise { std } => format!("noise={std}"),
-            Fault::Saturate { limit } => format!("saturate={limit}"),
+            Fault::SensorNan { p } => format!("sensor-nan@{}", short(*p)),
+            Fault::SensorDropout { p } => format!("sensor-dropout@{}", short(*p)),
+            Fault::SensorStuck { at_s } => format!("sensor-stuck@{}", short(*at_s)),
+            Fault::Noise { std } => format!("noise={}", short(*std)),
+            Fault::Saturate { limit } => format!("saturate={}", short(*limit)),
             Fault::BlobBitflip { bit } => format!("blob-bitflip={bit}"),
         }
     }
@@ -470,6 +482,20 @@ pub fn actuate<const A: usize>(
     }
 }
 
+/// `x` as the shortest text that parses back to it, in exponent form where
+/// the plain one would run to dozens of digits (1e300, 1e-30).
+fn short<T>(x: T) -> String
+where
+    T: Copy + Into<f64> + std::fmt::Display + std::fmt::LowerExp,
+{
+    let v: f64 = x.into();
+    if v != 0.0 && !(1e-4..1e7).contains(&v.abs()) {
+        format!("{x:e}")
+    } else {
+        x.to_string()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -517,6 +543,18 @@ mod tests {
         .unwrap()
         .faults()
         {
+            assert_eq!(Fault::parse(&f.spec()).unwrap(), f);
+        }
+        // Short where the plain form runs to dozens of digits, and still exact.
+        for (given, spec) in [
+            ("sensor-stuck@1e300", "sensor-stuck@1e300"),
+            ("noise=1e30", "noise=1e30"),
+            ("sensor-nan@1e-30", "sensor-nan@1e-30"),
+            ("sensor-dropout@0.05", "sensor-dropout@0.05"),
+            ("saturate=1234.5", "saturate=1234.5"),
+        ] {
+            let f = Fault::parse(given).unwrap();
+            assert_eq!(f.spec(), spec);
             assert_eq!(Fault::parse(&f.spec()).unwrap(), f);
         }
     }

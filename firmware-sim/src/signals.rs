@@ -1,9 +1,13 @@
-//! SIGINT and SIGTERM: `sfcomp-firmware-sim` removes the temporary of a trace
-//! it is writing and exits 130 (SIGINT) or 143 (SIGTERM), 128 + the signal's
-//! number as shells report it. The default action would kill the process and
-//! leave the hidden temporary beside the trace's path.
+//! SIGINT, SIGTERM and SIGHUP: `sfcomp-firmware-sim` removes the temporary of
+//! a trace it is writing and exits 130 (SIGINT), 143 (SIGTERM) or 129
+//! (SIGHUP, a closed terminal), 128 + the signal's number as shells report
+//! it. The default action would kill the process and leave the hidden
+//! temporary beside the trace's path. SIGXFSZ (a trace past `ulimit -f`) is
+//! blocked too and left unanswered: blocked, it makes the write fail with
+//! "File too large", which the run reports as an unwritable output instead of
+//! being killed by it.
 //!
-//! As in the trainer, both signals are blocked in every thread (the mask is set
+//! As in the trainer, the signals are blocked in every thread (the mask is set
 //! before any other thread starts, and inherited) and awaited with `sigwait` on
 //! a thread of their own, so no unsafe signal handler is needed.
 
@@ -14,15 +18,19 @@ use std::os::fd::AsFd;
 pub const EXIT_SIGINT: i32 = 130;
 /// Exit status after SIGTERM.
 pub const EXIT_SIGTERM: i32 = 143;
+/// Exit status after SIGHUP.
+pub const EXIT_SIGHUP: i32 = 129;
 
-/// Blocks SIGINT and SIGTERM and starts the thread that awaits them. Call first
-/// thing in `main`, before any other thread starts; where either step fails,
-/// the signals keep their default action.
+/// Blocks SIGINT, SIGTERM, SIGHUP and SIGXFSZ and starts the thread that
+/// awaits them. Call first thing in `main`, before any other thread starts;
+/// where either step fails, the signals keep their default action.
 pub fn install() {
     use nix::sys::signal::{SigSet, Signal};
     let mut set = SigSet::empty();
     set.add(Signal::SIGINT);
     set.add(Signal::SIGTERM);
+    set.add(Signal::SIGHUP);
+    set.add(Signal::SIGXFSZ);
     if set.thread_block().is_err() {
         return;
     }
@@ -31,6 +39,9 @@ pub fn install() {
         .spawn(move || loop {
             match set.wait() {
                 Ok(Signal::SIGTERM) => stop(EXIT_SIGTERM, "SIGTERM"),
+                Ok(Signal::SIGHUP) => stop(EXIT_SIGHUP, "SIGHUP"),
+                // The write that raised it fails with EFBIG and says so.
+                Ok(Signal::SIGXFSZ) => {}
                 Ok(_) => stop(EXIT_SIGINT, "interrupted"),
                 Err(_) => std::thread::sleep(std::time::Duration::from_millis(10)),
             }

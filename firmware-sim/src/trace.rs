@@ -201,23 +201,51 @@ fn open_special(path: &Path) -> io::Result<File> {
     open()
 }
 
-/// This process's stdout as a `File` (a duplicate of its descriptor) if
-/// `path` names it: the same file or pipe however named (`/dev/stdout`, or the
-/// file stdout is redirected to).
-fn stdout_file(path: &Path) -> Option<File> {
+/// This process's stdout or stderr as a `File` (a duplicate of its
+/// descriptor) if `path` names it, and whether it is stdout: the same file or
+/// pipe however named (`/dev/stdout`, `/dev/stderr`, or the file one of them
+/// is redirected to). Written through the shared descriptor, a trace neither
+/// truncates a `>>` log nor is overwritten by what else goes there.
+fn std_stream_file(path: &Path) -> Option<(File, bool)> {
     #[cfg(unix)]
     {
         use std::os::fd::AsFd;
         use std::os::unix::fs::MetadataExt;
-        let out = File::from(io::stdout().as_fd().try_clone_to_owned().ok()?);
-        let (a, b) = (std::fs::metadata(path).ok()?, out.metadata().ok()?);
-        ((a.dev(), a.ino()) == (b.dev(), b.ino())).then_some(out)
+        let a = std::fs::metadata(path).ok()?;
+        let same = |fd: std::os::fd::BorrowedFd<'_>| {
+            let f = File::from(fd.try_clone_to_owned().ok()?);
+            let b = f.metadata().ok()?;
+            ((a.dev(), a.ino()) == (b.dev(), b.ino())).then_some(f)
+        };
+        same(io::stdout().as_fd())
+            .map(|f| (f, true))
+            .or_else(|| same(io::stderr().as_fd()).map(|f| (f, false)))
     }
     #[cfg(not(unix))]
     {
         let _ = path;
         None
     }
+}
+
+/// Where the symbolic links at `path` lead (a link's relative target read
+/// from its folder), up to 40 of them; `path` itself if it is no link. The
+/// end may not exist yet.
+fn follow_links(path: &Path) -> io::Result<PathBuf> {
+    let mut p = path.to_path_buf();
+    for _ in 0..40 {
+        match std::fs::symlink_metadata(&p) {
+            Ok(m) if m.file_type().is_symlink() => {
+                let to = std::fs::read_link(&p)?;
+                p = match p.parent() {
+                    Some(d) if to.is_relative() => d.join(to),
+                    _ => to,
+                };
+            }
+            _ => return Ok(p),
+        }
+    }
+    Err(io::Error::other("too many levels of symbolic links"))
 }
 
 /// The file a trace is written to, and how it gets to its path.
@@ -227,9 +255,10 @@ fn stdout_file(path: &Path) -> Option<File> {
 /// so a failed run (full disk, refused flight) never leaves a half-written
 /// trace nor clobbers an earlier one; dropping it uncommitted removes the
 /// temporary. Anything else at the path is written through, as a plain open
-/// would: a device node (`/dev/null`), a FIFO, or a symlink (`/dev/stdout`),
-/// which renaming would replace by a regular file (a FIFO without a reader:
-/// see [`open_special`]). A signal that stops the
+/// would: a device node (`/dev/null`) or a FIFO (one without a reader: see
+/// [`open_special`]); a symbolic link is followed, and the file it leads to is
+/// written as above, the link kept. This process's stdout or stderr is written
+/// through its descriptor. A signal that stops the
 /// process removes the temporary too ([`remove_temporaries`], called by the
 /// binary's signal thread).
 pub struct TraceFile {
@@ -249,16 +278,22 @@ impl TraceFile {
         // its descriptor, sharing its offset, so that the trace neither
         // truncates a `>>` redirect nor is overwritten by the report (which
         // then goes to stderr, see `cli::run_cli`).
-        if let Some(file) = stdout_file(path) {
+        if let Some((file, onto_stdout)) = std_stream_file(path) {
             return Ok(Self {
                 file: Some(file),
                 path: path.to_path_buf(),
                 temp: None,
-                onto_stdout: true,
+                onto_stdout,
             });
         }
         let is_dir_path = path.as_os_str().as_encoded_bytes().ends_with(b"/");
-        let existing = match std::fs::symlink_metadata(path) {
+        // The file a link leads to is replaced, not the link.
+        let target = if is_dir_path {
+            path.to_path_buf()
+        } else {
+            follow_links(path)?
+        };
+        let existing = match std::fs::symlink_metadata(&target) {
             Ok(m) => Some(m),
             Err(e) if e.kind() == io::ErrorKind::NotFound && !is_dir_path => None,
             Err(e) => return Err(e),
@@ -268,14 +303,19 @@ impl TraceFile {
                 Err(io::Error::other("is a directory, not a file"))
             }
             Some(m) if !m.file_type().is_file() => Ok(Self {
-                file: Some(open_special(path)?),
-                path: path.to_path_buf(),
+                file: Some(open_special(&target)?),
+                path: target,
                 temp: None,
                 onto_stdout: false,
             }),
             regular => {
+                if regular.is_some() {
+                    // A file this process may not write (mode 0444) is not
+                    // replaced behind its back, as a rename alone would.
+                    OpenOptions::new().write(true).open(&target)?;
+                }
                 let mut temps = temporaries();
-                let (file, temp) = create_temp(path)?;
+                let (file, temp) = create_temp(&target)?;
                 temps.push(temp.clone());
                 // The replacement keeps the permissions of the file it replaces.
                 if let Some(m) = regular {
@@ -283,7 +323,7 @@ impl TraceFile {
                 }
                 Ok(Self {
                     file: Some(file),
-                    path: path.to_path_buf(),
+                    path: target,
                     temp: Some(temp),
                     onto_stdout: false,
                 })
@@ -343,6 +383,13 @@ fn create_temp(path: &Path) -> io::Result<(File, PathBuf)> {
         .file_name()
         .ok_or_else(|| io::Error::other("names no file"))?
         .to_string_lossy();
+    // Short enough that a name of the longest length a folder takes (255
+    // bytes) still has a temporary beside it.
+    let mut cut = name.len().min(200);
+    while !name.is_char_boundary(cut) {
+        cut -= 1;
+    }
+    let name = &name[..cut];
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),

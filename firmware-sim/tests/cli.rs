@@ -222,6 +222,15 @@ fn every_model_shape_flies() {
             "dacgpi"
         };
         assert_eq!(v["config"]["policy"], policy);
+        // The report says what was flown: SAC flies its mean, and has no
+        // reference-compatible gating.
+        let v = run_json(
+            &model,
+            &["--episodes", "1", "--mode", "explore", "--reference-compat"],
+        );
+        let sac = kind == ModelKind::Sac;
+        assert_eq!(v["config"]["mode"], if sac { "exploit" } else { "explore" });
+        assert_eq!(v["config"]["reference_compat"], !sac);
         let info = sim(&["info", "--model", model.to_str().unwrap()]);
         assert!(info.status.success());
     }
@@ -297,6 +306,18 @@ fn bad_inputs_fail_cleanly() {
         "twice",
     );
     fails_with(&["run", "--model", m, "--budget-us", "NaN"], 2, "budget");
+    // It would print as a budget of 0.0 us.
+    fails_with(
+        &["run", "--model", m, "--budget-us", "0.00001"],
+        2,
+        "at least 0.1 us",
+    );
+    // It would be flown as 0.
+    fails_with(
+        &["run", "--model", m, "--fault", "sensor-nan@1e-50"],
+        2,
+        "below the smallest float32",
+    );
     fails_with(
         &["run", "--model", m, "--budget-us", "18446744073709551615"],
         2,
@@ -562,6 +583,45 @@ fn a_composition_that_fails_in_flight_without_faults_is_refused() {
     assert_eq!(v["faults"]["compose_errors"], 0, "{v}");
 }
 
+/// A blob whose policy network overflows at every observation (finite
+/// weights of 3e38, accepted by the loader) cannot be flown under any task:
+/// the message says so, instead of blaming the task's preset.
+#[test]
+fn a_blob_whose_networks_overflow_is_refused_as_unflyable_under_any_task() {
+    use sfcomp_core::blob::writer::write_model;
+    let meta = BlobMeta::new(
+        ModelKind::Composition,
+        EnvId::Pointmass2d,
+        FeatureSet::Regular,
+    )
+    .unwrap();
+    let table = sfcomp_core::arch::model_table(
+        meta.kind,
+        meta.obs_dim,
+        meta.action_dim,
+        meta.feature_dim,
+        meta.arch,
+    );
+    let bytes = write_model(&meta, |name| {
+        let &(_, [r, c]) = table.iter().find(|(n, _)| *n == name)?;
+        let (r, c) = (r as usize, c as usize);
+        let value = if name == "policy.fc1.weight" {
+            3e38
+        } else {
+            0.1
+        };
+        let dims = if c > 1 { vec![r, c] } else { vec![r] };
+        Some((dims, vec![value; r * c]))
+    })
+    .unwrap();
+    let model = written("overflowing-policy.sfc", bytes);
+    for task in ["hov", "w=0,0,0,0,0,1"] {
+        let err = run_fails(&model, &["--episodes", "1", "--task", task], 2);
+        assert_has_all(&err, &["non-finite policy", "no task can fly this blob"]);
+        assert!(!err.contains("preset is unusable"), "{err}");
+    }
+}
+
 /// A reward that overflows only later in the flight (the first step is
 /// finite) is refused after it, naming the episode and the task, instead of
 /// being reported as `inf` / `null` with exit 0; the trace is not left behind.
@@ -744,32 +804,37 @@ fn a_failed_trace_write_leaves_no_partial_file() {
     let model = pm2d();
     let dir = fresh_dir("trace-fsize");
     let trace = dir.join("t.csv");
-    let limited = |trace: &Path| {
-        // SIGXFSZ ignored: a write past the limit fails with EFBIG instead.
-        Command::new("sh")
-            .arg("-c")
-            .arg("trap '' XFSZ; ulimit -f 8; exec \"$0\" \"$@\"")
-            .arg(env!("CARGO_BIN_EXE_sfcomp-firmware-sim"))
-            .args(["run", "--model", model.to_str().unwrap(), "--episodes", "3"])
-            .arg("--trace")
-            .arg(trace)
-            .output()
-            .unwrap()
-    };
-    let out = limited(&trace);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "{err}");
-    assert!(err.contains("trace"), "{err}");
-    assert!(listing(&dir).is_empty(), "{:?}", listing(&dir));
+    // With SIGXFSZ ignored by the shell, and with its default action (which
+    // would kill the process, leaving the temporary): the write past the limit
+    // fails with EFBIG either way.
+    for trap in ["trap '' XFSZ; ", ""] {
+        let limited = |trace: &Path| {
+            Command::new("sh")
+                .arg("-c")
+                .arg(format!("{trap}ulimit -f 8; exec \"$0\" \"$@\""))
+                .arg(env!("CARGO_BIN_EXE_sfcomp-firmware-sim"))
+                .args(["run", "--model", model.to_str().unwrap(), "--episodes", "3"])
+                .arg("--trace")
+                .arg(trace)
+                .output()
+                .unwrap()
+        };
+        let _ = std::fs::remove_file(&trace);
+        let out = limited(&trace);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{trap}: {err}");
+        assert!(err.contains("trace") && err.contains("too large"), "{err}");
+        assert!(listing(&dir).is_empty(), "{:?}", listing(&dir));
 
-    std::fs::write(&trace, "an earlier trace\n").unwrap();
-    let out = limited(&trace);
-    assert_eq!(out.status.code(), Some(1));
-    assert_eq!(
-        std::fs::read_to_string(&trace).unwrap(),
-        "an earlier trace\n"
-    );
-    assert_eq!(listing(&dir), ["t.csv"]);
+        std::fs::write(&trace, "an earlier trace\n").unwrap();
+        let out = limited(&trace);
+        assert_eq!(out.status.code(), Some(1));
+        assert_eq!(
+            std::fs::read_to_string(&trace).unwrap(),
+            "an earlier trace\n"
+        );
+        assert_eq!(listing(&dir), ["t.csv"]);
+    }
 
     // Without the limit the same run replaces it with the whole trace.
     run_ok(
@@ -810,6 +875,29 @@ fn a_trace_writes_through_devices_and_symlinks() {
     assert!(!csv.contains("old"), "the target was not truncated");
     assert_eq!(listing(&dir), ["link.csv", "target.csv"]);
 
+    // The file a link leads to is written as a plain path is: a flight that
+    // is refused (here a task whose composition overflows mid-flight) leaves it as
+    // it was, and no temporary behind.
+    std::fs::write(&target, "an earlier trace\n").unwrap();
+    let err = run_fails(
+        &model,
+        &[
+            "--episodes",
+            "2",
+            "--task",
+            "w=0,0,0,0,0,8e37",
+            "--trace",
+            link.to_str().unwrap(),
+        ],
+        2,
+    );
+    assert!(err.contains("the composition failed on"), "{err}");
+    assert_eq!(
+        std::fs::read_to_string(&target).unwrap(),
+        "an earlier trace\n"
+    );
+    assert_eq!(listing(&dir), ["link.csv", "target.csv"]);
+
     // A folder is refused before flying.
     let err = run_fails(
         &model,
@@ -819,8 +907,53 @@ fn a_trace_writes_through_devices_and_symlinks() {
     assert!(err.contains("directory"), "{err}");
 }
 
-/// A run stopped by SIGINT or SIGTERM while it writes its trace exits 130 or
-/// 143 (128 + the signal, as shells report it), says so, and leaves neither a
+/// `--trace /dev/stderr` with stderr redirected to a log (`2>>log`) is
+/// written through stderr's descriptor: the log is not truncated, and what the
+/// run says on stderr comes after the trace instead of over it.
+#[test]
+fn a_trace_onto_stderr_appends_to_its_file() {
+    let model = pm2d();
+    let dir = fresh_dir("trace-stderr");
+    let log = dir.join("log.txt");
+    std::fs::write(&log, "PRECIOUS\n").unwrap();
+    let out = Command::new("sh")
+        .arg("-c")
+        .arg("exec \"$0\" \"$@\" 2>>\"$LOG\"")
+        .arg(env!("CARGO_BIN_EXE_sfcomp-firmware-sim"))
+        .args(["run", "--model", model.to_str().unwrap(), "--episodes", "1"])
+        .args(["--trace", "/dev/stderr"])
+        .env("LOG", &log)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(0));
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        text.starts_with("PRECIOUS\nepisode,tick,"),
+        "{}",
+        &text[..200]
+    );
+    // The report went to stdout, as without a trace.
+    assert!(String::from_utf8_lossy(&out.stdout).contains("timing"));
+}
+
+/// A trace name as long as a folder takes (255 bytes) still gets its
+/// temporary beside it.
+#[test]
+fn a_trace_with_the_longest_name_is_written() {
+    let model = pm2d();
+    let dir = fresh_dir("trace-long");
+    let trace = dir.join(format!("{}.csv", "a".repeat(251)));
+    run_ok(
+        &model,
+        &["--episodes", "1", "--trace", trace.to_str().unwrap()],
+    );
+    let csv = std::fs::read_to_string(&trace).unwrap();
+    assert!(csv.starts_with("episode,tick,"));
+    assert_eq!(listing(&dir).len(), 1);
+}
+
+/// A run stopped by SIGINT, SIGTERM or SIGHUP while it writes its trace exits
+/// 130, 143 or 129 (128 + the signal, as shells report it), says so, and leaves neither a
 /// partial trace nor the hidden temporary; an earlier trace at the path stays
 /// as it was.
 #[cfg(unix)]
@@ -830,7 +963,7 @@ fn a_signal_mid_run_removes_the_unfinished_trace() {
     use std::process::Stdio;
     use std::time::{Duration, Instant};
     let model = pm2d();
-    for (signal, code) in [("INT", 130), ("TERM", 143)] {
+    for (signal, code) in [("INT", 130), ("TERM", 143), ("HUP", 129)] {
         let dir = fresh_dir(&format!("trace-sig{signal}"));
         let trace = dir.join("t.csv");
         std::fs::write(&trace, "an earlier trace\n").unwrap();
