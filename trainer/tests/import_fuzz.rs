@@ -730,6 +730,24 @@ fn zip_level_problems_are_refused() {
     let mut w = zip::ZipWriter::new(Cursor::new(Vec::new()));
     w.start_file("x", opt).unwrap();
     assert!(refused(&w.finish().unwrap().into_inner()).contains("no data.pkl"));
+    // Two entries of one name, the last of which a zip reader would use
+    // silently (the writer refuses them, so the second is renamed in place).
+    let mut z = torch_zip(
+        &pkl,
+        &[("0", f32_bytes(&[1.0])), ("Q", f32_bytes(&[0.0]))],
+        None,
+    );
+    let (from, to) = (b"archive/data/Q", b"archive/data/0");
+    let mut renamed = 0;
+    for i in 0..z.len() - from.len() {
+        if &z[i..i + from.len()] == from {
+            z[i..i + from.len()].copy_from_slice(to);
+            renamed += 1;
+        }
+    }
+    assert_eq!(renamed, 2, "the local and the central header");
+    let msg = refused(&z);
+    assert!(msg.contains("two entries of one name"), "{msg}");
     for cut in [4, 30, good.len() / 2, good.len() - 1] {
         refused(&good[..cut]);
     }

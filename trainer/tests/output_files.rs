@@ -226,6 +226,27 @@ fn a_symlink_output_replaces_its_target_and_stays_a_link() {
     );
 }
 
+/// A file replaced keeps its permissions: a private (0600) output stays
+/// private, an executable one executable. (A file the process may not write
+/// is refused; as root every file is writable, so that is not tested here.)
+#[test]
+fn a_replaced_output_keeps_its_permissions() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = Scratch::new("out-mode");
+    let sub = dir.join("sub");
+    std::fs::create_dir_all(&sub).unwrap();
+    for mode in [0o600, 0o755] {
+        let out = sub.join(format!("m{mode:o}.bin"));
+        std::fs::write(&out, b"old").unwrap();
+        std::fs::set_permissions(&out, std::fs::Permissions::from_mode(mode)).unwrap();
+        let o = sfcomp(&export_args("bin", &out));
+        assert!(o.status.success(), "{}", text(&o.stderr));
+        let m = std::fs::metadata(&out).unwrap();
+        assert_eq!(m.permissions().mode() & 0o777, mode);
+        assert_ne!(std::fs::read(&out).unwrap(), b"old");
+    }
+}
+
 /// Runs `sfcomp <args>` with writes beyond `kib` KiB failing with EFBIG
 /// (RLIMIT_FSIZE, with SIGXFSZ ignored so that the write reports it): a
 /// full disk that needs neither root nor a mount.

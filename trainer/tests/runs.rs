@@ -163,6 +163,80 @@ fn a_flipped_byte_in_any_checkpoint_file_is_refused_by_export_and_resume_naming_
     std::fs::remove_dir_all(&run).ok();
 }
 
+/// A checkpoint file that is a link to /dev/zero (or grew past what the
+/// manifest says) is refused after reading no more than it can hold, not read
+/// to the end of memory; data after the manifest's checksum line is named as
+/// such.
+#[test]
+fn endless_or_grown_checkpoint_files_are_refused_without_reading_them_whole() {
+    let (run, _) = stopped_run("endless", &[("agent", "dacgpi")], 30);
+    let m = checkpoint::read_manifest(&run).unwrap();
+    let manifest = checkpoint::dir(&run).join(checkpoint::MANIFEST);
+    let held = std::fs::read(&manifest).unwrap();
+    let r = s(&run);
+    let out = s(&run.join("x.sfc"));
+    let export = ["export", "--run", r.as_str(), "-o", out.as_str()];
+    let restore = |path: &Path, bytes: &[u8]| {
+        let _ = std::fs::remove_file(path);
+        std::fs::write(path, bytes).unwrap();
+    };
+
+    let mut junk = held.clone();
+    junk.extend_from_slice(b"junk\n");
+    std::fs::write(&manifest, &junk).unwrap();
+    refused(EXIT_USAGE, &export, &["data after its checksum line"]);
+    let mut nul = held.clone();
+    nul.push(0);
+    std::fs::write(&manifest, &nul).unwrap();
+    refused(EXIT_USAGE, &export, &["data after its checksum line"]);
+    let mut not_hex = held.clone();
+    let last = not_hex.len() - 2;
+    not_hex[last] = b'z';
+    std::fs::write(&manifest, &not_hex).unwrap();
+    refused(EXIT_USAGE, &export, &["does not end in 16 hex digits"]);
+
+    std::fs::remove_file(&manifest).unwrap();
+    std::os::unix::fs::symlink("/dev/zero", &manifest).unwrap();
+    // No regular manifest: no checkpoint; --best reads it to check best.sfc.
+    refused(EXIT_USAGE, &export, &["holds no checkpoint"]);
+    refused(
+        EXIT_USAGE,
+        &["export", "--run", &r, "--best", "-o", &out],
+        &["manifest.json", "more than 4194304 bytes"],
+    );
+    restore(&manifest, &held);
+
+    let state = ckpt_file(&run, "state.safetensors");
+    let bytes = std::fs::read(&state).unwrap();
+    let said = m.files[0].bytes;
+    std::fs::remove_file(&state).unwrap();
+    std::os::unix::fs::symlink("/dev/zero", &state).unwrap();
+    refused(
+        EXIT_USAGE,
+        &export,
+        &[
+            "state.safetensors",
+            &format!("more than the {said} bytes the manifest says"),
+        ],
+    );
+    restore(&state, &bytes);
+
+    let best = run.join("best.sfc");
+    let blob = std::fs::read(&best).unwrap();
+    std::fs::remove_file(&best).unwrap();
+    std::os::unix::fs::symlink("/dev/zero", &best).unwrap();
+    refused(
+        EXIT_USAGE,
+        &["export", "--run", &r, "--best", "-o", &out],
+        &["best.sfc", "more than 256 MiB"],
+    );
+    restore(&best, &blob);
+    // Mended, the run exports again.
+    let o = sfcomp(&export);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    std::fs::remove_dir_all(&run).ok();
+}
+
 /// The states a kill -9 can leave mid-save: files of the next checkpoint folder
 /// written but no manifest naming them, or a manifest temp file. The previous
 /// complete checkpoint is resumed, never a mix.

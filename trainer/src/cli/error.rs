@@ -219,6 +219,7 @@ pub fn checkpoint_exit_code(c: &crate::running::checkpoint::CheckpointError) -> 
     use crate::running::checkpoint::CheckpointError as C;
     match c {
         C::Read(..)
+        | C::TooLarge(..)
         | C::Decode(..)
         | C::NotACheckpoint(_)
         | C::StateDecode(..)

@@ -150,6 +150,10 @@ pub enum CheckpointError {
     /// A file of the checkpoint (its manifest or a file it lists) could not be read.
     #[error("checkpoint {}: {}", .0.display(), .1)]
     Read(PathBuf, #[source] std::io::Error),
+    /// A file larger than a checkpoint's can be (a link to /dev/zero, a
+    /// wrong file).
+    #[error("checkpoint {}: more than {} bytes, the most this file can hold (is it the right file?)", .0.display(), .1)]
+    TooLarge(PathBuf, u64),
     /// safetensors encoding.
     #[error("checkpoint {}: {}", .0.display(), .1)]
     Safetensors(PathBuf, #[source] safetensors::SafeTensorError),
@@ -257,8 +261,24 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
         }
         fail(e)
     };
+    // A file in the way is replaced only where this process may write it (a
+    // rename alone would replace a mode-0444 file), and keeps its permissions
+    // (a private 0600 file stays private).
+    let replaced = match std::fs::metadata(&target) {
+        Ok(m) => {
+            std::fs::OpenOptions::new()
+                .write(true)
+                .open(&target)
+                .map_err(fail)?;
+            Some(m.permissions())
+        }
+        Err(_) => None,
+    };
     std::fs::create_dir_all(dir).map_err(|e| undo(not_a_folder(dir).unwrap_or(e)))?;
     let (file, tmp) = create_temp(dir, name).map_err(undo)?;
+    if let Some(p) = replaced {
+        let _ = file.set_permissions(p);
+    }
     let written = fill_synced(file, bytes).and_then(|()| std::fs::rename(&tmp, &target));
     if let Err(e) = written {
         // Also when the write itself failed: a full disk leaves part of the file.
@@ -427,13 +447,22 @@ pub fn read_manifest(run: &Path) -> Result<Manifest, CheckpointError> {
     if !path.is_file() && d.join("state.safetensors").is_file() {
         return Err(CheckpointError::Legacy(d));
     }
-    let text = read(&path)?;
+    let text = read(&path, MANIFEST_BYTES)?;
     let bad = |what: String| Err(CheckpointError::Manifest(path.clone(), what));
     // The manifest's own checksum is its last line: `#crc64 <16 hex digits>`.
     let text = String::from_utf8_lossy(&text);
     let Some((json, sum)) = text.trim_end().rsplit_once("\n#crc64 ") else {
         return bad("no checksum line".into());
     };
+    if sum.contains('\n') {
+        return bad("data after its checksum line".into());
+    }
+    if sum.len() != 16 || !sum.bytes().all(|b| b.is_ascii_hexdigit()) {
+        return bad(format!(
+            "its checksum line `#crc64 {}` does not end in 16 hex digits",
+            crate::input::shown(sum, 40)
+        ));
+    }
     if crc64(json.as_bytes()) != sum {
         return Err(CheckpointError::Damaged {
             path,
@@ -481,7 +510,17 @@ pub fn verify(run: &Path) -> Result<Verified, CheckpointError> {
     let mut files = HashMap::new();
     for f in &manifest.files {
         let path = d.join(&f.name);
-        let bytes = read(&path)?;
+        // No more than the manifest says is read: a file grown past it (or
+        // a link to /dev/zero) is refused, not read to the end of memory.
+        let bytes = match read(&path, f.bytes) {
+            Err(CheckpointError::TooLarge(..)) => {
+                return Err(CheckpointError::Damaged {
+                    path,
+                    what: format!("more than the {} bytes the manifest says", f.bytes),
+                })
+            }
+            r => r?,
+        };
         let what = if bytes.len() as u64 != f.bytes {
             Some(format!(
                 "{} bytes, the manifest says {}",
@@ -698,9 +737,26 @@ pub fn save(
     Ok(m)
 }
 
-fn read(path: &Path) -> Result<Vec<u8>, CheckpointError> {
-    std::fs::read(path).map_err(|e| CheckpointError::Read(path.to_path_buf(), e))
+/// The file at `path`, unless it holds more than `limit` bytes
+/// ([`CheckpointError::TooLarge`]).
+fn read(path: &Path, limit: u64) -> Result<Vec<u8>, CheckpointError> {
+    let file =
+        std::fs::File::open(path).map_err(|e| CheckpointError::Read(path.to_path_buf(), e))?;
+    let mut v = Vec::new();
+    std::io::Read::read_to_end(
+        &mut std::io::Read::take(file, limit.saturating_add(1)),
+        &mut v,
+    )
+    .map_err(|e| CheckpointError::Read(path.to_path_buf(), e))?;
+    if v.len() as u64 > limit {
+        return Err(CheckpointError::TooLarge(path.to_path_buf(), limit));
+    }
+    Ok(v)
 }
+
+/// The largest manifest read: its JSON holds the run's config (at most the
+/// 1 MiB a config file may have, escaped) and a short file list.
+const MANIFEST_BYTES: u64 = 4 << 20;
 
 fn metadata(path: &Path, bytes: &[u8]) -> Result<HashMap<String, String>, CheckpointError> {
     let (_, m) = SafeTensors::read_metadata(bytes)

@@ -289,6 +289,13 @@ fn read_torch_zip(bytes: &[u8]) -> Result<Vec<RawTensor>, String> {
     use std::io::Read;
     let mut zip = zip::ZipArchive::new(std::io::Cursor::new(bytes))
         .map_err(|e| format!("not a readable zip archive: {e}"))?;
+    // The archive would be read by its last entry of each name, silently.
+    if zip.has_duplicate_names() {
+        return Err(
+            "the zip holds two entries of one name; torch.save writes each once (a damaged or edited file?)"
+                .into(),
+        );
+    }
     let pkls: Vec<String> = zip
         .file_names()
         .filter_map(|n| n.ok().map(std::borrow::Cow::into_owned))

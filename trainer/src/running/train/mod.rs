@@ -219,7 +219,8 @@ fn train_loop(
         checkpoint::write_atomic(&cfg_path, cfg.to_toml().as_bytes())?;
         if let Some(b) = &best_blob {
             // best.sfc is the checkpoint's best (a crash may have left an older or newer one).
-            if std::fs::read(&best_path).ok().as_ref() != Some(b) {
+            let held = crate::input::read_file(&best_path, b.len() as u64).ok();
+            if held.as_ref() != Some(b) {
                 checkpoint::write_atomic(&best_path, b)?;
             }
         }

@@ -334,7 +334,9 @@ pub fn final_model_of_run(
 /// loader refuses, or an unverifiable checkpoint.
 pub fn best_of_run(cfg: &Config, run: &Path) -> Result<Vec<u8>, TrainError> {
     let path = run.join("best.sfc");
-    let b = std::fs::read(&path).map_err(|e| TrainError::Read(path.clone(), e))?;
+    // At most a blob's limit: a link to /dev/zero is refused, not read.
+    let b = crate::input::read_file(&path, crate::input::BLOB_BYTES)
+        .map_err(|e| TrainError::Read(path.clone(), e))?;
     let not = |reason: String| TrainError::NotThisRunsModel {
         path: path.clone(),
         reason,
