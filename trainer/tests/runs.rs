@@ -720,9 +720,21 @@ fn eval_and_resume_check_the_finished_runs_files_they_read() {
         );
         assert_eq!(std::fs::read(&model).unwrap(), before[&model]);
     }
+    // A model.sfc that is there but no blob is refused, not passed over for
+    // the checkpoint (eval scored the checkpoint and said so in a word).
+    std::fs::remove_file(&model).unwrap();
+    std::os::unix::fs::symlink("/dev/zero", &model).unwrap();
+    refused(
+        EXIT_USAGE,
+        &["eval", "--run", &r],
+        &["model.sfc", "more than 256 MiB"],
+    );
+    std::fs::remove_file(&model).unwrap();
+    std::fs::create_dir(&model).unwrap();
+    refused(EXIT_USAGE, &["eval", "--run", &r], &["model.sfc"]);
+    std::fs::remove_dir(&model).unwrap();
     // A deleted model.sfc makes the run unfinished: the resume exports the
     // final checkpoint's model again.
-    std::fs::remove_file(&model).unwrap();
     sfcomp_ok(&["train", "--resume", "--out", &r, "--progress", "quiet"]);
     assert_eq!(std::fs::read(&model).unwrap(), before[&model]);
     // One past the blob limit (a sparse file: no disk taken) is written again.

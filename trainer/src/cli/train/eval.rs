@@ -75,7 +75,9 @@ pub fn run_eval(args: &EvalArgs) -> Res {
     let (blob, source) = if args.best {
         // The same checks as `export --best`: this run's recorded best, no other file.
         (train::best_of_run(&cfg, &args.run)?, "best.sfc")
-    } else if args.checkpoint || !model.is_file() {
+    } else if args.checkpoint || !model.exists() {
+        // An unfinished run has no model.sfc; one that is there but no blob
+        // (a folder, a link to /dev/zero) is refused below, not passed over.
         (train::export_run(&run_cfg, &args.run)?, "checkpoint")
     } else {
         (
