@@ -862,7 +862,8 @@ fn act_refuses_bad_input_with_a_clear_message() {
             "short.json",
             doc(&format!("[{obs7}, [1, 2]]"), w6),
             dac,
-            &["obs[1] has 2 values, but a pointmass2d model observes 7"],
+            // Named with its file, as every other input error is.
+            &["short.json: obs[1] has 2 values, but a pointmass2d model observes 7"],
         ),
         (
             "w.json",

@@ -114,6 +114,11 @@ pub fn run(args: &ActArgs) -> Result<(), Box<dyn std::error::Error>> {
     };
     let out = act(&blob, &input, &opts).map_err(|e| match e {
         ActError::Blob(b) => Failure::Refused(format!("{}: {b}", args.model.display())),
+        // Named as the reading of the file names it (`-`: standard input).
+        ActError::Input(m) if args.input.as_os_str() == "-" => {
+            Failure::Input(format!("standard input: {m}"))
+        }
+        ActError::Input(m) => Failure::Input(format!("input {}: {m}", args.input.display())),
         other => Failure::Input(other.to_string()),
     })?;
     if out.kind == "sac" && input.w.is_some() {
