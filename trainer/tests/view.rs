@@ -112,9 +112,103 @@ fn it_serves_the_page_the_module_and_the_model() {
         request(&server.addr, "GET", "/../etc/passwd").0,
         "HTTP/1.1 404 Not Found"
     );
+    // A 405 says what is allowed, and sends the body it announces.
+    let (status, headers, body) = request(&server.addr, "POST", "/");
+    assert_eq!(status, "HTTP/1.1 405 Method Not Allowed");
+    assert!(headers.contains("Allow: GET, HEAD"), "{headers}");
+    assert!(headers.contains(&format!("Content-Length: {}", body.len())));
+    assert_eq!(body, b"GET and HEAD only\n");
+}
+
+/// The raw answer to `send`, read to the end.
+fn raw_answer(addr: &str, send: &[u8]) -> Vec<u8> {
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.write_all(send).unwrap();
+    let mut raw = Vec::new();
+    s.read_to_end(&mut raw).unwrap();
+    raw
+}
+
+/// A page of another site that made its name resolve to 127.0.0.1 (DNS
+/// rebinding) sends its own name as Host: it gets 403, not the model. The
+/// names of loopback itself, and no Host at all (a tool, not a browser), are
+/// served.
+#[test]
+fn a_request_for_another_host_is_refused() {
+    let (dir, _) = setup("view-host");
+    let model = dir.join("m.sfc");
+    let server = serve(&[
+        "--assets",
+        dir.to_str().unwrap(),
+        "--model",
+        model.to_str().unwrap(),
+    ]);
+    let port = server.addr.rsplit(':').next().unwrap().to_string();
+    let get = |host: Option<&str>| {
+        let host = host.map_or(String::new(), |h| format!("Host: {h}\r\n"));
+        let raw = raw_answer(
+            &server.addr,
+            format!("GET /model.sfc HTTP/1.1\r\n{host}\r\n").as_bytes(),
+        );
+        text(&raw).lines().next().unwrap_or("").to_string()
+    };
+    for foreign in [
+        "evil.example".to_string(),
+        format!("evil.example:{port}"),
+        "127.0.0.1:1".to_string(),
+        format!("localhost.evil.example:{port}"),
+    ] {
+        assert_eq!(get(Some(&foreign)), "HTTP/1.1 403 Forbidden", "{foreign}");
+    }
+    for ours in [
+        format!("127.0.0.1:{port}"),
+        format!("localhost:{port}"),
+        format!("LOCALHOST:{port}"),
+    ] {
+        assert_eq!(get(Some(&ours)), "HTTP/1.1 200 OK", "{ours}");
+    }
+    assert_eq!(get(None), "HTTP/1.1 200 OK");
+}
+
+/// A request line or header past 8 KiB, or past 100 headers, is answered
+/// 414 / 431, not cut and served; a request with a body is refused, and its
+/// answer arrives whole (the unread body does not reset the connection).
+#[test]
+fn oversized_requests_and_bodies_get_an_error_status() {
+    let (dir, _) = setup("view-large");
+    let s = serve(&["--assets", dir.to_str().unwrap()]);
+    let first = |send: Vec<u8>| {
+        text(&raw_answer(&s.addr, &send))
+            .lines()
+            .next()
+            .unwrap_or("")
+            .to_string()
+    };
+    let long_line = format!("GET /viewer.js?{} HTTP/1.1\r\n\r\n", "a".repeat(1 << 20));
+    assert_eq!(first(long_line.into_bytes()), "HTTP/1.1 414 URI Too Long");
+    let long_header = format!("GET / HTTP/1.1\r\nX-Big: {}\r\n\r\n", "b".repeat(9000));
     assert_eq!(
-        request(&server.addr, "POST", "/").0,
-        "HTTP/1.1 405 Method Not Allowed"
+        first(long_header.into_bytes()),
+        "HTTP/1.1 431 Request Header Fields Too Large"
+    );
+    let many = format!("GET / HTTP/1.1\r\n{}\r\n", "X-A: 1\r\n".repeat(5000));
+    assert_eq!(
+        first(many.into_bytes()),
+        "HTTP/1.1 431 Request Header Fields Too Large"
+    );
+    let mut with_body = b"GET /viewer.js HTTP/1.1\r\nContent-Length: 2097152\r\n\r\n".to_vec();
+    with_body.extend(std::iter::repeat_n(b'x', 2 << 20));
+    let raw = raw_answer(&s.addr, &with_body);
+    let answer = text(&raw);
+    assert!(answer.starts_with("HTTP/1.1 400 Bad Request"), "{answer}");
+    assert!(
+        answer.ends_with("a GET or HEAD takes no body\n"),
+        "{answer}"
+    );
+    // `://` inside an ordinary path is no absolute form.
+    assert_eq!(
+        first(b"GET /x://y/viewer.js HTTP/1.1\r\n\r\n".to_vec()),
+        "HTTP/1.1 404 Not Found"
     );
 }
 
@@ -150,6 +244,36 @@ fn a_missing_module_or_model_or_a_refused_blob_is_a_clear_error() {
     assert_eq!(out.status.code(), Some(2));
     assert!(
         text(&out.stderr).contains("cannot read --model"),
+        "{}",
+        text(&out.stderr)
+    );
+
+    // A folder, and a device that never ends, as the model: named, not read.
+    for (model, said) in [
+        (dir.to_path_buf(), "it is a folder"),
+        (std::path::PathBuf::from("/dev/zero"), "not a regular file"),
+    ] {
+        let out = with_model(&model);
+        assert_eq!(out.status.code(), Some(2));
+        assert!(text(&out.stderr).contains(said), "{}", text(&out.stderr));
+    }
+    // A module that is no WebAssembly, and one that is a link to /dev/zero.
+    let fake = Scratch::new("view-errors-fake");
+    std::fs::create_dir_all(&fake).unwrap();
+    std::fs::write(fake.join("sfcomp_viewer.wasm"), b"<html>not found</html>").unwrap();
+    let out = sfcomp(&["view", "--port", "0", "--assets", fake.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out.stderr).contains("is no WebAssembly module"),
+        "{}",
+        text(&out.stderr)
+    );
+    std::fs::remove_file(fake.join("sfcomp_viewer.wasm")).unwrap();
+    std::os::unix::fs::symlink("/dev/zero", fake.join("sfcomp_viewer.wasm")).unwrap();
+    let out = sfcomp(&["view", "--port", "0", "--assets", fake.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out.stderr).contains("not a regular file"),
         "{}",
         text(&out.stderr)
     );
@@ -254,46 +378,43 @@ fn a_client_that_never_finishes_its_request_is_closed_at_the_deadline() {
 }
 
 #[test]
-fn connections_past_the_cap_wait_and_are_served_when_places_free() {
+fn connections_past_the_cap_close_the_oldest_and_are_served_at_once() {
     use std::time::{Duration, Instant};
     let (dir, _) = setup("view-cap");
     let s = serve(&["--assets", &dir.display().to_string()]);
-    // 64 clients (the cap) that connect and say nothing; the server has
-    // taken them all once a request is no longer answered.
-    let idle: Vec<TcpStream> = (0..64)
+    // 64 clients (the cap) that connect and say nothing: they hold every
+    // place, as clients that send a byte now and then would.
+    let mut idle: Vec<TcpStream> = (0..64)
         .map(|_| TcpStream::connect(&s.addr).unwrap())
         .collect();
-    let waiting = |what: &str| {
-        let mut c = TcpStream::connect(&s.addr).unwrap();
-        c.write_all(b"GET /viewer.js HTTP/1.1\r\n\r\n").unwrap();
-        c.set_read_timeout(Some(Duration::from_millis(500)))
-            .unwrap();
-        let mut b = [0u8; 1];
-        match c.read(&mut b) {
-            Ok(1) => None,
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                ) =>
-            {
-                Some(c)
-            }
-            other => panic!("{what}: {other:?}"),
-        }
-    };
-    let deadline = Instant::now() + Duration::from_secs(5);
-    let pending = loop {
-        if let Some(c) = waiting("past the cap") {
-            break c;
-        }
+    // Every one of them has been taken (a request of its own is served).
+    std::thread::sleep(Duration::from_millis(300));
+    // A page's requests are answered at once all the same, each closing the
+    // oldest idle connection to make room.
+    for _ in 0..4 {
+        let started = Instant::now();
+        assert_eq!(request(&s.addr, "GET", "/").0, "HTTP/1.1 200 OK");
         assert!(
-            Instant::now() < deadline,
-            "64 idle connections and every request answered"
+            started.elapsed() < Duration::from_secs(2),
+            "{:?}",
+            started.elapsed()
         );
-    };
-    // Their places come back as they close: the waiting client is answered.
-    drop(idle);
-    assert_eq!(answer(pending, b""), "HTTP/1.1 200 OK");
-    assert_eq!(request(&s.addr, "GET", "/").0, "HTTP/1.1 200 OK");
+    }
+    let oldest = &mut idle[0];
+    oldest
+        .set_read_timeout(Some(Duration::from_secs(5)))
+        .unwrap();
+    let mut b = [0u8; 1];
+    // Closed: end of stream (or a reset), not the timeout of an open one.
+    let read = oldest.read(&mut b);
+    assert!(
+        match &read {
+            Ok(n) => *n == 0,
+            Err(e) => !matches!(
+                e.kind(),
+                std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+            ),
+        },
+        "the oldest idle connection was not closed to make room: {read:?}"
+    );
 }

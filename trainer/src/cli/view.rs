@@ -10,17 +10,29 @@ use crate::cli::error::Failure;
 use clap::Args;
 use sfcomp_core::blob::OwnedBlob;
 use std::io::{BufRead, BufReader, Read, Write};
-use std::net::{IpAddr, Ipv4Addr, SocketAddr, TcpListener, TcpStream};
+use std::net::{IpAddr, Ipv4Addr, Shutdown, SocketAddr, TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-/// Connections served at once; more wait, not yet accepted, in the system's
-/// queue of the listening socket. A browser opens a few; without a cap,
+/// Connections served at once. A browser opens a few; without a cap,
 /// clients that never finish their request held a thread and a descriptor
-/// each until the server could accept no one.
+/// each until the server could accept no one. At the cap a new connection
+/// closes the oldest one instead of waiting behind it: clients that hold
+/// their places (slowly, or never finishing) cannot keep a page from loading,
+/// and a browser's own requests take milliseconds.
 pub const MAX_CONNECTIONS: usize = 64;
+
+/// The largest request line, and the largest header line: past them the
+/// answer is 414 or 431, not a cut request served.
+const LINE_BYTES: usize = 8192;
+
+/// The most header lines a request may have (431 past them).
+const MAX_HEADERS: usize = 100;
+
+/// The largest module read from the asset folder (a built viewer is a few
+/// MiB; a link to /dev/zero would be read until memory runs out).
+const WASM_BYTES: u64 = 64 << 20;
 
 /// The time a client has to send its whole request (line and headers): a
 /// timeout per read let a client that sends a byte every few seconds keep
@@ -74,12 +86,20 @@ fn read_site(args: &ViewArgs) -> Result<Site, Failure> {
         })?,
     };
     let wasm_path = dir.join(WASM);
-    let wasm = std::fs::read(&wasm_path).map_err(|e| {
-        Failure::Input(format!(
-            "the viewer's WebAssembly module {} cannot be read ({e}): build it with `bash scripts/build-viewer.sh`, or pass --assets DIR",
+    let wasm = regular_file(&wasm_path)
+        .and_then(|()| crate::input::read_file(&wasm_path, WASM_BYTES))
+        .map_err(|e| {
+            Failure::Input(format!(
+                "the viewer's WebAssembly module {} cannot be read ({e}): build it with `bash scripts/build-viewer.sh`, or pass --assets DIR",
+                wasm_path.display()
+            ))
+        })?;
+    if !wasm.starts_with(b"\0asm") {
+        return Err(Failure::Input(format!(
+            "{} is no WebAssembly module (it does not start with \\0asm): build it with `bash scripts/build-viewer.sh`",
             wasm_path.display()
-        ))
-    })?;
+        )));
+    }
     let model = match &args.model {
         None => None,
         Some(p) => Some((name_of(p), read_model(p)?)),
@@ -92,9 +112,25 @@ fn name_of(p: &Path) -> String {
         .map_or_else(|| "model.sfc".into(), |n| n.to_string_lossy().into_owned())
 }
 
+/// `Ok` for a regular file (through links): a FIFO would be waited on for
+/// ever before the server starts, a device read without end.
+fn regular_file(p: &Path) -> std::io::Result<()> {
+    let m = std::fs::metadata(p)?;
+    if m.is_file() {
+        Ok(())
+    } else {
+        Err(std::io::Error::other(if m.is_dir() {
+            "it is a folder"
+        } else {
+            "not a regular file"
+        }))
+    }
+}
+
 /// The blob, checked by the core's loader before anything is served.
 fn read_model(p: &Path) -> Result<Vec<u8>, Failure> {
-    let bytes = crate::input::read_file(p, crate::input::BLOB_BYTES)
+    let bytes = regular_file(p)
+        .and_then(|()| crate::input::read_file(p, crate::input::BLOB_BYTES))
         .map_err(|e| Failure::Input(format!("cannot read --model {}: {e}", p.display())))?;
     OwnedBlob::parse(&bytes).map_err(|e| {
         Failure::Refused(format!(
@@ -116,6 +152,14 @@ pub fn run(args: &ViewArgs) -> Result<(), Box<dyn std::error::Error>> {
     let listener = TcpListener::bind(addr)
         .map_err(|e| format!("cannot listen on {addr}: {e} (another --port?)"))?;
     let bound = listener.local_addr()?;
+    if !bound.ip().is_loopback() {
+        eprintln!(
+            "warning: --host {} is not loopback: anyone who can reach this machine on port {} \
+             can load the viewer and the model",
+            bound.ip(),
+            bound.port()
+        );
+    }
     // One write: whoever reads the address may close the pipe right after it.
     let mut banner = format!("viewer: http://{bound}/ (Ctrl-C to stop)\n");
     if let Some((name, bytes)) = &site.model {
@@ -125,9 +169,11 @@ pub fn run(args: &ViewArgs) -> Result<(), Box<dyn std::error::Error>> {
     out.write_all(banner.as_bytes())?;
     out.flush()?;
     drop(out);
-    let open = Arc::new(AtomicUsize::new(0));
+    let open = Arc::new(Mutex::new(Open::default()));
     loop {
-        while open.load(Ordering::Acquire) >= MAX_CONNECTIONS {
+        // Closed connections leave within moments; a hard bound on threads
+        // meanwhile.
+        while lock(&open).streams.len() >= 2 * MAX_CONNECTIONS {
             std::thread::sleep(Duration::from_millis(10));
         }
         let stream = match listener.accept() {
@@ -139,9 +185,15 @@ pub fn run(args: &ViewArgs) -> Result<(), Box<dyn std::error::Error>> {
                 continue;
             }
         };
-        open.fetch_add(1, Ordering::AcqRel);
+        let Ok(handle) = stream.try_clone() else {
+            continue;
+        };
+        let id = lock(&open).add(handle);
         let site = Arc::clone(&site);
-        let slot = Slot(Arc::clone(&open));
+        let slot = Slot {
+            open: Arc::clone(&open),
+            id,
+        };
         // One thread per connection: a browser opens a few, each short-lived.
         // A thread that cannot be made (a limit on threads or memory) closes
         // that connection, not the server.
@@ -150,7 +202,7 @@ pub fn run(args: &ViewArgs) -> Result<(), Box<dyn std::error::Error>> {
             .stack_size(256 << 10)
             .spawn(move || {
                 let _slot = slot;
-                let _ = serve(&stream, &site);
+                let _ = serve(&stream, &site, bound);
             });
         if spawned.is_err() {
             std::thread::sleep(Duration::from_millis(50));
@@ -158,13 +210,46 @@ pub fn run(args: &ViewArgs) -> Result<(), Box<dyn std::error::Error>> {
     }
 }
 
+/// The connections being served, oldest first, each with whether it was
+/// closed to make room (its thread has yet to notice).
+#[derive(Default)]
+struct Open {
+    next: u64,
+    streams: Vec<(u64, TcpStream, bool)>,
+}
+
+impl Open {
+    /// Registers a connection; at the cap, first closes the oldest one still
+    /// open (its thread then ends and unregisters it).
+    fn add(&mut self, stream: TcpStream) -> u64 {
+        let live = self.streams.iter().filter(|c| !c.2).count();
+        if live >= MAX_CONNECTIONS {
+            if let Some(oldest) = self.streams.iter_mut().find(|c| !c.2) {
+                let _ = oldest.1.shutdown(Shutdown::Both);
+                oldest.2 = true;
+            }
+        }
+        self.next += 1;
+        self.streams.push((self.next, stream, false));
+        self.next
+    }
+}
+
+fn lock(open: &Mutex<Open>) -> MutexGuard<'_, Open> {
+    open.lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 /// One connection's place among [`MAX_CONNECTIONS`], given back when its
 /// thread ends, however it ends.
-struct Slot(Arc<AtomicUsize>);
+struct Slot {
+    open: Arc<Mutex<Open>>,
+    id: u64,
+}
 
 impl Drop for Slot {
     fn drop(&mut self) {
-        self.0.fetch_sub(1, Ordering::AcqRel);
+        lock(&self.open).streams.retain(|c| c.0 != self.id);
     }
 }
 
@@ -209,62 +294,162 @@ impl Write for Deadline<'_> {
     }
 }
 
+/// What a client's request turned out to be.
+enum Request {
+    /// A request line and headers within the limits.
+    Read {
+        line: Vec<u8>,
+        /// The `Host` header, if any.
+        host: Option<String>,
+        /// Whether a body was announced (`Content-Length` above 0, or
+        /// `Transfer-Encoding`).
+        body: bool,
+    },
+    /// The connection closed before a request.
+    Nothing,
+    /// Past [`LINE_BYTES`] or [`MAX_HEADERS`]: the status to answer.
+    TooLarge(&'static str),
+}
+
+/// The request line, then the headers up to the blank line, read as bytes.
+fn read_request(reader: &mut impl BufRead) -> std::io::Result<Request> {
+    let mut line = Vec::new();
+    let n = reader
+        .by_ref()
+        .take(LINE_BYTES as u64 + 1)
+        .read_until(b'\n', &mut line)?;
+    if n == 0 {
+        return Ok(Request::Nothing);
+    }
+    if !line.ends_with(b"\n") && line.len() > LINE_BYTES {
+        return Ok(Request::TooLarge("414 URI Too Long"));
+    }
+    let (mut host, mut body) = (None, false);
+    for _ in 0..MAX_HEADERS {
+        let mut h = Vec::new();
+        reader
+            .by_ref()
+            .take(LINE_BYTES as u64 + 1)
+            .read_until(b'\n', &mut h)?;
+        if !h.ends_with(b"\n") && h.len() > LINE_BYTES {
+            return Ok(Request::TooLarge("431 Request Header Fields Too Large"));
+        }
+        if h.trim_ascii().is_empty() {
+            return Ok(Request::Read { line, host, body });
+        }
+        let h = String::from_utf8_lossy(&h);
+        if let Some((name, value)) = h.split_once(':') {
+            let (name, value) = (name.trim().to_ascii_lowercase(), value.trim());
+            match name.as_str() {
+                "host" => host = Some(value.to_ascii_lowercase()),
+                "content-length" => body |= value != "0",
+                "transfer-encoding" => body = true,
+                _ => {}
+            }
+        }
+    }
+    Ok(Request::TooLarge("431 Request Header Fields Too Large"))
+}
+
+/// Whether a `Host` header names this server as a page of its own would:
+/// on a loopback address, only `localhost`, `127.0.0.1` or `[::1]` with the
+/// port. A page of another site that made its name resolve to 127.0.0.1 (DNS
+/// rebinding) sends its own name, and must not read the model. Off loopback
+/// the viewer is exposed on purpose (`--host`), by whatever name reaches it.
+fn host_allowed(host: &str, bound: SocketAddr) -> bool {
+    if !bound.ip().is_loopback() {
+        return true;
+    }
+    let port = bound.port();
+    let (name, given) = match host.rsplit_once(':') {
+        Some((n, p)) if !n.is_empty() && !p.contains(']') => (n, p.parse::<u16>().ok()),
+        _ => (host, None),
+    };
+    let port_ok = given == Some(port) || (given.is_none() && port == 80);
+    port_ok && matches!(name, "localhost" | "127.0.0.1" | "[::1]")
+}
+
 /// Answers one request (HTTP/1.1, GET and HEAD), then closes the connection.
-fn serve(stream: &TcpStream, site: &Site) -> std::io::Result<()> {
+fn serve(stream: &TcpStream, site: &Site, bound: SocketAddr) -> std::io::Result<()> {
     let mut reader = BufReader::new(Deadline {
         stream,
         until: Instant::now() + Duration::from_secs(REQUEST_SECONDS),
     });
-    // The request line, then the headers up to the blank line (at most 64
-    // of them, each at most 8 KiB), read as bytes: only the line is parsed.
-    let mut line = Vec::new();
-    if reader.by_ref().take(8192).read_until(b'\n', &mut line)? == 0 {
-        return Ok(());
-    }
-    for _ in 0..64 {
-        let mut h = Vec::new();
-        let n = reader.by_ref().take(8192).read_until(b'\n', &mut h)?;
-        if n == 0 || h.trim_ascii().is_empty() {
-            break;
-        }
-    }
+    let request = read_request(&mut reader)?;
+    let mut out = Deadline {
+        stream,
+        until: Instant::now() + Duration::from_secs(RESPONSE_SECONDS),
+    };
+    let answered = answer(&mut out, site, bound, request);
+    // What the client sent past its request (a body) would make the close a
+    // reset, which can cut the answer short in the client: the write side is
+    // closed first and the rest read away, for a moment.
+    let _ = stream.shutdown(Shutdown::Write);
+    let drain = Instant::now() + Duration::from_secs(2);
+    let mut rest = reader.into_inner();
+    rest.until = drain;
+    let _ = std::io::copy(&mut rest.take(16 << 20), &mut std::io::sink());
+    answered
+}
+
+fn answer(
+    stream: &mut impl Write,
+    site: &Site,
+    bound: SocketAddr,
+    request: Request,
+) -> std::io::Result<()> {
+    let text = |stream: &mut dyn Write, status: &str, body: &[u8], extra: &[(&str, &str)]| {
+        respond(stream, status, "text/plain", body, extra, false)
+    };
+    let (line, host, body) = match request {
+        Request::Nothing => return Ok(()),
+        Request::TooLarge(status) => return text(stream, status, b"request too large\n", &[]),
+        Request::Read { line, host, body } => (line, host, body),
+    };
     let line = String::from_utf8(line).unwrap_or_default();
     let mut parts = line.split_whitespace();
     let (method, target) = (parts.next().unwrap_or(""), parts.next().unwrap_or(""));
     // The absolute form (`http://host/path`) names the same path.
     let target = match target.split_once("://") {
-        Some((_, rest)) => rest.find('/').map_or("/", |i| &rest[i..]),
-        None => target,
+        Some((_, rest)) if !target.starts_with('/') => rest.find('/').map_or("/", |i| &rest[i..]),
+        _ => target,
     };
     let path = target.split(['?', '#']).next().unwrap_or("");
-    let mut stream = Deadline {
-        stream,
-        until: Instant::now() + Duration::from_secs(RESPONSE_SECONDS),
-    };
     if method.is_empty() || !target.starts_with('/') {
-        return respond(
-            &mut stream,
+        return text(
+            stream,
             "400 Bad Request",
-            "text/plain",
             b"not an HTTP request line\n",
             &[],
-            false,
         );
     }
+    if let Some(h) = host.as_deref().filter(|h| !host_allowed(h, bound)) {
+        let message = format!(
+            "this viewer answers to localhost:{0} and 127.0.0.1:{0}, not to {h}\n",
+            bound.port()
+        );
+        return text(stream, "403 Forbidden", message.as_bytes(), &[]);
+    }
     if method != "GET" && method != "HEAD" {
-        return respond(
-            &mut stream,
+        return text(
+            stream,
             "405 Method Not Allowed",
-            "text/plain",
-            b"GET only\n",
+            b"GET and HEAD only\n",
+            &[("Allow", "GET, HEAD")],
+        );
+    }
+    if body {
+        return text(
+            stream,
+            "400 Bad Request",
+            b"a GET or HEAD takes no body\n",
             &[],
-            true,
         );
     }
     let head_only = method == "HEAD";
     match path {
         "/" | "/index.html" => respond(
-            &mut stream,
+            stream,
             "200 OK",
             "text/html; charset=utf-8",
             INDEX.as_bytes(),
@@ -272,7 +457,7 @@ fn serve(stream: &TcpStream, site: &Site) -> std::io::Result<()> {
             head_only,
         ),
         "/viewer.js" => respond(
-            &mut stream,
+            stream,
             "200 OK",
             "text/javascript; charset=utf-8",
             SCRIPT.as_bytes(),
@@ -280,7 +465,7 @@ fn serve(stream: &TcpStream, site: &Site) -> std::io::Result<()> {
             head_only,
         ),
         "/sfcomp_viewer.wasm" => respond(
-            &mut stream,
+            stream,
             "200 OK",
             "application/wasm",
             &site.wasm,
@@ -289,7 +474,7 @@ fn serve(stream: &TcpStream, site: &Site) -> std::io::Result<()> {
         ),
         "/model.sfc" => match &site.model {
             Some((name, bytes)) => respond(
-                &mut stream,
+                stream,
                 "200 OK",
                 "application/octet-stream",
                 bytes,
@@ -297,7 +482,7 @@ fn serve(stream: &TcpStream, site: &Site) -> std::io::Result<()> {
                 head_only,
             ),
             None => respond(
-                &mut stream,
+                stream,
                 "404 Not Found",
                 "text/plain",
                 b"no --model given\n",
@@ -306,7 +491,7 @@ fn serve(stream: &TcpStream, site: &Site) -> std::io::Result<()> {
             ),
         },
         _ => respond(
-            &mut stream,
+            stream,
             "404 Not Found",
             "text/plain",
             b"not found\n",
@@ -317,7 +502,7 @@ fn serve(stream: &TcpStream, site: &Site) -> std::io::Result<()> {
 }
 
 fn respond(
-    stream: &mut impl Write,
+    stream: &mut (impl Write + ?Sized),
     status: &str,
     kind: &str,
     body: &[u8],
