@@ -177,8 +177,7 @@ impl<W: Write> TraceWriter<W> {
 /// first, a reader such as `cat` would see its writers drop to none (EOF) and
 /// leave, and the real open would then wait for ever.
 fn open_special(path: &Path) -> io::Result<File> {
-    // `File::create`'s flags: a symlink to a regular file lands here too, and
-    // its target must be truncated, not overwritten from the start.
+    // `File::create`'s flags, as a shell's `>` opens a device or a FIFO.
     let open = || File::create(path);
     #[cfg(unix)]
     {
@@ -287,13 +286,10 @@ impl TraceFile {
             });
         }
         let is_dir_path = path.as_os_str().as_encoded_bytes().ends_with(b"/");
-        // The file a link leads to is replaced, not the link.
-        let target = if is_dir_path {
-            path.to_path_buf()
-        } else {
-            follow_links(path)?
-        };
-        let existing = match std::fs::symlink_metadata(&target) {
+        // `metadata` follows links, also the kernel's magic ones
+        // (`/dev/fd/N` onto a pipe), which `read_link` cannot resolve to a
+        // path: what is no regular file is written through the path given.
+        let existing = match std::fs::metadata(path) {
             Ok(m) => Some(m),
             Err(e) if e.kind() == io::ErrorKind::NotFound && !is_dir_path => None,
             Err(e) => return Err(e),
@@ -303,12 +299,15 @@ impl TraceFile {
                 Err(io::Error::other("is a directory, not a file"))
             }
             Some(m) if !m.file_type().is_file() => Ok(Self {
-                file: Some(open_special(&target)?),
-                path: target,
+                file: Some(open_special(path)?),
+                path: path.to_path_buf(),
                 temp: None,
                 onto_stdout: false,
             }),
             regular => {
+                // The regular file a link leads to (or is to create) is
+                // replaced, not the link.
+                let target = follow_links(path)?;
                 if regular.is_some() {
                     // A file this process may not write (mode 0444) is not
                     // replaced behind its back, as a rename alone would.

@@ -930,10 +930,32 @@ fn a_trace_onto_stderr_appends_to_its_file() {
     assert!(
         text.starts_with("PRECIOUS\nepisode,tick,"),
         "{}",
-        &text[..200]
+        text.chars().take(200).collect::<String>()
     );
     // The report went to stdout, as without a trace.
     assert!(String::from_utf8_lossy(&out.stdout).contains("timing"));
+}
+
+/// `--trace /dev/fd/3` onto a pipe (as `>(cmd)` gives) is written through
+/// the descriptor: the kernel's link names no path to follow.
+#[test]
+fn a_trace_onto_an_inherited_pipe_descriptor_is_written_through() {
+    let model = pm2d();
+    let out = Command::new("sh")
+        .arg("-c")
+        .arg("exec \"$0\" \"$@\" 3>&1 1>/dev/null")
+        .arg(env!("CARGO_BIN_EXE_sfcomp-firmware-sim"))
+        .args(["run", "--model", model.to_str().unwrap(), "--episodes", "1"])
+        .args(["--trace", "/dev/fd/3"])
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).starts_with("episode,tick,"));
 }
 
 /// A trace name as long as a folder takes (255 bytes) still gets its

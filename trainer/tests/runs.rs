@@ -727,8 +727,23 @@ fn eval_and_resume_check_the_finished_runs_files_they_read() {
     refused(
         EXIT_USAGE,
         &["eval", "--run", &r],
-        &["model.sfc", "more than 256 MiB"],
+        &["model.sfc", "not a regular file"],
     );
+    std::fs::remove_file(&model).unwrap();
+    // A FIFO would be waited on for ever; a dangling link is no model either.
+    assert!(Command::new("mkfifo")
+        .arg(&model)
+        .status()
+        .unwrap()
+        .success());
+    refused(
+        EXIT_USAGE,
+        &["eval", "--run", &r],
+        &["model.sfc", "not a regular file"],
+    );
+    std::fs::remove_file(&model).unwrap();
+    std::os::unix::fs::symlink("gone.sfc", &model).unwrap();
+    refused(EXIT_USAGE, &["eval", "--run", &r], &["model.sfc"]);
     std::fs::remove_file(&model).unwrap();
     std::fs::create_dir(&model).unwrap();
     refused(EXIT_USAGE, &["eval", "--run", &r], &["model.sfc"]);

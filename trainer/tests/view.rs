@@ -155,19 +155,30 @@ fn a_request_for_another_host_is_refused() {
     for foreign in [
         "evil.example".to_string(),
         format!("evil.example:{port}"),
-        "127.0.0.1:1".to_string(),
         format!("localhost.evil.example:{port}"),
+        format!("127.0.0.1:{port}.evil.example"),
+        format!("localhost:{port}@evil.example"),
     ] {
         assert_eq!(get(Some(&foreign)), "HTTP/1.1 403 Forbidden", "{foreign}");
     }
+    // Any port: an SSH tunnel (`ssh -L 9000:localhost:PORT`) puts its own.
     for ours in [
         format!("127.0.0.1:{port}"),
         format!("localhost:{port}"),
         format!("LOCALHOST:{port}"),
+        "localhost:9000".to_string(),
+        "[::1]:9000".to_string(),
     ] {
         assert_eq!(get(Some(&ours)), "HTTP/1.1 200 OK", "{ours}");
     }
     assert_eq!(get(None), "HTTP/1.1 200 OK");
+    // Two Host headers: which one names the server is unknown.
+    let raw = raw_answer(
+        &server.addr,
+        format!("GET /model.sfc HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nHost: evil.example\r\n\r\n")
+            .as_bytes(),
+    );
+    assert!(text(&raw).starts_with("HTTP/1.1 400 Bad Request"));
 }
 
 /// A request line or header past 8 KiB, or past 100 headers, is answered

@@ -307,7 +307,8 @@ enum Request {
     },
     /// The connection closed before a request.
     Nothing,
-    /// Past [`LINE_BYTES`] or [`MAX_HEADERS`]: the status to answer.
+    /// Past [`LINE_BYTES`] or [`MAX_HEADERS`], or two `Host` headers: the
+    /// status to answer.
     TooLarge(&'static str),
 }
 
@@ -324,7 +325,7 @@ fn read_request(reader: &mut impl BufRead) -> std::io::Result<Request> {
     if !line.ends_with(b"\n") && line.len() > LINE_BYTES {
         return Ok(Request::TooLarge("414 URI Too Long"));
     }
-    let (mut host, mut body) = (None, false);
+    let (mut host, mut body, mut hosts) = (None, false, 0);
     for _ in 0..MAX_HEADERS {
         let mut h = Vec::new();
         reader
@@ -335,13 +336,20 @@ fn read_request(reader: &mut impl BufRead) -> std::io::Result<Request> {
             return Ok(Request::TooLarge("431 Request Header Fields Too Large"));
         }
         if h.trim_ascii().is_empty() {
+            if hosts > 1 {
+                // RFC 9112: which one names the server is unknown.
+                return Ok(Request::TooLarge("400 Bad Request"));
+            }
             return Ok(Request::Read { line, host, body });
         }
         let h = String::from_utf8_lossy(&h);
         if let Some((name, value)) = h.split_once(':') {
             let (name, value) = (name.trim().to_ascii_lowercase(), value.trim());
             match name.as_str() {
-                "host" => host = Some(value.to_ascii_lowercase()),
+                "host" => {
+                    hosts += 1;
+                    host = Some(value.to_ascii_lowercase());
+                }
                 "content-length" => body |= value != "0",
                 "transfer-encoding" => body = true,
                 _ => {}
@@ -351,22 +359,32 @@ fn read_request(reader: &mut impl BufRead) -> std::io::Result<Request> {
     Ok(Request::TooLarge("431 Request Header Fields Too Large"))
 }
 
-/// Whether a `Host` header names this server as a page of its own would:
-/// on a loopback address, only `localhost`, `127.0.0.1` or `[::1]` with the
-/// port. A page of another site that made its name resolve to 127.0.0.1 (DNS
-/// rebinding) sends its own name, and must not read the model. Off loopback
-/// the viewer is exposed on purpose (`--host`), by whatever name reaches it.
+/// Whether a `Host` header names this server by a loopback name: on a
+/// loopback address only `localhost`, `127.0.0.1`, `[::1]` or the address it
+/// listens on, with any port (an SSH tunnel or an editor's port forwarding
+/// puts its own). A page of another site that made its name resolve to
+/// 127.0.0.1 (DNS rebinding) sends its own name, and must not read the
+/// model. Off loopback the viewer is exposed on purpose (`--host`), by
+/// whatever name reaches it.
 fn host_allowed(host: &str, bound: SocketAddr) -> bool {
     if !bound.ip().is_loopback() {
         return true;
     }
-    let port = bound.port();
-    let (name, given) = match host.rsplit_once(':') {
-        Some((n, p)) if !n.is_empty() && !p.contains(']') => (n, p.parse::<u16>().ok()),
-        _ => (host, None),
+    let name = match host.rsplit_once(':') {
+        // `[::1]` has colons of its own; a port is digits after the last one.
+        Some((n, p)) if !p.contains(']') => {
+            if p.is_empty() || !p.bytes().all(|b| b.is_ascii_digit()) {
+                return false;
+            }
+            n
+        }
+        _ => host,
     };
-    let port_ok = given == Some(port) || (given.is_none() && port == 80);
-    port_ok && matches!(name, "localhost" | "127.0.0.1" | "[::1]")
+    let own = match bound.ip() {
+        IpAddr::V4(ip) => ip.to_string(),
+        IpAddr::V6(ip) => format!("[{ip}]"),
+    };
+    matches!(name, "localhost" | "127.0.0.1" | "[::1]") || name == own
 }
 
 /// Answers one request (HTTP/1.1, GET and HEAD), then closes the connection.
@@ -425,8 +443,7 @@ fn answer(
     }
     if let Some(h) = host.as_deref().filter(|h| !host_allowed(h, bound)) {
         let message = format!(
-            "this viewer answers to localhost:{0} and 127.0.0.1:{0}, not to {h}\n",
-            bound.port()
+            "this viewer answers to localhost, 127.0.0.1 and [::1] (with a port), not to {h}\n"
         );
         return text(stream, "403 Forbidden", message.as_bytes(), &[]);
     }

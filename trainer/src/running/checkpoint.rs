@@ -261,19 +261,9 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
         }
         fail(e)
     };
-    // A file in the way is replaced only where this process may write it (a
-    // rename alone would replace a mode-0444 file), and keeps its permissions
-    // (a private 0600 file stays private).
-    let replaced = match std::fs::metadata(&target) {
-        Ok(m) => {
-            std::fs::OpenOptions::new()
-                .write(true)
-                .open(&target)
-                .map_err(fail)?;
-            Some(m.permissions())
-        }
-        Err(_) => None,
-    };
+    // The file replaced keeps its permissions (a private 0600 file stays
+    // private).
+    let replaced = std::fs::metadata(&target).ok().map(|m| m.permissions());
     std::fs::create_dir_all(dir).map_err(|e| undo(not_a_folder(dir).unwrap_or(e)))?;
     let (file, tmp) = create_temp(dir, name).map_err(undo)?;
     if let Some(p) = replaced {
@@ -286,6 +276,25 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
         return Err(undo(e));
     }
     sync_dir_io(dir).map_err(fail)
+}
+
+/// [`write_atomic`] of a file the user named (`export -o`, `import-torch
+/// -o`): one this process may not write (mode 0444) is refused, as a shell's
+/// `>` would be, instead of being replaced by the rename. The run's own files
+/// go through [`write_atomic`] alone: a run folder made read-only by its
+/// owner, or a umask of 0222, must not stop a training.
+///
+/// # Errors
+/// As [`write_atomic`]; [`CheckpointError::Write`] for a file that cannot be
+/// opened for writing.
+pub fn write_output(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+    if std::fs::metadata(path).is_ok_and(|m| m.is_file()) {
+        std::fs::OpenOptions::new()
+            .write(true)
+            .open(path)
+            .map_err(|e| CheckpointError::Write(path.to_path_buf(), e))?;
+    }
+    write_atomic(path, bytes)
 }
 
 /// Where a folder of `dir` is a file, the error that says which: the OS's
@@ -742,7 +751,9 @@ pub fn save(
 fn read(path: &Path, limit: u64) -> Result<Vec<u8>, CheckpointError> {
     let file =
         std::fs::File::open(path).map_err(|e| CheckpointError::Read(path.to_path_buf(), e))?;
-    let mut v = Vec::new();
+    // A size hint, so that a buffer of gigabytes is not grown by doubling.
+    let hint = file.metadata().map_or(0, |m| m.len()).min(limit);
+    let mut v = Vec::with_capacity(usize::try_from(hint).unwrap_or(0).saturating_add(1));
     std::io::Read::read_to_end(
         &mut std::io::Read::take(file, limit.saturating_add(1)),
         &mut v,

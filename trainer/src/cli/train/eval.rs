@@ -75,13 +75,24 @@ pub fn run_eval(args: &EvalArgs) -> Res {
     let (blob, source) = if args.best {
         // The same checks as `export --best`: this run's recorded best, no other file.
         (train::best_of_run(&cfg, &args.run)?, "best.sfc")
-    } else if args.checkpoint || !model.exists() {
-        // An unfinished run has no model.sfc; one that is there but no blob
-        // (a folder, a link to /dev/zero) is refused below, not passed over.
+    } else if args.checkpoint
+        || matches!(std::fs::symlink_metadata(&model), Err(e) if e.kind() == std::io::ErrorKind::NotFound)
+    {
         (train::export_run(&run_cfg, &args.run)?, "checkpoint")
     } else {
+        // An unfinished run has no model.sfc; one that is there but no blob
+        // (a folder, a FIFO, a dangling link, a link to /dev/zero) is
+        // refused naming it, not passed over for the checkpoint.
+        let regular = std::fs::metadata(&model).and_then(|m| {
+            if m.is_file() {
+                Ok(())
+            } else {
+                Err(std::io::Error::other("not a regular file"))
+            }
+        });
         (
-            crate::input::read_file(&model, crate::input::BLOB_BYTES)
+            regular
+                .and_then(|()| crate::input::read_file(&model, crate::input::BLOB_BYTES))
                 .map_err(|e| CliError::Read(model.clone(), e))?,
             "model.sfc",
         )

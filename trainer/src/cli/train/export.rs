@@ -162,7 +162,7 @@ pub fn run_export(args: &ExportArgs) -> Res {
         }
     };
     let Some(t) = target else {
-        checkpoint::write_atomic(&output, &blob)?;
+        checkpoint::write_output(&output, &blob)?;
         let said = format!("wrote {} ({} bytes, {what})", output.display(), blob.len());
         report_written(&output, &said);
         return Ok(());
@@ -179,7 +179,7 @@ pub fn run_export(args: &ExportArgs) -> Res {
         ),
         _ => (image.clone(), "slot image"),
     };
-    checkpoint::write_atomic(&output, &bytes)?;
+    checkpoint::write_output(&output, &bytes)?;
     let at = match t.board {
         Some(b) => format!(
             "slot {} of {} at {:#010x}",

@@ -98,8 +98,15 @@ pub fn run(args: &ActArgs) -> Result<(), Box<dyn std::error::Error>> {
         read_text(&args.input, ACT_INPUT_BYTES)
             .map_err(|e| Failure::Input(format!("input {}: {e}", args.input.display())))?
     };
-    let input =
-        parse_input(&text).map_err(|e| Failure::Input(format!("{}: {e}", args.input.display())))?;
+    // Named as every input error here is: `input FILE: ...` or `standard input: ...`.
+    let named = |m: &dyn std::fmt::Display| {
+        if args.input.as_os_str() == "-" {
+            Failure::Input(format!("standard input: {m}"))
+        } else {
+            Failure::Input(format!("input {}: {m}", args.input.display()))
+        }
+    };
+    let input = parse_input(&text).map_err(|e| named(&e))?;
     let opts = ActOptions {
         rule: args.rule.map(RuleChoice::from),
         mode: match args.mode {
@@ -114,11 +121,7 @@ pub fn run(args: &ActArgs) -> Result<(), Box<dyn std::error::Error>> {
     };
     let out = act(&blob, &input, &opts).map_err(|e| match e {
         ActError::Blob(b) => Failure::Refused(format!("{}: {b}", args.model.display())),
-        // Named as the reading of the file names it (`-`: standard input).
-        ActError::Input(m) if args.input.as_os_str() == "-" => {
-            Failure::Input(format!("standard input: {m}"))
-        }
-        ActError::Input(m) => Failure::Input(format!("input {}: {m}", args.input.display())),
+        ActError::Input(m) => named(&m),
         other => Failure::Input(other.to_string()),
     })?;
     if out.kind == "sac" && input.w.is_some() {

@@ -681,7 +681,7 @@ pub fn run(args: &ImportArgs) -> Result<(), Box<dyn std::error::Error>> {
     let imported = import(&cfg)?;
     // Atomic, as a full disk must leave neither a truncated blob nor a
     // destroyed older file; a failure is no bad input (exit 1).
-    crate::running::checkpoint::write_atomic(&args.output, &imported.blob)?;
+    crate::running::checkpoint::write_output(&args.output, &imported.blob)?;
     eprintln!(
         "wrote {}: {} model, {}/{}, {} tensors, {} bytes",
         args.output.display(),
