@@ -63,6 +63,17 @@ fn serve(args: &[&str]) -> Server {
     }
 }
 
+/// The server of `setup`'s folder, starting with its blob `m.sfc`.
+fn serve_model(dir: &std::path::Path) -> Server {
+    let model = dir.join("m.sfc");
+    serve(&[
+        "--assets",
+        dir.to_str().unwrap(),
+        "--model",
+        model.to_str().unwrap(),
+    ])
+}
+
 /// Status line, headers and body of one request.
 fn request(addr: &str, method: &str, path: &str) -> (String, String, Vec<u8>) {
     let mut s = TcpStream::connect(addr).unwrap();
@@ -83,13 +94,7 @@ fn request(addr: &str, method: &str, path: &str) -> (String, String, Vec<u8>) {
 #[test]
 fn it_serves_the_page_the_module_and_the_model() {
     let (dir, blob) = setup("view-serve");
-    let model = dir.join("m.sfc");
-    let server = serve(&[
-        "--assets",
-        dir.to_str().unwrap(),
-        "--model",
-        model.to_str().unwrap(),
-    ]);
+    let server = serve_model(&dir);
     assert!(server.addr.starts_with("127.0.0.1:"), "{}", server.addr);
     let (status, headers, body) = request(&server.addr, "GET", "/");
     assert_eq!(status, "HTTP/1.1 200 OK");
@@ -136,13 +141,7 @@ fn raw_answer(addr: &str, send: &[u8]) -> Vec<u8> {
 #[test]
 fn a_request_for_another_host_is_refused() {
     let (dir, _) = setup("view-host");
-    let model = dir.join("m.sfc");
-    let server = serve(&[
-        "--assets",
-        dir.to_str().unwrap(),
-        "--model",
-        model.to_str().unwrap(),
-    ]);
+    let server = serve_model(&dir);
     let port = server.addr.rsplit(':').next().unwrap().to_string();
     let get = |host: Option<&str>| {
         let host = host.map_or(String::new(), |h| format!("Host: {h}\r\n"));
@@ -313,13 +312,7 @@ fn a_port_in_use_is_named() {
 #[test]
 fn it_keeps_serving_after_whoever_read_the_address_closed_its_output() {
     let (dir, _) = setup("view-closed-stdout");
-    let model = dir.join("m.sfc");
-    let mut server = serve(&[
-        "--assets",
-        dir.to_str().unwrap(),
-        "--model",
-        model.to_str().unwrap(),
-    ]);
+    let mut server = serve_model(&dir);
     // Close the pipe: the server prints nothing after its banner, so it lives on.
     server.stdout = None;
     std::thread::sleep(std::time::Duration::from_millis(200));
