@@ -285,23 +285,25 @@ pub fn check_storage_url(url: &str) -> Result<(), TuneError> {
 
 /// `url` with the password replaced by `***`.
 pub fn hide_password(url: &str) -> String {
-    if let Some((scheme, rest)) = url.split_once("://") {
-        if let Some((cred, host)) = rest.rsplit_once('@') {
-            if let Some((user, _)) = cred.split_once(':') {
-                return format!("{scheme}://{user}:***@{host}");
-            }
-        }
+    match credentials(url) {
+        Some((scheme, user, _, host)) => format!("{scheme}://{user}:***@{host}"),
+        None => url.to_string(),
     }
-    url.to_string()
 }
 
 /// The password of a storage URL (`scheme://user:password@host/...`), if it
 /// has a non-empty one.
 pub fn password(url: &str) -> Option<&str> {
-    let (_, rest) = url.split_once("://")?;
-    let (cred, _) = rest.rsplit_once('@')?;
-    let (_, password) = cred.split_once(':')?;
-    (!password.is_empty()).then_some(password)
+    credentials(url).and_then(|(_, _, p, _)| (!p.is_empty()).then_some(p))
+}
+
+/// `scheme://user:password@host...` as its scheme, user, password and the
+/// rest; `None` for a URL without `user:` credentials.
+fn credentials(url: &str) -> Option<(&str, &str, &str, &str)> {
+    let (scheme, rest) = url.split_once("://")?;
+    let (cred, host) = rest.rsplit_once('@')?;
+    let (user, password) = cred.split_once(':')?;
+    Some((scheme, user, password, host))
 }
 
 /// Refuses `study` on `storage` in a folder that holds another study (its
