@@ -31,7 +31,11 @@ pub const ACT_INPUT_BYTES: u64 = 16 << 20;
 /// # Errors
 /// The read's, or [`io::ErrorKind::InvalidData`] past the limit.
 pub fn read_limited(r: impl Read, limit: u64) -> io::Result<Vec<u8>> {
-    let mut v = Vec::new();
+    read_into(r, limit, Vec::new())
+}
+
+/// [`read_limited`] into `v` (reserved by the caller).
+fn read_into(r: impl Read, limit: u64, mut v: Vec<u8>) -> io::Result<Vec<u8>> {
     r.take(limit.saturating_add(1)).read_to_end(&mut v)?;
     if v.len() as u64 > limit {
         return Err(io::Error::new(
@@ -50,7 +54,29 @@ pub fn read_limited(r: impl Read, limit: u64) -> io::Result<Vec<u8>> {
 /// # Errors
 /// As [`read_limited`], or the open's.
 pub fn read_file(path: &Path, limit: u64) -> io::Result<Vec<u8>> {
-    read_limited(std::fs::File::open(path)?, limit)
+    let file = std::fs::File::open(path)?;
+    // A size hint, so that a file of gigabytes is not read by doubling.
+    let hint = file.metadata().map_or(0, |m| m.len()).min(limit);
+    let v = Vec::with_capacity(usize::try_from(hint).unwrap_or(0).saturating_add(1));
+    read_into(file, limit, v)
+}
+
+/// `Ok` for a regular file (through links), else an error saying what is
+/// there: a FIFO would be waited on for ever, a device read without end.
+///
+/// # Errors
+/// The path's metadata, or "it is a folder" / "not a regular file".
+pub fn regular_file(path: &Path) -> io::Result<()> {
+    let m = std::fs::metadata(path)?;
+    if m.is_file() {
+        Ok(())
+    } else {
+        Err(io::Error::other(if m.is_dir() {
+            "it is a folder"
+        } else {
+            "not a regular file"
+        }))
+    }
 }
 
 /// The text file at `path` (UTF-8), unless it holds more than `limit` bytes.

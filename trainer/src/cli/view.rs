@@ -86,7 +86,7 @@ fn read_site(args: &ViewArgs) -> Result<Site, Failure> {
         })?,
     };
     let wasm_path = dir.join(WASM);
-    let wasm = regular_file(&wasm_path)
+    let wasm = crate::input::regular_file(&wasm_path)
         .and_then(|()| crate::input::read_file(&wasm_path, WASM_BYTES))
         .map_err(|e| {
             Failure::Input(format!(
@@ -112,24 +112,9 @@ fn name_of(p: &Path) -> String {
         .map_or_else(|| "model.sfc".into(), |n| n.to_string_lossy().into_owned())
 }
 
-/// `Ok` for a regular file (through links): a FIFO would be waited on for
-/// ever before the server starts, a device read without end.
-fn regular_file(p: &Path) -> std::io::Result<()> {
-    let m = std::fs::metadata(p)?;
-    if m.is_file() {
-        Ok(())
-    } else {
-        Err(std::io::Error::other(if m.is_dir() {
-            "it is a folder"
-        } else {
-            "not a regular file"
-        }))
-    }
-}
-
 /// The blob, checked by the core's loader before anything is served.
 fn read_model(p: &Path) -> Result<Vec<u8>, Failure> {
-    let bytes = regular_file(p)
+    let bytes = crate::input::regular_file(p)
         .and_then(|()| crate::input::read_file(p, crate::input::BLOB_BYTES))
         .map_err(|e| Failure::Input(format!("cannot read --model {}: {e}", p.display())))?;
     OwnedBlob::parse(&bytes).map_err(|e| {

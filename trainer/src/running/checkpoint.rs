@@ -749,20 +749,14 @@ pub fn save(
 /// The file at `path`, unless it holds more than `limit` bytes
 /// ([`CheckpointError::TooLarge`]).
 fn read(path: &Path, limit: u64) -> Result<Vec<u8>, CheckpointError> {
-    let file =
-        std::fs::File::open(path).map_err(|e| CheckpointError::Read(path.to_path_buf(), e))?;
-    // A size hint, so that a buffer of gigabytes is not grown by doubling.
-    let hint = file.metadata().map_or(0, |m| m.len()).min(limit);
-    let mut v = Vec::with_capacity(usize::try_from(hint).unwrap_or(0).saturating_add(1));
-    std::io::Read::read_to_end(
-        &mut std::io::Read::take(file, limit.saturating_add(1)),
-        &mut v,
-    )
-    .map_err(|e| CheckpointError::Read(path.to_path_buf(), e))?;
-    if v.len() as u64 > limit {
-        return Err(CheckpointError::TooLarge(path.to_path_buf(), limit));
-    }
-    Ok(v)
+    crate::input::read_file(path, limit).map_err(|e| {
+        // InvalidData: past the limit (`input::read_limited`).
+        if e.kind() == std::io::ErrorKind::InvalidData {
+            CheckpointError::TooLarge(path.to_path_buf(), limit)
+        } else {
+            CheckpointError::Read(path.to_path_buf(), e)
+        }
+    })
 }
 
 /// The largest manifest read: its JSON holds the run's config (at most the

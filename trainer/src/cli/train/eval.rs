@@ -83,15 +83,8 @@ pub fn run_eval(args: &EvalArgs) -> Res {
         // An unfinished run has no model.sfc; one that is there but no blob
         // (a folder, a FIFO, a dangling link, a link to /dev/zero) is
         // refused naming it, not passed over for the checkpoint.
-        let regular = std::fs::metadata(&model).and_then(|m| {
-            if m.is_file() {
-                Ok(())
-            } else {
-                Err(std::io::Error::other("not a regular file"))
-            }
-        });
         (
-            regular
+            crate::input::regular_file(&model)
                 .and_then(|()| crate::input::read_file(&model, crate::input::BLOB_BYTES))
                 .map_err(|e| CliError::Read(model.clone(), e))?,
             "model.sfc",
