@@ -168,17 +168,11 @@ fn resolve<const D: usize>(
     match task {
         TaskText::Named(t) => parse_task::<D>(t, info).map(|s| (s, t.trim().to_string())),
         TaskText::Weights(w) => {
-            // Exponent form past 1e7, as the messages write weights: 1e300
-            // would otherwise be quoted as 301 digits.
+            // As the messages write weights: 1e300 would otherwise be
+            // quoted as 301 digits.
             let text = w
                 .iter()
-                .map(|v| {
-                    if v.abs() >= 1e7 {
-                        format!("{v:e}")
-                    } else {
-                        v.to_string()
-                    }
-                })
+                .map(|&v| crate::tasks::weight_text(v))
                 .collect::<Vec<_>>()
                 .join(",");
             parse_weights::<D>(&text, info.env, info.features)

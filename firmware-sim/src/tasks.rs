@@ -113,9 +113,13 @@ pub fn parse_task<const D: usize>(text: &str, info: &ModelInfo<D>) -> Result<Tas
 }
 
 /// One weight for reports and messages: the exponent form for huge values,
-/// which Display would spell out in up to 39 digits (`3e38`).
-pub fn weight_text(v: f32) -> String {
-    if v.abs() >= 1e7 {
+/// which Display would spell out in up to 39 digits (`3e38`), or 309 for a
+/// schedule's f64 (`1e300`).
+pub fn weight_text<T>(v: T) -> String
+where
+    T: Copy + Into<f64> + std::fmt::Display + std::fmt::LowerExp,
+{
+    if v.into().abs() >= 1e7 {
         format!("{v:e}")
     } else {
         v.to_string()
