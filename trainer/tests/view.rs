@@ -271,22 +271,16 @@ fn a_missing_module_or_model_or_a_refused_blob_is_a_clear_error() {
     let fake = Scratch::new("view-errors-fake");
     std::fs::create_dir_all(&fake).unwrap();
     std::fs::write(fake.join("sfcomp_viewer.wasm"), b"<html>not found</html>").unwrap();
-    let out = sfcomp(&["view", "--port", "0", "--assets", fake.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(2));
-    assert!(
-        text(&out.stderr).contains("is no WebAssembly module"),
-        "{}",
-        text(&out.stderr)
-    );
+    let refused = |said: &str| {
+        let out = sfcomp(&["view", "--port", "0", "--assets", fake.to_str().unwrap()]);
+        assert_eq!(out.status.code(), Some(2));
+        let err = text(&out.stderr);
+        assert!(err.contains(said), "{err}");
+    };
+    refused("is no WebAssembly module");
     std::fs::remove_file(fake.join("sfcomp_viewer.wasm")).unwrap();
     std::os::unix::fs::symlink("/dev/zero", fake.join("sfcomp_viewer.wasm")).unwrap();
-    let out = sfcomp(&["view", "--port", "0", "--assets", fake.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(2));
-    assert!(
-        text(&out.stderr).contains("not a regular file"),
-        "{}",
-        text(&out.stderr)
-    );
+    refused("not a regular file");
 
     let bad = dir.join("bad.sfc");
     std::fs::write(&bad, &blob[..500]).unwrap();
