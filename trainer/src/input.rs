@@ -21,9 +21,10 @@ pub const BLOB_BYTES: u64 = 256 << 20;
 pub const METRICS_BYTES: u64 = 1 << 30;
 
 /// The largest `sfcomp act` input read: 16 MiB of JSON, about 250 000
-/// observation rows (more go through in several calls). Every row's
-/// diagnostics are held until the answer is printed, about a hundred times
-/// the input's size, so this also bounds the memory an answer takes.
+/// observation rows of full-precision numbers (more go through in several
+/// calls). Every row's diagnostics are held until the answer is written
+/// (docs/import-act.md has the measured peak), so this also bounds the memory
+/// an answer takes.
 pub const ACT_INPUT_BYTES: u64 = 16 << 20;
 
 /// All of `r`, unless it holds more than `limit` bytes.

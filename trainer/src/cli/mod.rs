@@ -139,9 +139,18 @@ pub fn main() -> ExitCode {
 /// and exits with code 1 (the commands print their answers at their end, so
 /// nothing is left half-done; a training's progress goes through its display).
 pub fn write_stdout(args: std::fmt::Arguments<'_>) {
+    write_stdout_with(|o| std::io::Write::write_fmt(o, args));
+}
+
+/// Writes a long answer to stdout through a buffer as `write` makes it (an
+/// answer of a gigabyte is not first built as one string), failing as
+/// [`write_stdout`] does.
+pub fn write_stdout_with(
+    write: impl FnOnce(&mut std::io::BufWriter<std::io::StdoutLock<'static>>) -> std::io::Result<()>,
+) {
     use std::io::Write;
-    let mut o = std::io::stdout().lock();
-    if let Err(e) = o.write_fmt(args).and_then(|()| o.flush()) {
+    let mut o = std::io::BufWriter::with_capacity(1 << 16, std::io::stdout().lock());
+    if let Err(e) = write(&mut o).and_then(|()| o.flush()) {
         eprintln!("error: cannot write to stdout: {e}");
         std::process::exit(i32::from(error::EXIT_FAILURE));
     }

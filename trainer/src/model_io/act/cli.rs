@@ -1,8 +1,9 @@
 //! The command line of `sfcomp act`.
 
+use std::io::Write;
 use std::path::PathBuf;
 
-use super::{act, parse_input, table, ActError, ActOptions, RuleChoice};
+use super::{act, parse_input, write_table, ActError, ActOptions, RuleChoice};
 use clap::{Args, ValueEnum};
 use sfcomp_core::EnvId;
 use sfcomp_core::{FeatureSet, Mode, Rule};
@@ -127,10 +128,13 @@ pub fn run(args: &ActArgs) -> Result<(), Box<dyn std::error::Error>> {
     if out.kind == "sac" && input.w.is_some() {
         eprintln!("note: SAC models act without a task; \"w\" was checked and not used");
     }
-    if args.json {
-        crate::outln!("{}", serde_json::to_string(&out)?);
-    } else {
-        crate::out!("{}", table(&out));
-    }
+    crate::cli::write_stdout_with(|o| {
+        if args.json {
+            serde_json::to_writer(&mut *o, &out)?;
+            writeln!(o)
+        } else {
+            write_table(&out, o)
+        }
+    });
     Ok(())
 }

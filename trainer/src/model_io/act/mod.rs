@@ -40,13 +40,15 @@ use sfcomp_core::{FeatureSet, Mode, ModelKind, Policy, PolicyError, Rule, Shape,
 
 mod cli;
 mod input;
+mod rows;
 mod table;
 #[cfg(test)]
 mod tests;
 
 pub use cli::{run, ActArgs, ModeArg, RuleArg};
 pub use input::parse_input;
-pub use table::table;
+pub use rows::{RowShape, Rows};
+pub use table::{table, write_table};
 
 /// The observations and tasks to act on.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -109,16 +111,6 @@ impl Default for ActOptions {
     }
 }
 
-/// `q` of a row: `[candidate][SF head]` (composition) or `Q(obs, action)` (SAC).
-#[derive(Clone, Debug, PartialEq, Serialize)]
-#[serde(untagged)]
-pub enum Q {
-    /// Composition: `Q[i][j] = Psi[i][j] . w`.
-    Matrix(Vec<Vec<f32>>),
-    /// SAC: `min(Q1, Q2)(obs, action)`.
-    Scalar(f32),
-}
-
 /// Actions and diagnostics, one entry per input row. Diagnostics a rule does
 /// not compute are `None` (left out of the JSON).
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
@@ -143,28 +135,29 @@ pub struct ActOutput {
     /// The networks' LayerNorm and activation switches, from the blob's header.
     pub networks: sfcomp_core::arch::Arch,
     /// `actions[row][action]`.
-    pub actions: Vec<Vec<f32>>,
-    /// `q[row][candidate][head]` (SF-GPI, SFCPI, DAC, DAC-GPI) or `q[row]` (SAC).
+    pub actions: Rows<f32>,
+    /// `q[row][candidate][head]` (SF-GPI, SFCPI, DAC, DAC-GPI: `Psi[i][j] . w`)
+    /// or `q[row]` (SAC: `min(Q1, Q2)(obs, action)`).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub q: Option<Vec<Q>>,
+    pub q: Option<Rows<f32>>,
     /// `impact[row][feature][action]`, the smoothed impact used (DAC, DAC-GPI).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub impact: Option<Vec<Vec<Vec<f32>>>>,
+    pub impact: Option<Rows<f32>>,
     /// `advantage[row][head][feature]`, before clipping (DAC, DAC-GPI).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub advantage: Option<Vec<Vec<Vec<f32>>>>,
+    pub advantage: Option<Rows<f32>>,
     /// `kappa[row][head][action]` (DAC, DAC-GPI).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub kappa: Option<Vec<Vec<Vec<f32>>>>,
+    pub kappa: Option<Rows<f32>>,
     /// `gating[row][head][action]` (MSF, SFCPI: the same for every action component; DAC).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub gating: Option<Vec<Vec<Vec<f32>>>>,
+    pub gating: Option<Rows<f32>>,
     /// `composed_std[row][action]` of the composed Gaussian (MSF, SFCPI, DAC).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub composed_std: Option<Vec<Vec<f32>>>,
+    pub composed_std: Option<Rows<f32>>,
     /// `chosen[row][action]`: head whose candidate gave each component (SF-GPI: all equal; DAC-GPI).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub chosen: Option<Vec<Vec<u8>>>,
+    pub chosen: Option<Rows<u8>>,
 }
 
 /// Why no actions were computed.
@@ -272,8 +265,16 @@ fn row_rng(seed: u64, row: usize) -> DefaultRng {
     sfcomp_core::rng::stream(seed, row as u64)
 }
 
-fn rows_of<const N: usize, const M: usize>(x: &[[f32; M]; N]) -> Vec<Vec<f32>> {
-    x.iter().map(|r| r.to_vec()).collect()
+/// Appends a `[N][M]` diagnostic to its rows, made at the first row.
+fn push_matrix<T: Copy, const N: usize, const M: usize>(to: &mut Option<Rows<T>>, x: &[[T; M]; N]) {
+    to.get_or_insert_with(|| Rows::new(RowShape::Matrix(N, M)))
+        .push_matrix(x);
+}
+
+/// Appends an `[N]` diagnostic to its rows, made at the first row.
+fn push_vector<T: Copy, const N: usize>(to: &mut Option<Rows<T>>, x: &[T; N]) {
+    to.get_or_insert_with(|| Rows::new(RowShape::Vector(N)))
+        .push(x);
 }
 
 /// Acts on every row through the core's one entry point, [`Policy::act`],
@@ -298,8 +299,7 @@ fn act_rows<const S: usize, const A: usize, const D: usize>(
         },
     );
     let mut run_rng = seeded(opts.seed);
-    let (mut q, mut impact, mut advantage, mut kappa) = (vec![], vec![], vec![], vec![]);
-    let (mut gating, mut composed_std, mut chosen) = (vec![], vec![], vec![]);
+    out.actions = Rows::new(RowShape::Vector(A));
     for (i, (obs, w)) in rows.iter().enumerate() {
         let mut fresh;
         let rng = if opts.sequence {
@@ -312,7 +312,7 @@ fn act_rows<const S: usize, const A: usize, const D: usize>(
         let a = agent
             .act(obs, w, opts.mode, rng)
             .map_err(|error| ActError::Compose { row: i, error })?;
-        out.actions.push(a.to_vec());
+        out.actions.push(&a);
         let Some(rule) = rule else {
             // SAC: the critics' value of the action taken, for the report.
             if let Policy::Sac(model) = &agent.policy {
@@ -321,35 +321,29 @@ fn act_rows<const S: usize, const A: usize, const D: usize>(
                     let error = ComposeError::NonFinite { stage: Stage::Q };
                     return Err(ActError::Compose { row: i, error });
                 }
-                q.push(Q::Scalar(qv));
+                out.q
+                    .get_or_insert_with(|| Rows::new(RowShape::Scalar))
+                    .push(&[qv]);
             }
             continue;
         };
         let d = agent.diagnostics();
         if rule != Rule::Msf {
-            q.push(Q::Matrix(rows_of(&d.q)));
+            push_matrix(&mut out.q, &d.q);
         }
         if rule.uses_impact() {
-            impact.push(rows_of(&d.impact));
-            advantage.push(rows_of(&d.advantage));
-            kappa.push(rows_of(&d.kappa));
+            push_matrix(&mut out.impact, &d.impact);
+            push_matrix(&mut out.advantage, &d.advantage);
+            push_matrix(&mut out.kappa, &d.kappa);
         }
         if matches!(rule, Rule::Msf | Rule::Sfcpi | Rule::Dac) {
-            gating.push(rows_of(&d.gating));
-            composed_std.push(d.composed_std.to_vec());
+            push_matrix(&mut out.gating, &d.gating);
+            push_vector(&mut out.composed_std, &d.composed_std);
         }
         if matches!(rule, Rule::SfGpi | Rule::DacGpi) {
-            chosen.push(d.chosen.to_vec());
+            push_vector(&mut out.chosen, &d.chosen);
         }
     }
-    let some = |v: Vec<Vec<Vec<f32>>>| (!v.is_empty()).then_some(v);
-    out.q = (!q.is_empty()).then_some(q);
-    out.impact = some(impact);
-    out.advantage = some(advantage);
-    out.kappa = some(kappa);
-    out.gating = some(gating);
-    out.composed_std = (!composed_std.is_empty()).then_some(composed_std);
-    out.chosen = (!chosen.is_empty()).then_some(chosen);
     Ok(())
 }
 

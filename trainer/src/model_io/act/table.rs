@@ -1,16 +1,28 @@
 //! The output of `sfcomp act` as a table for people.
 
-use super::{ActOutput, Q};
+use std::io::{self, Write};
 
-/// Prints an [`ActOutput`] as a table for people.
+use super::{ActOutput, RowShape};
+
+/// An [`ActOutput`] as a table for people (see [`write_table`]).
 pub fn table(out: &ActOutput) -> String {
-    use std::fmt::Write;
+    let mut s = Vec::new();
+    // Writing into a Vec cannot fail, and every piece written is a `str`.
+    let _ = write_table(out, &mut s);
+    String::from_utf8_lossy(&s).into_owned()
+}
+
+/// Writes an [`ActOutput`] as a table for people, a line per row as it goes
+/// (an answer of a million rows is not first built as one string).
+///
+/// # Errors
+/// The writer's.
+pub fn write_table(out: &ActOutput, s: &mut impl Write) -> io::Result<()> {
     let vec = |v: &[f32]| {
         let parts: Vec<String> = v.iter().map(|x| format!("{x:+.5}")).collect();
         format!("[{}]", parts.join(", "))
     };
-    let mut s = String::new();
-    let _ = writeln!(
+    writeln!(
         s,
         "{} model {}/{}, rule {}, {}{}, {}",
         out.kind,
@@ -28,9 +40,9 @@ pub fn table(out: &ActOutput) -> String {
         } else {
             "each row a fresh robot"
         }
-    );
+    )?;
     if out.networks != sfcomp_core::arch::Arch::REFERENCE {
-        let _ = writeln!(s, "networks: {} (not the reference's)", out.networks);
+        writeln!(s, "networks: {} (not the reference's)", out.networks)?;
     }
     let extra = match out.rule {
         "sfgpi" => "candidate  max q",
@@ -39,21 +51,21 @@ pub fn table(out: &ActOutput) -> String {
         "dac" => "composed std           max kappa",
         _ => "q",
     };
-    let _ = writeln!(s, "{:>4}  {:<28}  {extra}", "row", "action");
+    writeln!(s, "{:>4}  {:<28}  {extra}", "row", "action")?;
+    let max = |m: &[f32]| m.iter().fold(f32::NEG_INFINITY, |acc, x| acc.max(*x));
     for (i, a) in out.actions.iter().enumerate() {
+        use std::fmt::Write as _;
         let mut line = format!("{i:>4}  {:<28}", vec(a));
-        let max = |m: &[Vec<f32>]| {
-            m.iter()
-                .flatten()
-                .fold(f32::NEG_INFINITY, |acc, x| acc.max(*x))
-        };
-        let q = out.q.as_ref().and_then(|q| q.get(i));
-        let kappa = out.kappa.as_ref().and_then(|k| k.get(i)).map(|k| max(k));
-        let chosen = out.chosen.as_ref().and_then(|c| c.get(i));
-        let std = out.composed_std.as_ref().and_then(|c| c.get(i));
+        let q = out
+            .q
+            .as_ref()
+            .and_then(|q| q.row(i).map(|v| (q.shape(), v)));
+        let kappa = out.kappa.as_ref().and_then(|k| k.row(i)).map(max);
+        let chosen = out.chosen.as_ref().and_then(|c| c.row(i));
+        let std = out.composed_std.as_ref().and_then(|c| c.row(i));
         match out.rule {
             "sfgpi" => {
-                if let (Some(c), Some(Q::Matrix(q))) = (chosen, q) {
+                if let (Some(c), Some((_, q))) = (chosen, q) {
                     let _ = write!(line, "  {:<9}  {:+.5}", c[0], max(q));
                 }
             }
@@ -71,12 +83,12 @@ pub fn table(out: &ActOutput) -> String {
                 }
             }
             _ => {
-                if let Some(Q::Scalar(v)) = q {
+                if let Some((RowShape::Scalar, [v])) = q {
                     let _ = write!(line, "  {v:+.5}");
                 }
             }
         }
-        let _ = writeln!(s, "{}", line.trim_end());
+        writeln!(s, "{}", line.trim_end())?;
     }
     // The diagnostics this rule gives (the JSON fields that are present).
     let given: Vec<&str> = [
@@ -92,7 +104,7 @@ pub fn table(out: &ActOutput) -> String {
     .filter_map(|(name, present)| present.then_some(name))
     .collect();
     if out.kind == "composition" && !given.is_empty() {
-        let _ = writeln!(s, "(all diagnostics: {}: --json)", given.join(", "));
+        writeln!(s, "(all diagnostics: {}: --json)", given.join(", "))?;
     }
-    s
+    Ok(())
 }

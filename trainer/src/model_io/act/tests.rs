@@ -79,7 +79,8 @@ fn sac_blobs_act_with_their_policy() {
     let out = act(&b, &input, &opts(None)).unwrap();
     assert_eq!(out.rule, "sac");
     assert_eq!(out.actions.len(), 1);
-    assert!(matches!(out.q.as_deref(), Some([Q::Scalar(_)])));
+    let q = out.q.as_ref().unwrap();
+    assert_eq!((q.shape(), q.len()), (RowShape::Scalar, 1));
     let err = act(&b, &input, &opts(Some(RuleChoice::Compose(Rule::SfGpi)))).unwrap_err();
     assert!(err.to_string().contains("SAC model"));
     let sampled = ActOptions {
@@ -110,8 +111,8 @@ fn fresh_rows_do_not_depend_on_their_neighbours() {
     let det = opts(Some(RuleChoice::Compose(Rule::DacGpi)));
     let d2 = act(&b, &two, &det).unwrap();
     assert_eq!(
-        d2.impact.as_ref().unwrap()[0],
-        d2.impact.as_ref().unwrap()[1]
+        d2.impact.as_ref().unwrap().row(0),
+        d2.impact.as_ref().unwrap().row(1)
     );
     let seq = act(
         &b,
@@ -123,15 +124,16 @@ fn fresh_rows_do_not_depend_on_their_neighbours() {
     )
     .unwrap();
     assert_ne!(
-        seq.impact.as_ref().unwrap()[0],
-        seq.impact.as_ref().unwrap()[1],
+        seq.impact.as_ref().unwrap().row(0),
+        seq.impact.as_ref().unwrap().row(1),
         "the smoothed impact carries over in a sequence"
     );
     let e2 = act(&b, &two, &explore).unwrap();
     let e1 = act(&b, &one, &explore).unwrap();
-    assert_eq!(e2.actions[0], e1.actions[0]);
+    assert_eq!(e2.actions.row(0), e1.actions.row(0));
     assert_ne!(
-        e2.actions[0], e2.actions[1],
+        e2.actions.row(0),
+        e2.actions.row(1),
         "rows draw from their own streams"
     );
 }
