@@ -517,3 +517,63 @@ fn the_temporary_is_always_a_new_file() {
         "no temporary left"
     );
 }
+
+/// `-o -` is standard output, as for most Unix tools: the same bytes as a
+/// file would get, the "wrote" line on stderr, no file named `-`; a binary
+/// output onto a terminal is refused instead of filling the screen.
+#[test]
+fn a_dash_output_is_standard_output_and_no_binary_goes_to_a_terminal() {
+    let dir = Scratch::new("dash-output");
+    std::fs::create_dir_all(&dir).unwrap();
+    let run_in_dir = |args: &[std::ffi::OsString]| {
+        Command::new(env!("CARGO_BIN_EXE_sfcomp"))
+            .args(args)
+            .current_dir(&dir)
+            .output()
+            .unwrap()
+    };
+    let weights = golden_weights();
+    let cases = [
+        ("bin", export_args("bin", Path::new("-"))),
+        ("ihex", export_args("ihex", Path::new("-"))),
+        ("import", import_args(&weights, Path::new("-"))),
+    ];
+    for (what, args) in &cases {
+        let o = run_in_dir(args);
+        assert!(o.status.success(), "{what}: {}", text(&o.stderr));
+        let file = dir.join(format!("{what}.out"));
+        let to_file: Vec<std::ffi::OsString> = match *what {
+            "import" => import_args(&weights, &file),
+            f => export_args(f, &file),
+        };
+        assert!(run_in_dir(&to_file).status.success());
+        assert_eq!(o.stdout, std::fs::read(&file).unwrap(), "{what}");
+        assert!(text(&o.stderr).contains("wrote /dev/stdout"), "{what}");
+        assert!(!dir.join("-").exists(), "{what} wrote a file named -");
+        std::fs::remove_file(&file).unwrap();
+    }
+    // On a terminal (script(1) runs the command on a pseudo-terminal): the
+    // binary outputs are refused with exit 2, Intel HEX (text) is written.
+    for (what, args) in &cases {
+        let line: Vec<String> = std::iter::once(env!("CARGO_BIN_EXE_sfcomp").to_string())
+            .chain(args.iter().map(|a| a.to_string_lossy().into_owned()))
+            .collect();
+        let o = Command::new("script")
+            .args(["-qec", &line.join(" "), "/dev/null"])
+            .current_dir(&dir)
+            .output()
+            .expect("script(1), from util-linux");
+        let shown = text(&o.stdout);
+        if *what == "ihex" {
+            assert_eq!(o.status.code(), Some(0), "{shown}");
+            assert!(shown.starts_with(':'), "{shown}");
+        } else {
+            assert_eq!(o.status.code(), Some(2), "{what}: {shown}");
+            assert!(
+                shown.contains("standard output is a terminal") && shown.contains("-o FILE"),
+                "{what}: {shown}"
+            );
+        }
+        assert!(!dir.join("-").exists());
+    }
+}

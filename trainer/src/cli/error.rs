@@ -45,6 +45,9 @@ pub enum CliError {
     /// `sfcomp export` flags that do not go together.
     #[error("{0}")]
     ExportFlags(String),
+    /// `-o -` of a binary file onto a terminal.
+    #[error("-o -: standard output is a terminal, and {0} is binary: redirect it (-o - > FILE, or into a pipe) or give -o FILE")]
+    BinaryToTerminal(&'static str),
     /// `train --resume` with fewer episodes than the checkpoint has trained.
     #[error("--episodes {episodes} ends at step {}, before the checkpoint's step {at}: a run cannot be shortened; resume with --episodes {} or more, or without --episodes", *.episodes as u64 * u64::from(sfcomp_core::env::EPISODE_STEPS), .at.div_ceil(u64::from(sfcomp_core::env::EPISODE_STEPS)))]
     EpisodesBelowCheckpoint {

@@ -57,6 +57,23 @@ fn canon(p: &Path) -> Option<PathBuf> {
     })
 }
 
+/// The file that `-o PATH` names: `-` is standard output, as for most Unix
+/// tools (`./-` is a file of that name), refused for a binary `what` when
+/// standard output is a terminal, whose screen it would fill with bytes.
+///
+/// # Errors
+/// [`CliError::BinaryToTerminal`].
+pub fn output_path(path: &Path, binary: Option<&'static str>) -> Result<PathBuf, CliError> {
+    use std::io::IsTerminal;
+    if path.as_os_str() != "-" {
+        return Ok(path.to_path_buf());
+    }
+    match binary {
+        Some(what) if std::io::stdout().is_terminal() => Err(CliError::BinaryToTerminal(what)),
+        _ => Ok(PathBuf::from("/dev/stdout")),
+    }
+}
+
 /// Whether `path` is this process's stdout: the same file or pipe, however
 /// named (`/dev/stdout`, `/proc/self/fd/1`, or the file stdout is redirected
 /// to). The command's "wrote ..." line then goes to stderr, so that it does not

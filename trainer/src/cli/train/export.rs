@@ -62,7 +62,7 @@ pub struct ExportArgs {
     /// A blob file to write as a flash image (with --format bin or ihex), instead of a run's networks.
     #[arg(long, conflicts_with = "best")]
     pub blob: Option<PathBuf>,
-    /// File to write [default: model.sfc, model-slot-a.bin, model-slot-a.hex, after --format and --slot].
+    /// File to write (`-`: standard output) [default: model.sfc, model-slot-a.bin, model-slot-a.hex, after --format and --slot].
     #[arg(short, long)]
     pub output: Option<PathBuf>,
     /// Write the networks of the run's best evaluation (its best.sfc) instead of the latest checkpoint.
@@ -137,7 +137,15 @@ fn default_output(args: &ExportArgs) -> PathBuf {
 /// refuses, a blob too large for the slot, or an unwritable output.
 pub fn run_export(args: &ExportArgs) -> Res {
     let target = target(args)?;
-    let output = args.output.clone().unwrap_or_else(|| default_output(args));
+    let binary = match args.format {
+        Format::Sfc => Some("a blob"),
+        Format::Bin => Some("a slot image"),
+        Format::Ihex => None,
+    };
+    let output = match &args.output {
+        Some(o) => crate::model_io::output::output_path(o, binary)?,
+        None => default_output(args),
+    };
     let (blob, what) = match (&args.blob, &args.run) {
         (Some(path), _) => {
             let what = format!("the blob {}", path.display());

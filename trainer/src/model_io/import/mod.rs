@@ -632,7 +632,7 @@ pub struct ImportArgs {
     /// Model kind (default: SAC if critics are given, else composition).
     #[arg(long)]
     pub kind: Option<KindArg>,
-    /// Blob to write.
+    /// Blob to write (`-`: standard output).
     #[arg(short = 'o', long, value_name = "PATH")]
     pub output: PathBuf,
 }
@@ -677,14 +677,15 @@ pub fn run(args: &ImportArgs) -> Result<(), Box<dyn std::error::Error>> {
             (p.clone(), format!("{flag} {}", p.display()))
         })
         .collect();
-    crate::model_io::output::refuse_overwrite(&args.output, &inputs, &[])?;
+    let output = crate::model_io::output::output_path(&args.output, Some("a blob"))?;
+    crate::model_io::output::refuse_overwrite(&output, &inputs, &[])?;
     let imported = import(&cfg)?;
     // Atomic, as a full disk must leave neither a truncated blob nor a
     // destroyed older file; a failure is no bad input (exit 1).
-    crate::running::checkpoint::write_output(&args.output, &imported.blob)?;
+    crate::running::checkpoint::write_output(&output, &imported.blob)?;
     eprintln!(
         "wrote {}: {} model, {}/{}, {} tensors, {} bytes",
-        args.output.display(),
+        output.display(),
         imported.kind.name(),
         cfg.env,
         cfg.features,
