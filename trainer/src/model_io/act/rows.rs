@@ -107,10 +107,8 @@ struct Entry<'a, T> {
 impl<T: Serialize> Serialize for Entry<'_, T> {
     fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         match self.shape {
-            RowShape::Scalar => match self.values {
-                [v] => v.serialize(s),
-                _ => s.serialize_none(),
-            },
+            // A scalar row holds one value (`push` checks the size).
+            RowShape::Scalar => self.values.first().serialize(s),
             RowShape::Vector(_) => self.values.serialize(s),
             RowShape::Matrix(_, m) => {
                 let mut seq = s.serialize_seq(Some(self.values.len() / m.max(1)))?;
