@@ -276,16 +276,16 @@ fn an_interrupted_save_leaves_the_previous_checkpoint_current() {
 }
 
 fn spawn_train(run: &Path, extra: &[&str]) -> Child {
+    // A resume keeps its config.toml: it takes no preset.
+    let preset: &[&str] = if extra.contains(&"--resume") {
+        &[]
+    } else {
+        &["--preset", "tiny"]
+    };
     Command::new(env!("CARGO_BIN_EXE_sfcomp"))
-        .args([
-            "train",
-            "--preset",
-            "tiny",
-            "--out",
-            &s(run),
-            "--progress",
-            "lines",
-        ])
+        .arg("train")
+        .args(preset)
+        .args(["--out", &s(run), "--progress", "lines"])
         .args(["--set", "eval_robots=4"])
         .args(extra)
         .stdout(Stdio::piped())
@@ -911,4 +911,72 @@ fn a_resume_refuses_to_shorten_the_run_and_says_a_history_was_lost() {
     let m = train::read_metrics(&run).unwrap();
     assert_eq!(m.last().map(|m| m.step), Some(1000), "{m:?}");
     std::fs::remove_dir_all(&run).ok();
+}
+
+/// A checkpoint without its replay buffer (`save_buffer = false`, or removed
+/// as `sfcomp experiment` does) resumes from an empty buffer: said on stderr,
+/// and the updates wait for a warm-up's worth of transitions again.
+#[test]
+fn a_resume_without_the_replay_buffer_says_so_and_warms_up_again() {
+    let run = tmp("no-buffer");
+    let r = s(&run);
+    sfcomp_ok(&[
+        "train",
+        "--preset",
+        "tiny",
+        "--episodes",
+        "1",
+        "--set",
+        "save_buffer=false",
+        "--out",
+        &r,
+        "--progress",
+        "quiet",
+    ]);
+    let first = checkpoint::read_manifest(&run).unwrap();
+    let o = sfcomp_ok(&[
+        "train",
+        "--resume",
+        "--out",
+        &r,
+        "--episodes",
+        "2",
+        "--progress",
+        "quiet",
+    ]);
+    let err = text(&o.stderr);
+    assert!(
+        err.contains("holds no replay buffer") && err.contains("updates wait for 256 transitions"),
+        "{err}"
+    );
+    // One update per step once warm: the resumed episode waits as the first
+    // one did (without the wait it would update on each of its 500 steps).
+    let second = checkpoint::read_manifest(&run).unwrap();
+    let (a, b) = (first.state.updates, second.state.updates);
+    assert!(a > 0 && a < 500, "{a}");
+    assert_eq!(b - a, a);
+    std::fs::remove_dir_all(&run).ok();
+}
+
+/// An `--out` that is a link to nothing names the link and its target (the
+/// OS says only "File exists"), and creates neither.
+#[test]
+fn an_out_that_is_a_dangling_link_is_named_as_one() {
+    let dir = tmp("dangling-out");
+    std::fs::create_dir_all(&dir).unwrap();
+    let link = dir.join("run");
+    let target = dir.join("nowhere");
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    let o = sfcomp(&["train", "--preset", "tiny", "--out", &s(&link)]);
+    assert_eq!(o.status.code(), Some(i32::from(EXIT_FAILURE)));
+    let err = text(&o.stderr);
+    assert!(
+        err.contains(&format!(
+            "it is a link to {}, which does not exist",
+            target.display()
+        )),
+        "{err}"
+    );
+    assert!(!target.exists());
+    std::fs::remove_dir_all(&dir).ok();
 }

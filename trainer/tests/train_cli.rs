@@ -56,14 +56,53 @@ fn bad_config_and_arguments_give_clear_errors() {
     );
     run(&["--robots", "0"], &["field `robots`"]);
     run(&["--set", "gamma=1.5"], &["field `gamma`"]);
+    // Inside the range in f64, on its bound in the learner's f32.
+    for (set, field) in [
+        ("adam_beta1=0.99999999", "adam_beta1"),
+        ("adam_eps=1e-50", "adam_eps"),
+        ("tau=1e-50", "tau"),
+        ("dropout=0.999999999", "dropout"),
+    ] {
+        let a = with(&["--set", set]);
+        let a: Vec<&str> = a.iter().map(String::as_str).collect();
+        fails_with(&a, &[&format!("field `{field}`"), "in f32"]);
+    }
     run(
         &["--env", "pointer2d", "--features", "simple"],
         &["field `features`", "pointer2d", "regular"],
     );
     run(&["--set", "eval_task=moon"], &["field `eval_task`"]);
     run(&["--set", "robots"], &["key=value"]);
+    run(&["--set", "=3"], &["key=value"]);
+    // bench train names its flags' values in the report: a --set of one is refused.
+    fails_with(
+        &["bench", "train", "--set", "agent=sac"],
+        &["--set agent: give it as --agent"],
+    );
+    fails_with(
+        &["bench", "train", "--set", " robots = 4"],
+        &["--set robots: give it as --robots"],
+    );
+    fails_with(
+        &["bench", "train", "--loop-batch", "0"],
+        &["--loop-batch: 0"],
+    );
     fails_with(&["train", "--resume", "--out", &out], &["no checkpoint"]);
+    fails_with(
+        &["train", "--resume", "--out", &out, "--preset", "paper"],
+        &["--preset paper with --resume", "config.toml"],
+    );
     fails_with(&["eval", "--run", &out], &["config.toml"]);
+    // A run folder's config.toml at fault is named.
+    let bad = tmp("bad-config");
+    std::fs::create_dir_all(&bad).unwrap();
+    std::fs::write(bad.join("config.toml"), "bogus = 1\n").unwrap();
+    let named = format!(
+        "{}: unknown field `bogus`",
+        bad.join("config.toml").display()
+    );
+    fails_with(&["eval", "--run", &bad.display().to_string()], &[&named]);
+    std::fs::remove_dir_all(&bad).ok();
     // clap's own errors (exit 2) for unknown agents and envs.
     let o = sfcomp(&["train", "--agent", "ppo"]);
     assert_eq!(o.status.code(), Some(2));
@@ -294,5 +333,81 @@ fn a_finished_run_is_reported_as_finished_with_its_last_evaluation() {
     let so = text(&o.stdout);
     assert!(so.contains("eval: mean of 4 robots (seed 1000000)"), "{so}");
     assert!(so.contains("scale: random about -5183"), "{so}");
+    std::fs::remove_dir_all(&run).ok();
+}
+
+/// A stderr that cannot be written (its reader gone, as in `2>&1 | head -1`,
+/// or a full device) drops the progress lines: the run trains to its end and
+/// writes its files, where a panic used to exit 101 and lose the run.
+#[test]
+fn a_broken_stderr_drops_the_progress_and_the_run_finishes() {
+    for (name, full) in [("stderr-pipe", false), ("stderr-full", true)] {
+        let run = tmp(name);
+        let r = run.display().to_string();
+        let stderr = if full {
+            Stdio::from(std::fs::File::create("/dev/full").unwrap())
+        } else {
+            let (reader, writer) = std::io::pipe().unwrap();
+            drop(reader);
+            Stdio::from(writer)
+        };
+        let o = Command::new(env!("CARGO_BIN_EXE_sfcomp"))
+            .args(["train", "--preset", "tiny", "--episodes", "1"])
+            .args(["--out", &r, "--progress", "lines"])
+            .stderr(stderr)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{name}: {:?} {}",
+            o.status,
+            text(&o.stdout)
+        );
+        assert!(text(&o.stdout).contains("finished: 500 steps"), "{name}");
+        assert!(run.join("model.sfc").is_file(), "{name}");
+        assert!(run.join("checkpoint").is_dir(), "{name}");
+        std::fs::remove_dir_all(&run).ok();
+    }
+}
+
+/// GNU `timeout`, itself stopped with SIGTERM, sends SIGTERM to sfcomp and
+/// then again to sfcomp's process group: that is one signal passed on twice,
+/// and the run still checkpoints. (It used to exit at the echo, without one,
+/// whenever sfcomp had taken the first before the second came; the rule
+/// itself is tested in `cli::signals`.)
+#[test]
+fn sigterm_through_timeout_checkpoints_despite_its_echo() {
+    let run = tmp("term-timeout");
+    let r = run.display().to_string();
+    let child = Command::new("timeout")
+        .args([
+            "600",
+            env!("CARGO_BIN_EXE_sfcomp"),
+            "train",
+            "--preset",
+            "tiny",
+        ])
+        .args(["--episodes", "6", "--out", &r, "--progress", "lines"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("GNU timeout (coreutils)");
+    let t = Instant::now();
+    while !run.join("metrics.jsonl").exists() {
+        assert!(t.elapsed() < Duration::from_secs(60), "no first evaluation");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let killed = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let out = child.wait_with_output().unwrap();
+    let (so, se) = (text(&out.stdout), text(&out.stderr));
+    assert!(!se.contains("second signal"), "{se}");
+    assert_eq!(out.status.code(), Some(143), "{se}");
+    assert!(so.contains("stopped at step"), "{so}\n{se}");
+    assert!(run.join("checkpoint/manifest.json").is_file());
     std::fs::remove_dir_all(&run).ok();
 }

@@ -179,7 +179,7 @@ pub fn run_env_cli(args: &EnvBenchArgs) -> Result<(), Box<dyn std::error::Error>
         seed: args.seed,
     };
     let report = run_env(&cfg)?;
-    eprintln!(
+    crate::errln!(
         "env {} features {} robots {} threads {}: {} steps in {:.3} s",
         cfg.env,
         cfg.features,

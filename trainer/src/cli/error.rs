@@ -36,12 +36,26 @@ pub enum CliError {
         /// Bytes available.
         available: u64,
     },
+    /// `bench train --set` of a field that one of its flags sets.
+    #[error("--set {key}: give it as {flag}, whose value the report names")]
+    SetOfFlag {
+        /// The field.
+        key: String,
+        /// The flag that sets it.
+        flag: &'static str,
+    },
+    /// `bench train --loop-batch` out of range.
+    #[error("--loop-batch: {0} is not a mini-batch size (between 1 and {max})", max = crate::config::MAX_BATCH_SIZE)]
+    LoopBatch(usize),
     /// `bench train --batch-sizes` with a size outside the config's range.
     #[error("--batch-sizes: {0} is not a mini-batch size (batch_size must be between 1 and {max})", max = crate::config::MAX_BATCH_SIZE)]
     BatchSize(usize),
     /// An output path that is one of the command's inputs.
     #[error("{} is an input of this command (it reads {}); refusing to write over it", .0.display(), .1)]
     OutputIsInput(PathBuf, String),
+    /// `--preset` given to `train --resume`.
+    #[error("--preset {0} with --resume: a resumed run keeps the settings of its config.toml (it would train on without the preset); change only what may change (--episodes, --threads, --set eval_every=..., also_eval, save_buffer)")]
+    PresetOnResume(String),
     /// `sfcomp export` flags that do not go together.
     #[error("{0}")]
     ExportFlags(String),
@@ -142,6 +156,7 @@ pub fn exit_code(e: &(dyn std::error::Error + 'static)) -> u8 {
     if let Some(x) = e.downcast_ref::<X>() {
         return match x {
             X::Seeds(_)
+            | X::SetByExperiment(_)
             | X::NoAgents
             | X::FeatureSets { .. }
             | X::PrimitivesNeedComposition

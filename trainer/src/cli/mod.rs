@@ -12,6 +12,25 @@ macro_rules! outln {
     };
 }
 
+/// `eprintln!` that cannot panic: a note, warning or progress line that
+/// cannot be written (stderr closed, its `2>&1 | head` reader gone, a full
+/// device) is dropped, and the work it reports goes on to its checkpoint.
+/// (`eprintln!` panics there, exiting 101 and losing a training's last state.)
+#[macro_export]
+macro_rules! errln {
+    ($($arg:tt)*) => {
+        $crate::cli::write_stderr(format_args!("{}\n", format_args!($($arg)*)))
+    };
+}
+
+/// `eprint!` as [`errln!`].
+#[macro_export]
+macro_rules! err {
+    ($($arg:tt)*) => {
+        $crate::cli::write_stderr(format_args!($($arg)*))
+    };
+}
+
 /// `print!` for the commands' answers on stdout, as [`outln!`].
 #[macro_export]
 macro_rules! out {
@@ -123,13 +142,13 @@ pub fn main() -> ExitCode {
     // A bad kernel choice is refused before any work, not silently ignored.
     if let Err(e) = sfcomp_core::Kernel::from_env() {
         let value = std::env::var(sfcomp_core::Kernel::ENV).unwrap_or_default();
-        eprintln!("error: {}={value}: {e}", sfcomp_core::Kernel::ENV);
+        crate::errln!("error: {}={value}: {e}", sfcomp_core::Kernel::ENV);
         return ExitCode::from(error::EXIT_USAGE);
     }
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e}");
+            crate::errln!("error: {e}");
             ExitCode::from(error::exit_code(e.as_ref()))
         }
     }
@@ -142,6 +161,12 @@ pub fn write_stdout(args: std::fmt::Arguments<'_>) {
     write_stdout_with(|o| std::io::Write::write_fmt(o, args));
 }
 
+/// Writes to stderr for [`errln!`] and [`err!`], ignoring a failed write.
+pub fn write_stderr(args: std::fmt::Arguments<'_>) {
+    use std::io::Write;
+    let _ = std::io::stderr().lock().write_fmt(args);
+}
+
 /// Writes a long answer to stdout through a buffer as `write` makes it (an
 /// answer of a gigabyte is not first built as one string), failing as
 /// [`write_stdout`] does.
@@ -151,7 +176,7 @@ pub fn write_stdout_with(
     use std::io::Write;
     let mut o = std::io::BufWriter::with_capacity(1 << 16, std::io::stdout().lock());
     if let Err(e) = write(&mut o).and_then(|()| o.flush()) {
-        eprintln!("error: cannot write to stdout: {e}");
+        crate::errln!("error: cannot write to stdout: {e}");
         std::process::exit(i32::from(error::EXIT_FAILURE));
     }
 }

@@ -332,7 +332,7 @@ fn run_workers(driver: &Driver, k: usize) -> (Vec<String>, Vec<(usize, i32)>) {
             Ok(None) => true,
             Ok(Some(status)) => {
                 if let Some(p) = worker_problem(*i, status) {
-                    eprintln!("{p}");
+                    crate::errln!("{p}");
                     match killed_by(status) {
                         Some(sig) if !passed_on => killed.push((*i, sig)),
                         Some(_) => {}

@@ -138,7 +138,7 @@ pub fn run(args: &ViewArgs) -> Result<(), Box<dyn std::error::Error>> {
         .map_err(|e| format!("cannot listen on {addr}: {e} (another --port?)"))?;
     let bound = listener.local_addr()?;
     if !bound.ip().is_loopback() {
-        eprintln!(
+        crate::errln!(
             "warning: --host {} is not loopback: anyone who can reach this machine on port {} \
              can load the viewer and the model",
             bound.ip(),

@@ -52,6 +52,14 @@ pub enum ConfigError {
         /// The preset.
         origin: String,
     },
+    /// A config file whose fields do not make a config (the file named).
+    #[error("{path}: {source}")]
+    InFile {
+        /// The file.
+        path: String,
+        /// What is wrong in it.
+        source: Box<ConfigError>,
+    },
     /// A `--set` argument without `=`.
     #[error("override `{0}` is not of the form key=value")]
     BadOverride(String),

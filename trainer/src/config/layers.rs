@@ -78,7 +78,20 @@ fn typed(field: &str, value: toml::Value) -> Result<toml::Value, ConfigError> {
                 .collect(),
         )),
         // A whole number past TOML's (an i64) arrives as a string: say so.
-        (Some(V::Integer(_)), V::String(s)) if is_integer_literal(&s) => {
+        // A number past f64 (`1e400`) arrives as a string too.
+        (Some(V::Float(_)), V::String(s)) if s.parse::<f64>().is_ok_and(f64::is_infinite) => {
+            Err(field_err(
+                field,
+                format!(
+                    "must be a finite number, got {} (past the largest f64)",
+                    crate::input::shown(&s, 40)
+                ),
+            ))
+        }
+        // (A quoted `"5"` is a string, refused below as such.)
+        (Some(V::Integer(_)), V::String(s))
+            if is_integer_literal(&s) && s.replace('_', "").parse::<i64>().is_err() =>
+        {
             let bound = if s.starts_with('-') {
                 "must not be negative".to_string()
             } else {
@@ -125,10 +138,11 @@ pub(crate) fn parse_value(raw: &str) -> toml::Value {
 /// Splits `key=value`.
 ///
 /// # Errors
-/// [`ConfigError::BadOverride`] without `=`.
+/// [`ConfigError::BadOverride`] without `=`, or with no key before it.
 pub fn parse_override(s: &str) -> Result<(String, String), ConfigError> {
     let (k, v) = s
         .split_once('=')
+        .filter(|(k, _)| !k.trim().is_empty())
         .ok_or_else(|| ConfigError::BadOverride(s.into()))?;
     Ok((k.trim().to_string(), v.trim().to_string()))
 }
@@ -329,7 +343,10 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
     })?;
     let mut full = defaults_table();
     full.extend(table);
-    from_table(full)
+    from_table(full).map_err(|e| ConfigError::InFile {
+        path: path.display().to_string(),
+        source: Box::new(e),
+    })
 }
 
 /// Applies `overrides` to an existing config (e.g. when resuming), validated.

@@ -299,20 +299,31 @@ impl Config {
             ));
         }
         let open = |name: &str, v: f64, lo: f64, hi: f64, incl_lo: bool, incl_hi: bool| {
-            let ok = (if incl_lo { v >= lo } else { v > lo })
-                && (if incl_hi { v <= hi } else { v < hi });
-            if ok {
-                Ok(())
-            } else {
-                let (l, h) = (
-                    if incl_lo { "[" } else { "(" },
-                    if incl_hi { "]" } else { ")" },
-                );
+            let inside = |x: f64| {
+                (if incl_lo { x >= lo } else { x > lo }) && (if incl_hi { x <= hi } else { x < hi })
+            };
+            let (l, h) = (
+                if incl_lo { "[" } else { "(" },
+                if incl_hi { "]" } else { ")" },
+            );
+            // The learner computes in f32: 0.99999999 is 1 there (Adam's
+            // moments stay zero, dropout divides by 0) and 1e-50 is 0.
+            let f = f64::from(v as f32);
+            if !inside(v) {
                 // `{:?}`: 1e308 as written, not as its 309 digits.
                 Err(field_err(
                     name,
                     format!("must be in {l}{lo}, {hi}{h}, got {v:?}"),
                 ))
+            } else if !inside(f) {
+                Err(field_err(
+                    name,
+                    format!(
+                        "must be in {l}{lo}, {hi}{h} as the learner's f32 too, got {v:?}, which is {f:?} in f32"
+                    ),
+                ))
+            } else {
+                Ok(())
             }
         };
         open("gamma", self.gamma, 0.0, 1.0, true, false)?;
@@ -344,6 +355,20 @@ impl Config {
             ));
         }
         let also = &self.also_eval;
+        if let Some((i, t)) = also
+            .iter()
+            .enumerate()
+            .find(|(i, t)| also[..*i].contains(t))
+        {
+            return Err(field_err(
+                "also_eval",
+                format!(
+                    "task {} is listed twice (entries {} and {i}); give each task once",
+                    t.name(),
+                    also.iter().position(|u| u == t).unwrap_or(0)
+                ),
+            ));
+        }
         for t in also {
             t.task(env, features)
                 .map_err(|e| field_err("also_eval", format!("task {}: {e}", t.name())))?;

@@ -56,6 +56,9 @@ pub enum ExperimentError {
     /// `--seeds` out of range.
     #[error("--seeds must be between 1 and 100, got {0}")]
     Seeds(usize),
+    /// `--set` of a field that the experiment sets for each of its runs.
+    #[error("--set {0}: the experiment sets each run's {0} itself (its env, agent, feature set, tasks and seed come from the experiment, --env, --agents and --seeds; its threads from --jobs); a run whose folder and report name other settings than it trained with would be wrong")]
+    SetByExperiment(String),
     /// `--agents` given but empty where the experiment needs one agent.
     #[error("--agents is empty")]
     NoAgents,
@@ -99,8 +102,8 @@ pub enum ExperimentError {
         /// Why.
         source: ConfigError,
     },
-    /// A run folder's `config.toml` does not load.
-    #[error("{}: {}", .0.display(), .1)]
+    /// A run folder's `config.toml` does not load (the error names the file).
+    #[error("{1}")]
     SavedConfig(PathBuf, #[source] ConfigError),
     /// A pool folder that holds a run of another config.
     #[error("{} holds a run of another config ({}); delete it or use another --out / --runs", dir.display(), diff.join("; "))]
@@ -327,6 +330,21 @@ impl Name {
     }
 }
 
+/// The config fields each run of an experiment gets from the experiment
+/// (`RunSpec::overrides`, and the pool's `threads`): a `--set` of one would be
+/// applied after them and silently change what the run's folder name and the
+/// report say it is.
+pub const SET_BY_EXPERIMENT: [&str; 8] = [
+    "env",
+    "agent",
+    "features",
+    "train_task",
+    "eval_task",
+    "also_eval",
+    "seed",
+    "threads",
+];
+
 /// What to run: the command line of `sfcomp experiment`, resolved.
 #[derive(Clone, Debug)]
 pub struct Plan {
@@ -395,6 +413,13 @@ impl Plan {
 pub fn pool(plan: &Plan) -> Result<(Vec<ExperimentSpec>, Vec<RunSpec>), ExperimentError> {
     if plan.seeds == 0 || plan.seeds > 100 {
         return Err(ExperimentError::Seeds(plan.seeds));
+    }
+    if let Some((k, _)) = plan
+        .sets
+        .iter()
+        .find(|(k, _)| SET_BY_EXPERIMENT.contains(&k.as_str()))
+    {
+        return Err(ExperimentError::SetByExperiment(k.clone()));
     }
     let parts: Vec<ExperimentSpec> = plan
         .name

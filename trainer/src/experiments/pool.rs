@@ -174,7 +174,7 @@ impl Display {
         if let Some(b) = &self.bar {
             b.println(s);
         } else if self.lines {
-            eprintln!("{s}");
+            crate::errln!("{s}");
         }
     }
 }
@@ -325,7 +325,7 @@ pub(super) fn train_all(jobs: &[Job], plan: &Plan) -> Vec<RunRecord> {
                 b.set_position(done);
                 b.set_message(status);
             } else if display.lines && last_line.elapsed() > Duration::from_secs(60) {
-                eprintln!(
+                crate::errln!(
                     "[{:.0} min] {:.1}% of all steps | {status}",
                     secs / 60.0,
                     100.0 * done as f64 / total.max(1) as f64
@@ -397,6 +397,50 @@ mod tests {
             e.contains("another config") && e.contains("target_action"),
             "{e}"
         );
+        std::fs::remove_dir_all(&root).ok();
+    }
+
+    #[test]
+    fn a_set_of_a_field_the_experiment_sets_is_refused() {
+        let spec = RunSpec {
+            agent: Agent::Sac,
+            env: EnvId::Pointmass2d,
+            features: FeatureSet::Regular,
+            train: TaskName::Single,
+            eval: TaskName::Single,
+            also: Vec::new(),
+            seed: 1,
+        };
+        // The list is exactly what each run gets from its experiment.
+        let mut given: Vec<String> = spec.overrides().into_iter().map(|(k, _)| k).collect();
+        given.push("threads".into());
+        given.sort();
+        let mut listed = crate::experiments::SET_BY_EXPERIMENT
+            .map(String::from)
+            .to_vec();
+        listed.sort();
+        assert_eq!(given, listed);
+        let root = std::env::temp_dir().join(format!("sfcomp-pool-set-{}", std::process::id()));
+        for key in crate::experiments::SET_BY_EXPERIMENT {
+            let plan = Plan {
+                preset: "tiny".into(),
+                sets: vec![("episodes".into(), "2".into()), (key.into(), "7".into())],
+                no_train: true,
+                ..Plan::new(Name::Single, &root)
+            };
+            let e = crate::experiments::pool(&plan).unwrap_err();
+            assert!(
+                matches!(&e, crate::experiments::ExperimentError::SetByExperiment(k) if k == key),
+                "{key}: {e}"
+            );
+        }
+        let fine = Plan {
+            preset: "tiny".into(),
+            sets: vec![("episodes".into(), "2".into())],
+            no_train: true,
+            ..Plan::new(Name::Single, &root)
+        };
+        assert!(crate::experiments::pool(&fine).is_ok());
         std::fs::remove_dir_all(&root).ok();
     }
 }

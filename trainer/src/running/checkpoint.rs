@@ -357,7 +357,7 @@ fn open_special(path: &Path) -> std::io::Result<std::fs::File> {
                 .open(path);
             match probe {
                 Ok(_probe) => return open(),
-                Err(e) if e.raw_os_error() == Some(nix::libc::ENXIO) => eprintln!(
+                Err(e) if e.raw_os_error() == Some(nix::libc::ENXIO) => crate::errln!(
                     "waiting for a process to read {} (a FIFO; Ctrl-C stops)",
                     path.display()
                 ),

@@ -53,7 +53,13 @@ pub fn eval_over(robots: usize, seed: u64, task: TaskName) -> String {
 /// where docs/robots.md gives them: `scale: random about -5183, best about +2900 (at most 5000)`.
 pub fn eval_scale(env: EnvId, features: FeatureSet, task: TaskName) -> String {
     let scale = ScoredTask::from_name(task.name()).and_then(|t| return_scale(env, features, t));
-    format!("scale: {} (docs/robots.md)", ScaleText(scale, true))
+    // (Where it is not known, the text already names docs/robots.md.)
+    let source = if scale.is_some() {
+        " (docs/robots.md)"
+    } else {
+        ""
+    };
+    format!("scale: {}{source}", ScaleText(scale, true))
 }
 
 /// The two notes under a run's evaluation result, one per line: what it is a
@@ -164,6 +170,13 @@ mod tests {
             eval_scale(EnvId::Pointmass2d, FeatureSet::Simple, TaskName::Mixture)
                 .contains("not known")
         );
+        for (env, features, task) in [
+            (EnvId::Pointmass2d, FeatureSet::Regular, TaskName::Mixture),
+            (EnvId::Pointmass2d, FeatureSet::Simple, TaskName::Mixture),
+        ] {
+            let s = eval_scale(env, features, task);
+            assert_eq!(s.matches("docs/robots.md").count(), 1, "{s}");
+        }
         for x in [-123_456.8f32, 0.000_12, -5183.2, 12.345, 1e30, f32::NAN] {
             assert!(short(x).len() <= 9, "{}", short(x));
         }

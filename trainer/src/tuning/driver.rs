@@ -169,7 +169,7 @@ impl Driver {
         let out = self.run_on("report", spec)?;
         crate::out!("{}", out.stdout);
         if out.code == Some(0) {
-            eprint!("{}", out.stderr);
+            crate::err!("{}", out.stderr);
             Ok(())
         } else {
             Err(failed("report", out.code, &out.stderr))

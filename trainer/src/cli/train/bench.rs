@@ -101,8 +101,29 @@ pub fn bench_train(args: &BenchTrainArgs) -> Result<TrainBenchReport, Box<dyn st
         ),
         ("threads".to_string(), args.threads.to_string()),
     ];
+    if args.loop_batch == 0 || args.loop_batch > config::MAX_BATCH_SIZE {
+        return Err(CliError::LoopBatch(args.loop_batch).into());
+    }
+    // The report names the flags' values: a field they set is refused here,
+    // where it would be measured under the flags' names.
+    let flags = [
+        ("env", "--env"),
+        ("agent", "--agent"),
+        ("features", "--features"),
+        ("robots", "--robots"),
+        ("batch_size", "--loop-batch (the learner's: --batch-sizes)"),
+        ("threads", "--threads"),
+    ];
     for kv in &args.set {
-        o.push(config::parse_override(kv)?);
+        let (k, v) = config::parse_override(kv)?;
+        if let Some(&(key, flag)) = flags.iter().find(|(f, _)| *f == k) {
+            return Err(CliError::SetOfFlag {
+                key: key.into(),
+                flag,
+            }
+            .into());
+        }
+        o.push((k, v));
     }
     let cfg = config::resolve("paper", &o)?;
     // The learner is measured at the largest of the sizes, not the loop's.
@@ -292,7 +313,7 @@ pub fn run_bench_train(args: &BenchTrainArgs) -> Res {
     train::prefer_sequential_matmul();
     let r = bench_train(args)?;
     let kernel = sfcomp_core::Kernel::active();
-    eprintln!(
+    crate::errln!(
         "agent {} on {} ({}), {}, {}, core kernel {kernel} ({:?} multiply-add)",
         args.agent,
         args.env,

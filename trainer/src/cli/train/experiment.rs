@@ -246,7 +246,7 @@ pub fn run_experiment(args: &ExperimentArgs) -> Res {
     // Stopped by a signal: say how to go on, then exit with the signal's code.
     if let Err(e) = &reports {
         if crate::cli::signals::signalled() {
-            eprintln!("{e}");
+            crate::errln!("{e}");
         }
     }
     crate::cli::signals::exit_if_signalled();

@@ -214,7 +214,7 @@ pub fn run_export(args: &ExportArgs) -> Res {
 /// is stdout itself (it would be part of the data).
 fn report_written(output: &Path, said: &str) {
     if crate::model_io::output::is_stdout(output) {
-        eprintln!("{said}");
+        crate::errln!("{said}");
     } else {
         crate::outln!("{said}");
     }

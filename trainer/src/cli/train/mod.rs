@@ -48,9 +48,10 @@ pub struct TrainArgs {
     /// Feature set [default: the preset's, regular].
     #[arg(long)]
     pub features: Option<FeatureSet>,
-    /// Preset: tiny, quick, paper, or the path of a TOML file.
-    #[arg(long, default_value = "quick")]
-    pub preset: String,
+    /// Preset: tiny, quick, paper, or the path of a TOML file [default: quick].
+    /// (Not with --resume: a resumed run keeps its config.toml.)
+    #[arg(long)]
+    pub preset: Option<String>,
     /// Seed of networks, robots and noise [default: 1].
     #[arg(long)]
     pub seed: Option<u64>,
@@ -190,6 +191,9 @@ pub fn run_train(args: &TrainArgs) -> Res {
     // On a resume, the checkpoint's step.
     let (cfg, out, at) = if args.resume {
         let out = args.out.clone().ok_or(CliError::ResumeNeedsOut)?;
+        if let Some(p) = &args.preset {
+            return Err(CliError::PresetOnResume(p.clone()).into());
+        }
         let path = out.join("config.toml");
         if !checkpoint::exists(&out) {
             return Err(CliError::NoCheckpointToResume(out).into());
@@ -218,11 +222,12 @@ pub fn run_train(args: &TrainArgs) -> Res {
         }
         (cfg, out, Some(at))
     } else {
-        let cfg = config::resolve(&args.preset, &overrides)?;
+        let preset = args.preset.as_deref().unwrap_or("quick");
+        let cfg = config::resolve(preset, &overrides)?;
         let out = args
             .out
             .clone()
-            .unwrap_or_else(|| default_out(&cfg, &args.preset));
+            .unwrap_or_else(|| default_out(&cfg, preset));
         (cfg, out, None)
     };
     if args.dry_run {
@@ -324,7 +329,8 @@ pub fn run_train(args: &TrainArgs) -> Res {
         Outcome::Stopped => crate::outln!(
             "stopped at step {} (checkpoint written); continue with: sfcomp train --resume --out {}",
             summary.state.steps,
-            out.display()
+            // A shell word, so that the line can be pasted as it is.
+            crate::slurm::quote(&out.to_string_lossy())
         ),
     }
     crate::cli::signals::exit_if_signalled();

@@ -126,7 +126,7 @@ pub fn run(args: &ActArgs) -> Result<(), Box<dyn std::error::Error>> {
         other => Failure::Input(other.to_string()),
     })?;
     if out.kind == "sac" && input.w.is_some() {
-        eprintln!("note: SAC models act without a task; \"w\" was checked and not used");
+        crate::errln!("note: SAC models act without a task; \"w\" was checked and not used");
     }
     crate::cli::write_stdout_with(|o| {
         if args.json {

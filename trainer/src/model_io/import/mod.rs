@@ -683,7 +683,7 @@ pub fn run(args: &ImportArgs) -> Result<(), Box<dyn std::error::Error>> {
     // Atomic, as a full disk must leave neither a truncated blob nor a
     // destroyed older file; a failure is no bad input (exit 1).
     crate::running::checkpoint::write_output(&output, &imported.blob)?;
-    eprintln!(
+    crate::errln!(
         "wrote {}: {} model, {}/{}, {} tensors, {} bytes",
         output.display(),
         imported.kind.name(),

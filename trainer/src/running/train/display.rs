@@ -70,7 +70,7 @@ impl Display {
             b.set_position(step);
             b.set_message(msg);
         } else if self.lines && self.last_line.elapsed() > Duration::from_secs(30) {
-            eprintln!("ep {msg}");
+            crate::errln!("ep {msg}");
             self.last_line = Instant::now();
         }
     }
@@ -79,7 +79,7 @@ impl Display {
         if let Some(b) = &self.bar {
             b.println(text);
         } else if self.lines {
-            eprintln!("{text}");
+            crate::errln!("{text}");
             self.last_line = Instant::now();
         }
     }

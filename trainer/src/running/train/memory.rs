@@ -106,7 +106,7 @@ pub fn worker_threads(cfg: &Config, cores: usize) -> usize {
     if cfg.threads == 0 {
         cores
     } else if cfg.threads > cores {
-        eprintln!(
+        crate::errln!(
             "warning: threads = {} but this machine has {cores} cores; using {cores}",
             cfg.threads
         );

@@ -189,6 +189,9 @@ fn train_loop(
     let mut state = TrainState::default();
     // The networks of the best evaluation so far, as a blob (kept in every checkpoint).
     let mut best_blob: Option<Vec<u8>> = None;
+    // Transitions the buffer must hold before updates (re)start: a resume
+    // without the checkpoint's buffer waits for a warm-up's worth again.
+    let mut refill = 0;
     if resume {
         let verified = checkpoint::verify(run)?;
         check_resume_config(cfg, run, &verified.manifest)?;
@@ -198,6 +201,15 @@ fn train_loop(
             None
         };
         state = checkpoint::load(&verified, kind, &mut learner, buf)?;
+        if !verified.files.contains_key("buffer.safetensors") && state.steps < cfg.total_steps() {
+            // Updates on the first few transitions would overfit them.
+            refill = cfg.warmup.min(cfg.buffer_size);
+            crate::errln!(
+                "note: the checkpoint holds no replay buffer (save_buffer = false, or removed \
+                 as `sfcomp experiment` does for finished runs): the robots refill it, and \
+                 updates wait for {refill} transitions (warmup), as at a fresh start"
+            );
+        }
         best_blob = verified.files.get("best.sfc").cloned();
         drop(verified);
         state.resumes += 1;
@@ -208,7 +220,7 @@ fn train_loop(
         if kept < state.evals {
             // The records are not the checkpoint's to restore: say so once,
             // and let the history go on from here.
-            eprintln!(
+            crate::errln!(
                 "warning: {} holds {kept} evaluation records up to step {}, but the run made {} \
                  (deleted, emptied or edited?); the lost ones cannot be written again",
                 metrics_path.display(),
@@ -297,6 +309,13 @@ fn train_loop(
         display.line(&format!(
             "note: buffer_size {} is below batch_size {}: every mini-batch repeats transitions",
             cfg.buffer_size, cfg.batch_size
+        ));
+    }
+    let robot_steps = cfg.total_steps() * cfg.robots as u64;
+    if cfg.warmup as u64 > robot_steps {
+        display.line(&format!(
+            "note: warmup {} robot-steps is longer than the run ({robot_steps}): it makes no updates",
+            cfg.warmup
         ));
     }
     display.line(&eval_over(cfg.eval_robots, cfg.eval_seed, cfg.eval_task));
@@ -441,7 +460,7 @@ fn train_loop(
 
         // 4. Learn, once warm-up is over.
         let t = Instant::now();
-        if state.robot_steps >= cfg.warmup as u64 && !buffer.is_empty() {
+        if state.robot_steps >= cfg.warmup as u64 && !buffer.is_empty() && buffer.len() >= refill {
             for _ in 0..cfg.updates_per_step {
                 if cfg.prioritized_replay {
                     let beta = cfg.per_beta_at(state.steps);

@@ -68,7 +68,19 @@ impl RunLock {
     /// [`TrainError::Locked`] with the holder's pid, or [`TrainError::Io`].
     pub fn acquire(run: &Path) -> Result<Self, TrainError> {
         use std::io::{Read, Seek};
-        std::fs::create_dir_all(run).map_err(io(run))?;
+        std::fs::create_dir_all(run).map_err(|e| {
+            // A dangling link fails with a bare "File exists".
+            let dangling = std::fs::symlink_metadata(run).is_ok_and(|m| m.is_symlink())
+                && std::fs::metadata(run).is_err();
+            let e = match std::fs::read_link(run) {
+                Ok(to) if dangling => std::io::Error::new(
+                    e.kind(),
+                    format!("it is a link to {}, which does not exist", to.display()),
+                ),
+                _ => e,
+            };
+            TrainError::Io(run.to_path_buf(), e)
+        })?;
         let path = run.join(LOCK_FILE);
         let mut f = std::fs::OpenOptions::new()
             .read(true)
