@@ -276,15 +276,8 @@ fn an_interrupted_save_leaves_the_previous_checkpoint_current() {
 }
 
 fn spawn_train(run: &Path, extra: &[&str]) -> Child {
-    // A resume keeps its config.toml: it takes no preset.
-    let preset: &[&str] = if extra.contains(&"--resume") {
-        &[]
-    } else {
-        &["--preset", "tiny"]
-    };
     Command::new(env!("CARGO_BIN_EXE_sfcomp"))
-        .arg("train")
-        .args(preset)
+        .args(["train", "--preset", "tiny"])
         .args(["--out", &s(run), "--progress", "lines"])
         .args(["--set", "eval_robots=4"])
         .args(extra)
@@ -934,9 +927,32 @@ fn a_resume_without_the_replay_buffer_says_so_and_warms_up_again() {
         "quiet",
     ]);
     let first = checkpoint::read_manifest(&run).unwrap();
+    // A preset on a resume must give the run's own settings: another one is
+    // refused with the fields it changes, a missing one as such.
+    for (preset, needle) in [
+        ("paper", "--preset paper with --resume"),
+        (
+            "/no/such/preset.toml",
+            "unknown preset `/no/such/preset.toml`",
+        ),
+    ] {
+        let o = sfcomp(&["train", "--resume", "--out", &r, "--preset", preset]);
+        assert_eq!(o.status.code(), Some(i32::from(EXIT_USAGE)));
+        let err = text(&o.stderr);
+        assert!(err.contains(needle), "{err}");
+        if preset == "paper" {
+            assert!(err.contains("robots = 1024 (checkpoint: 16)"), "{err}");
+        }
+    }
+    assert_eq!(checkpoint::read_manifest(&run).unwrap().step, first.step);
+    // The first command again, --resume and a longer run added: resumes.
     let o = sfcomp_ok(&[
         "train",
         "--resume",
+        "--preset",
+        "tiny",
+        "--set",
+        "save_buffer=false",
         "--out",
         &r,
         "--episodes",

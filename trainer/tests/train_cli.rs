@@ -88,10 +88,6 @@ fn bad_config_and_arguments_give_clear_errors() {
         &["--loop-batch: 0"],
     );
     fails_with(&["train", "--resume", "--out", &out], &["no checkpoint"]);
-    fails_with(
-        &["train", "--resume", "--out", &out, "--preset", "paper"],
-        &["--preset paper with --resume", "config.toml"],
-    );
     fails_with(&["eval", "--run", &out], &["config.toml"]);
     // A run folder's config.toml at fault is named.
     let bad = tmp("bad-config");

@@ -53,9 +53,14 @@ pub enum CliError {
     /// An output path that is one of the command's inputs.
     #[error("{} is an input of this command (it reads {}); refusing to write over it", .0.display(), .1)]
     OutputIsInput(PathBuf, String),
-    /// `--preset` given to `train --resume`.
-    #[error("--preset {0} with --resume: a resumed run keeps the settings of its config.toml (it would train on without the preset); change only what may change (--episodes, --threads, --set eval_every=..., also_eval, save_buffer)")]
-    PresetOnResume(String),
+    /// `train --resume --preset P` where P gives another run than the folder's.
+    #[error("--preset {preset} with --resume: the preset gives another run than the folder's config.toml, which a resumed run keeps ({fields}); leave --preset out, or give the one the run was started with")]
+    PresetOnResume {
+        /// The preset given.
+        preset: String,
+        /// Where it differs, `field = preset's (checkpoint: run's)`.
+        fields: String,
+    },
     /// `sfcomp export` flags that do not go together.
     #[error("{0}")]
     ExportFlags(String),

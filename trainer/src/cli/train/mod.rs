@@ -49,7 +49,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub features: Option<FeatureSet>,
     /// Preset: tiny, quick, paper, or the path of a TOML file [default: quick].
-    /// (Not with --resume: a resumed run keeps its config.toml.)
+    /// (With --resume it must give the run's own settings: a resumed run keeps its config.toml.)
     #[arg(long)]
     pub preset: Option<String>,
     /// Seed of networks, robots and noise [default: 1].
@@ -191,15 +191,24 @@ pub fn run_train(args: &TrainArgs) -> Res {
     // On a resume, the checkpoint's step.
     let (cfg, out, at) = if args.resume {
         let out = args.out.clone().ok_or(CliError::ResumeNeedsOut)?;
-        if let Some(p) = &args.preset {
-            return Err(CliError::PresetOnResume(p.clone()).into());
-        }
         let path = out.join("config.toml");
         if !checkpoint::exists(&out) {
             return Err(CliError::NoCheckpointToResume(out).into());
         }
         let saved = config::load(&path)?;
         let cfg = config::with_overrides(&saved, &overrides)?;
+        // The same command again with --resume is fine; a preset that would
+        // train another run is not ignored but refused, naming the fields.
+        if let Some(p) = &args.preset {
+            let fields = train::fixed_diff(&cfg, &config::resolve(p, &overrides)?);
+            if !fields.is_empty() {
+                return Err(CliError::PresetOnResume {
+                    preset: p.clone(),
+                    fields: fields.join("; "),
+                }
+                .into());
+            }
+        }
         for (field, same) in [
             ("env", cfg.env == saved.env),
             ("agent", cfg.agent == saved.agent),
