@@ -548,8 +548,24 @@ fn a_dash_output_is_standard_output_and_no_binary_goes_to_a_terminal() {
         };
         assert!(run_in_dir(&to_file).status.success());
         assert_eq!(o.stdout, std::fs::read(&file).unwrap(), "{what}");
-        assert!(text(&o.stderr).contains("wrote /dev/stdout"), "{what}");
+        assert!(text(&o.stderr).contains("wrote standard output"), "{what}");
         assert!(!dir.join("-").exists(), "{what} wrote a file named -");
+        // Onto a file opened for appending (`>> log`): after what was there,
+        // which a replacement by rename would lose.
+        let log = dir.join("log");
+        std::fs::write(&log, b"before\n").unwrap();
+        let appending = std::fs::OpenOptions::new().append(true).open(&log).unwrap();
+        let o = Command::new(env!("CARGO_BIN_EXE_sfcomp"))
+            .args(args)
+            .current_dir(&dir)
+            .stdout(appending)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{what}: {}", text(&o.stderr));
+        let mut want = b"before\n".to_vec();
+        want.extend(std::fs::read(&file).unwrap());
+        assert_eq!(std::fs::read(&log).unwrap(), want, "{what}");
+        std::fs::remove_file(&log).unwrap();
         std::fs::remove_file(&file).unwrap();
     }
     // On a terminal (script(1) runs the command on a pseudo-terminal): the

@@ -913,19 +913,15 @@ fn a_resume_refuses_to_shorten_the_run_and_says_a_history_was_lost() {
 fn a_resume_without_the_replay_buffer_says_so_and_warms_up_again() {
     let run = tmp("no-buffer");
     let r = s(&run);
-    sfcomp_ok(&[
-        "train",
-        "--preset",
-        "tiny",
-        "--episodes",
-        "1",
-        "--set",
-        "save_buffer=false",
-        "--out",
-        &r,
-        "--progress",
-        "quiet",
-    ]);
+    // One tiny episode into a fresh folder.
+    let first_episode = |extra: &[&str]| {
+        std::fs::remove_dir_all(&run).ok();
+        let mut a = vec!["train", "--preset", "tiny", "--episodes", "1", "--out", &r];
+        a.extend(extra);
+        a.extend(["--progress", "quiet"]);
+        sfcomp_ok(&a);
+    };
+    first_episode(&["--set", "save_buffer=false"]);
     let first = checkpoint::read_manifest(&run).unwrap();
     // A preset on a resume must give the run's own settings: another one is
     // refused with the fields it changes, a missing one as such.
@@ -962,7 +958,8 @@ fn a_resume_without_the_replay_buffer_says_so_and_warms_up_again() {
     ]);
     let err = text(&o.stderr);
     assert!(
-        err.contains("holds no replay buffer") && err.contains("updates wait for 256 transitions"),
+        err.contains("no replay buffer is resumed")
+            && err.contains("updates wait for 256 transitions"),
         "{err}"
     );
     // One update per step once warm: the resumed episode waits as the first
@@ -970,6 +967,27 @@ fn a_resume_without_the_replay_buffer_says_so_and_warms_up_again() {
     let second = checkpoint::read_manifest(&run).unwrap();
     let (a, b) = (first.state.updates, second.state.updates);
     assert!(a > 0 && a < 500, "{a}");
+    assert_eq!(b - a, a);
+    // A checkpoint with its buffer, resumed with save_buffer = false (which
+    // does not load it): the same.
+    first_episode(&[]);
+    let with = checkpoint::verify(&run).unwrap();
+    assert!(with.files.contains_key("buffer.safetensors"));
+    let a = with.manifest.state.updates;
+    let o = sfcomp_ok(&[
+        "train",
+        "--resume",
+        "--out",
+        &r,
+        "--episodes",
+        "2",
+        "--set",
+        "save_buffer=false",
+        "--progress",
+        "quiet",
+    ]);
+    assert!(text(&o.stderr).contains("no replay buffer is resumed"));
+    let b = checkpoint::read_manifest(&run).unwrap().state.updates;
     assert_eq!(b - a, a);
     std::fs::remove_dir_all(&run).ok();
 }

@@ -141,6 +141,22 @@ fn help_config_and_dry_run_show_the_fields() {
 
 /// Trains in the background, interrupts it like Ctrl-C once the first
 /// evaluation is on disk, checks the checkpoint, resumes, evaluates and exports.
+/// Waits for the first evaluation of the training into `run`, then sends
+/// `signal` (`-INT`, `-TERM`) to process `pid` a moment later, mid-training.
+fn signal_after_first_evaluation(run: &Path, signal: &str, pid: u32) {
+    let t = Instant::now();
+    while !run.join("metrics.jsonl").exists() {
+        assert!(t.elapsed() < Duration::from_secs(60), "no first evaluation");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let killed = Command::new("kill")
+        .args([signal, &pid.to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+}
+
 #[test]
 fn ctrl_c_checkpoints_then_resume_eval_and_export() {
     let run = tmp("ctrlc");
@@ -163,17 +179,7 @@ fn ctrl_c_checkpoints_then_resume_eval_and_export() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let t = Instant::now();
-    while !run.join("metrics.jsonl").exists() {
-        assert!(t.elapsed() < Duration::from_secs(60), "no first evaluation");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    std::thread::sleep(Duration::from_millis(300));
-    let killed = Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(killed.success());
+    signal_after_first_evaluation(&run, "-INT", child.id());
     let out = child.wait_with_output().unwrap();
     let (so, se) = (text(&out.stdout), text(&out.stderr));
     assert_eq!(out.status.code(), Some(130), "SIGINT exits 130: {se}");
@@ -388,17 +394,7 @@ fn sigterm_through_timeout_checkpoints_despite_its_echo() {
         .stderr(Stdio::piped())
         .spawn()
         .expect("GNU timeout (coreutils)");
-    let t = Instant::now();
-    while !run.join("metrics.jsonl").exists() {
-        assert!(t.elapsed() < Duration::from_secs(60), "no first evaluation");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    std::thread::sleep(Duration::from_millis(300));
-    let killed = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(killed.success());
+    signal_after_first_evaluation(&run, "-TERM", child.id());
     let out = child.wait_with_output().unwrap();
     let (so, se) = (text(&out.stdout), text(&out.stderr));
     assert!(!se.contains("second signal"), "{se}");

@@ -54,7 +54,7 @@ pub enum CliError {
     #[error("{} is an input of this command (it reads {}); refusing to write over it", .0.display(), .1)]
     OutputIsInput(PathBuf, String),
     /// `train --resume --preset P` where P gives another run than the folder's.
-    #[error("--preset {preset} with --resume: the preset gives another run than the folder's config.toml, which a resumed run keeps ({fields}); leave --preset out, or give the one the run was started with")]
+    #[error("--preset {preset} with --resume: this command line (the preset and the flags given) describes another run than the folder's config.toml, which a resumed run keeps ({fields}); leave --preset out to resume with the folder's settings")]
     PresetOnResume {
         /// The preset given.
         preset: String,

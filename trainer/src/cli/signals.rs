@@ -1,9 +1,9 @@
 //! SIGINT and SIGTERM: a training command checkpoints and exits 130 (SIGINT) or
 //! 143 (SIGTERM), 128 + the signal's number as shells report it; any other
-//! command, or a second signal, exits at once with the same code. The same
-//! signal again within [`ECHO`] of the first is that one passed on twice, not
-//! a second one: GNU `timeout`, stopped with SIGTERM, sends it to its child
-//! and then to the child's process group, and job launchers forward alike.
+//! command, or a second signal, exits at once with the same code. SIGTERM
+//! again within [`ECHO`] of the first is that one passed on twice, not a
+//! second one: GNU `timeout`, stopped with SIGTERM, sends it to its child and
+//! then to the child's process group. (A second Ctrl-C always aborts.)
 //!
 //! On Unix both signals are blocked in every thread (the mask is set before any
 //! thread starts and inherited) and awaited with `sigwait` on one thread of
@@ -62,7 +62,9 @@ fn reaction(
     match (first, listening) {
         (_, false) => Reaction::Exit,
         (true, true) => Reaction::Checkpoint,
-        (false, true) if code == first_code && since_first < ECHO => Reaction::Echo,
+        (false, true) if code == EXIT_SIGTERM && code == first_code && since_first < ECHO => {
+            Reaction::Echo
+        }
         (false, true) => Reaction::Exit,
     }
 }
@@ -171,8 +173,9 @@ mod tests {
         // timeout(1)'s second copy, microseconds or a loaded machine's 100 ms later.
         assert_eq!(reaction(false, true, term, term, ms(0)), Reaction::Echo);
         assert_eq!(reaction(false, true, term, term, ms(100)), Reaction::Echo);
-        // A user's second Ctrl-C, or another signal, aborts.
-        assert_eq!(reaction(false, true, int, int, ECHO), Reaction::Exit);
+        // A user's second Ctrl-C, however quick, or another signal, aborts.
+        assert_eq!(reaction(false, true, int, int, ms(0)), Reaction::Exit);
+        assert_eq!(reaction(false, true, term, term, ECHO), Reaction::Exit);
         assert_eq!(reaction(false, true, int, term, ms(10)), Reaction::Exit);
         assert_eq!(reaction(false, false, term, term, ms(0)), Reaction::Exit);
     }

@@ -79,7 +79,10 @@ fn typed(field: &str, value: toml::Value) -> Result<toml::Value, ConfigError> {
         )),
         // A whole number past TOML's (an i64) arrives as a string: say so.
         // A number past f64 (`1e400`) arrives as a string too.
-        (Some(V::Float(_)), V::String(s)) if s.parse::<f64>().is_ok_and(f64::is_infinite) => {
+        (Some(V::Float(_)), V::String(s))
+            if s.contains(|c: char| c.is_ascii_digit())
+                && s.parse::<f64>().is_ok_and(f64::is_infinite) =>
+        {
             Err(field_err(
                 field,
                 format!(

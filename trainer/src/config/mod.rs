@@ -48,6 +48,19 @@ pub use names::{Agent, TaskName};
 /// The largest mini-batch (`batch_size`) a config takes.
 pub const MAX_BATCH_SIZE: usize = 1 << 22;
 
+/// The fields that say which run a config is (robot, agent, feature set,
+/// tasks, seed), as a run folder's name does: what an experiment sets per run
+/// and a tuning study never searches.
+pub const RUN_IDENTITY: [&str; 7] = [
+    "env",
+    "agent",
+    "features",
+    "train_task",
+    "eval_task",
+    "also_eval",
+    "seed",
+];
+
 /// The built-in presets: name, TOML text.
 pub const PRESETS: [(&str, &str); 3] = [
     ("tiny", include_str!("../../presets/tiny.toml")),

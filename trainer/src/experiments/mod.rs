@@ -330,20 +330,13 @@ impl Name {
     }
 }
 
-/// The config fields each run of an experiment gets from the experiment
-/// (`RunSpec::overrides`, and the pool's `threads`): a `--set` of one would be
-/// applied after them and silently change what the run's folder name and the
-/// report say it is.
-pub const SET_BY_EXPERIMENT: [&str; 8] = [
-    "env",
-    "agent",
-    "features",
-    "train_task",
-    "eval_task",
-    "also_eval",
-    "seed",
-    "threads",
-];
+/// Whether a `--set` of `key` is refused: the fields each run of an
+/// experiment gets from the experiment (its identity, `RunSpec::overrides`,
+/// and the pool's `threads`) would be applied after them and silently change
+/// what the run's folder name and the report say it is.
+pub fn set_by_experiment(key: &str) -> bool {
+    crate::config::RUN_IDENTITY.contains(&key) || key == "threads"
+}
 
 /// What to run: the command line of `sfcomp experiment`, resolved.
 #[derive(Clone, Debug)]
@@ -414,11 +407,7 @@ pub fn pool(plan: &Plan) -> Result<(Vec<ExperimentSpec>, Vec<RunSpec>), Experime
     if plan.seeds == 0 || plan.seeds > 100 {
         return Err(ExperimentError::Seeds(plan.seeds));
     }
-    if let Some((k, _)) = plan
-        .sets
-        .iter()
-        .find(|(k, _)| SET_BY_EXPERIMENT.contains(&k.as_str()))
-    {
+    if let Some((k, _)) = plan.sets.iter().find(|(k, _)| set_by_experiment(k)) {
         return Err(ExperimentError::SetByExperiment(k.clone()));
     }
     let parts: Vec<ExperimentSpec> = plan

@@ -358,6 +358,18 @@ mod tests {
     use crate::experiments::Name;
     use sfcomp_core::task::{EnvId, FeatureSet};
 
+    fn sac_single() -> RunSpec {
+        RunSpec {
+            agent: Agent::Sac,
+            env: EnvId::Pointmass2d,
+            features: FeatureSet::Regular,
+            train: TaskName::Single,
+            eval: TaskName::Single,
+            also: Vec::new(),
+            seed: 1,
+        }
+    }
+
     #[test]
     fn folders_naming_the_default_bootstrap_action_are_the_same_run() {
         let root = std::env::temp_dir().join(format!("sfcomp-pool-{}", std::process::id()));
@@ -367,15 +379,7 @@ mod tests {
             no_train: true,
             ..Plan::new(Name::Single, &root)
         };
-        let spec = RunSpec {
-            agent: Agent::Sac,
-            env: EnvId::Pointmass2d,
-            features: FeatureSet::Regular,
-            train: TaskName::Single,
-            eval: TaskName::Single,
-            also: Vec::new(),
-            seed: 1,
-        };
+        let spec = sac_single();
         let job = resolve_job(&spec, &plan, 1).unwrap();
         assert_eq!(job.cfg.target_action, None);
         // As written before `target_action` was optional: the agent's value, explicitly.
@@ -402,26 +406,22 @@ mod tests {
 
     #[test]
     fn a_set_of_a_field_the_experiment_sets_is_refused() {
-        let spec = RunSpec {
-            agent: Agent::Sac,
-            env: EnvId::Pointmass2d,
-            features: FeatureSet::Regular,
-            train: TaskName::Single,
-            eval: TaskName::Single,
-            also: Vec::new(),
-            seed: 1,
-        };
-        // The list is exactly what each run gets from its experiment.
+        let spec = sac_single();
+        // Refused: exactly what each run gets from its experiment.
         let mut given: Vec<String> = spec.overrides().into_iter().map(|(k, _)| k).collect();
         given.push("threads".into());
-        given.sort();
-        let mut listed = crate::experiments::SET_BY_EXPERIMENT
-            .map(String::from)
-            .to_vec();
-        listed.sort();
-        assert_eq!(given, listed);
+        for line in Config::default().to_toml().lines() {
+            let Some((k, _)) = line.split_once(" = ") else {
+                continue;
+            };
+            assert_eq!(
+                crate::experiments::set_by_experiment(k),
+                given.iter().any(|g| g == k),
+                "{k}"
+            );
+        }
         let root = std::env::temp_dir().join(format!("sfcomp-pool-set-{}", std::process::id()));
-        for key in crate::experiments::SET_BY_EXPERIMENT {
+        for key in given.iter().map(String::as_str) {
             let plan = Plan {
                 preset: "tiny".into(),
                 sets: vec![("episodes".into(), "2".into()), (key.into(), "7".into())],

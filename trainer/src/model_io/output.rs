@@ -15,6 +15,10 @@ pub fn refuse_overwrite(
     files: &[(PathBuf, String)],
     folders: &[(PathBuf, String)],
 ) -> Result<(), CliError> {
+    if is_dash(output) {
+        // Standard output: no file of this command's to compare.
+        return Ok(());
+    }
     let refuse = |what: &String| Err(CliError::OutputIsInput(output.to_path_buf(), what.clone()));
     for (p, what) in files {
         if same_file(output, p) {
@@ -57,20 +61,34 @@ fn canon(p: &Path) -> Option<PathBuf> {
     })
 }
 
-/// The file that `-o PATH` names: `-` is standard output, as for most Unix
-/// tools (`./-` is a file of that name), refused for a binary `what` when
-/// standard output is a terminal, whose screen it would fill with bytes.
+/// Whether `-o PATH` is `-`: standard output, as for most Unix tools (`./-`
+/// is a file of that name). It is written on descriptor 1 itself, so that
+/// `>> log` appends and `{ ...; sfcomp ... -o -; } > f` keeps what came before.
+pub fn is_dash(path: &Path) -> bool {
+    path.as_os_str() == "-"
+}
+
+/// `path` as the "wrote ..." line names it.
+pub fn shown(path: &Path) -> String {
+    if is_dash(path) {
+        "standard output".into()
+    } else {
+        path.display().to_string()
+    }
+}
+
+/// Refuses `-o -` of a binary `what` when standard output is a terminal,
+/// whose screen it would fill with bytes.
 ///
 /// # Errors
 /// [`CliError::BinaryToTerminal`].
 pub fn output_path(path: &Path, binary: Option<&'static str>) -> Result<PathBuf, CliError> {
     use std::io::IsTerminal;
-    if path.as_os_str() != "-" {
-        return Ok(path.to_path_buf());
-    }
     match binary {
-        Some(what) if std::io::stdout().is_terminal() => Err(CliError::BinaryToTerminal(what)),
-        _ => Ok(PathBuf::from("/dev/stdout")),
+        Some(what) if is_dash(path) && std::io::stdout().is_terminal() => {
+            Err(CliError::BinaryToTerminal(what))
+        }
+        _ => Ok(path.to_path_buf()),
     }
 }
 
@@ -79,6 +97,9 @@ pub fn output_path(path: &Path, binary: Option<&'static str>) -> Result<PathBuf,
 /// to). The command's "wrote ..." line then goes to stderr, so that it does not
 /// land in the data stream (`sfcomp export -o /dev/stdout | flasher`).
 pub fn is_stdout(path: &Path) -> bool {
+    if is_dash(path) {
+        return true;
+    }
     #[cfg(unix)]
     {
         use std::os::fd::AsFd;

@@ -282,12 +282,21 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
 /// -o`): one this process may not write (mode 0444) is refused, as a shell's
 /// `>` would be, instead of being replaced by the rename. The run's own files
 /// go through [`write_atomic`] alone: a run folder made read-only by its
-/// owner, or a umask of 0222, must not stop a training.
+/// owner, or a umask of 0222, must not stop a training. `-` is standard
+/// output, written as it is (a pipe, a terminal, or a file it appends to).
 ///
 /// # Errors
 /// As [`write_atomic`]; [`CheckpointError::Write`] for a file that cannot be
 /// opened for writing.
 pub fn write_output(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+    if crate::model_io::output::is_dash(path) {
+        use std::io::Write;
+        let mut o = std::io::stdout().lock();
+        return o
+            .write_all(bytes)
+            .and_then(|()| o.flush())
+            .map_err(|e| CheckpointError::Write(PathBuf::from("standard output"), e));
+    }
     if std::fs::metadata(path).is_ok_and(|m| m.is_file()) {
         std::fs::OpenOptions::new()
             .write(true)

@@ -19,15 +19,9 @@ use thiserror::Error;
 /// The built-in search space (`trainer/tune/space.toml`).
 pub const DEFAULT_SPACE: &str = include_str!("../../tune/space.toml");
 
-/// Fields that decide what a trial measures, not how it learns: never searched.
-const FIXED: [&str; 13] = [
-    "env",
-    "agent",
-    "features",
-    "train_task",
-    "eval_task",
-    "also_eval",
-    "seed",
+/// Fields that decide what a trial measures, not how it learns: never
+/// searched (with the run's identity, [`crate::config::RUN_IDENTITY`]).
+const FIXED: [&str; 6] = [
     "episodes",
     "eval_every",
     "eval_robots",
@@ -167,7 +161,9 @@ impl SearchSpace {
                     source: Box::new(source),
                 });
             }
-            if FIXED.contains(&name.as_str()) {
+            if FIXED.contains(&name.as_str())
+                || crate::config::RUN_IDENTITY.contains(&name.as_str())
+            {
                 return Err(SpaceError::Fixed {
                     origin: origin.into(),
                     name: name.clone(),

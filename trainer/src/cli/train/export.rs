@@ -171,7 +171,11 @@ pub fn run_export(args: &ExportArgs) -> Res {
     };
     let Some(t) = target else {
         checkpoint::write_output(&output, &blob)?;
-        let said = format!("wrote {} ({} bytes, {what})", output.display(), blob.len());
+        let said = format!(
+            "wrote {} ({} bytes, {what})",
+            crate::model_io::output::shown(&output),
+            blob.len()
+        );
         report_written(&output, &said);
         return Ok(());
     };
@@ -199,7 +203,7 @@ pub fn run_export(args: &ExportArgs) -> Res {
     };
     let said = format!(
         "wrote {} ({kind}, {at}, generation {}: {} bytes = 64-byte slot header + {} bytes of blob, {what}; {} of the slot's {} bytes free)",
-        output.display(),
+        crate::model_io::output::shown(&output),
         t.generation,
         image.len(),
         blob.len(),

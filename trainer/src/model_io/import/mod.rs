@@ -685,7 +685,7 @@ pub fn run(args: &ImportArgs) -> Result<(), Box<dyn std::error::Error>> {
     crate::running::checkpoint::write_output(&output, &imported.blob)?;
     crate::errln!(
         "wrote {}: {} model, {}/{}, {} tensors, {} bytes",
-        output.display(),
+        crate::model_io::output::shown(&output),
         imported.kind.name(),
         cfg.env,
         cfg.features,

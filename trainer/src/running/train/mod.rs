@@ -201,13 +201,15 @@ fn train_loop(
             None
         };
         state = checkpoint::load(&verified, kind, &mut learner, buf)?;
-        if !verified.files.contains_key("buffer.safetensors") && state.steps < cfg.total_steps() {
+        // (A buffer is loaded only with save_buffer, which a resume may turn off.)
+        let loaded = cfg.save_buffer && verified.files.contains_key("buffer.safetensors");
+        if !loaded && state.steps < cfg.total_steps() {
             // Updates on the first few transitions would overfit them.
             refill = cfg.warmup.min(cfg.buffer_size);
             crate::errln!(
-                "note: the checkpoint holds no replay buffer (save_buffer = false, or removed \
-                 as `sfcomp experiment` does for finished runs): the robots refill it, and \
-                 updates wait for {refill} transitions (warmup), as at a fresh start"
+                "note: no replay buffer is resumed (save_buffer = false, or the checkpoint's \
+                 removed as `sfcomp experiment` does for finished runs): the robots refill it, \
+                 and updates wait for {refill} transitions (warmup), as at a fresh start"
             );
         }
         best_blob = verified.files.get("best.sfc").cloned();
