@@ -74,6 +74,13 @@ fn bad_config_and_arguments_give_clear_errors() {
     run(&["--set", "eval_task=moon"], &["field `eval_task`"]);
     run(&["--set", "robots"], &["key=value"]);
     run(&["--set", "=3"], &["key=value"]);
+    run(
+        &["--set", r#"also_eval=["mixture", "single", "mixture"]"#],
+        &[
+            "field `also_eval`",
+            "task mixture is listed twice (entries 0 and 2)",
+        ],
+    );
     // bench train names its flags' values in the report: a --set of one is refused.
     fails_with(
         &["bench", "train", "--set", "agent=sac"],

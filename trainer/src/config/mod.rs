@@ -368,17 +368,17 @@ impl Config {
             ));
         }
         let also = &self.also_eval;
-        if let Some((i, t)) = also
+        // The first entry that repeats an earlier one, with that one's index.
+        let repeat = also
             .iter()
             .enumerate()
-            .find(|(i, t)| also[..*i].contains(t))
-        {
+            .find_map(|(i, t)| Some((also[..i].iter().position(|u| u == t)?, i, t)));
+        if let Some((first, i, t)) = repeat {
             return Err(field_err(
                 "also_eval",
                 format!(
-                    "task {} is listed twice (entries {} and {i}); give each task once",
-                    t.name(),
-                    also.iter().position(|u| u == t).unwrap_or(0)
+                    "task {} is listed twice (entries {first} and {i}); give each task once",
+                    t.name()
                 ),
             ));
         }

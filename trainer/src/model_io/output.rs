@@ -82,13 +82,16 @@ pub fn shown(path: &Path) -> String {
 ///
 /// # Errors
 /// [`CliError::BinaryToTerminal`].
-pub fn output_path(path: &Path, binary: Option<&'static str>) -> Result<PathBuf, CliError> {
+pub fn refuse_binary_on_terminal(
+    path: &Path,
+    binary: Option<&'static str>,
+) -> Result<(), CliError> {
     use std::io::IsTerminal;
     match binary {
         Some(what) if is_dash(path) && std::io::stdout().is_terminal() => {
             Err(CliError::BinaryToTerminal(what))
         }
-        _ => Ok(path.to_path_buf()),
+        _ => Ok(()),
     }
 }
 

@@ -143,7 +143,10 @@ pub fn run_export(args: &ExportArgs) -> Res {
         Format::Ihex => None,
     };
     let output = match &args.output {
-        Some(o) => crate::model_io::output::output_path(o, binary)?,
+        Some(o) => {
+            crate::model_io::output::refuse_binary_on_terminal(o, binary)?;
+            o.clone()
+        }
         None => default_output(args),
     };
     let (blob, what) = match (&args.blob, &args.run) {

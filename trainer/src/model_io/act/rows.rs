@@ -2,9 +2,9 @@
 //! per row in one `Vec`, written to JSON as nested arrays.
 //!
 //! Why not `Vec<Vec<Vec<f32>>>`: each innermost `Vec` is its own allocation
-//! with a 24-byte header, for rows of two to six values; a DAC answer on a
-//! million observation rows held 1.8 GB that way, against the 0.4 GB its
-//! values take flat.
+//! with a 24-byte header, for rows of two to six values, so the headers and
+//! the allocator's overhead came to several times the values (the measured
+//! peaks are in docs/import-act.md).
 
 use serde::ser::{Serialize, SerializeSeq, Serializer};
 

@@ -677,15 +677,16 @@ pub fn run(args: &ImportArgs) -> Result<(), Box<dyn std::error::Error>> {
             (p.clone(), format!("{flag} {}", p.display()))
         })
         .collect();
-    let output = crate::model_io::output::output_path(&args.output, Some("a blob"))?;
-    crate::model_io::output::refuse_overwrite(&output, &inputs, &[])?;
+    let output = &args.output;
+    crate::model_io::output::refuse_binary_on_terminal(output, Some("a blob"))?;
+    crate::model_io::output::refuse_overwrite(output, &inputs, &[])?;
     let imported = import(&cfg)?;
     // Atomic, as a full disk must leave neither a truncated blob nor a
     // destroyed older file; a failure is no bad input (exit 1).
-    crate::running::checkpoint::write_output(&output, &imported.blob)?;
+    crate::running::checkpoint::write_output(output, &imported.blob)?;
     crate::errln!(
         "wrote {}: {} model, {}/{}, {} tensors, {} bytes",
-        crate::model_io::output::shown(&output),
+        crate::model_io::output::shown(output),
         imported.kind.name(),
         cfg.env,
         cfg.features,

@@ -69,11 +69,10 @@ impl RunLock {
     pub fn acquire(run: &Path) -> Result<Self, TrainError> {
         use std::io::{Read, Seek};
         std::fs::create_dir_all(run).map_err(|e| {
-            // A dangling link fails with a bare "File exists".
-            let dangling = std::fs::symlink_metadata(run).is_ok_and(|m| m.is_symlink())
-                && std::fs::metadata(run).is_err();
-            let e = match std::fs::read_link(run) {
-                Ok(to) if dangling => std::io::Error::new(
+            // A dangling link (a link whose target has no metadata) fails
+            // with a bare "File exists".
+            let e = match (std::fs::read_link(run), std::fs::metadata(run)) {
+                (Ok(to), Err(_)) => std::io::Error::new(
                     e.kind(),
                     format!("it is a link to {}, which does not exist", to.display()),
                 ),
