@@ -41,8 +41,8 @@ pub struct LnParams<'a> {
     pub beta: &'a Row,
 }
 
-/// `K` rows at once: `v = z + bias`, dropout, LayerNorm into `xhat`, ReLU
-/// into `y`; returns each row's `rstd`. A row is a chain of dependent steps
+/// `K` rows at once: `v = z + bias`, dropout, and the deviations `v - mu`
+/// into `v`; returns each row's `rstd`. A row is a chain of dependent steps
 /// (mean, deviations, variance, square root); the `K` rows' steps are
 /// interleaved so that one row's chain runs while another's waits. The means
 /// are the core's pairwise [`tree_sum`]s: their levels add contiguous halves of
@@ -50,15 +50,13 @@ pub struct LnParams<'a> {
 /// accumulators were compiled to scalar adds through the stack). Both are
 /// measured in docs/benchmarks.md, "The learner's LayerNorm rows".
 #[inline(always)]
-fn ln_relu_rows<const K: usize>(
+fn ln_deviations<const K: usize>(
     z: [&Row; K],
     first: usize,
     p: &LnParams<'_>,
     drop: Option<&Dropout>,
-    xhat: [&mut Row; K],
-    y: [&mut Row; K],
+    v: &mut [Row; K],
 ) -> [f32; K] {
-    let mut v = [[0.0f32; H]; K];
     for k in 0..K {
         for c in 0..H {
             v[k][c] = z[k][c] + p.bias[c];
@@ -86,14 +84,31 @@ fn ln_relu_rows<const K: usize>(
     for k in 0..K {
         rstd[k] = 1.0 / (tree_sum(&sq[k]) / H as f32 + LAYER_NORM_EPS).sqrt();
     }
-    for (k, (xk, yk)) in xhat.into_iter().zip(y).enumerate() {
-        for c in 0..H {
-            let xh = v[k][c] * rstd[k];
-            xk[c] = xh;
-            yk[c] = (p.gamma[c] * xh + p.beta[c]).max(0.0);
-        }
-    }
     rstd
+}
+
+/// Appends a row's outputs: `xhat = v rstd` (if `xhat` is given) and
+/// `y = relu(gamma xhat + beta)`. Each output element is written once, by
+/// `extend` of an exact-length iterator: a zero-filled array written over
+/// afterwards cost a `memset` of every output (docs/benchmarks.md, "The
+/// LayerNorm rows' outputs written once").
+#[inline(always)]
+fn push_outputs(
+    v: &Row,
+    rstd: f32,
+    p: &LnParams<'_>,
+    xhat: Option<&mut Vec<f32>>,
+    y: &mut Vec<f32>,
+) {
+    if let Some(x) = xhat {
+        x.extend(v.iter().map(|&d| d * rstd));
+    }
+    y.extend(
+        v.iter()
+            .zip(p.gamma)
+            .zip(p.beta)
+            .map(|((&d, &g), &b)| (g * (d * rstd) + b).max(0.0)),
+    );
 }
 
 /// Bias, dropout, LayerNorm and ReLU of `rows` rows (one chunk, sequential: the
@@ -110,38 +125,33 @@ pub fn ln_relu_fwd(
     vectorised(
         #[inline(always)]
         || {
-            let mut y = vec![[0.0f32; H]; rows];
-            // Without the cache, the normalised rows go to a scratch pair.
-            let mut xhat = vec![[0.0f32; H]; if cache { rows } else { 2 }];
-            let mut rstd = vec![0.0f32; if cache { rows } else { 2 }];
-            let mut t = [[0.0f32; H]; 2];
-            for (i, ys) in y.chunks_mut(2).enumerate() {
-                let r = 2 * i;
-                let n = ys.len();
-                let (xs, ss) = if cache {
-                    (&mut xhat[r..r + n], &mut rstd[r..r + n])
-                } else {
-                    (&mut xhat[..n], &mut rstd[..n])
-                };
+            let mut y = Vec::with_capacity(rows * H);
+            let mut xhat = Vec::with_capacity(if cache { rows * H } else { 0 });
+            let mut rstd = Vec::with_capacity(if cache { rows } else { 0 });
+            let (mut t, mut v) = ([[0.0f32; H]; 2], [[0.0f32; H]; 2]);
+            let drop = drop.as_ref();
+            let mut r = 0;
+            while r + 2 <= rows {
                 let [t0, t1] = &mut t;
-                match (ys, xs, ss) {
-                    ([y0, y1], [x0, x1], [s0, s1]) => {
-                        let z2 = [z.row(r, t0), z.row(r + 1, t1)];
-                        [*s0, *s1] = ln_relu_rows(z2, r, &p, drop.as_ref(), [x0, x1], [y0, y1]);
-                    }
-                    ([y0], [x0], [s0]) => {
-                        [*s0] = ln_relu_rows([z.row(r, t0)], r, &p, drop.as_ref(), [x0], [y0]);
-                    }
-                    _ => {}
+                let s = ln_deviations([z.row(r, t0), z.row(r + 1, t1)], r, &p, drop, &mut v);
+                for k in 0..2 {
+                    push_outputs(&v[k], s[k], &p, cache.then_some(&mut xhat), &mut y);
+                }
+                if cache {
+                    rstd.extend(s);
+                }
+                r += 2;
+            }
+            if r < rows {
+                let [v0, _] = &mut v;
+                let v0 = std::array::from_mut(v0);
+                let s = ln_deviations([z.row(r, &mut t[0])], r, &p, drop, v0);
+                push_outputs(&v0[0], s[0], &p, cache.then_some(&mut xhat), &mut y);
+                if cache {
+                    rstd.extend(s);
                 }
             }
-            let y = y.into_flattened();
-            if cache {
-                let xhat = xhat.into_flattened();
-                (y, Some(LnCache { xhat, rstd }))
-            } else {
-                (y, None)
-            }
+            (y, cache.then_some(LnCache { xhat, rstd }))
         },
     )
 }
@@ -174,37 +184,37 @@ struct BwdRows<'a, const K: usize> {
     src: [usize; K],
 }
 
-/// Backward of `K` rows at once (interleaved like [`ln_relu_rows`]): `dz`
-/// into `d`, and the parameter sums into `acc` if given.
+/// Backward of `K` rows at once (interleaved like [`ln_deviations`]): the
+/// parameter sums into `acc` if given, `dxhat = g gamma` into `dx`, and the
+/// two means of `dz`'s formula; [`push_dz`] then appends `dz`.
 #[inline(always)]
 fn ln_relu_bwd_rows<const K: usize>(
-    b: BwdRows<'_, K>,
+    b: &BwdRows<'_, K>,
     gamma: &Row,
-    drop: Option<&Dropout>,
-    mut acc: Option<&mut Sums>,
-    d: [&mut Row; K],
-) {
-    // g = dy through the ReLU. (The parameter sums in loops of their own:
-    // inside the others' loop, LLVM predicated them as masked stores.)
-    let mut g = [[0.0f32; H]; K];
+    acc: Option<&mut Sums>,
+    dx: &mut [Row; K],
+) -> ([f32; K], [f32; K]) {
+    // g = dy through the ReLU, into `dx` for now. (The parameter sums in
+    // loops of their own: inside the others' loop, LLVM predicated them as
+    // masked stores.)
     for k in 0..K {
         for c in 0..H {
-            g[k][c] = if b.y[k][c] <= 0.0 { 0.0 } else { b.dy[k][c] };
+            dx[k][c] = if b.y[k][c] <= 0.0 { 0.0 } else { b.dy[k][c] };
         }
     }
-    if let Some(a) = acc.as_deref_mut() {
+    if let Some(a) = acc {
         for k in 0..K {
             for c in 0..H {
-                a.dgamma[c] += g[k][c] * b.xhat[k][c];
-                a.dbeta[c] += g[k][c];
+                a.dgamma[c] += dx[k][c] * b.xhat[k][c];
+                a.dbeta[c] += dx[k][c];
             }
         }
     }
     // dxhat = g gamma and its two means.
-    let (mut dx, mut dxx) = ([[0.0f32; H]; K], [[0.0f32; H]; K]);
+    let mut dxx = [[0.0f32; H]; K];
     for k in 0..K {
         for c in 0..H {
-            dx[k][c] = g[k][c] * gamma[c];
+            dx[k][c] *= gamma[c];
             dxx[k][c] = dx[k][c] * b.xhat[k][c];
         }
     }
@@ -213,19 +223,31 @@ fn ln_relu_bwd_rows<const K: usize>(
         m1[k] = tree_sum(&dx[k]) / H as f32;
         m2[k] = tree_sum(&dxx[k]) / H as f32;
     }
-    for (k, dk) in d.into_iter().enumerate() {
+    (m1, m2)
+}
+
+/// Appends row `k`'s `dz = rstd (dxhat - m1 - xhat m2)` (times the dropout
+/// factors) to `dz`, each element written once (as in [`push_outputs`]), and
+/// adds it to the bias gradient if given.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn push_dz(
+    dx: &Row,
+    xhat: &Row,
+    rstd: f32,
+    (m1, m2): (f32, f32),
+    drop: Option<(&Dropout, usize)>,
+    dbias: Option<&mut Row>,
+    dz: &mut Vec<f32>,
+) {
+    let dv = dx.iter().zip(xhat).map(|(&d, &x)| rstd * (d - m1 - x * m2));
+    match drop {
+        None => dz.extend(dv),
+        Some((dp, src)) => dz.extend(dv.enumerate().map(|(c, v)| v * dp.factor(src, c))),
+    }
+    if let (Some(db), Some(row)) = (dbias, dz.rchunks_exact(H).next()) {
         for c in 0..H {
-            dk[c] = b.rstd[k] * (dx[k][c] - m1[k] - b.xhat[k][c] * m2[k]);
-        }
-        if let Some(dp) = drop {
-            for (c, dv) in dk.iter_mut().enumerate() {
-                *dv *= dp.factor(b.src[k], c);
-            }
-        }
-        if let Some(a) = acc.as_deref_mut() {
-            for c in 0..H {
-                a.dbias[c] += dk[c];
-            }
+            db[c] += row[c];
         }
     }
 }
@@ -252,47 +274,62 @@ pub fn ln_relu_bwd(
     vectorised(
         #[inline(always)]
         || {
-            let mut dz = vec![[0.0f32; H]; rows.len()];
+            let mut dz = Vec::with_capacity(rows.len() * H);
             let mut acc = param_grads.then_some(Sums {
                 dbias: [0.0; H],
                 dgamma: [0.0; H],
                 dbeta: [0.0; H],
             });
-            let mut t = [[0.0f32; H]; 2];
+            let (mut t, mut dx) = ([[0.0f32; H]; 2], [[0.0f32; H]; 2]);
             let fwd = |r: usize| match (row_at(y, r), row_at(&cache.xhat, r), cache.rstd.get(r)) {
                 (Some(yr), Some(xr), Some(&s)) => (yr, xr, s),
                 _ => panic!("ln_relu_bwd: row {r} is not a row of the forward pass"),
             };
-            for (i, ds) in dz.chunks_mut(2).enumerate() {
-                let k = 2 * i;
+            let drop = drop.as_ref();
+            let mut k = 0;
+            while k + 2 <= rows.len() {
                 let [t0, t1] = &mut t;
-                match ds {
-                    [d0, d1] => {
-                        let (r0, r1) = (rows.source(k), rows.source(k + 1));
-                        let ((y0, x0, s0), (y1, x1, s1)) = (fwd(r0), fwd(r1));
-                        let b = BwdRows {
-                            dy: [dy.row(k, t0), dy.row(k + 1, t1)],
-                            y: [y0, y1],
-                            xhat: [x0, x1],
-                            rstd: [s0, s1],
-                            src: [r0, r1],
-                        };
-                        ln_relu_bwd_rows(b, gamma, drop.as_ref(), acc.as_mut(), [d0, d1]);
-                    }
-                    [d0] => {
-                        let r0 = rows.source(k);
-                        let (y0, x0, s0) = fwd(r0);
-                        let b = BwdRows {
-                            dy: [dy.row(k, t0)],
-                            y: [y0],
-                            xhat: [x0],
-                            rstd: [s0],
-                            src: [r0],
-                        };
-                        ln_relu_bwd_rows(b, gamma, drop.as_ref(), acc.as_mut(), [d0]);
-                    }
-                    _ => {}
+                let (r0, r1) = (rows.source(k), rows.source(k + 1));
+                let ((y0, x0, s0), (y1, x1, s1)) = (fwd(r0), fwd(r1));
+                let b = BwdRows {
+                    dy: [dy.row(k, t0), dy.row(k + 1, t1)],
+                    y: [y0, y1],
+                    xhat: [x0, x1],
+                    rstd: [s0, s1],
+                    src: [r0, r1],
+                };
+                let (m1, m2) = ln_relu_bwd_rows(&b, gamma, acc.as_mut(), &mut dx);
+                for j in 0..2 {
+                    let dbias = acc.as_mut().map(|a| &mut a.dbias);
+                    let d = drop.map(|dp| (dp, b.src[j]));
+                    push_dz(
+                        &dx[j],
+                        b.xhat[j],
+                        b.rstd[j],
+                        (m1[j], m2[j]),
+                        d,
+                        dbias,
+                        &mut dz,
+                    );
                 }
+                k += 2;
+            }
+            if k < rows.len() {
+                let r0 = rows.source(k);
+                let (y0, x0, s0) = fwd(r0);
+                let b = BwdRows {
+                    dy: [dy.row(k, &mut t[0])],
+                    y: [y0],
+                    xhat: [x0],
+                    rstd: [s0],
+                    src: [r0],
+                };
+                let [dx0, _] = &mut dx;
+                let dx0 = std::array::from_mut(dx0);
+                let (m1, m2) = ln_relu_bwd_rows(&b, gamma, acc.as_mut(), dx0);
+                let dbias = acc.as_mut().map(|a| &mut a.dbias);
+                let d = drop.map(|dp| (dp, r0));
+                push_dz(&dx0[0], x0, s0, (m1[0], m2[0]), d, dbias, &mut dz);
             }
             let grads = match acc {
                 Some(a) => LnGrads {
@@ -306,7 +343,7 @@ pub fn ln_relu_bwd(
                     beta: Vec::new(),
                 },
             };
-            (dz.into_flattened(), grads)
+            (dz, grads)
         },
     )
 }
