@@ -84,6 +84,9 @@ def check_study(storage, study, out, trials, killed=0):
     complete trial's value is its run's last evaluation."""
     ts = load(storage, study).get_trials()
     states = [t.state.name for t in ts]
+    # A training that finished is complete: never pruned at its last evaluation (episode 3 of TINY).
+    late = [t.number for t in ts if t.state.name == "PRUNED" and max(t.intermediate_values, default=0) >= 3]
+    check(not late, f"{study}: trials {late} pruned at their last evaluation")
     check(all(s in ("COMPLETE", "PRUNED", "FAIL") for s in states), f"{study}: unfinished trials: {states}")
     retried = {parent(t) for t in ts} - {None}
     counted = [t for t in ts if t.number not in retried]
@@ -134,6 +137,12 @@ def refusals():
                                   "does this --python pass its stdin on?"]),
         (["--study", "../escape"], ["--study ../escape: a study name is 1 to 100 letters"]),
         (["--set", "agent=sac"], ["--set agent=...: the study's agent is its --agent flag"]),
+        # A password as an option of the URL is masked as well.
+        (["--storage", "postgresql://nobody@127.0.0.1:1/none?password=secret"],
+         ["--storage postgresql://nobody@127.0.0.1:1/none?password=***:"]),
+        # Another database's driver: its own pip command, not the tuner's packages.
+        (["--storage", "mysql://nobody:secret@127.0.0.1:1/none"],
+         ["Python package `mysqlclient` is missing", "-m pip install mysqlclient"]),
     ]
     for extra, wants in cases:
         a = tune_args(out, "refused", trials=0 if not extra else 6)
@@ -151,14 +160,15 @@ def refusals():
         check(not os.listdir(os.path.join(out, "trials")) if os.path.isdir(os.path.join(out, "trials")) else True,
               f"tune {' '.join(extra)} trained before refusing")
         ok(f"refused before training: {' '.join(extra) or '--trials 0'} -> {[l for l in text.splitlines() if l.startswith('error')][0][:110]}")
-    # cat prints driver.py, then the spec it reads on stdin, and fails.
+    # cat prints driver.py, then the spec it reads on stdin, and fails: no
+    # interpreter (bad input), with its status and first line.
     a = tune_args(out, "refused", trials=6)
     del a[a.index("--python"):a.index("--python") + 2]
     r = sfcomp(*a, "--python", "/bin/cat", *secret, timeout=120)
     text = r.stderr + r.stdout
-    check(r.returncode == 1 and "the tuning driver's check stopped with status 1" in text
-          and "nobody:***@" in text and "secret" not in text, f"--python /bin/cat: exit {r.returncode}\n{text}")
-    ok("a --python that prints the spec it is given (cat): the driver's failure, the password masked")
+    check(r.returncode == 2 and "Python /bin/cat: exited 1 and printed" in text and "is it a Python interpreter" in text
+          and "secret" not in text, f"--python /bin/cat: exit {r.returncode}\n{text}")
+    ok("a --python that prints what it is given and fails (cat): refused as no interpreter, exit 2, no password")
     # `?` starts a URL's options: the default SQLite file would be another one.
     odd = os.path.join(OUT, "q?x")
     r = sfcomp(*tune_args(odd, "refused"), timeout=120)
@@ -235,15 +245,24 @@ def sqlite_study():
     shutil.rmtree(copy)
     ok("`--report` of a copied study folder reads and writes the copy, the original untouched; "
        "without its study.db it is refused")
-    # The same command again: the study is complete, nothing more trains.
+    # The same command again: the study is complete, nothing more trains;
+    # also with its --set overrides in another order.
     r3 = sfcomp(*tune_args(out, "sq", workers=2))
     check(r3.returncode == 0 and "started" not in r3.stdout and len(load(storage, "sq").trials) == 6, "a rerun trained again")
-    ok("rerunning the command trains nothing more")
+    a = tune_args(out, "sq", workers=2)
+    i = a.index("--preset")
+    sets = [a[j:j + 2] for j in range(i + 2, i + len(TINY), 2)]
+    a[i + 2:i + len(TINY)] = [w for pair in reversed(sets) for w in pair]
+    r3 = sfcomp(*a)
+    check(r3.returncode == 0 and "started" not in r3.stdout and len(load(storage, "sq").trials) == 6,
+          f"the rerun with its --set in another order: exit {r3.returncode}\n{r3.stdout}{r3.stderr}")
+    ok("rerunning the command trains nothing more, also with its --set overrides in another order")
     # Another search under the same name is refused, and leaves the folder's
     # files as they were.
     files = folder_files(out)
     r4 = sfcomp(*tune_args(out, "sq", "--seed", "2"))
-    check(r4.returncode == 2 and "study sq is a search with another seed" in r4.stderr, f"other search: {r4.stderr}")
+    check(r4.returncode == 2 and "study sq is a search with another seed" in r4.stderr
+          and "it was recorded with seed 1" in r4.stderr, f"other search: {r4.stderr}")
     check(folder_files(out) == files, "the refused search changed the study's files")
     ok("the same study name with other arguments is refused, the folder untouched")
     # Another study in the same folder is refused before anything is written:
@@ -278,6 +297,26 @@ def sqlite_study():
           and nets["policy"]["layer_norm"] == best["params"]["policy_layer_norm"],
           f"the best run's model has networks {nets}, not the tuned ones: {info.stderr}")
     ok(f"best.toml (trial {best['number']}) trains with `sfcomp train --preset FILE`, its model with the tuned networks ({nets})")
+
+
+def relative_sqlite():
+    """A relative SQLite file is the current folder's, recorded absolute: a
+    --report from elsewhere reads the same study, and creates no database."""
+    out = fresh(os.path.join(OUT, "relative"))
+    here, there = os.path.join(out, "here"), os.path.join(out, "there")
+    os.makedirs(here)
+    os.makedirs(there)
+    a = [os.path.abspath(SFCOMP) if os.sep in SFCOMP else SFCOMP,
+         *tune_args(os.path.join(out, "study"), "rel", "--pruner", "none", storage="sqlite:///rel.db", trials=1)]
+    r = subprocess.run(a, capture_output=True, text=True, timeout=600, cwd=here)
+    check(r.returncode == 0, f"a relative SQLite storage: exit {r.returncode}\n{r.stdout}{r.stderr}")
+    recorded = json.load(open(os.path.join(out, "study", "tune.json")))["storage"]
+    check(recorded == f"sqlite:///{here}/rel.db", f"tune.json records {recorded}")
+    r = subprocess.run([a[0], "tune", "--report", os.path.join(out, "study"), "--python", PY],
+                       capture_output=True, text=True, timeout=600, cwd=there)
+    check(r.returncode == 0 and "study rel: 1 trials, 1 complete" in r.stdout and not os.listdir(there),
+          f"--report from another folder: exit {r.returncode}\n{r.stdout}{r.stderr}")
+    ok(f"a relative SQLite file is recorded absolute ({recorded}) and reported from another folder")
 
 
 def folder_files(out):
@@ -603,6 +642,9 @@ def failing_study():
         f.write("[buffer_size]\nchoices = [2000000000]\n")
     a = tune_args(out, "fails", trials=2)
     a[a.index("--space") + 1] = space
+    # The space searches buffer_size: a --set of it is refused.
+    i = a.index("buffer_size=4000")
+    del a[i - 1:i + 1]
     r = sfcomp(*a)
     check(r.returncode == 0, f"failing study: exit {r.returncode}\n{r.stdout}{r.stderr}")
     ts = check_study(f"sqlite:///{out}/study.db", "fails", out, 2)
@@ -799,6 +841,7 @@ def main():
         refusals()
         edited_preset()
         sqlite_study()
+        relative_sqlite()
         killed_worker()
         killed_tune()
         killed_training()

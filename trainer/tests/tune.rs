@@ -73,6 +73,11 @@ fn a_study_name_a_set_of_its_flags_and_an_out_for_no_url_are_refused() {
     let (file, damaged) = (file.to_str().unwrap(), damaged.to_str().unwrap());
     let (run_s, in_run_s) = (run.to_str().unwrap(), in_run.to_str().unwrap());
     let resumable_s = resumable.to_str().unwrap();
+    let below = std::path::Path::new(file).join("study");
+    let below_file = below.to_str().unwrap();
+    let link = dir.join("dangling");
+    std::os::unix::fs::symlink(dir.join("nowhere"), &link).unwrap();
+    let dangling = link.to_str().unwrap();
     let cases: &[(&[&str], &str)] = &[
         (
             &["--study", "../escape"],
@@ -103,6 +108,28 @@ fn a_study_name_a_set_of_its_flags_and_an_out_for_no_url_are_refused() {
             &["--out", damaged],
             "tune.json: not the description of a study (EOF",
         ),
+        // The built-in space searches tau: a fixed one would be replaced.
+        (
+            &["--set", "tau=0.5"],
+            "--set tau=...: `tau` is searched by the search space (built-in)",
+        ),
+        (
+            &["--storage", "sqlite:///:memory:"],
+            "an in-memory SQLite database lives and dies with one process",
+        ),
+        (
+            &["--out", "/tmp/line1\nline2", "--slurm", "2"],
+            "a study folder's path has no control characters",
+        ),
+        (
+            &["--slurm", "2", "--workers", "4"],
+            "--workers 4 with --slurm: each task of the Slurm array runs one worker",
+        ),
+        (&["--out", below_file], "a-file: is a file, not a folder"),
+        (
+            &["--out", dangling],
+            "is a link to a path that does not exist",
+        ),
     ];
     for (extra, want) in cases {
         let mut a = vec![
@@ -130,6 +157,32 @@ fn a_study_name_a_set_of_its_flags_and_an_out_for_no_url_are_refused() {
     }
     assert!(!dir.parent().unwrap().join("escape").exists());
     assert!(!in_run.exists() && !resumable.join(".tune.lock").exists());
+}
+
+/// `--report DIR` reports the folder's own study: a flag of a search given
+/// beside it would be ignored, so it is refused.
+#[test]
+fn a_report_takes_no_flag_of_a_search() {
+    let dir = Scratch::new("tune-report-flags");
+    std::fs::create_dir_all(&*dir).unwrap();
+    let d = dir.to_str().unwrap();
+    for extra in [
+        ["--trials", "3"],
+        ["--set", "episodes=2"],
+        ["--study", "x"],
+        ["--storage", "sqlite:///x.db"],
+        ["--seed", "2"],
+    ] {
+        let mut a = vec!["tune", "--report", d];
+        a.extend(extra);
+        let r = sfcomp(&a);
+        let stderr = text(&r.stderr);
+        assert_eq!(r.status.code(), Some(2), "{extra:?}: {stderr}");
+        assert!(
+            stderr.contains("cannot be used with") && stderr.contains(extra[0]),
+            "{extra:?}: {stderr}"
+        );
+    }
 }
 
 #[test]

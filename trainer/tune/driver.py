@@ -67,11 +67,16 @@ def on_signal(signum, _frame):
 
 
 def hide_password(url):
+    """The URL with its passwords as ***: of user:password@ and of a password= option."""
     if "@" in url and "://" in url:
         scheme, rest = url.split("://", 1)
         cred, host = rest.rsplit("@", 1)
         if ":" in cred:
-            return f"{scheme}://{cred.split(':', 1)[0]}:***@{host}"
+            url = f"{scheme}://{cred.split(':', 1)[0]}:***@{host}"
+    if "?" in url:
+        base, options = url.split("?", 1)
+        url = base + "?" + "&".join("password=***" if o.startswith("password=") and o != "password=" else o
+                                    for o in options.split("&"))
     return url
 
 
@@ -125,10 +130,30 @@ def identity(spec):
     return {k: spec.get(k, "") for k in keys}
 
 
+def canonical_sets(sets):
+    """--set overrides as sfcomp records them: the last value per field, sorted
+    by field (a study recorded before sfcomp sorted them compares alike)."""
+    last = {}
+    for s in sets or []:
+        k, _, v = s.partition("=")
+        last[k.strip()] = v.strip()
+    return [f"{k}={last[k]}" for k in sorted(last)]
+
+
 def differences(mine, theirs):
     """The fields of identity where two studies differ. A study recorded
     before preset_config was has none to compare."""
-    return [k for k in mine if mine[k] != theirs.get(k) and (k in theirs or k != "preset_config")]
+    def same(k):
+        if k == "sets":
+            return canonical_sets(mine[k]) == canonical_sets(theirs.get(k))
+        return mine[k] == theirs.get(k)
+    return [k for k in mine if not same(k) and (k in theirs or k != "preset_config")]
+
+
+def recorded(theirs, diff):
+    """The study's recorded values of the short fields that differ."""
+    shown = [f"{k} {json.dumps(theirs.get(k))}" for k in diff if k in ("agent", "env", "preset", "sets", "seed")]
+    return f"; it was recorded with {', '.join(shown)}" if shown else ""
 
 
 def load_study(spec, heartbeat=True):
@@ -201,7 +226,7 @@ def check(spec):
         study.set_user_attr("sfcomp", mine)
     elif diff:
         die(STUDY, "study", f"{spec['study']} is a search with another {', '.join(diff)} "
-            f"(agent {theirs.get('agent')}, env {theirs.get('env')}, preset {theirs.get('preset')}); "
+            f"(agent {theirs.get('agent')}, env {theirs.get('env')}, preset {theirs.get('preset')}){recorded(theirs, diff)}; "
             "use another --study (with another --out), or the same arguments as the study's first run")
     # Interrupted trials are retried by the workers, as they take trials.
     print("ok", flush=True)
@@ -474,7 +499,9 @@ def objective(spec, index):
                         step = int(round(episode))
                         trial.report(value, step)
                         say(index, f"trial {trial.number} episode {step}: eval return {value:.1f}")
-                        if trial.should_prune():
+                        # A training that has finished is a complete trial, its
+                        # last evaluation its result: never pruned at it.
+                        if not done and step < spec["episodes"] and trial.should_prune():
                             stop(signal.SIGTERM)
                             say(index, f"trial {trial.number} pruned at episode {step}")
                             raise optuna.TrialPruned(f"pruned at episode {step}: eval return {value:.1f}")
@@ -830,7 +857,9 @@ def figures(spec, trials, importances):
     fig.tight_layout()
     save(fig, os.path.join(out, "history.png"))
     plt.close(fig)
-    fig, ax = plt.subplots(figsize=(6.4, 0.5 + 0.4 * max(1, len(importances))), dpi=120)
+    # At least three bars' height: tight_layout cannot fit the title and the
+    # axis label into less (a one-parameter space warned so).
+    fig, ax = plt.subplots(figsize=(6.4, 0.5 + 0.4 * max(3, len(importances))), dpi=120)
     if importances:
         names = list(importances)[::-1]
         ax.barh(names, [importances[n] for n in names], color="#1f77b4")

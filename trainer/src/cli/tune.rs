@@ -90,7 +90,10 @@ pub struct TuneArgs {
     #[arg(long, default_value_t = 1, requires = "slurm", value_parser = clap::value_parser!(u16).range(1..=1024))]
     pub slurm_cpus: u16,
     /// Print the table of the study in DIR again (and rewrite its report files).
-    #[arg(long, value_name = "DIR", conflicts_with_all = ["agent", "env", "slurm"])]
+    #[arg(long, value_name = "DIR", conflicts_with_all = [
+        "agent", "env", "slurm", "trials", "study", "storage", "workers", "preset", "space",
+        "set", "seed", "pruner", "heartbeat", "out",
+    ])]
     pub report: Option<PathBuf>,
 }
 
@@ -117,10 +120,15 @@ pub fn run(args: &TuneArgs) -> Result<(), Box<dyn std::error::Error>> {
         return Ok(report(&spec, &python)?);
     }
     let spec = prepare(args)?;
+    let fresh = !spec.out.exists();
     let driver = {
         let _setup = tuning::lock_folder(&spec.out)?;
-        tuning::check_folder(&spec.out, &spec.study, &spec.storage)?;
-        tuning::write_study_files(&spec, python)?
+        let driver = tuning::check_folder(&spec.out, &spec.study, &spec.storage)
+            .and_then(|()| tuning::write_study_files(&spec, python));
+        if driver.is_err() && fresh {
+            tuning::remove_refused_folder(&spec.out);
+        }
+        driver?
     };
     if let Some(k) = args.slurm {
         return Ok(write_slurm(args, &spec, k)?);
@@ -180,6 +188,9 @@ fn prepare(args: &TuneArgs) -> Result<Spec, TuneError> {
     range("--heartbeat", args.heartbeat as usize, 1, 3600)?;
     if let Some(k) = args.slurm {
         range("--slurm", k, 1, 10_000)?;
+        if args.workers != 1 {
+            return Err(TuneError::WorkersWithSlurm(args.workers));
+        }
     }
     let study = args
         .study
@@ -188,11 +199,13 @@ fn prepare(args: &TuneArgs) -> Result<Spec, TuneError> {
     check_study_name(&study)?;
     // The trials' agent, env and seed are the study's own flags: a `--set`
     // of them would train another search than the one recorded and reported.
+    let mut sets = Vec::new();
     for s in &args.set {
-        let (key, _) = crate::config::parse_override(s)?;
+        let (key, value) = crate::config::parse_override(s)?;
         if ["agent", "env", "seed"].contains(&key.as_str()) {
             return Err(TuneError::FixedBySet(key));
         }
+        sets.push((key, value));
     }
     let preset = if crate::config::PRESETS
         .iter()
@@ -213,7 +226,7 @@ fn prepare(args: &TuneArgs) -> Result<Spec, TuneError> {
         agent: agent.name().into(),
         env: env.name().into(),
         preset,
-        sets: args.set.clone(),
+        sets: canonical_sets(sets),
         preset_config: String::new(),
         space: serde_json::Value::Null,
         seed: args.seed,
@@ -240,17 +253,46 @@ fn prepare(args: &TuneArgs) -> Result<Spec, TuneError> {
         None => (DEFAULT_SPACE.to_string(), "built-in".to_string()),
     };
     let space = SearchSpace::parse(&text, &origin, &base)?;
-    spec.space = serde_json::to_value(&space).unwrap_or_default();
-    if let Some(url) = &args.storage {
-        tuning::check_storage_url(url)?;
+    // A trial's sampled value is its last `--set`: a fixed one of a searched
+    // field would be silently replaced.
+    if let Some(p) = space.params.iter().find(|p| {
+        spec.sets
+            .iter()
+            .any(|s| s.split_once('=').is_some_and(|(k, _)| k == p.name))
+    }) {
+        return Err(TuneError::SetSearched {
+            key: p.name.clone(),
+            origin,
+        });
     }
+    spec.space = serde_json::to_value(&space).unwrap_or_default();
+    let storage = match &args.storage {
+        Some(url) => {
+            tuning::check_storage_url(url)?;
+            Some(tuning::absolute_storage(url)?)
+        }
+        None => None,
+    };
     let out = args
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("tune").join(&study));
     spec.out = slurm::absolute(&out);
-    spec.storage = match &args.storage {
-        Some(url) => url.clone(),
+    // A line break would end the Slurm file's `#SBATCH` line and the log's;
+    // the study's description (JSON) and Optuna's URL are UTF-8.
+    if spec.out.to_str().is_none() {
+        return Err(TuneError::OutNotUtf8(
+            spec.out.to_string_lossy().into_owned(),
+        ));
+    }
+    if spec.out.to_string_lossy().chars().any(char::is_control) {
+        return Err(TuneError::OutControl(crate::input::shown(
+            &spec.out.to_string_lossy(),
+            200,
+        )));
+    }
+    spec.storage = match storage {
+        Some(url) => url,
         None => {
             // SQLAlchemy reads `?` as the start of the URL's options and `%`
             // as an escape: such a folder's database would be another file.
@@ -272,10 +314,25 @@ fn prepare(args: &TuneArgs) -> Result<Spec, TuneError> {
     if spec.out.exists() && !spec.out.is_dir() {
         return Err(TuneError::OutIsFile(out));
     }
+    if let Some(file) = spec.out.ancestors().skip(1).find(|a| a.is_file()) {
+        return Err(TuneError::OutIsFile(file.to_path_buf()));
+    }
+    if !spec.out.exists() && spec.out.symlink_metadata().is_ok() {
+        return Err(TuneError::OutDanglingLink(out));
+    }
     if let Some(run) = tuning::run_folder_around(&spec.out) {
         return Err(TuneError::OutInRun { out, run });
     }
     Ok(spec)
+}
+
+/// The `--set` overrides as the study records them: one `key=value` per
+/// field (the last given wins, as for the training), sorted by field, so that
+/// the same values in another order, or with spaces around `=`, are the
+/// same study.
+fn canonical_sets(sets: Vec<(String, String)>) -> Vec<String> {
+    let last: std::collections::BTreeMap<String, String> = sets.into_iter().collect();
+    last.into_iter().map(|(k, v)| format!("{k}={v}")).collect()
 }
 
 /// A study name that can stand in file names, Slurm's job name and a log

@@ -15,6 +15,19 @@ pub const DRIVER: &str = include_str!("../../tune/driver.py");
 /// What the driver needs from pip, for the message that names the command.
 pub const PIP_PACKAGES: &str = "optuna matplotlib 'psycopg[binary]'";
 
+/// What to pip-install for a missing `package`: the tuner's packages where
+/// it is one of them, else the package (a database driver of another URL).
+pub fn pip_install(package: &str) -> String {
+    let ours = PIP_PACKAGES.split_whitespace().any(|p| {
+        p.trim_matches('\'').split('[').next() == Some(package.split('[').next().unwrap_or(package))
+    });
+    if ours {
+        PIP_PACKAGES.to_string()
+    } else {
+        crate::slurm::quote(package)
+    }
+}
+
 /// The driver of one study folder.
 #[derive(Clone, Debug)]
 pub struct Driver {
@@ -136,6 +149,22 @@ impl Driver {
                     rest("stdin ")
                 ),
             }),
+            // The driver's own failure is a Python traceback through it;
+            // anything else is a program that never ran it (`cat`, a shim
+            // that finds no interpreter).
+            code if !is_driver_traceback(&out.stderr) => {
+                let said = format!("{}{}", out.stdout, out.stderr);
+                let line = said
+                    .lines()
+                    .find(|l| !l.trim().is_empty())
+                    .unwrap_or_default();
+                let status =
+                    code.map_or_else(|| "was ended by a signal".into(), |c| format!("exited {c}"));
+                Err(not_python(format!(
+                    "{status} and printed \"{}\"",
+                    crate::input::shown(line, 120)
+                )))
+            }
             code => Err(failed(
                 "check",
                 code,
@@ -177,6 +206,11 @@ impl Driver {
     }
 }
 
+/// Whether `stderr` is a Python traceback that went through the driver.
+fn is_driver_traceback(stderr: &str) -> bool {
+    stderr.contains("Traceback (most recent call last)") && stderr.contains("driver.py")
+}
+
 /// What a driver run by [`Driver::run_on`] answered.
 struct Answer {
     /// Its exit status; `None` if a signal ended it.
@@ -199,18 +233,25 @@ fn failed(verb: &str, code: Option<i32>, output: &str) -> TuneError {
 /// `text` with the password of the storage URL `url` replaced by `***`, as
 /// written and as JSON escapes it.
 fn mask_password(text: &str, url: &str) -> String {
-    let Some(password) = super::password(url) else {
-        return text.to_string();
-    };
-    let json = serde_json::to_string(password).unwrap_or_default();
-    let json = json.trim_matches('"');
-    text.replace(password, "***").replace(json, "***")
+    let mut text = text.to_string();
+    for password in super::passwords(url) {
+        let json = serde_json::to_string(password).unwrap_or_default();
+        text = text
+            .replace(password, "***")
+            .replace(json.trim_matches('"'), "***");
+    }
+    text
 }
 
-/// The interpreter: `--python`, else `SFCOMP_PYTHON`, else `python3`.
+/// The interpreter: `--python`, else `SFCOMP_PYTHON` (an empty one counts as
+/// unset, as for the shell's variables), else `python3`.
 pub fn python(flag: Option<&Path>) -> PathBuf {
     flag.map(Path::to_path_buf)
-        .or_else(|| std::env::var_os("SFCOMP_PYTHON").map(PathBuf::from))
+        .or_else(|| {
+            std::env::var_os("SFCOMP_PYTHON")
+                .filter(|v| !v.is_empty())
+                .map(PathBuf::from)
+        })
         .unwrap_or_else(|| PathBuf::from("python3"))
 }
 
@@ -232,6 +273,10 @@ mod tests {
             "{masked}"
         );
         assert_eq!(masked.matches("***").count(), 2, "{masked}");
+        // A password given as an option of the URL.
+        let url = "postgresql://me@db/tune?password=topsecret";
+        let masked = mask_password(&format!("error: {url}"), url);
+        assert_eq!(masked, "error: postgresql://me@db/tune?password=***");
         // No password, nothing to mask.
         let plain = "sqlite:///x.db and postgresql://me@db/tune";
         assert_eq!(mask_password(plain, "postgresql://me@db/tune"), plain);

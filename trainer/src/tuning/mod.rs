@@ -48,6 +48,14 @@ pub enum TuneError {
     /// A `--study` that cannot name files and jobs.
     #[error("--study {0}: a study name is 1 to 100 letters, digits and `-_.+@`, not starting with `.` (it names the default --out folder and the Slurm job)")]
     StudyName(String),
+    /// `--set` of a field the search space searches.
+    #[error("--set {key}=...: `{key}` is searched by the search space ({origin}), and a trial's sampled value would replace the --set; to fix it, leave it out of the space (--space FILE)")]
+    SetSearched {
+        /// The field.
+        key: String,
+        /// The space (a file, or `built-in`).
+        origin: String,
+    },
     /// `--set` of a field the study's own flags give.
     #[error("--set {0}=...: the study's {0} is its --{0} flag (a --set would train another search than the one recorded)")]
     FixedBySet(String),
@@ -68,7 +76,7 @@ pub enum TuneError {
         message: String,
     },
     /// A package the driver imports is missing.
-    #[error("Python package `{package}` is missing from {python}; install the tuner's packages with: {python} -m pip install {}", driver::PIP_PACKAGES)]
+    #[error("Python package `{package}` is missing from {python}; install it with: {python} -m pip install {}", driver::pip_install(.package))]
     MissingPackage {
         /// The pip name.
         package: String,
@@ -117,6 +125,18 @@ pub enum TuneError {
         /// The parser's message.
         message: String,
     },
+    /// An `--out` with a line break or another control character.
+    #[error("--out {0}: a study folder's path has no control characters (they would break the Slurm file's lines and the logs)")]
+    OutControl(String),
+    /// `--workers` above 1 with `--slurm`.
+    #[error("--workers {0} with --slurm: each task of the Slurm array runs one worker; for more workers, give a larger --slurm")]
+    WorkersWithSlurm(usize),
+    /// An `--out` whose path is not UTF-8.
+    #[error("--out {0}: a study folder's path is UTF-8 (the study's description is JSON, and its storage a URL)")]
+    OutNotUtf8(String),
+    /// An `--out` that is a link to nothing.
+    #[error("--out {}: is a link to a path that does not exist (make its target, or give the target itself)", .0.display())]
+    OutDanglingLink(PathBuf),
     /// An `--out` that is a file.
     #[error("--out {}: is a file, not a folder", .0.display())]
     OutIsFile(PathBuf),
@@ -170,6 +190,7 @@ impl TuneError {
                 | Self::Python { .. }
                 | Self::StudyName(_)
                 | Self::FixedBySet(_)
+                | Self::SetSearched { .. }
                 | Self::OutForSqlite { .. }
                 | Self::MissingPackage { .. }
                 | Self::Study(_)
@@ -179,6 +200,10 @@ impl TuneError {
                 | Self::Range { .. }
                 | Self::BadSpecFile { .. }
                 | Self::OutIsFile(_)
+                | Self::OutControl(_)
+                | Self::OutDanglingLink(_)
+                | Self::OutNotUtf8(_)
+                | Self::WorkersWithSlurm(_)
                 | Self::OutInRun { .. }
         )
     }
@@ -257,13 +282,18 @@ pub fn check_storage_url(url: &str) -> Result<(), TuneError> {
         .ok_or_else(|| bad("not a database URL (sqlite:///PATH or postgresql://USER@HOST/DB)"))?;
     let dialect = scheme.split('+').next().unwrap_or_default();
     match dialect {
-        "sqlite" => {
-            if rest.len() < 2 || !rest.starts_with('/') {
+        "sqlite" => match sqlite_file(url) {
+            None | Some("") => {
                 return Err(bad(
                     "an SQLite URL names its file: sqlite:///relative.db or sqlite:////absolute.db",
-                ));
+                ))
             }
-        }
+            Some(f) if f == ":memory:" || f.starts_with("file:") => return Err(bad(
+                "an in-memory SQLite database lives and dies with one process: the workers and \
+                     the report would each see an empty study; name a file (sqlite:///study.db)",
+            )),
+            Some(_) => {}
+        },
         "postgresql" | "mysql" => {
             if rest
                 .rsplit('@')
@@ -283,18 +313,75 @@ pub fn check_storage_url(url: &str) -> Result<(), TuneError> {
     Ok(())
 }
 
-/// `url` with the password replaced by `***`.
+/// The file an SQLite URL names (`sqlite:///FILE[?OPTIONS]`, relative to the
+/// current folder unless FILE starts with `/`); `None` for another database.
+pub fn sqlite_file(url: &str) -> Option<&str> {
+    let (scheme, rest) = url.split_once("://")?;
+    if scheme.split('+').next() != Some("sqlite") {
+        return None;
+    }
+    let file = rest.strip_prefix('/')?;
+    Some(file.split('?').next().unwrap_or(file))
+}
+
+/// `url` with a relative SQLite file made absolute (from the current folder),
+/// as the study records it: the workers, the Slurm tasks and a later
+/// `--report` start in other folders. Other URLs as they are.
+///
+/// # Errors
+/// [`TuneError::Storage`] where the absolute path cannot stand in a URL.
+pub fn absolute_storage(url: &str) -> Result<String, TuneError> {
+    let Some(file) = sqlite_file(url).filter(|f| !f.starts_with('/')) else {
+        return Ok(url.to_string());
+    };
+    let (scheme, _) = url.split_once("://").unwrap_or_default();
+    let options = url
+        .split_once('?')
+        .map_or(String::new(), |(_, o)| format!("?{o}"));
+    let path = crate::slurm::absolute(Path::new(file))
+        .display()
+        .to_string();
+    if let Some(c) = path.chars().find(|c| "?%#".contains(*c)) {
+        return Err(TuneError::Storage {
+            url: hide_password(url),
+            message: format!(
+                "the file is relative, and its absolute path {path} has `{c}`, which is special in URLs: give a file elsewhere"
+            ),
+        });
+    }
+    Ok(format!("{scheme}:///{path}{options}"))
+}
+
+/// `url` with its passwords replaced by `***`: the one of `user:password@`
+/// and a `password=` option.
 pub fn hide_password(url: &str) -> String {
-    match credentials(url) {
+    let url = match credentials(url) {
         Some((scheme, user, _, host)) => format!("{scheme}://{user}:***@{host}"),
         None => url.to_string(),
+    };
+    match query_password(&url) {
+        Some(p) if !p.is_empty() => url.replacen(&format!("password={p}"), "password=***", 1),
+        _ => url,
     }
 }
 
-/// The password of a storage URL (`scheme://user:password@host/...`), if it
-/// has a non-empty one.
-pub fn password(url: &str) -> Option<&str> {
-    credentials(url).and_then(|(_, _, p, _)| (!p.is_empty()).then_some(p))
+/// The passwords of a storage URL (`scheme://user:password@host/...`, and
+/// a `password=` option), those that are not empty.
+pub fn passwords(url: &str) -> Vec<&str> {
+    let cred = credentials(url).map(|(_, _, p, _)| p);
+    [cred, query_password(url)]
+        .into_iter()
+        .flatten()
+        .filter(|p| !p.is_empty())
+        .collect()
+}
+
+/// The value of a URL's `password=` option.
+fn query_password(url: &str) -> Option<&str> {
+    let (_, options) = url.split_once('?')?;
+    options
+        .split('&')
+        .find_map(|kv| kv.strip_prefix("password="))
 }
 
 /// `scheme://user:password@host...` as its scheme, user, password and the
@@ -359,7 +446,10 @@ pub fn check_folder(out: &Path, study: &str, storage: &str) -> Result<(), TuneEr
 pub fn read_spec(out: &Path) -> Result<Spec, TuneError> {
     let path = out.join("tune.json");
     let text = std::fs::read_to_string(&path).map_err(|e| {
-        if e.kind() == std::io::ErrorKind::NotFound {
+        if matches!(
+            e.kind(),
+            std::io::ErrorKind::NotFound | std::io::ErrorKind::NotADirectory
+        ) {
             TuneError::NoStudy(out.to_path_buf())
         } else {
             TuneError::Io(path.clone(), e)
@@ -394,8 +484,10 @@ pub fn found_in(mut spec: Spec, dir: &Path) -> Result<Spec, TuneError> {
     }
     // SQLite would create an empty database, and the report would say the
     // study has no trials.
-    if spec.storage == default_storage(&spec.out) && !spec.out.join("study.db").is_file() {
-        return Err(TuneError::NoDatabase(spec.out.join("study.db")));
+    if let Some(file) = sqlite_file(&spec.storage) {
+        if !Path::new(file).is_file() {
+            return Err(TuneError::NoDatabase(PathBuf::from(file)));
+        }
     }
     Ok(spec)
 }
@@ -431,6 +523,20 @@ pub fn lock_folder(out: &Path) -> Result<std::fs::File, TuneError> {
         })
         .and_then(|f| f.lock().map(|()| f))
         .map_err(|e| TuneError::Io(path, e))
+}
+
+/// Removes what a refused study wrote in the folder `out` it made (its
+/// driver.py, empty trials/ and lock, then the folder if empty), unless a
+/// command started beside it has made it a study's since (its tune.json).
+/// Called with the folder's lock held; what is left is left.
+pub fn remove_refused_folder(out: &Path) {
+    if out.join("tune.json").exists() {
+        return;
+    }
+    let _ = std::fs::remove_file(out.join("driver.py"));
+    let _ = std::fs::remove_dir(out.join("trials"));
+    let _ = std::fs::remove_file(out.join(".tune.lock"));
+    let _ = std::fs::remove_dir(out);
 }
 
 /// Of `--trials`, those without their result in the report just written
@@ -596,8 +702,27 @@ mod tests {
         assert!(msg("redis://h/0").contains("unknown database `redis`"));
         assert!(msg("sqlite://").contains("names its file"));
         assert!(msg("postgresql:///db").contains("names no host"));
+        assert!(msg("sqlite:///:memory:").contains("in-memory"));
+        assert!(msg("sqlite:///?mode=memory").contains("names its file"));
         // The password never reaches a message.
         let m = msg("postgres://me:secret@h/db");
         assert!(m.contains("me:***@h/db") && !m.contains("secret"), "{m}");
+        let m = msg("postgres://me@h/db?sslmode=require&password=secret");
+        assert!(m.contains("&password=***") && !m.contains("secret"), "{m}");
+        assert_eq!(passwords("postgresql://u:a@h/db?password=b"), ["a", "b"]);
+    }
+
+    #[test]
+    fn a_relative_sqlite_file_is_recorded_absolute() {
+        let here = std::env::current_dir().unwrap();
+        let abs = |u: &str| absolute_storage(u).unwrap();
+        assert_eq!(
+            abs("sqlite:///rel.db?timeout=5"),
+            format!("sqlite:///{}?timeout=5", here.join("rel.db").display())
+        );
+        assert_eq!(abs("sqlite:////abs/x.db"), "sqlite:////abs/x.db");
+        assert_eq!(abs("postgresql://u@h/db"), "postgresql://u@h/db");
+        assert_eq!(sqlite_file("sqlite+pysqlite:///a/b.db?x=1"), Some("a/b.db"));
+        assert_eq!(sqlite_file("postgresql://u@h/db"), None);
     }
 }

@@ -53,7 +53,7 @@ pub enum SpaceError {
         source: Box<ConfigError>,
     },
     /// A field that decides what a trial measures.
-    #[error("search space {origin}: `{name}` cannot be searched: it decides what a trial measures (pass it with --set or --preset)")]
+    #[error("search space {origin}: `{name}` cannot be searched: it decides what a trial measures ({})", fixed_by(.name))]
     Fixed {
         /// The file.
         origin: String,
@@ -82,6 +82,17 @@ pub enum SpaceError {
         /// The config's refusal.
         source: Box<ConfigError>,
     },
+}
+
+/// Where a study fixes a field it does not search: the study's own flags for
+/// its agent, robot and seed (a `--set` of them is refused), else `--set` or
+/// the preset.
+fn fixed_by(name: &str) -> String {
+    if ["agent", "env", "seed"].contains(&name) {
+        format!("give it with `sfcomp tune --{name}`")
+    } else {
+        "pass it with --set or --preset".into()
+    }
 }
 
 /// How one parameter is sampled (Optuna's `suggest_float`, `suggest_int`,
@@ -352,8 +363,10 @@ fn range(
             } => (high - low) % s == 0,
             // Decimal steps are not exact in binary (0.3 / 0.1 is 2.9999999999999996).
             _ => {
+                // At least one step: a step past the range rounds to 0 steps,
+                // and Optuna would search `low` alone.
                 let n = (high - low) / s;
-                (n - n.round()).abs() <= 1e-9 * n.max(1.0)
+                n.round() >= 1.0 && (n - n.round()).abs() <= 1e-9 * n.max(1.0)
             }
         };
         if !fits {
@@ -448,6 +461,9 @@ mod tests {
             "{m}"
         );
         assert!(err("[batch_size]\nlow = 64\nhigh = 500\nstep = 64").contains("does not divide"));
+        // A step far past the range is no step of it.
+        let m = err("[tau]\nlow = 0.001\nhigh = 0.01\nstep = 1e300");
+        assert!(m.contains("does not divide"), "{m}");
         // Too fine a grid for Optuna's decimal arithmetic.
         let m = err("[tau]\nlow = 0.01\nhigh = 0.1\nstep = 1e-300");
         assert!(m.contains("more than 1e9 steps"), "{m}");
@@ -470,7 +486,11 @@ mod tests {
     fn bad_spaces_name_the_field_and_the_problem() {
         assert!(err("[lr_sff]\nlow = 1e-4\nhigh = 1e-2").contains("unknown field `lr_sff`"));
         assert!(err("[lr_sff]\nlow = 1e-4\nhigh = 1e-2").contains("lr_sf"));
-        assert!(err("[seed]\nchoices = [1, 2]").contains("`seed` cannot be searched"));
+        let m = err("[seed]\nchoices = [1, 2]");
+        assert!(
+            m.contains("`seed` cannot be searched") && m.contains("`sfcomp tune --seed`"),
+            "{m}"
+        );
         assert!(err("[tau]\nlow = 0.1\nhigh = 0.01").contains("must be below `high`"));
         assert!(err("[tau]\nlow = 0.0\nhigh = 0.1\nlog = true").contains("needs `low` above 0"));
         assert!(err("[tau]\nlow = 0.01").contains("has `low` but no `high`"));
