@@ -14,6 +14,14 @@ def integer(what, x):
         raise TypeError(f"{what} must be an integer, got {type(x).__name__}") from None
 
 
+def string(what, x, choices):
+    """x if it is a string, else TypeError naming ``what`` and its ``choices``
+    (the core's own check says only that it is no string)."""
+    if not isinstance(x, str):
+        raise TypeError(f"{what} must be a string ({choices}), got {type(x).__name__}")
+    return x
+
+
 def seed64(what, x):
     """x as an int in 0..2**64 (the core's seeds), or TypeError / ValueError
     naming ``what``."""

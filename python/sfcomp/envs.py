@@ -12,7 +12,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
 from . import _core
-from ._checks import float32_array, integer, seed64
+from ._checks import float32_array, integer, seed64, string
 from .render import frame
 
 
@@ -61,6 +61,8 @@ class _Robots:
                 f"(supported: {', '.join(map(repr, modes)) or 'none'}, or None)"
             )
         self.render_mode = render_mode
+        robot = string("robot", robot, "pointmass2d, pointer2d or pointmass3d")
+        features = string("features", features, "simple, regular or augment")
         self._core = _core.VecEnv(robot, _count("num_envs", num_envs), features, task, autoreset=autoreset)
         obs = spaces.Box(-np.inf, np.inf, shape=(self._core.obs_dim,), dtype=np.float32)
         act = spaces.Box(-1.0, 1.0, shape=(self._core.action_dim,), dtype=np.float32)
@@ -94,6 +96,8 @@ class _Robots:
     def close(self):
         """Marks the env closed: a later step() or reset() is an error."""
         self._closed = True
+        # Gymnasium's vector envs say so in `closed`.
+        self.closed = True
 
 
 class SfcompEnv(_Robots, gymnasium.Env):

@@ -5,7 +5,7 @@ import os
 import numpy as np
 
 from . import _core
-from ._checks import float32_array, read_limited, seed64
+from ._checks import float32_array, read_limited, seed64, string
 
 
 class Model:
@@ -43,6 +43,9 @@ class Model:
             w = np.zeros((1, self.feature_dim), dtype=np.float32)
         w = _rows("w", w, self.feature_dim)
         seed = seed64("seed", seed)
+        if rule is not None:
+            rule = string("rule", rule, "sfgpi, msf, sfcpi, dac, dacgpi, or None for SAC")
+        mode = string("mode", mode, "exploit or explore")
         out = self._core.act(obs, w, rule, mode, seed, bool(reference_compat))
         return out[0] if flat else out
 

@@ -31,7 +31,7 @@ def read_run(path):
     for a file that is there but cannot be read, and ValueError naming the
     file and line of a damaged one. A last metrics line cut off by a crash
     (no newline, and not a record) is left out, as the trainer does on resume."""
-    path = os.fspath(path)
+    path = os.fsdecode(path)
     config_path = os.path.join(path, "config.toml")
     if not os.path.lexists(config_path):
         raise FileNotFoundError(f"{path} is not a run folder: it has no config.toml")
@@ -52,13 +52,16 @@ def read_run(path):
         for number, line in enumerate(lines, 1):
             if not line.strip():
                 continue
+            # Any refusal of the parser (a number past Python's digit limit,
+            # nesting past its recursion limit) names the file and line.
             try:
                 record = json.loads(line)
-            except json.JSONDecodeError as e:
+                problem = None if isinstance(record, dict) else "not a metrics record (a JSON object)"
+            except (ValueError, RecursionError) as e:
+                problem = str(e) or type(e).__name__
+            if problem is not None:
                 if torn and number == len(lines):
-                    break  # the write a crash cut short
-                raise ValueError(f"{metrics_path}:{number}: {e}") from None
-            if not isinstance(record, dict):
-                raise ValueError(f"{metrics_path}:{number}: not a metrics record (a JSON object)")
+                    break  # the write a crash cut short: whatever it parses as
+                raise ValueError(f"{metrics_path}:{number}: {problem}") from None
             metrics.append(record)
     return {"config": config, "metrics": metrics, "path": path}

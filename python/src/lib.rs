@@ -24,6 +24,16 @@ use sfcomp_core::{EnvId, FeatureSet};
 pub use model::Model;
 pub use vecenv::VecEnv;
 
+/// `s` cut to `n` characters, with `...` where it was cut (a value shown in a
+/// message).
+pub(crate) fn clip(s: &str, n: usize) -> String {
+    if s.chars().count() <= n {
+        s.to_string()
+    } else {
+        format!("{}...", s.chars().take(n).collect::<String>())
+    }
+}
+
 pub(crate) fn value_error(msg: impl Into<String>) -> PyErr {
     PyValueError::new_err(msg.into())
 }

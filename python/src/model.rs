@@ -6,7 +6,7 @@ use pyo3::prelude::*;
 
 use sfcomp_core::blob::OwnedBlob;
 use sfcomp_core::rng::stream;
-use sfcomp_core::{with_shape, Agent, ComposeConfig, Mode, Policy, Rule, Shape};
+use sfcomp_core::{with_shape, Agent, ComposeConfig, Mode, ModelKind, Policy, Rule, Shape};
 
 use crate::{rows, value_error};
 
@@ -31,6 +31,17 @@ impl Model {
                 h.features.name()
             ))
         })?;
+        // The networks bound once here: a blob whose header parses but whose
+        // tensors do not make its networks (a renamed or missing tensor) is
+        // refused at load, not at every `act`. The rule does not change which
+        // networks a composition model binds.
+        let rule = (h.kind == ModelKind::Composition).then_some(Rule::SfGpi);
+        let bound = with_shape!(shape, |S, A, D, Rb| Policy::<S, A, D>::from_blob(
+            &blob.blob(),
+            rule
+        )
+        .map(|_| ()));
+        bound.map_err(|e| value_error(e.to_string()))?;
         Ok(Self { blob, shape })
     }
 

@@ -8,7 +8,7 @@ use numpy::{
 use pyo3::exceptions::PyRuntimeError;
 use pyo3::prelude::*;
 use rayon::prelude::*;
-use std::sync::{Mutex, MutexGuard, TryLockError};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError, TryLockError};
 
 use sfcomp_core::env::{Robot, StepOutcome};
 use sfcomp_core::rng::{seeded, stream, DefaultRng};
@@ -48,6 +48,18 @@ struct StepOut<'a> {
     phi: &'a mut [f32],
 }
 
+/// A chunk of robots and their rows: slots, actions, observations, features,
+/// rewards, terminated, truncated.
+type Chunk<'a, Rb> = (
+    &'a mut [Slot<Rb>],
+    &'a [f32],
+    &'a mut [f32],
+    &'a mut [f32],
+    &'a mut [f64],
+    &'a mut [bool],
+    &'a mut [bool],
+);
+
 /// One robot of a fleet and what it carries between steps.
 #[derive(Clone)]
 struct Slot<Rb> {
@@ -65,6 +77,33 @@ struct Robots<Rb, const S: usize, const A: usize> {
 
 /// Robots per parallel work item: large enough to amortise rayon's overhead.
 const CHUNK: usize = 1024;
+
+/// The thread pool of this process. Not rayon's global pool: a process made
+/// by `fork` (multiprocessing's default on Linux) inherits that pool's state
+/// but not its threads, and its first parallel step waited for them forever.
+/// A pool is built per process id, so a forked child builds its own.
+fn pool() -> Result<Arc<rayon::ThreadPool>, String> {
+    static POOL: Mutex<Option<(u32, Arc<rayon::ThreadPool>)>> = Mutex::new(None);
+    let pid = std::process::id();
+    let mut held = POOL.lock().unwrap_or_else(PoisonError::into_inner);
+    if let Some((owner, p)) = held.as_ref() {
+        if *owner == pid {
+            return Ok(Arc::clone(p));
+        }
+    }
+    let p = Arc::new(
+        rayon::ThreadPoolBuilder::new()
+            .thread_name(|i| format!("sfcomp-vecenv-{i}"))
+            .build()
+            .map_err(|e| format!("cannot start the vector env's threads: {e}"))?,
+    );
+    // The parent's pool is left as it is: its threads are not in this process,
+    // and dropping it would signal them.
+    if let Some(old) = held.replace((pid, Arc::clone(&p))) {
+        std::mem::forget(old);
+    }
+    Ok(p)
+}
 
 impl<Rb: Robot<S, A> + Send + Sync, const S: usize, const A: usize> Robots<Rb, S, A> {
     fn new(n: usize, map: FeatureMap, w: Vec<f32>) -> Self {
@@ -123,46 +162,70 @@ impl<Rb: Robot<S, A> + Send + Sync, const S: usize, const A: usize> Fleet for Ro
     }
 
     fn step(&mut self, actions: &[f32], autoreset: bool, out: StepOut<'_>) -> Result<(), String> {
-        // Every action checked before any robot moves: an error changes nothing.
-        if let Some(k) = actions.iter().position(|a| !a.is_finite()) {
-            let e = sfcomp_core::env::EnvError::NonFiniteAction { index: k % A };
-            return Err(format!("robot {}: {e}", k / A));
+        // Every action checked before any robot moves: an error changes
+        // nothing. A robot that autoresets in this step ignores its action,
+        // as Gymnasium's vector envs do, so its action is not checked.
+        let bad = self
+            .slots
+            .iter()
+            .zip(actions.chunks_exact(A))
+            .enumerate()
+            .filter(|(_, (slot, _))| !(autoreset && slot.pending))
+            .find_map(|(i, (_, a))| a.iter().position(|x| !x.is_finite()).map(|k| (i, k)));
+        if let Some((i, k)) = bad {
+            let e = sfcomp_core::env::EnvError::NonFiniteAction { index: k };
+            return Err(format!("robot {i}: {e}"));
         }
         let d = self.map.dim();
         let (map, w) = (&self.map, &self.w[..]);
-        (
-            self.slots.par_chunks_mut(CHUNK),
-            actions.par_chunks(CHUNK * A),
-            out.obs.par_chunks_mut(CHUNK * S),
-            out.phi.par_chunks_mut(CHUNK * d),
-            out.reward.par_chunks_mut(CHUNK),
-            out.terminated.par_chunks_mut(CHUNK),
-            out.truncated.par_chunks_mut(CHUNK),
-        )
-            .into_par_iter()
-            .for_each(
-                |(slots, actions, obs, phi, reward, terminated, truncated)| {
-                    for (j, slot) in slots.iter_mut().enumerate() {
-                        let (o, p) = (&mut obs[j * S..(j + 1) * S], &mut phi[j * d..(j + 1) * d]);
-                        if autoreset && slot.pending {
-                            slot.robot.reset(&mut slot.rng);
-                            slot.pending = false;
-                            observe::<Rb, S, A>(map, &slot.robot, o, p);
-                            (reward[j], terminated[j], truncated[j]) = (0.0, false, false);
-                            continue;
-                        }
-                        let mut a = [0.0; A];
-                        a.copy_from_slice(&actions[j * A..(j + 1) * A]);
-                        // Checked finite above: the step cannot fail.
-                        let outcome = slot.robot.step(&a).unwrap_or(StepOutcome::Running);
+        let step_chunk =
+            |(slots, actions, obs, phi, reward, terminated, truncated): Chunk<'_, Rb>| {
+                for (j, slot) in slots.iter_mut().enumerate() {
+                    let (o, p) = (&mut obs[j * S..(j + 1) * S], &mut phi[j * d..(j + 1) * d]);
+                    if autoreset && slot.pending {
+                        slot.robot.reset(&mut slot.rng);
+                        slot.pending = false;
                         observe::<Rb, S, A>(map, &slot.robot, o, p);
-                        reward[j] = reward_of(p, w);
-                        terminated[j] = outcome == StepOutcome::Failure;
-                        truncated[j] = outcome == StepOutcome::Timeout;
-                        slot.pending = outcome.is_done();
+                        (reward[j], terminated[j], truncated[j]) = (0.0, false, false);
+                        continue;
                     }
-                },
-            );
+                    let mut a = [0.0; A];
+                    a.copy_from_slice(&actions[j * A..(j + 1) * A]);
+                    // Checked finite above: the step cannot fail.
+                    let outcome = slot.robot.step(&a).unwrap_or(StepOutcome::Running);
+                    observe::<Rb, S, A>(map, &slot.robot, o, p);
+                    reward[j] = reward_of(p, w);
+                    terminated[j] = outcome == StepOutcome::Failure;
+                    truncated[j] = outcome == StepOutcome::Timeout;
+                    slot.pending = outcome.is_done();
+                }
+            };
+        // One chunk steps on the calling thread: no pool to start or wait on.
+        if self.slots.len() <= CHUNK {
+            step_chunk((
+                &mut self.slots,
+                actions,
+                out.obs,
+                out.phi,
+                out.reward,
+                out.terminated,
+                out.truncated,
+            ));
+            return Ok(());
+        }
+        pool()?.install(|| {
+            (
+                self.slots.par_chunks_mut(CHUNK),
+                actions.par_chunks(CHUNK * A),
+                out.obs.par_chunks_mut(CHUNK * S),
+                out.phi.par_chunks_mut(CHUNK * d),
+                out.reward.par_chunks_mut(CHUNK),
+                out.terminated.par_chunks_mut(CHUNK),
+                out.truncated.par_chunks_mut(CHUNK),
+            )
+                .into_par_iter()
+                .for_each(step_chunk);
+        });
         Ok(())
     }
 }
@@ -224,15 +287,44 @@ fn weights(env: EnvId, set: FeatureSet, task: &Bound<'_, PyAny>) -> PyResult<Vec
         })?;
         Weights::preset(env, set, preset).map_err(|e| value_error(e.to_string()))?
     } else {
-        if task.is_instance_of::<pyo3::types::PyBytes>() {
-            return Err(value_error(
-                "task must be a preset name or a sequence of floats, not bytes",
-            ));
+        // Bytes are a sequence of small integers to pyo3: a bytearray(6)
+        // would be six zero weights.
+        for (is, kind) in [
+            (task.is_instance_of::<pyo3::types::PyBytes>(), "bytes"),
+            (
+                task.is_instance_of::<pyo3::types::PyByteArray>(),
+                "a bytearray",
+            ),
+            (
+                task.is_instance_of::<pyo3::types::PyMemoryView>(),
+                "a memoryview",
+            ),
+        ] {
+            if is {
+                return Err(value_error(format!(
+                    "task must be a preset name or a sequence of floats, not {kind}"
+                )));
+            }
         }
         // As given (Python floats are f64): 1e39 is finite there, not in f32.
-        let given: Vec<f64> = task
-            .extract()
-            .map_err(|_| value_error("task must be a preset name or a sequence of floats"))?;
+        let given: Vec<f64> = task.extract().map_err(|_| {
+            // The first weight that is no float, where the task is a sequence.
+            let bad = task.try_iter().ok().and_then(|items| {
+                items
+                    .enumerate()
+                    .find(|(_, v)| v.as_ref().map_or(true, |v| v.extract::<f64>().is_err()))
+                    .map(|(i, v)| {
+                        let shown = v
+                            .and_then(|v| v.repr())
+                            .map_or("?".into(), |r| r.to_string());
+                        format!(": weight {i} is {}", crate::clip(&shown, 60))
+                    })
+            });
+            value_error(format!(
+                "task must be a preset name or a sequence of floats{}",
+                bad.unwrap_or_default()
+            ))
+        })?;
         if let Some(i) = given.iter().position(|v| !v.is_finite()) {
             return Err(value_error(format!(
                 "task weight {i} is {}: every weight must be finite",

@@ -1,5 +1,6 @@
 """The Gymnasium environments and the vector env, checked by Gymnasium itself."""
 
+import os
 import warnings
 
 import gymnasium as gym
@@ -119,11 +120,36 @@ def test_a_task_can_change_while_the_robots_fly():
         # Finite in Python, infinite as float32 (it said "is inf").
         (lambda: sfcomp.VectorEnv(2, task=[1.0, 1.0, 1e39, 0.0, 0.0, 0.0]), "task weight 2 is 1e39, beyond float32's range"),
         (lambda: sfcomp.VectorEnv(2, task=bytes(range(1, 7))), "not bytes"),
+        # A bytearray was six zero weights, without a word.
+        (lambda: sfcomp.VectorEnv(2, task=bytearray(6)), "not a bytearray"),
+        (lambda: sfcomp.VectorEnv(2, task=memoryview(bytes(6))), "not a memoryview"),
+        (lambda: sfcomp.VectorEnv(2, task=[1.0, "x", 0, 0, 0, 0]), "weight 1 is 'x'"),
+        (lambda: sfcomp.VectorEnv(2, task=[10**400] * 6), r"weight 0 is 1000000000"),
     ],
 )
 def test_bad_construction_is_a_value_error_naming_the_problem(make, message):
     with pytest.raises(ValueError, match=message):
         make()
+
+
+def test_names_that_are_no_strings_are_type_errors_naming_the_argument(golden_pm2d):
+    with pytest.raises(TypeError, match="robot must be a string .*, got NoneType"):
+        sfcomp.VectorEnv(2, robot=None)
+    with pytest.raises(TypeError, match="features must be a string .*, got int"):
+        gym.make("sfcomp/Pointmass2D-v0", features=3)
+    model = sfcomp.load(golden_pm2d[1])
+    obs, w = np.zeros((1, 7), np.float32), np.ones(6, np.float32)
+    with pytest.raises(TypeError, match="rule must be a string .*, got int"):
+        model.act(obs, w, rule=5)
+    with pytest.raises(TypeError, match="mode must be a string .*, got NoneType"):
+        model.act(obs, w, rule="dac", mode=None)
+
+
+def test_a_closed_vector_env_says_so_as_gymnasiums_do():
+    env = sfcomp.VectorEnv(2)
+    assert not env.closed
+    env.close()
+    assert env.closed
 
 
 def test_a_robot_count_past_the_limit_or_bool_is_refused_by_name():
@@ -205,6 +231,47 @@ def test_bad_actions_are_value_errors_with_the_cores_message_and_change_nothing(
     single.reset(seed=0)
     with pytest.raises(ValueError, match="action component 1 is not finite"):
         single.step(np.array([0.0, np.inf], np.float32))
+
+
+def test_a_nan_action_of_a_robot_that_autoresets_is_ignored_as_gymnasium_does():
+    env, ref = sfcomp.VectorEnv(2), sfcomp.VectorEnv(2)
+    z = np.zeros((2, 2), np.float32)
+    for e in (env, ref):
+        e.reset(seed=0)
+        while not e.step(z)[3].all():
+            pass
+    # Both robots reset on this step: their actions are not used.
+    a = z.copy()
+    a[0] = np.nan
+    assert data_equivalence(env.step(a), ref.step(z), exact=True)
+    # On the next step they fly again: a NaN is refused.
+    with pytest.raises(ValueError, match="robot 0: action component 0 is not finite"):
+        env.step(a)
+
+
+def test_a_forked_child_steps_a_large_vector_env():
+    # The robots of more than one chunk step on a thread pool: a child made by
+    # fork after the parent used it builds its own (it waited forever).
+    n = 3000
+    env = sfcomp.VectorEnv(n)
+    env.reset(seed=0)
+    env.step(np.zeros((n, 2), np.float32))
+    pid = os.fork()
+    if pid == 0:  # pragma: no cover - the child
+        import signal
+
+        signal.alarm(20)
+        try:
+            c = sfcomp.VectorEnv(n)
+            c.reset(seed=0)
+            obs = c.step(np.zeros((n, 2), np.float32))[0]
+            os._exit(0 if obs.shape == (n, 7) else 3)
+        except BaseException:
+            os._exit(4)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+    # And the parent's pool still serves it.
+    env.step(np.zeros((n, 2), np.float32))
 
 
 def test_make_vec_gives_the_rust_vector_env():

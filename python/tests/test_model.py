@@ -1,7 +1,10 @@
 """`sfcomp.load(...).act(...)` against `sfcomp act` (bit for bit), and its errors."""
 
 import json
+import os
+import struct
 import subprocess
+import zlib
 
 import numpy as np
 import pytest
@@ -119,6 +122,16 @@ def test_read_run_reads_metrics_as_the_trainer_does(tmp_path):
         sfcomp.read_run(_run_folder(tmp_path, a + b"\n[1, 2]\n"))
     with pytest.raises(ValueError, match=r"metrics.jsonl: not UTF-8"):
         sfcomp.read_run(_run_folder(tmp_path, a + b"\n\xff\xfe\n"))
+    # A torn last line is left out whatever it parses as (a bare number, a
+    # number past Python's digit limit, nesting past its recursion limit);
+    # inside the file, such a line is an error naming file and line.
+    for torn in (b"12", b"1" * 5000, b"[" * 100000):
+        assert [m["step"] for m in sfcomp.read_run(_run_folder(tmp_path, a + b"\n" + torn))["metrics"]] == [1]
+        with pytest.raises(ValueError, match=r"metrics.jsonl:2: "):
+            sfcomp.read_run(_run_folder(tmp_path, a + b"\n" + torn + b"\n" + b + b"\n"))
+    # A path as bytes, as os.fspath gives it.
+    run = _run_folder(tmp_path, a + b"\n")
+    assert sfcomp.read_run(os.fsencode(run))["metrics"] == [{"step": 1}]
     # A metrics.jsonl that is there but unreadable is an error, not "no metrics".
     run = _run_folder(tmp_path, a)
     (run / "metrics.jsonl").unlink()
@@ -133,6 +146,18 @@ def test_read_run_reads_metrics_as_the_trainer_does(tmp_path):
     (run / "metrics.jsonl").symlink_to("/dev/zero")
     with pytest.raises(ValueError, match="more than 1 GiB"):
         sfcomp.read_run(run)
+
+
+def test_a_blob_whose_networks_cannot_be_made_is_refused_at_load(golden_pm2d):
+    # One byte of the first tensor's name changed and the checksum made
+    # again: the header parses, but the networks cannot be bound.
+    _, blob = golden_pm2d
+    d = bytearray(blob.read_bytes())
+    name = d.index(b"policy.fc1.weight")
+    d[name] = ord("P")
+    struct.pack_into("<I", d, 10, zlib.crc32(bytes(d[14:])))
+    with pytest.raises(ValueError, match="policy.fc1.weight"):
+        sfcomp.Model(bytes(d))
 
 
 def test_load_and_act_refuse_what_is_no_blob_or_no_seed(golden_pm2d):
