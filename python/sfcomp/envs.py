@@ -88,15 +88,14 @@ class _Robots:
         return self._core.reset(None if seed is None else int(seed))
 
     def _usable(self, call):
-        if getattr(self, "_closed", False):
+        if getattr(self, "closed", False):
             raise gymnasium.error.ClosedEnvironmentError(f"{call}() on a closed {type(self).__name__}")
         if call == "step" and not hasattr(self, "_seeded"):
             raise gymnasium.error.ResetNeeded("call reset() before step()")
 
     def close(self):
-        """Marks the env closed: a later step() or reset() is an error."""
-        self._closed = True
-        # Gymnasium's vector envs say so in `closed`.
+        """Marks the env closed (``closed``, as Gymnasium's vector envs say
+        it): a later step() or reset() is an error."""
         self.closed = True
 
 

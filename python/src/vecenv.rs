@@ -85,18 +85,27 @@ const CHUNK: usize = 1024;
 fn pool() -> Result<Arc<rayon::ThreadPool>, String> {
     static POOL: Mutex<Option<(u32, Arc<rayon::ThreadPool>)>> = Mutex::new(None);
     let pid = std::process::id();
-    let mut held = POOL.lock().unwrap_or_else(PoisonError::into_inner);
-    if let Some((owner, p)) = held.as_ref() {
-        if *owner == pid {
-            return Ok(Arc::clone(p));
-        }
+    let ours = |held: &Option<(u32, Arc<rayon::ThreadPool>)>| {
+        held.as_ref()
+            .filter(|(owner, _)| *owner == pid)
+            .map(|(_, p)| Arc::clone(p))
+    };
+    if let Some(p) = ours(&POOL.lock().unwrap_or_else(PoisonError::into_inner)) {
+        return Ok(p);
     }
+    // Built with the lock released: a fork from another thread meanwhile
+    // finds it free (a child that inherits a held lock waits on it forever).
     let p = Arc::new(
         rayon::ThreadPoolBuilder::new()
             .thread_name(|i| format!("sfcomp-vecenv-{i}"))
             .build()
             .map_err(|e| format!("cannot start the vector env's threads: {e}"))?,
     );
+    let mut held = POOL.lock().unwrap_or_else(PoisonError::into_inner);
+    // Another thread of this process built one first: that one serves.
+    if let Some(first) = ours(&held) {
+        return Ok(first);
+    }
     // The parent's pool is left as it is: its threads are not in this process,
     // and dropping it would signal them.
     if let Some(old) = held.replace((pid, Arc::clone(&p))) {

@@ -238,8 +238,12 @@ def test_a_nan_action_of_a_robot_that_autoresets_is_ignored_as_gymnasium_does():
     z = np.zeros((2, 2), np.float32)
     for e in (env, ref):
         e.reset(seed=0)
-        while not e.step(z)[3].all():
-            pass
+        # Standing still, both robots reach the time limit on one step.
+        for _ in range(1000):
+            if e.step(z)[3].all():
+                break
+        else:
+            pytest.fail("the robots never reached their time limit together")
     # Both robots reset on this step: their actions are not used.
     a = z.copy()
     a[0] = np.nan
@@ -256,7 +260,10 @@ def test_a_forked_child_steps_a_large_vector_env():
     env = sfcomp.VectorEnv(n)
     env.reset(seed=0)
     env.step(np.zeros((n, 2), np.float32))
-    pid = os.fork()
+    with warnings.catch_warnings():
+        # Python 3.12 warns of fork() in a process with threads: that is the case tested.
+        warnings.simplefilter("ignore", DeprecationWarning)
+        pid = os.fork()
     if pid == 0:  # pragma: no cover - the child
         import signal
 

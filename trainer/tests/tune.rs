@@ -125,7 +125,10 @@ fn a_study_name_a_set_of_its_flags_and_an_out_for_no_url_are_refused() {
             &["--slurm", "2", "--workers", "4"],
             "--workers 4 with --slurm: each task of the Slurm array runs one worker",
         ),
-        (&["--out", below_file], "a-file: is a file, not a folder"),
+        (
+            &["--out", below_file],
+            "a-file, which is a file, not a folder",
+        ),
         (
             &["--out", dangling],
             "is a link to a path that does not exist",

@@ -75,8 +75,12 @@ def hide_password(url):
             url = f"{scheme}://{cred.split(':', 1)[0]}:***@{host}"
     if "?" in url:
         base, options = url.split("?", 1)
-        url = base + "?" + "&".join("password=***" if o.startswith("password=") and o != "password=" else o
-                                    for o in options.split("&"))
+        masked = []
+        for o in options.split("&"):
+            k, eq, v = o.partition("=")
+            # password=, and libpq's sslpassword=
+            masked.append(f"{k}=***" if eq and v and k.endswith("password") else o)
+        url = base + "?" + "&".join(masked)
     return url
 
 
@@ -130,14 +134,16 @@ def identity(spec):
     return {k: spec.get(k, "") for k in keys}
 
 
-def canonical_sets(sets):
+def canonical_sets(sets, searched=()):
     """--set overrides as sfcomp records them: the last value per field, sorted
-    by field (a study recorded before sfcomp sorted them compares alike)."""
+    by field (a study recorded before sfcomp sorted them compares alike).
+    Fields of ``searched`` are left out: sfcomp now refuses a --set of them,
+    and one an older sfcomp recorded was replaced by the sampled value."""
     last = {}
     for s in sets or []:
         k, _, v = s.partition("=")
         last[k.strip()] = v.strip()
-    return [f"{k}={last[k]}" for k in sorted(last)]
+    return [f"{k}={last[k]}" for k in sorted(last) if k not in searched]
 
 
 def differences(mine, theirs):
@@ -145,7 +151,8 @@ def differences(mine, theirs):
     before preset_config was has none to compare."""
     def same(k):
         if k == "sets":
-            return canonical_sets(mine[k]) == canonical_sets(theirs.get(k))
+            searched = {p.get("name") for p in mine.get("space") or [] if isinstance(p, dict)}
+            return canonical_sets(mine[k], searched) == canonical_sets(theirs.get(k), searched)
         return mine[k] == theirs.get(k)
     return [k for k in mine if not same(k) and (k in theirs or k != "preset_config")]
 

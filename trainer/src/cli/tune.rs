@@ -315,7 +315,10 @@ fn prepare(args: &TuneArgs) -> Result<Spec, TuneError> {
         return Err(TuneError::OutIsFile(out));
     }
     if let Some(file) = spec.out.ancestors().skip(1).find(|a| a.is_file()) {
-        return Err(TuneError::OutIsFile(file.to_path_buf()));
+        return Err(TuneError::OutBelowFile {
+            out,
+            file: file.to_path_buf(),
+        });
     }
     if !spec.out.exists() && spec.out.symlink_metadata().is_ok() {
         return Err(TuneError::OutDanglingLink(out));

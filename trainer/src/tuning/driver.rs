@@ -149,20 +149,18 @@ impl Driver {
                     rest("stdin ")
                 ),
             }),
-            // The driver's own failure is a Python traceback through it;
-            // anything else is a program that never ran it (`cat`, a shim
-            // that finds no interpreter).
-            code if !is_driver_traceback(&out.stderr) => {
-                let said = format!("{}{}", out.stdout, out.stderr);
-                let line = said
-                    .lines()
-                    .find(|l| !l.trim().is_empty())
+            // The driver's own failure names driver.py (a traceback, or the
+            // SyntaxError of a Python too old for it), and a signal is no
+            // answer of the program; anything else is a program that never
+            // ran the driver (`cat`, a shim that finds no interpreter).
+            Some(c) if !out.stderr.contains("driver.py") => {
+                let first = |t: &str| t.lines().find(|l| !l.trim().is_empty()).map(str::to_string);
+                let line = first(&out.stderr)
+                    .or_else(|| first(&out.stdout))
                     .unwrap_or_default();
-                let status =
-                    code.map_or_else(|| "was ended by a signal".into(), |c| format!("exited {c}"));
                 Err(not_python(format!(
-                    "{status} and printed \"{}\"",
-                    crate::input::shown(line, 120)
+                    "exited {c} and printed \"{}\"",
+                    crate::input::shown(&line, 120)
                 )))
             }
             code => Err(failed(
@@ -204,11 +202,6 @@ impl Driver {
             Err(failed("report", out.code, &out.stderr))
         }
     }
-}
-
-/// Whether `stderr` is a Python traceback that went through the driver.
-fn is_driver_traceback(stderr: &str) -> bool {
-    stderr.contains("Traceback (most recent call last)") && stderr.contains("driver.py")
 }
 
 /// What a driver run by [`Driver::run_on`] answered.

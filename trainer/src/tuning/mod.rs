@@ -99,8 +99,9 @@ pub enum TuneError {
     /// `--report` on a folder without a study.
     #[error("{} holds no study (no tune.json): give the --out folder of a `sfcomp tune` run", .0.display())]
     NoStudy(PathBuf),
-    /// A study folder without its default storage (copied without it).
-    #[error("{}: the study's database is missing (copy it with the folder, or report the folder where the study ran)", .0.display())]
+    /// A study whose SQLite file is missing (a folder copied without its
+    /// default one, a file moved or deleted).
+    #[error("{}: the study's database is missing (copy it with the folder or put it back, or report the folder where the study ran)", .0.display())]
     NoDatabase(PathBuf),
     /// `--trials`, `--workers`, `--heartbeat` or `--slurm` out of range.
     #[error("{flag} must be between {low} and {high}, got {got}")]
@@ -137,6 +138,14 @@ pub enum TuneError {
     /// An `--out` that is a link to nothing.
     #[error("--out {}: is a link to a path that does not exist (make its target, or give the target itself)", .0.display())]
     OutDanglingLink(PathBuf),
+    /// An `--out` below a file.
+    #[error("--out {}: lies below {}, which is a file, not a folder", .out.display(), .file.display())]
+    OutBelowFile {
+        /// The folder asked for.
+        out: PathBuf,
+        /// The file on its path.
+        file: PathBuf,
+    },
     /// An `--out` that is a file.
     #[error("--out {}: is a file, not a folder", .0.display())]
     OutIsFile(PathBuf),
@@ -203,6 +212,7 @@ impl TuneError {
                 | Self::OutControl(_)
                 | Self::OutDanglingLink(_)
                 | Self::OutNotUtf8(_)
+                | Self::OutBelowFile { .. }
                 | Self::WorkersWithSlurm(_)
                 | Self::OutInRun { .. }
         )
@@ -282,18 +292,26 @@ pub fn check_storage_url(url: &str) -> Result<(), TuneError> {
         .ok_or_else(|| bad("not a database URL (sqlite:///PATH or postgresql://USER@HOST/DB)"))?;
     let dialect = scheme.split('+').next().unwrap_or_default();
     match dialect {
-        "sqlite" => match sqlite_file(url) {
-            None | Some("") => {
-                return Err(bad(
-                    "an SQLite URL names its file: sqlite:///relative.db or sqlite:////absolute.db",
-                ))
+        "sqlite" => {
+            let file = rest
+                .strip_prefix('/')
+                .map(|f| f.split('?').next().unwrap_or(f));
+            let options = url.split_once('?').map_or("", |(_, o)| o);
+            match file {
+                None | Some("") => {
+                    return Err(bad(
+                        "an SQLite URL names its file: sqlite:///relative.db or sqlite:////absolute.db",
+                    ))
+                }
+                Some(f) if f == ":memory:" || options.split('&').any(|o| o == "mode=memory") => {
+                    return Err(bad(
+                        "an in-memory SQLite database lives and dies with one process: the workers and \
+                         the report would each see an empty study; name a file (sqlite:///study.db)",
+                    ))
+                }
+                Some(_) => {}
             }
-            Some(f) if f == ":memory:" || f.starts_with("file:") => return Err(bad(
-                "an in-memory SQLite database lives and dies with one process: the workers and \
-                     the report would each see an empty study; name a file (sqlite:///study.db)",
-            )),
-            Some(_) => {}
-        },
+        }
         "postgresql" | "mysql" => {
             if rest
                 .rsplit('@')
@@ -314,14 +332,15 @@ pub fn check_storage_url(url: &str) -> Result<(), TuneError> {
 }
 
 /// The file an SQLite URL names (`sqlite:///FILE[?OPTIONS]`, relative to the
-/// current folder unless FILE starts with `/`); `None` for another database.
+/// current folder unless FILE starts with `/`); `None` for another database
+/// and for an SQLite `file:` URI, which is passed on as written.
 pub fn sqlite_file(url: &str) -> Option<&str> {
     let (scheme, rest) = url.split_once("://")?;
     if scheme.split('+').next() != Some("sqlite") {
         return None;
     }
     let file = rest.strip_prefix('/')?;
-    Some(file.split('?').next().unwrap_or(file))
+    Some(file.split('?').next().unwrap_or(file)).filter(|f| !f.starts_with("file:"))
 }
 
 /// `url` with a relative SQLite file made absolute (from the current folder),
@@ -353,35 +372,40 @@ pub fn absolute_storage(url: &str) -> Result<String, TuneError> {
 }
 
 /// `url` with its passwords replaced by `***`: the one of `user:password@`
-/// and a `password=` option.
+/// and every option whose name ends in `password` (`password=`, libpq's
+/// `sslpassword=`).
 pub fn hide_password(url: &str) -> String {
     let url = match credentials(url) {
         Some((scheme, user, _, host)) => format!("{scheme}://{user}:***@{host}"),
         None => url.to_string(),
     };
-    match query_password(&url) {
-        Some(p) if !p.is_empty() => url.replacen(&format!("password={p}"), "password=***", 1),
-        _ => url,
-    }
+    let Some((base, options)) = url.split_once('?') else {
+        return url;
+    };
+    let options: Vec<String> = options
+        .split('&')
+        .map(|o| match o.split_once('=') {
+            Some((k, v)) if k.ends_with("password") && !v.is_empty() => format!("{k}=***"),
+            _ => o.to_string(),
+        })
+        .collect();
+    format!("{base}?{}", options.join("&"))
 }
 
 /// The passwords of a storage URL (`scheme://user:password@host/...`, and
-/// a `password=` option), those that are not empty.
+/// the options whose name ends in `password`), those that are not empty.
 pub fn passwords(url: &str) -> Vec<&str> {
     let cred = credentials(url).map(|(_, _, p, _)| p);
-    [cred, query_password(url)]
-        .into_iter()
-        .flatten()
+    let options = url.split_once('?').map_or("", |(_, o)| o);
+    let from_options = options.split('&').filter_map(|o| {
+        o.split_once('=')
+            .filter(|(k, _)| k.ends_with("password"))
+            .map(|(_, v)| v)
+    });
+    cred.into_iter()
+        .chain(from_options)
         .filter(|p| !p.is_empty())
         .collect()
-}
-
-/// The value of a URL's `password=` option.
-fn query_password(url: &str) -> Option<&str> {
-    let (_, options) = url.split_once('?')?;
-    options
-        .split('&')
-        .find_map(|kv| kv.strip_prefix("password="))
 }
 
 /// `scheme://user:password@host...` as its scheme, user, password and the
@@ -417,8 +441,12 @@ pub fn check_folder(out: &Path, study: &str, storage: &str) -> Result<(), TuneEr
     let (held_study, held_storage) = (field("study"), field("storage"));
     // A folder moved elsewhere keeps its study.db: both default storages are the same study.
     let default = |dir: &Path| default_storage(&crate::slurm::absolute(dir));
-    // The same database whatever password reaches it.
-    let database = |url: &str| hide_password(url).replacen(":***@", "@", 1);
+    // The same database whatever password reaches it, and a relative SQLite
+    // file (recorded so before sfcomp made it absolute) as the same file.
+    let database = |url: &str| {
+        hide_password(&absolute_storage(url).unwrap_or_else(|_| url.to_string()))
+            .replacen(":***@", "@", 1)
+    };
     let same_storage = database(&held_storage) == database(storage)
         || (held_storage == default(Path::new(&field("out"))) && storage == default(out));
     if held_study == study && same_storage {
@@ -469,7 +497,7 @@ pub fn read_spec(out: &Path) -> Result<Spec, TuneError> {
 /// next `sfcomp tune` in a copy writes that copy's.
 ///
 /// # Errors
-/// [`TuneError::NoDatabase`] for a default storage missing from `dir`.
+/// [`TuneError::NoDatabase`] for an SQLite storage whose file is missing.
 pub fn found_in(mut spec: Spec, dir: &Path) -> Result<Spec, TuneError> {
     let same = |a: &Path, b: &Path| match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
         (Ok(a), Ok(b)) => a == b,
@@ -526,17 +554,16 @@ pub fn lock_folder(out: &Path) -> Result<std::fs::File, TuneError> {
 }
 
 /// Removes what a refused study wrote in the folder `out` it made (its
-/// driver.py, empty trials/ and lock, then the folder if empty), unless a
-/// command started beside it has made it a study's since (its tune.json).
-/// Called with the folder's lock held; what is left is left.
+/// driver.py and empty trials/), unless a command started beside it has made
+/// it a study's since (its tune.json). Called with the folder's lock held.
+/// The lock file stays: a command waiting on it would otherwise hold a lock
+/// on a deleted file while a third took a new one.
 pub fn remove_refused_folder(out: &Path) {
     if out.join("tune.json").exists() {
         return;
     }
     let _ = std::fs::remove_file(out.join("driver.py"));
     let _ = std::fs::remove_dir(out.join("trials"));
-    let _ = std::fs::remove_file(out.join(".tune.lock"));
-    let _ = std::fs::remove_dir(out);
 }
 
 /// Of `--trials`, those without their result in the report just written
@@ -709,7 +736,18 @@ mod tests {
         assert!(m.contains("me:***@h/db") && !m.contains("secret"), "{m}");
         let m = msg("postgres://me@h/db?sslmode=require&password=secret");
         assert!(m.contains("&password=***") && !m.contains("secret"), "{m}");
-        assert_eq!(passwords("postgresql://u:a@h/db?password=b"), ["a", "b"]);
+        let m = msg("postgres://me@h/db?sslpassword=secret&password=secret2");
+        assert!(
+            m.contains("?sslpassword=***&password=***") && !m.contains("secret"),
+            "{m}"
+        );
+        assert_eq!(
+            passwords("postgresql://u:a@h/db?password=b&sslpassword=c"),
+            ["a", "b", "c"]
+        );
+        assert!(msg("sqlite:///x.db?mode=memory&cache=shared").contains("in-memory"));
+        check_storage_url("sqlite:///file:study.db?uri=true").unwrap();
+        assert_eq!(sqlite_file("sqlite:///file:study.db?uri=true"), None);
     }
 
     #[test]

@@ -226,7 +226,7 @@ fn ln_relu_bwd_rows<const K: usize>(
     (m1, m2)
 }
 
-/// Appends row `k`'s `dz = rstd (dxhat - m1 - xhat m2)` (times the dropout
+/// Appends a row's `dz = rstd (dxhat - m1 - xhat m2)` (times the dropout
 /// factors) to `dz`, each element written once (as in [`push_outputs`]), and
 /// adds it to the bias gradient if given.
 #[inline(always)]
