@@ -294,14 +294,8 @@ fn prepare(args: &TuneArgs) -> Result<Spec, TuneError> {
     spec.storage = match storage {
         Some(url) => url,
         None => {
-            // SQLAlchemy reads `?` as the start of the URL's options and `%`
-            // as an escape: such a folder's database would be another file.
-            if let Some(c) = spec
-                .out
-                .to_string_lossy()
-                .chars()
-                .find(|c| "?%#".contains(*c))
-            {
+            // Such a folder's database would be another file.
+            if let Some(c) = tuning::url_special(&spec.out.to_string_lossy()) {
                 return Err(TuneError::OutForSqlite {
                     out: spec.out.clone(),
                     c,

@@ -293,17 +293,13 @@ pub fn check_storage_url(url: &str) -> Result<(), TuneError> {
     let dialect = scheme.split('+').next().unwrap_or_default();
     match dialect {
         "sqlite" => {
-            let file = rest
-                .strip_prefix('/')
-                .map(|f| f.split('?').next().unwrap_or(f));
-            let options = url.split_once('?').map_or("", |(_, o)| o);
-            match file {
+            match sqlite_path(url) {
                 None | Some("") => {
                     return Err(bad(
                         "an SQLite URL names its file: sqlite:///relative.db or sqlite:////absolute.db",
                     ))
                 }
-                Some(f) if f == ":memory:" || options.split('&').any(|o| o == "mode=memory") => {
+                Some(f) if f == ":memory:" || options(url).split('&').any(|o| o == "mode=memory") => {
                     return Err(bad(
                         "an in-memory SQLite database lives and dies with one process: the workers and \
                          the report would each see an empty study; name a file (sqlite:///study.db)",
@@ -335,12 +331,30 @@ pub fn check_storage_url(url: &str) -> Result<(), TuneError> {
 /// current folder unless FILE starts with `/`); `None` for another database
 /// and for an SQLite `file:` URI, which is passed on as written.
 pub fn sqlite_file(url: &str) -> Option<&str> {
+    sqlite_path(url).filter(|f| !f.starts_with("file:"))
+}
+
+/// What follows `sqlite:///` up to the options, `file:` URIs included;
+/// `None` for another database or an SQLite URL without the third `/`.
+fn sqlite_path(url: &str) -> Option<&str> {
     let (scheme, rest) = url.split_once("://")?;
     if scheme.split('+').next() != Some("sqlite") {
         return None;
     }
     let file = rest.strip_prefix('/')?;
-    Some(file.split('?').next().unwrap_or(file)).filter(|f| !f.starts_with("file:"))
+    Some(file.split('?').next().unwrap_or(file))
+}
+
+/// A URL's options: what follows its `?` (empty without one).
+fn options(url: &str) -> &str {
+    url.split_once('?').map_or("", |(_, o)| o)
+}
+
+/// The first character of `path` that an SQLite URL cannot hold as it is:
+/// SQLAlchemy reads `?` as the start of the URL's options and `%` as an
+/// escape, and `#` ends a URL.
+pub fn url_special(path: &str) -> Option<char> {
+    path.chars().find(|c| "?%#".contains(*c))
 }
 
 /// `url` with a relative SQLite file made absolute (from the current folder),
@@ -360,7 +374,7 @@ pub fn absolute_storage(url: &str) -> Result<String, TuneError> {
     let path = crate::slurm::absolute(Path::new(file))
         .display()
         .to_string();
-    if let Some(c) = path.chars().find(|c| "?%#".contains(*c)) {
+    if let Some(c) = url_special(&path) {
         return Err(TuneError::Storage {
             url: hide_password(url),
             message: format!(
@@ -396,8 +410,7 @@ pub fn hide_password(url: &str) -> String {
 /// the options whose name ends in `password`), those that are not empty.
 pub fn passwords(url: &str) -> Vec<&str> {
     let cred = credentials(url).map(|(_, _, p, _)| p);
-    let options = url.split_once('?').map_or("", |(_, o)| o);
-    let from_options = options.split('&').filter_map(|o| {
+    let from_options = options(url).split('&').filter_map(|o| {
         o.split_once('=')
             .filter(|(k, _)| k.ends_with("password"))
             .map(|(_, v)| v)
